@@ -1,0 +1,224 @@
+"""Callbacks for :class:`sb3_erp.MultiTaskPPO`: task selection (ERP, random, scripted) and budgets.
+
+They are ordinary SB3 callbacks and compose with any others through ``CallbackList``. On top of
+SB3's events, :class:`MultiTaskCallback` has one more, ``on_iteration_end(record)``, which
+``MultiTaskPPO`` calls after every multi-task iteration (training rollout, update and the other
+tasks' evaluation) with that iteration's record (see ``MultiTaskPPO.history``). A task selection
+callback only *requests* the next task (``model.request_task``); the algorithm applies the request
+before the next rollout, so a switch can never land between a rollout and its update.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+if TYPE_CHECKING:
+    from sb3_erp.mt_ppo.mt_ppo import MultiTaskPPO
+
+RETURN_KINDS = ("normalized", "raw")
+SELECTIONS = ("argmax", "softmax", "epsilon")
+
+
+def least_squares_slope(x: Sequence[float], y: Sequence[float]) -> float:
+    """Slope of the least-squares line through ``(x, y)`` (the paper's Eq. 2).
+
+    :param x: abscissae (iteration indices); at least two distinct values.
+    :param y: ordinates (average episodic returns).
+    """
+    x_arr, y_arr = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    w = len(x_arr)
+    denominator = w * np.sum(x_arr**2) - np.sum(x_arr) ** 2
+    if w < 2 or denominator == 0:
+        raise ValueError(f"a slope needs at least two distinct abscissae, got {list(x)}")
+    return float((w * np.sum(x_arr * y_arr) - np.sum(x_arr) * np.sum(y_arr)) / denominator)
+
+
+class MultiTaskCallback(BaseCallback):
+    """Base class of callbacks that act once per multi-task iteration.
+
+    :param verbose: verbosity.
+    """
+
+    model: MultiTaskPPO
+
+    def on_iteration_end(self, record: dict[str, Any]) -> bool:
+        """Called by ``MultiTaskPPO`` after every iteration; returning ``False`` stops training.
+
+        :param record: the iteration's record, which the callback may extend (e.g. with ERP values).
+        """
+        return self._on_iteration_end(record)
+
+    def _on_iteration_end(self, record: dict[str, Any]) -> bool:
+        return True
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class TaskSelectionCallback(MultiTaskCallback):
+    """Base class of task choosers. Computes every task's ERP (for the record and the logs) and
+    requests the task returned by :meth:`select`. One per ``learn`` call.
+
+    ERP of task m is the least-squares slope of its last ``window`` recorded average episodic
+    returns against the iterations at which they were recorded. In the main loop every task is
+    recorded at every iteration, so this is the paper's Eq. 2; after the jumpstart, the iterations
+    of a task's own jumpstart block are used. ERP is ``None`` while fewer than ``window`` returns exist.
+
+    :param window: number of recent returns the slope is fitted to (the paper: 5); at least 2.
+    :param returns: fit to ``"normalized"`` returns (sum of the normalised, clipped rewards, as the
+        paper) or ``"raw"`` ones.
+    :param absolute: use the absolute value of the slope (a "soft" reading of the paper's ERP that
+        also favours tasks whose return falls); default ``False``, the plain slope.
+    :param verbose: verbosity.
+    """
+
+    def __init__(self, window: int = 5, returns: str = "normalized", absolute: bool = False, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        if window < 2:
+            raise ValueError(f"window must be >= 2 (a slope needs two points), got {window}")
+        if returns not in RETURN_KINDS:
+            raise ValueError(f"returns must be one of {RETURN_KINDS}, got {returns!r}")
+        self.window = window
+        self.returns = returns
+        self.absolute = absolute
+
+    def erp(self) -> list[float | None]:
+        """Every task's ERP from the model's history."""
+        key = "return_norm" if self.returns == "normalized" else "return"
+        values: list[float | None] = []
+        for task in range(self.model.n_tasks):
+            xs: list[int] = []
+            ys: list[float] = []
+            for record in reversed(self.model.history):
+                value = record[key][task]
+                if value is not None:
+                    xs.append(record["iteration"])
+                    ys.append(value)
+                    if len(xs) == self.window:
+                        break
+            if len(xs) < self.window:
+                values.append(None)
+                continue
+            slope = least_squares_slope(xs[::-1], ys[::-1])
+            values.append(abs(slope) if self.absolute else slope)
+        return values
+
+    def _on_iteration_end(self, record: dict[str, Any]) -> bool:
+        record["erp"] = self.erp()
+        self.model.request_task(self.select(record))
+        return True
+
+    def select(self, record: dict[str, Any]) -> int:
+        """The next task to train, given the record of the iteration just finished (with ``erp``)."""
+        raise NotImplementedError
+
+
+class ERPCallback(TaskSelectionCallback):
+    """Choose the task with the largest Episodic Return Progress (the paper's ERP-BPNN).
+
+    :param window: returns per slope (the paper: 5).
+    :param selection: ``"argmax"`` (the paper; ties go to the lowest index), ``"softmax"``
+        (Boltzmann over ERP with ``temperature``) or ``"epsilon"`` (argmax, but a uniformly random
+        task with probability ``epsilon``).
+    :param temperature: softmax temperature, in return units per iteration.
+    :param epsilon: exploration probability of ``"epsilon"``.
+    :param returns: ``"normalized"`` (the paper) or ``"raw"`` returns.
+    :param absolute: use ``|slope|``.
+    :param verbose: verbosity.
+    """
+
+    def __init__(
+        self,
+        window: int = 5,
+        selection: str = "argmax",
+        temperature: float = 1.0,
+        epsilon: float = 0.1,
+        returns: str = "normalized",
+        absolute: bool = False,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(window=window, returns=returns, absolute=absolute, verbose=verbose)
+        if selection not in SELECTIONS:
+            raise ValueError(f"selection must be one of {SELECTIONS}, got {selection!r}")
+        if temperature <= 0:
+            raise ValueError(f"temperature must be > 0, got {temperature}")
+        if not 0 <= epsilon <= 1:
+            raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
+        self.selection = selection
+        self.temperature = temperature
+        self.epsilon = epsilon
+
+    def select(self, record: dict[str, Any]) -> int:
+        erp = record["erp"]
+        missing = [task for task, value in enumerate(erp) if value is None]
+        if missing:
+            # Only possible if the jumpstart is shorter than the window.
+            return int(self.model.task_rng.choice(missing))
+        values = np.asarray(erp, dtype=np.float64)
+        rng = self.model.task_rng
+        if self.selection == "softmax":
+            logits = (values - values.max()) / self.temperature
+            p = np.exp(logits) / np.exp(logits).sum()
+            return int(rng.choice(len(values), p=p))
+        if self.selection == "epsilon" and rng.random() < self.epsilon:
+            return int(rng.integers(len(values)))
+        return int(np.argmax(values))
+
+
+class RandomTaskCallback(TaskSelectionCallback):
+    """Choose the next task uniformly at random (RANDOM-BPNN, RANDOM-MLP); ERP is still logged.
+
+    :param window: returns per logged ERP slope.
+    :param returns: returns the logged ERP is fitted to.
+    :param verbose: verbosity.
+    """
+
+    def __init__(self, window: int = 5, returns: str = "normalized", verbose: int = 0) -> None:
+        super().__init__(window=window, returns=returns, verbose=verbose)
+
+    def select(self, record: dict[str, Any]) -> int:
+        return int(self.model.task_rng.integers(self.model.n_tasks))
+
+
+class ScriptedTaskCallback(TaskSelectionCallback):
+    """Train the tasks of a fixed sequence in turn after the jumpstart (cycling), e.g. a curriculum.
+
+    :param tasks: task indices, in order: the first is trained in the first main-loop iteration.
+    :param verbose: verbosity.
+    """
+
+    def __init__(self, tasks: Sequence[int], verbose: int = 0) -> None:
+        super().__init__(verbose=verbose)
+        if len(tasks) == 0:
+            raise ValueError("tasks must not be empty")
+        self.tasks = list(tasks)
+
+    def select(self, record: dict[str, Any]) -> int:
+        main_iterations_done = sum(r["phase"] == "main" for r in self.model.history)
+        return self.tasks[main_iterations_done % len(self.tasks)]
+
+
+class StopTrainingOnEpisodes(MultiTaskCallback):
+    """Stop at the end of the first iteration by which ``max_episodes`` episodes (all tasks,
+    training and evaluation) have finished: the paper's budget is 100K episodes.
+
+    :param max_episodes: episode budget.
+    :param verbose: verbosity.
+    """
+
+    def __init__(self, max_episodes: int, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        if max_episodes < 1:
+            raise ValueError(f"max_episodes must be >= 1, got {max_episodes}")
+        self.max_episodes = max_episodes
+
+    def _on_iteration_end(self, record: dict[str, Any]) -> bool:
+        if record["episodes"] >= self.max_episodes:
+            if self.verbose:
+                print(f"Stopping training: {record['episodes']} episodes >= {self.max_episodes}")
+            return False
+        return True

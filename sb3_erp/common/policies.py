@@ -1,0 +1,260 @@
+"""Multi-task actor-critic policies: BPNN modules behind SB3's ``ActorCriticPolicy`` interface."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from sb3_erp.common.bpnn import BPNN
+
+
+def _hidden_sizes(net_arch: list[int] | dict[str, list[int]]) -> tuple[list[int], list[int]]:
+    if isinstance(net_arch, Mapping):
+        unknown = set(net_arch) - {"pi", "vf"}
+        if unknown or not {"pi", "vf"} <= set(net_arch):
+            raise ValueError(f"net_arch as a dict needs exactly the keys 'pi' and 'vf', got {sorted(net_arch)}")
+        return list(net_arch["pi"]), list(net_arch["vf"])
+    return list(net_arch), list(net_arch)
+
+
+class BPNNPolicy(ActorCriticPolicy):
+    """Actor-critic policy made of two BPNNs (actor and critic), one module per task.
+
+    ``set_task(i)`` selects the task whose head, action space and distribution ``forward``,
+    ``evaluate_actions``, ``get_distribution``, ``predict_values`` and ``predict`` use, and makes
+    exactly that task's parameters trainable: its actor and critic modules, heads and log-std, and,
+    unless laterals are frozen (:meth:`freeze_laterals`), the laterals coming into its modules.
+    Every other parameter has ``requires_grad=False`` and no gradient, so SB3's Adam (which skips
+    parameters without a gradient) leaves both it and its moments untouched.
+
+    :param observation_space: observation space shared by every task.
+    :param action_space: action space of the task active at construction (``action_spaces[task]``).
+    :param lr_schedule: learning rate schedule.
+    :param net_arch: hidden sizes of every module, a list for both networks or ``dict(pi=..., vf=...)``;
+        default ``[2, 2, 2]`` as the paper.
+    :param activation_fn: activation function (the paper: tanh).
+    :param ortho_init: SB3's orthogonal initialisation (hidden ``sqrt(2)``, actor head 0.01, critic head 1).
+    :param use_sde: not supported (state-dependent exploration needs one latent per task).
+    :param log_std_init: initial value of every task's log standard deviation.
+    :param full_std: unused (gSDE only); kept for SB3's constructor signature.
+    :param use_expln: unused (gSDE only).
+    :param squash_output: unused (gSDE only).
+    :param features_extractor_class: features extractor, shared by all modules (default: flatten).
+    :param features_extractor_kwargs: keyword arguments of the features extractor.
+    :param share_features_extractor: share the features extractor between actor and critic.
+    :param normalize_images: normalise image observations.
+    :param optimizer_class: optimizer class (default Adam).
+    :param optimizer_kwargs: optimizer keyword arguments (default ``eps=1e-5`` as SB3).
+    :param action_spaces: one Box action space per task; default ``[action_space]`` (one task).
+    :param lateral: lateral connections between modules; ``False`` gives independent actor-critic
+        pairs (the RANDOM-MLP baseline).
+    :param lateral_output: whether the output heads receive laterals too (as in progressive nets).
+    :param lateral_init_gain: orthogonal gain of the lateral maps at initialisation; 0 starts them at zero.
+    :param task: the task active at construction.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.Tanh,
+        ortho_init: bool = True,
+        use_sde: bool = False,
+        log_std_init: float = 0.0,
+        full_std: bool = True,
+        use_expln: bool = False,
+        squash_output: bool = False,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        share_features_extractor: bool = True,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        action_spaces: Sequence[spaces.Space] | None = None,
+        lateral: bool = True,
+        lateral_output: bool = True,
+        lateral_init_gain: float = math.sqrt(2),
+        task: int = 0,
+    ) -> None:
+        if use_sde:
+            raise NotImplementedError("BPNNPolicy does not support gSDE (use_sde=True); use a Gaussian policy")
+        action_spaces = [action_space] if action_spaces is None else list(action_spaces)
+        bad = [i for i, s in enumerate(action_spaces) if not isinstance(s, spaces.Box) or len(s.shape) != 1]
+        if bad:
+            raise TypeError(
+                f"BPNNPolicy needs a flat Box action space per task; tasks {bad} have {[action_spaces[i] for i in bad]}"
+            )
+        if not 0 <= task < len(action_spaces):
+            raise ValueError(f"task {task} out of range for {len(action_spaces)} tasks")
+        if action_space != action_spaces[task]:
+            raise ValueError(f"action_space {action_space} is not the space of task {task}: {action_spaces[task]}")
+        # The paper's modules: three hidden layers of two units (SB3's default would be [64, 64]).
+        net_arch = [2, 2, 2] if net_arch is None else net_arch
+        self.action_spaces = action_spaces
+        self.lateral = lateral
+        self.lateral_output = lateral_output
+        self.lateral_init_gain = lateral_init_gain
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=net_arch,
+            activation_fn=activation_fn,
+            ortho_init=ortho_init,
+            log_std_init=log_std_init,
+            features_extractor_class=features_extractor_class,
+            features_extractor_kwargs=features_extractor_kwargs,
+            share_features_extractor=share_features_extractor,
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+        )
+        self.set_task(task)
+
+    @property
+    def n_tasks(self) -> int:
+        """Number of tasks (modules)."""
+        return len(self.action_spaces)
+
+    @property
+    def active_task(self) -> int:
+        """Index of the selected task."""
+        return int(self._active_task)
+
+    @property
+    def laterals_frozen(self) -> bool:
+        """Whether the laterals stay frozen even for the selected task (the paper's jumpstart)."""
+        return bool(self._laterals_frozen)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        pi_hidden, vf_hidden = _hidden_sizes(self.net_arch)
+        common = dict(
+            n_tasks=self.n_tasks,
+            in_dim=self.features_dim,
+            activation_fn=self.activation_fn,
+            lateral=self.lateral,
+            lateral_output=self.lateral_output,
+            ortho_init=self.ortho_init,
+            lateral_gain=self.lateral_init_gain,
+        )
+        self.actor = BPNN(hidden=pi_hidden, out_dims=[s.shape[0] for s in self.action_spaces], head_gain=0.01, **common)
+        self.critic = BPNN(hidden=vf_hidden, out_dims=[1] * self.n_tasks, head_gain=1.0, **common)
+        self.log_stds = nn.ParameterList(
+            [nn.Parameter(th.full((s.shape[0],), float(self.log_std_init))) for s in self.action_spaces]
+        )
+        self.action_dists = [DiagGaussianDistribution(s.shape[0]) for s in self.action_spaces]
+        # Buffers, so the selection and freezing travel with the state dict and are re-applied on load.
+        self.register_buffer("_active_task", th.tensor(0, dtype=th.long))
+        self.register_buffer("_laterals_frozen", th.tensor(False))
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            action_spaces=self.action_spaces,
+            lateral=self.lateral,
+            lateral_output=self.lateral_output,
+            lateral_init_gain=self.lateral_init_gain,
+            task=self.active_task,
+        )
+        return data
+
+    # --- task selection and freezing -------------------------------------------------------
+
+    def set_task(self, task: int) -> None:
+        """Select ``task`` for the SB3 methods and make exactly its parameters trainable.
+
+        :param task: task index.
+        """
+        if not 0 <= task < self.n_tasks:
+            raise ValueError(f"task {task} out of range for {self.n_tasks} tasks")
+        self._active_task.fill_(task)
+        self.action_space = self.action_spaces[task]
+        self.action_dist = self.action_dists[task]
+        self._apply_freezing()
+
+    def freeze_laterals(self, frozen: bool = True) -> None:
+        """Keep every lateral frozen even for the selected task (``True``), or train the selected task's.
+
+        :param frozen: whether laterals are frozen.
+        """
+        self._laterals_frozen.fill_(frozen)
+        self._apply_freezing()
+
+    def trainable_parameters(self, task: int | None = None) -> Iterator[nn.Parameter]:
+        """The parameters that train with ``task`` (default: the active task) in the current phase.
+
+        :param task: task index.
+        """
+        task = self.active_task if task is None else task
+        laterals = not self.laterals_frozen
+        yield from self.actor.task_parameters(task, laterals)
+        yield from self.critic.task_parameters(task, laterals)
+        yield self.log_stds[task]
+        yield from self.features_extractor.parameters()
+
+    def _apply_freezing(self) -> None:
+        for p in self.parameters():
+            p.requires_grad_(False)
+            p.grad = None
+        for p in self.trainable_parameters():
+            p.requires_grad_(True)
+
+    def load_state_dict(self, state_dict: Mapping[str, Any], strict: bool = True, assign: bool = False) -> Any:
+        result = super().load_state_dict(state_dict, strict=strict, assign=assign)
+        self.set_task(self.active_task)
+        return result
+
+    # --- SB3 interface ---------------------------------------------------------------------
+
+    @property
+    def log_std(self) -> nn.Parameter:  # type: ignore[override]
+        return self.log_stds[self.active_task]
+
+    def _distribution(self, pi_features: th.Tensor) -> Distribution:
+        mean_actions = self.actor(pi_features, self.active_task)
+        return self.action_dist.proba_distribution(mean_actions, self.log_std)
+
+    def _features(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+        features = self.extract_features(obs)
+        return (features, features) if self.share_features_extractor else features
+
+    def forward(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        pi_features, vf_features = self._features(obs)
+        values = self.critic(vf_features, self.active_task)
+        distribution = self._distribution(pi_features)
+        actions = distribution.get_actions(deterministic=deterministic)
+        log_prob = distribution.log_prob(actions)
+        return actions.reshape((-1, *self.action_space.shape)), values, log_prob
+
+    def evaluate_actions(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        pi_features, vf_features = self._features(obs)
+        distribution = self._distribution(pi_features)
+        return self.critic(vf_features, self.active_task), distribution.log_prob(actions), distribution.entropy()
+
+    def get_distribution(self, obs: PyTorchObs) -> Distribution:
+        return self._distribution(super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor))
+
+    def predict_values(self, obs: PyTorchObs) -> th.Tensor:
+        return self.critic(super(ActorCriticPolicy, self).extract_features(obs, self.vf_features_extractor), self.active_task)
+
+
+class IndependentMlpPolicy(BPNNPolicy):
+    """One independent actor-critic MLP pair per task: :class:`BPNNPolicy` without laterals (RANDOM-MLP).
+
+    Takes the parameters of :class:`BPNNPolicy`; ``lateral`` defaults to ``False``.
+    """
+
+    def __init__(self, *args: Any, lateral: bool = False, **kwargs: Any) -> None:
+        super().__init__(*args, lateral=lateral, **kwargs)

@@ -1,0 +1,105 @@
+"""The paper's 2-, 3- and 4-DoF MuJoCo reachers, registered with gymnasium on import.
+
+``import sb3_erp.envs`` registers ``sb3_erp/Reacher2DoF-v0``, ``sb3_erp/Reacher3DoF-v0`` and
+``sb3_erp/Reacher4DoF-v0`` (50-step episodes), so rl-zoo3's ``--gym-packages sb3_erp.envs`` works.
+
+Shared observation layout (:data:`REACHER_LAYOUT`, 16 values, the 4-DoF arm's)::
+
+    index  0-3   cos(q_1..q_4)        zeros for the links an arm does not have
+    index  4-7   sin(q_1..q_4)        zeros for missing links
+    index  8-9   target x, y
+    index 10-13  joint velocities     zeros for missing links
+    index 14-15  fingertip - target x, y
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+
+from sb3_erp.envs.reacher import NLinkReacherEnv, reacher_mjcf, reacher_observation_layout
+from sb3_erp.envs.wrappers import PadObservation, padding_index
+
+REACHER_DOFS = (2, 3, 4)
+MAX_DOF = max(REACHER_DOFS)
+#: The layout every reacher is padded onto: the 4-DoF arm's.
+REACHER_LAYOUT: dict[str, int] = reacher_observation_layout(MAX_DOF)
+EPISODE_STEPS = 50
+#: Step-info keys that SB3's Monitor copies into each episode's info (the paper's metrics).
+EPISODE_INFO_KEYS = ("distance", "path_deviation")
+#: Offset between the seeds of consecutive tasks, so the tasks' env seeds never overlap.
+TASK_SEED_STRIDE = 10_000
+
+
+def reacher_id(dof: int) -> str:
+    """Gymnasium id of the ``dof``-link reacher."""
+    return f"sb3_erp/Reacher{dof}DoF-v0"
+
+
+for _dof in REACHER_DOFS:
+    if reacher_id(_dof) not in gym.registry:
+        gym.register(
+            id=reacher_id(_dof),
+            entry_point="sb3_erp.envs.reacher:NLinkReacherEnv",
+            max_episode_steps=EPISODE_STEPS,
+            reward_threshold=-3.75 if _dof == 2 else None,
+            kwargs={"n_links": _dof},
+        )
+
+
+def make_reacher_tasks(
+    n_envs: int = 8,
+    seed: int = 0,
+    dofs: Sequence[int] = (2, 3, 4),
+    vec_env_cls: type[DummyVecEnv] | type[SubprocVecEnv] = DummyVecEnv,
+    env_kwargs: dict[str, Any] | None = None,
+) -> list[VecEnv]:
+    """One SB3 VecEnv per arm, observations padded onto :data:`REACHER_LAYOUT`.
+
+    Each VecEnv wraps every copy in SB3's ``Monitor`` (episode returns for the logger, plus the
+    final ``distance`` and ``path_deviation`` of each episode) and the padding wrapper; its action
+    space is that arm's (``dof`` values). Env ``j`` of task ``k`` is seeded with ``seed + k * TASK_SEED_STRIDE + j``.
+
+    :param n_envs: parallel copies per arm.
+    :param seed: base seed.
+    :param dofs: the arms to build, by number of links (each at most 4).
+    :param vec_env_cls: SB3 VecEnv class.
+    :param env_kwargs: extra keyword arguments for every :class:`NLinkReacherEnv`.
+    :return: a list of VecEnvs, in the order of ``dofs``.
+    """
+    bad = [d for d in dofs if d not in REACHER_DOFS]
+    if bad:
+        raise ValueError(f"dofs must be among {REACHER_DOFS} (the padding layout is the {MAX_DOF}-DoF arm's), got {bad}")
+    return [
+        make_vec_env(
+            reacher_id(dof),
+            n_envs=n_envs,
+            seed=seed + k * TASK_SEED_STRIDE,
+            vec_env_cls=vec_env_cls,
+            env_kwargs=env_kwargs,
+            monitor_kwargs={"info_keywords": EPISODE_INFO_KEYS},
+            wrapper_class=PadObservation,
+            wrapper_kwargs={"target_layout": REACHER_LAYOUT},
+        )
+        for k, dof in enumerate(dofs)
+    ]
+
+
+__all__ = [
+    "EPISODE_INFO_KEYS",
+    "EPISODE_STEPS",
+    "MAX_DOF",
+    "REACHER_DOFS",
+    "REACHER_LAYOUT",
+    "NLinkReacherEnv",
+    "PadObservation",
+    "make_reacher_tasks",
+    "padding_index",
+    "reacher_id",
+    "reacher_mjcf",
+    "reacher_observation_layout",
+]

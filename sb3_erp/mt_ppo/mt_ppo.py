@@ -1,0 +1,573 @@
+"""MultiTaskPPO: SB3's PPO over several tasks, one trained per iteration (the paper's Algorithm 1)."""
+
+from __future__ import annotations
+
+import io
+import pathlib
+import random
+from collections import deque
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EventCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
+
+from sb3_erp.common.callbacks import ERPCallback, MultiTaskCallback, TaskSelectionCallback
+from sb3_erp.common.vec_env import VecEpisodeReturn
+from sb3_erp.envs import EPISODE_INFO_KEYS, TASK_SEED_STRIDE
+from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
+
+SelfMultiTaskPPO = TypeVar("SelfMultiTaskPPO", bound="MultiTaskPPO")
+
+JUMPSTART, MAIN = "jumpstart", "main"
+
+
+@dataclass
+class _TaskSlot:
+    """What ``set_task`` swaps in and out of the algorithm for one task."""
+
+    env: VecEnv
+    rollout_buffer: RolloutBuffer
+    last_obs: np.ndarray | None = None
+    last_episode_starts: np.ndarray | None = None
+    ep_info_buffer: deque = field(default_factory=deque)
+    ep_success_buffer: deque = field(default_factory=deque)
+
+
+def _iter_callbacks(callback: Any) -> Iterable[BaseCallback]:
+    """Every callback in a tree of lists, ``CallbackList`` and ``EventCallback`` children."""
+    if callback is None:
+        return
+    if isinstance(callback, (list, tuple)):
+        for c in callback:
+            yield from _iter_callbacks(c)
+        return
+    yield callback
+    if isinstance(callback, CallbackList):
+        yield from _iter_callbacks(callback.callbacks)
+    if isinstance(callback, EventCallback):
+        yield from _iter_callbacks(callback.callback)
+
+
+def _task_name(env: VecEnv, index: int) -> str:
+    try:
+        spec = env.get_attr("spec", indices=[0])[0]
+    except (AttributeError, IndexError):
+        spec = None
+    return spec.id.split("/")[-1] if spec is not None else f"task{index}"
+
+
+class MultiTaskPPO(PPO):
+    """PPO on several tasks that share one policy of per-task modules (ERP-BPNN and its baselines).
+
+    An *iteration* is one PPO iteration on the selected task (``n_steps`` x ``n_envs`` transitions
+    and one ``train()`` on that task's rollout buffer, only its module trainable), followed in the
+    main loop by a rollout of the same size on every other task with the latest parameters and no
+    update, so that every task's average episodic return is recorded at every iteration.
+
+    Schedule (Algorithm 1): first each task alone for ``jumpstart_iterations`` iterations, in task
+    order, laterals frozen, the others not evaluated; then the main loop, where the task trained is
+    the one requested by a :class:`~sb3_erp.common.callbacks.TaskSelectionCallback` passed to
+    ``learn`` (an :class:`~sb3_erp.ERPCallback` with the paper's settings is added if there is none).
+
+    The defaults are the paper's: rl-zoo3's PPO hyperparameters for Reacher, 100 steps x 8 envs
+    (2 episodes per env), reward and observation normalisation with rewards clipped to (-10, 10).
+
+    :param policy: ``"BPNNPolicy"``, ``"IndependentMlpPolicy"`` or a :class:`BPNNPolicy` subclass.
+    :param envs: one environment per task: a VecEnv, or a gymnasium id made into ``n_envs`` copies.
+        All share the observation shape (pad them, see :class:`sb3_erp.envs.PadObservation`);
+        each keeps its own Box action space.
+    :param jumpstart_iterations: iterations per task in the jumpstart (the paper's K_init = 20).
+    :param normalize: wrap every task in its own ``VecNormalize`` (rl-zoo3's ``normalize: true``),
+        unless it already has one; the stats of each task travel with ``save``.
+    :param normalize_kwargs: keyword arguments of ``VecNormalize`` (``gamma`` defaults to ``gamma``).
+    :param eval_updates_normalization: whether the evaluation rollouts of non-trained tasks update
+        their normalisation statistics. Default ``True``: they are on-policy samples of the same
+        task and the paper records their (normalised) returns the same way as the trained task's.
+    :param task_names: names used in the logs (``task/<name>/...``); default from the env ids.
+    :param n_envs: copies per task when ``envs`` holds ids.
+    :param learning_rate: see :class:`~stable_baselines3.PPO`; default rl-zoo3's Reacher value.
+    :param n_steps: steps per env per rollout (the paper: 100 = 2 episodes of 50).
+    :param batch_size: minibatch size.
+    :param n_epochs: epochs per update.
+    :param gamma: discount factor.
+    :param gae_lambda: GAE lambda.
+    :param clip_range: PPO clip range.
+    :param ent_coef: entropy coefficient.
+    :param vf_coef: value loss coefficient.
+    :param max_grad_norm: gradient clipping norm.
+    :param policy_kwargs: keyword arguments of the policy (``action_spaces`` is filled in).
+    :param seed: seed of python, numpy, torch, the task choice and env ``j`` of task ``k``
+        (``seed + k * TASK_SEED_STRIDE + j``).
+    :param ppo_kwargs: any other :class:`~stable_baselines3.PPO` argument.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "BPNNPolicy": BPNNPolicy,
+        "IndependentMlpPolicy": IndependentMlpPolicy,
+    }
+    policy: BPNNPolicy
+
+    def __init__(
+        self,
+        policy: str | type[BPNNPolicy],
+        envs: Sequence[VecEnv | str],
+        jumpstart_iterations: int = 20,
+        normalize: bool = True,
+        normalize_kwargs: dict[str, Any] | None = None,
+        eval_updates_normalization: bool = True,
+        task_names: Sequence[str] | None = None,
+        n_envs: int = 8,
+        learning_rate: float | Schedule = 1.04019e-4,
+        n_steps: int = 100,
+        batch_size: int = 32,
+        n_epochs: int = 5,
+        gamma: float = 0.9,
+        gae_lambda: float = 1.0,
+        clip_range: float | Schedule = 0.3,
+        ent_coef: float = 7.52585e-08,
+        vf_coef: float = 0.950368,
+        max_grad_norm: float = 0.9,
+        policy_kwargs: dict[str, Any] | None = None,
+        seed: int | None = None,
+        _init_setup_model: bool = True,
+        **ppo_kwargs: Any,
+    ) -> None:
+        if isinstance(envs, (str, VecEnv)) or len(envs) == 0:
+            raise TypeError("envs must be a non-empty list with one VecEnv (or env id) per task")
+        if jumpstart_iterations < 0:
+            raise ValueError(f"jumpstart_iterations must be >= 0, got {jumpstart_iterations}")
+        self.jumpstart_iterations = jumpstart_iterations
+        self.normalize = normalize
+        self.normalize_kwargs = dict(normalize_kwargs or {})
+        self.eval_updates_normalization = eval_updates_normalization
+        self._task_envs = [self._make_task_env(env, n_envs, seed, gamma) for env in envs]
+        self._check_task_spaces(self._task_envs)
+        self.task_names = (
+            list(task_names) if task_names is not None else [_task_name(e, k) for k, e in enumerate(self._task_envs)]
+        )
+        if len(self.task_names) != len(self._task_envs) or len(set(self.task_names)) != len(self.task_names):
+            raise ValueError(f"task_names must be {len(self._task_envs)} distinct names, got {self.task_names}")
+        self.task_observation_space = self._task_envs[0].observation_space
+        self.task_action_spaces = [e.action_space for e in self._task_envs]
+        for k, env in enumerate(self._task_envs):
+            if batch_size > n_steps * env.num_envs:
+                raise ValueError(
+                    f"batch_size={batch_size} is larger than a rollout of task {k} ({n_steps} steps x {env.num_envs} envs)"
+                )
+        self.task_rng = np.random.default_rng(seed)
+        self.history: list[dict[str, Any]] = []
+        self.iteration = 0
+        self.num_episodes = 0
+        self._active_task = 0
+        self._requested_task: int | None = None
+        self._iteration_episodes: list[dict[str, Any]] = []
+        self._slots: list[_TaskSlot] = []
+        super().__init__(
+            policy,
+            self._task_envs[0],
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            batch_size=batch_size,
+            n_epochs=n_epochs,
+            gamma=gamma,
+            gae_lambda=gae_lambda,
+            clip_range=clip_range,
+            ent_coef=ent_coef,
+            vf_coef=vf_coef,
+            max_grad_norm=max_grad_norm,
+            policy_kwargs=policy_kwargs,
+            seed=seed,
+            _init_setup_model=_init_setup_model,
+            **ppo_kwargs,
+        )
+
+    # --- construction ----------------------------------------------------------------------
+
+    def _make_task_env(self, env: VecEnv | str, n_envs: int, seed: int | None, gamma: float) -> VecEnv:
+        if isinstance(env, str):
+            env = make_vec_env(env, n_envs=n_envs, seed=seed, monitor_kwargs={"info_keywords": EPISODE_INFO_KEYS})
+        elif not isinstance(env, VecEnv):
+            raise TypeError(f"each task must be a VecEnv or an env id, got {type(env).__name__}")
+        if self.normalize and unwrap_vec_normalize(env) is None:
+            env = VecNormalize(env, **{"gamma": gamma, **self.normalize_kwargs})
+        return VecEpisodeReturn(env)
+
+    @staticmethod
+    def _check_task_spaces(envs: Sequence[VecEnv]) -> None:
+        for k, env in enumerate(envs):
+            if not isinstance(env.observation_space, spaces.Box) or len(env.observation_space.shape) != 1:
+                raise TypeError(f"task {k}: observations must be a flat Box, got {env.observation_space}")
+            if not isinstance(env.action_space, spaces.Box) or len(env.action_space.shape) != 1:
+                raise TypeError(f"task {k}: actions must be a flat Box, got {env.action_space}")
+            if env.observation_space.shape != envs[0].observation_space.shape:
+                raise ValueError(
+                    f"task {k} observes shape {env.observation_space.shape} but task 0 observes "
+                    f"{envs[0].observation_space.shape}: pad every task onto one layout (sb3_erp.envs.PadObservation)"
+                )
+
+    def _setup_model(self) -> None:
+        self.policy_kwargs = {**self.policy_kwargs, "action_spaces": self.task_action_spaces}
+        super()._setup_model()
+        self._slots = []
+        for k, env in enumerate(self._task_envs):
+            buffer = (
+                self.rollout_buffer
+                if k == 0
+                else self.rollout_buffer_class(
+                    self.n_steps,
+                    self.observation_space,  # type: ignore[arg-type]
+                    env.action_space,
+                    device=self.device,
+                    gamma=self.gamma,
+                    gae_lambda=self.gae_lambda,
+                    n_envs=env.num_envs,
+                    **self.rollout_buffer_kwargs,
+                )
+            )
+            self._slots.append(_TaskSlot(env=env, rollout_buffer=buffer))
+        self._load_slot(self._active_task)
+
+    def set_random_seed(self, seed: int | None = None) -> None:
+        if seed is None:
+            return
+        super().set_random_seed(seed)
+        for k, env in enumerate(self._task_envs):
+            env.seed(seed + k * TASK_SEED_STRIDE)
+            env.action_space.seed(seed + k * TASK_SEED_STRIDE)
+        self.task_rng = np.random.default_rng(seed)
+
+    def set_parameters(
+        self, load_path_or_dict: str | dict[str, Any], exact_match: bool = True, device: th.device | str = "auto"
+    ) -> None:
+        super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
+        # The loaded policy state carries the saving model's active task: follow this model's.
+        self.policy.set_task(self._active_task)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_task_envs", "_slots", "_iteration_episodes", "_iteration_callbacks"]
+
+    # --- tasks -----------------------------------------------------------------------------
+
+    @property
+    def n_tasks(self) -> int:
+        """Number of tasks."""
+        return len(self._task_envs)
+
+    @property
+    def active_task(self) -> int:
+        """Index of the task whose env, buffer and policy head are in use."""
+        return self._active_task
+
+    @property
+    def task_envs(self) -> list[VecEnv]:
+        """The tasks' environments, as wrapped by the algorithm (normalisation included)."""
+        return list(self._task_envs)
+
+    def request_task(self, task: int) -> None:
+        """Ask for ``task`` to be trained in the next main-loop iteration (task selection callbacks).
+
+        :param task: task index.
+        """
+        if not 0 <= task < self.n_tasks:
+            raise ValueError(f"requested task {task} out of range for {self.n_tasks} tasks")
+        self._requested_task = int(task)
+
+    def set_task(self, task: int) -> None:
+        """Swap in ``task``'s env, rollout buffer, last observations, episode buffers and policy head.
+
+        :param task: task index.
+        """
+        if not 0 <= task < self.n_tasks:
+            raise ValueError(f"task {task} out of range for {self.n_tasks} tasks")
+        if task == self._active_task:
+            self.policy.set_task(task)
+            return
+        slot = self._slots[self._active_task]
+        slot.last_obs, slot.last_episode_starts = self._last_obs, self._last_episode_starts  # type: ignore[assignment]
+        slot.ep_info_buffer, slot.ep_success_buffer = self.ep_info_buffer, self.ep_success_buffer  # type: ignore[assignment]
+        self._load_slot(task)
+
+    def _load_slot(self, task: int) -> None:
+        slot = self._slots[task]
+        self._active_task = task
+        self.env = slot.env
+        self._vec_normalize_env = unwrap_vec_normalize(slot.env)
+        self.rollout_buffer = slot.rollout_buffer
+        self._last_obs, self._last_episode_starts = slot.last_obs, slot.last_episode_starts  # type: ignore[assignment]
+        self.ep_info_buffer, self.ep_success_buffer = slot.ep_info_buffer, slot.ep_success_buffer
+        self.action_space = slot.env.action_space
+        self.n_envs = slot.env.num_envs
+        self.policy.set_task(task)
+
+    # --- learning --------------------------------------------------------------------------
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        if reset_num_timesteps:
+            self.history, self.iteration, self.num_episodes, self._requested_task = [], 0, 0, None
+        fresh = reset_num_timesteps or any(s.last_obs is None for k, s in enumerate(self._slots) if k != self._active_task)
+        total_timesteps, callback = super()._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        active = self._active_task
+        for k, slot in enumerate(self._slots):
+            if k == active:
+                continue
+            if fresh or slot.last_obs is None:
+                slot.last_obs = slot.env.reset()  # type: ignore[assignment]
+                slot.last_episode_starts = np.ones((slot.env.num_envs,), dtype=bool)
+            if reset_num_timesteps or not slot.ep_info_buffer.maxlen:
+                slot.ep_info_buffer = deque(maxlen=self._stats_window_size)
+                slot.ep_success_buffer = deque(maxlen=self._stats_window_size)
+        return total_timesteps, callback
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        found = [c for c in _iter_callbacks(callback) if isinstance(c, TaskSelectionCallback)]
+        if len(found) > 1:
+            raise ValueError(f"at most one task selection callback per learn() call, got {[type(c).__name__ for c in found]}")
+        if not found:
+            callback = [
+                *(callback if isinstance(callback, list) else [callback] if callback is not None else []),
+                ERPCallback(),
+            ]
+        callback = super()._init_callback(callback, progress_bar)
+        self._iteration_callbacks = [c for c in _iter_callbacks(callback) if isinstance(c, MultiTaskCallback)]
+        return callback
+
+    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
+        super()._update_info_buffer(infos, dones)
+        for info in infos:
+            episode = info.get("episode")
+            if episode is not None:
+                self._iteration_episodes.append(episode)
+        self.num_episodes += sum(1 for info in infos if info.get("episode") is not None)
+
+    def _phase_and_task(self) -> tuple[str, int]:
+        """Phase and task of the iteration about to run (Algorithm 1)."""
+        if self.iteration < self.jumpstart_iterations * self.n_tasks:
+            return JUMPSTART, self.iteration // self.jumpstart_iterations
+        if self._requested_task is None:
+            raise RuntimeError(
+                "no task was requested for the main loop: pass a TaskSelectionCallback (e.g. ERPCallback) to learn()"
+            )
+        return MAIN, self._requested_task
+
+    def _rollout(self, task: int, callback: BaseCallback) -> dict[str, float | None] | None:
+        """One rollout of ``n_steps`` on ``task`` into its buffer; the mean of its finished episodes."""
+        self.set_task(task)
+        self._iteration_episodes = []
+        if not self.collect_rollouts(self.env, callback, self.rollout_buffer, n_rollout_steps=self.n_steps):
+            return None
+        episodes = self._iteration_episodes
+        keys = {"return": "r", "return_norm": "r_norm", **{k: k for k in EPISODE_INFO_KEYS}}
+        return {
+            name: float(np.mean([e[key] for e in episodes])) if episodes and all(key in e for e in episodes) else None
+            for name, key in keys.items()
+        }
+
+    def _evaluate(self, task: int, callback: BaseCallback) -> dict[str, float | None] | None:
+        """A rollout of ``task`` with the latest parameters and no update."""
+        normalizer = unwrap_vec_normalize(self._slots[task].env)
+        training = normalizer.training if normalizer is not None else False
+        if normalizer is not None and not self.eval_updates_normalization:
+            normalizer.training = False
+        try:
+            return self._rollout(task, callback)
+        finally:
+            if normalizer is not None:
+                normalizer.training = training
+
+    def _run_iteration(self, callback: BaseCallback) -> dict[str, Any] | None:
+        """One multi-task iteration; its record, or ``None`` if a callback stopped it midway."""
+        phase, task = self._phase_and_task()
+        self._requested_task = None
+        self.policy.freeze_laterals(phase == JUMPSTART)
+        stats: list[dict[str, float | None] | None] = [None] * self.n_tasks
+        stats[task] = self._rollout(task, callback)
+        if stats[task] is None:
+            return None
+        self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
+        self.train()
+        if phase == MAIN:
+            for other in range(self.n_tasks):
+                if other != task:
+                    stats[other] = self._evaluate(other, callback)
+                    if stats[other] is None:
+                        return None
+            self.set_task(task)
+        self.iteration += 1
+        record: dict[str, Any] = {
+            "iteration": self.iteration,
+            "episodes": self.num_episodes,
+            "timesteps": self.num_timesteps,
+            "phase": phase,
+            "task": task,
+        }
+        for key in ("return", "return_norm", *EPISODE_INFO_KEYS):
+            record[key] = [s[key] if s is not None else None for s in stats]
+        record["erp"] = [None] * self.n_tasks
+        return record
+
+    def _log_record(self, record: dict[str, Any]) -> None:
+        self.logger.record("multitask/iteration", record["iteration"])
+        self.logger.record("multitask/episodes", record["episodes"])
+        self.logger.record("multitask/trained_task", record["task"])
+        self.logger.record("multitask/jumpstart", int(record["phase"] == JUMPSTART))
+        for k, name in enumerate(self.task_names):
+            for key in ("return", "return_norm", *EPISODE_INFO_KEYS, "erp"):
+                if record[key][k] is not None:
+                    self.logger.record(f"task/{name}/{key}", record[key][k])
+
+    def learn(
+        self: SelfMultiTaskPPO,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "MultiTaskPPO",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfMultiTaskPPO:
+        """Run multi-task iterations until ``total_timesteps`` environment steps (training and
+        evaluation, all tasks) have been taken, or a callback stops training.
+
+        :param total_timesteps: budget of environment steps across tasks.
+        :param callback: callbacks; a :class:`TaskSelectionCallback` among them chooses the task
+            (default :class:`ERPCallback`); :class:`~sb3_erp.StopTrainingOnEpisodes` sets an episode budget.
+        :param log_interval: dump the logs every ``log_interval`` iterations.
+        :param tb_log_name: TensorBoard run name.
+        :param reset_num_timesteps: start over (history included) rather than continue.
+        :param progress_bar: show a progress bar over timesteps.
+        """
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        while self.num_timesteps < total_timesteps:
+            record = self._run_iteration(callback)
+            if record is None:
+                break
+            self.history.append(record)
+            # Every iteration callback sees the record (ERP is added to it) before any may stop.
+            keep_going = [c.on_iteration_end(record) for c in self._iteration_callbacks]
+            self._log_record(record)
+            if log_interval is not None and self.iteration % log_interval == 0:
+                self.dump_logs(self.iteration)
+            if not all(keep_going):
+                break
+        callback.on_training_end()
+        return self
+
+    # --- persistence -----------------------------------------------------------------------
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """Save the model: every module, the optimizer, each task's normalisation statistics, the
+        history and the random states (python, numpy, torch, task choice).
+
+        :param path: where to save (a ``.zip`` is added if missing, as SB3 does).
+        :param exclude: attributes not to save.
+        :param include: attributes to save that would be excluded.
+        """
+        self._task_normalization = [
+            {"obs_rms": n.obs_rms, "ret_rms": n.ret_rms} if (n := unwrap_vec_normalize(env)) is not None else None
+            for env in self._task_envs
+        ]
+        self._global_rng_state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": th.get_rng_state()}
+        try:
+            super().save(path, exclude=exclude, include=include)
+        finally:
+            del self._task_normalization, self._global_rng_state
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfMultiTaskPPO],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        envs: Sequence[VecEnv | str],
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        restore_rng: bool = True,
+        **kwargs: Any,
+    ) -> SelfMultiTaskPPO:
+        """Load a model saved with :meth:`save` onto ``envs`` (one per task, as at training).
+
+        SB3 model files hold pickles: load only files from a trusted source.
+
+        :param path: the saved model.
+        :param envs: the tasks' environments, in the saved order and with the saved spaces.
+        :param device: torch device.
+        :param custom_objects: objects to use instead of the saved ones (see SB3).
+        :param print_system_info: print the saving and loading systems' info.
+        :param restore_rng: restore the random states saved with the model, to continue training.
+        :param kwargs: attributes to change on the loaded model.
+        """
+        data, params, _ = load_from_zip_file(
+            path, device=device, custom_objects=custom_objects, print_system_info=print_system_info
+        )
+        if data is None or params is None or "task_action_spaces" not in data:
+            raise ValueError(f"{path} is not a MultiTaskPPO model file")
+        saved_spaces = data["task_action_spaces"]
+        model = cls(
+            policy=data["policy_class"],
+            envs=envs,
+            normalize=data["normalize"],
+            normalize_kwargs=data["normalize_kwargs"],
+            gamma=data["gamma"],
+            n_steps=data["n_steps"],
+            batch_size=data["batch_size"],
+            device=device,
+            _init_setup_model=False,
+        )
+        if model.n_tasks != len(saved_spaces):
+            raise ValueError(f"{path} was saved with {len(saved_spaces)} tasks, got {model.n_tasks} envs")
+        for k, (saved, env) in enumerate(zip(saved_spaces, model._task_envs)):
+            if saved != env.action_space:
+                raise ValueError(f"task {k}: saved action space {saved}, env has {env.action_space}")
+        if data["task_observation_space"].shape != model.task_observation_space.shape:
+            raise ValueError(
+                f"saved observation shape {data['task_observation_space'].shape}, "
+                f"envs have {model.task_observation_space.shape}"
+            )
+        task_normalization = data.pop("_task_normalization")
+        global_rng_state = data.pop("_global_rng_state")
+        for key in ("task_names", "observation_space", "action_space", "n_envs"):
+            data.pop(key, None)
+        model.__dict__.update(data)
+        model.__dict__.update(kwargs)
+        model._setup_model()
+        model.set_parameters(params, exact_match=True, device=device)
+        for env, stats in zip(model._task_envs, task_normalization):
+            normalizer = unwrap_vec_normalize(env)
+            if (normalizer is None) != (stats is None):
+                raise ValueError("normalisation of the envs does not match the saved model's")
+            if normalizer is not None:
+                normalizer.obs_rms, normalizer.ret_rms = stats["obs_rms"], stats["ret_rms"]
+        model._last_obs = None  # type: ignore[assignment]
+        for slot in model._slots:
+            slot.last_obs = None
+        if restore_rng:
+            random.setstate(global_rng_state["python"])
+            np.random.set_state(global_rng_state["numpy"])
+            th.set_rng_state(global_rng_state["torch"])
+        return model

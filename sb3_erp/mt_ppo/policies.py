@@ -1,0 +1,3 @@
+from sb3_erp.common.policies import BPNNPolicy, IndependentMlpPolicy
+
+__all__ = ["BPNNPolicy", "IndependentMlpPolicy"]

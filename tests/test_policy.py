@@ -1,0 +1,230 @@
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+
+from sb3_erp import BPNNPolicy, IndependentMlpPolicy, MultiTaskPPO, ScriptedTaskCallback
+from sb3_erp.common.bpnn import BPNN
+from sb3_erp.envs import make_reacher_tasks
+
+OBS = spaces.Box(-np.inf, np.inf, (16,), dtype=np.float64)
+ACTS = [spaces.Box(-1, 1, (d,), dtype=np.float32) for d in (2, 3, 4)]
+
+
+def make_policy(policy_class=BPNNPolicy, **kwargs):
+    return policy_class(OBS, ACTS[0], lambda _: 3e-4, action_spaces=ACTS, **kwargs)
+
+
+def reference_bpnn(net: BPNN, x: th.Tensor, task: int) -> th.Tensor:
+    """Eq. 1 written out loop by loop, pair by pair, from the network's own parameters."""
+    mods = net.task_modules
+    n = net.n_tasks
+    act = net.activation
+    h = [act(x @ m.weights[0].T + m.biases[0]) for m in mods]
+    for layer in range(1, len(net.hidden)):
+        new_h = []
+        for m in range(n):
+            pre = h[m] @ mods[m].weights[layer].T + mods[m].biases[layer]
+            if net.lateral:
+                for k, t in enumerate(t for t in range(n) if t != m):
+                    pre = pre + h[t] @ mods[m].lateral_weights[layer - 1][k].T + mods[m].lateral_biases[layer - 1][k]
+            new_h.append(act(pre))
+        h = new_h
+    out = mods[task].head(h[task])
+    if net.lateral_output:
+        for k, t in enumerate(t for t in range(n) if t != task):
+            out = out + h[t] @ mods[task].head_lateral_weight[k].T + mods[task].head_lateral_bias[k]
+    return out
+
+
+@pytest.mark.parametrize("lateral", [True, False])
+@pytest.mark.parametrize("lateral_output", [True, False])
+@pytest.mark.parametrize("n_tasks", [1, 3, 5])
+def test_bpnn_matches_loop_reference(lateral, lateral_output, n_tasks):
+    th.manual_seed(0)
+    net = BPNN(n_tasks, 16, [2, 3, 2], [d % 4 + 1 for d in range(n_tasks)], lateral=lateral, lateral_output=lateral_output)
+    # Random biases too, so a bias that is dropped or double-counted shows.
+    with th.no_grad():
+        for p in net.parameters():
+            p.add_(th.randn_like(p) * 0.3)
+    x = th.randn(7, 16)
+    for task in range(n_tasks):
+        th.testing.assert_close(net(x, task), reference_bpnn(net, x, task), atol=1e-6, rtol=0)
+
+
+def test_first_layer_has_no_laterals_and_counts():
+    net = BPNN(3, 16, [2, 2, 2], [2, 3, 4])
+    module = net.task_modules[0]
+    assert [tuple(w.shape) for w in module.lateral_weights] == [(2, 2, 2), (2, 2, 2)]
+    assert tuple(module.head_lateral_weight.shape) == (2, 2, 2)
+    assert len(BPNN(3, 16, [2, 2, 2], [2, 3, 4], lateral=False).task_modules[0].lateral_weights) == 0
+
+
+@pytest.mark.parametrize("policy_class", [BPNNPolicy, IndependentMlpPolicy])
+def test_output_shapes_per_task(policy_class):
+    policy = make_policy(policy_class)
+    obs = np.random.default_rng(0).normal(size=(5, 16))
+    for task, space in enumerate(ACTS):
+        policy.set_task(task)
+        actions, _ = policy.predict(obs)
+        assert actions.shape == (5, *space.shape)
+        assert np.all(actions >= -1) and np.all(actions <= 1)
+        a, v, logp = policy(th.as_tensor(obs, dtype=th.float32))
+        assert a.shape == (5, space.shape[0]) and v.shape == (5, 1) and logp.shape == (5,)
+        assert policy.log_std.shape == space.shape
+
+
+def _perturb_own(policy: BPNNPolicy, task: int) -> None:
+    with th.no_grad():
+        for p in policy.actor.task_modules[task].own_parameters():
+            p.add_(th.randn_like(p))
+
+
+@pytest.mark.parametrize("source, target", [(0, 2), (2, 0), (1, 0)])
+def test_laterals_transfer_both_ways(source, target):
+    th.manual_seed(0)
+    obs = th.randn(11, 16)
+    policy = make_policy()
+    policy.set_task(target)
+    before = policy.get_distribution(obs).distribution.mean.clone()
+    _perturb_own(policy, source)
+    after = policy.get_distribution(obs).distribution.mean
+    assert not th.allclose(before, after)
+
+    independent = make_policy(IndependentMlpPolicy)
+    independent.set_task(target)
+    before = independent.get_distribution(obs).distribution.mean.clone()
+    _perturb_own(independent, source)
+    assert th.equal(before, independent.get_distribution(obs).distribution.mean)
+
+
+def test_freezing_sets_requires_grad_exactly():
+    policy = make_policy()
+    for task in range(3):
+        policy.set_task(task)
+        for frozen_laterals in (True, False):
+            policy.freeze_laterals(frozen_laterals)
+            trainable = {id(p) for p in policy.parameters() if p.requires_grad}
+            expected = set()
+            for net in (policy.actor, policy.critic):
+                module = net.task_modules[task]
+                expected |= {id(p) for p in module.own_parameters()}
+                if not frozen_laterals:
+                    expected |= {id(p) for p in module.lateral_parameters()}
+            expected.add(id(policy.log_stds[task]))
+            assert trainable == expected
+
+
+def _snapshot(model: MultiTaskPPO) -> tuple[dict[str, th.Tensor], dict[str, dict]]:
+    params = {name: p.detach().clone() for name, p in model.policy.named_parameters()}
+    index = {id(p): name for name, p in model.policy.named_parameters()}
+    state = {
+        index[id(p)]: {k: v.clone() if th.is_tensor(v) else v for k, v in s.items()}
+        for p, s in model.policy.optimizer.state.items()
+    }
+    return params, state
+
+
+def _expected_trainable(model: MultiTaskPPO, task: int, laterals: bool) -> set[str]:
+    names = set()
+    index = {id(p): name for name, p in model.policy.named_parameters()}
+    for net in (model.policy.actor, model.policy.critic):
+        module = net.task_modules[task]
+        names |= {index[id(p)] for p in module.own_parameters()}
+        if laterals:
+            names |= {index[id(p)] for p in module.lateral_parameters()}
+    names.add(index[id(model.policy.log_stds[task])])
+    return names
+
+
+class _Recorder(ScriptedTaskCallback):
+    """Scripted task choice that also checks, after every iteration, which parameters moved."""
+
+    def __init__(self, tasks):
+        super().__init__(tasks)
+        self.checked = 0
+        self.before = None
+
+    def _on_rollout_start(self) -> None:
+        if self.before is None:
+            self.before = _snapshot(self.model)
+
+    def _on_iteration_end(self, record):
+        params, state = _snapshot(self.model)
+        old_params, old_state = self.before
+        allowed = _expected_trainable(self.model, record["task"], laterals=record["phase"] == "main")
+        for name, value in params.items():
+            if name in allowed:
+                continue
+            assert th.equal(value, old_params[name]), f"iteration {record['iteration']}: frozen {name} moved"
+            assert (name in state) == (name in old_state), f"optimizer state appeared for frozen {name}"
+            if name in state:
+                for k in state[name]:
+                    assert th.equal(th.as_tensor(state[name][k]), th.as_tensor(old_state[name][k])), f"Adam {k} of {name}"
+        moved = {name for name in allowed if not th.equal(params[name], old_params[name])}
+        # The own weights always move; laterals move in the main loop.
+        assert any("weights" in n and "lateral" not in n for n in moved)
+        if record["phase"] == "main":
+            assert any("lateral" in n for n in moved), "laterals into the trained module must train in the main loop"
+        self.before = (params, state)
+        self.checked += 1
+        return super()._on_iteration_end(record)
+
+
+def test_ppo_update_changes_only_the_selected_task():
+    envs = make_reacher_tasks(n_envs=2, seed=0)
+    model = MultiTaskPPO(
+        "BPNNPolicy", envs, jumpstart_iterations=1, n_steps=50, batch_size=50, n_epochs=2, learning_rate=1e-2, seed=0
+    )
+    recorder = _Recorder([2, 0, 0, 1, 2, 1])
+    model.learn(total_timesteps=10**9, callback=[recorder, _stop_after(9)])
+    assert recorder.checked == 9
+    assert [r["task"] for r in model.history] == [0, 1, 2, 2, 0, 0, 1, 2, 1]
+
+
+def _stop_after(iterations):
+    from sb3_erp import MultiTaskCallback
+
+    class Stop(MultiTaskCallback):
+        def _on_iteration_end(self, record):
+            return record["iteration"] < iterations
+
+    return Stop()
+
+
+@pytest.mark.parametrize("policy", ["BPNNPolicy", "IndependentMlpPolicy"])
+def test_save_load_predict_roundtrip(tmp_path, policy):
+    envs = make_reacher_tasks(n_envs=2, seed=0)
+    model = MultiTaskPPO(policy, envs, jumpstart_iterations=1, n_steps=50, batch_size=50, n_epochs=1, seed=1)
+    model.learn(total_timesteps=10**9, callback=[ScriptedTaskCallback([1]), _stop_after(4)])
+    obs = np.random.default_rng(0).normal(size=(6, 16))
+    expected = []
+    for task in range(3):
+        model.set_task(task)
+        expected.append(model.predict(obs, deterministic=True)[0])
+    model.set_task(1)
+    model.save(tmp_path / "model.zip")
+    loaded = MultiTaskPPO.load(tmp_path / "model.zip", envs=make_reacher_tasks(n_envs=2, seed=0))
+    assert loaded.active_task == 1 and loaded.policy.active_task == 1
+    # Freezing is re-applied after load: only task 1's parameters are trainable.
+    assert {n for n, p in loaded.policy.named_parameters() if p.requires_grad} == _expected_trainable(loaded, 1, laterals=True)
+    for task in range(3):
+        loaded.set_task(task)
+        actions = loaded.predict(obs, deterministic=True)[0]
+        assert actions.shape == (6, task + 2)
+        np.testing.assert_array_equal(actions, expected[task])
+    # Policy-level round trip with SB3's get_parameters / set_parameters.
+    fresh = MultiTaskPPO(policy, make_reacher_tasks(n_envs=2, seed=0), seed=5)
+    fresh.set_parameters(model.get_parameters())
+    for task in range(3):
+        fresh.set_task(task)
+        np.testing.assert_array_equal(fresh.predict(obs, deterministic=True)[0], expected[task])
+
+
+def test_policy_rejects_bad_spaces():
+    with pytest.raises(TypeError, match="flat Box action space"):
+        BPNNPolicy(OBS, spaces.Discrete(3), lambda _: 1e-3, action_spaces=[spaces.Discrete(3)])
+    with pytest.raises(ValueError, match="not the space of task 0"):
+        BPNNPolicy(OBS, ACTS[1], lambda _: 1e-3, action_spaces=ACTS)
+    with pytest.raises(NotImplementedError, match="gSDE"):
+        make_policy(use_sde=True)
