@@ -1,0 +1,245 @@
+import csv
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import unwrap_vec_normalize
+
+from sb3_erp import (
+    ERPCallback,
+    MultiTaskCallback,
+    MultiTaskPPO,
+    RandomTaskCallback,
+    ScriptedTaskCallback,
+    StopTrainingOnEpisodes,
+)
+from sb3_erp.common.callbacks import least_squares_slope
+from sb3_erp.envs import make_reacher_tasks
+
+SMALL = dict(n_steps=50, batch_size=50, n_epochs=1)  # 2 envs x 50 steps = 2 episodes a task an iteration
+
+
+def small_model(jumpstart=1, policy="BPNNPolicy", seed=0, **kwargs):
+    return MultiTaskPPO(
+        policy, make_reacher_tasks(n_envs=2, seed=seed), jumpstart_iterations=jumpstart, seed=seed, **SMALL, **kwargs
+    )
+
+
+class StopAfter(MultiTaskCallback):
+    def __init__(self, iterations):
+        super().__init__()
+        self.iterations = iterations
+
+    def _on_iteration_end(self, record):
+        return record["iteration"] < self.iterations
+
+
+class Trace(BaseCallback):
+    """Records every rollout (task, whether an update follows) and every train() call."""
+
+    def __init__(self):
+        super().__init__()
+        self.events = []
+
+    def _on_training_start(self):
+        original = self.model.train
+
+        def train():
+            self.events.append(("train", self.model.active_task, self.model.policy.laterals_frozen))
+            original()
+
+        self.model.train = train
+
+    def _on_rollout_start(self):
+        self.events.append(("rollout", self.model.active_task))
+
+    def _on_step(self):
+        return True
+
+
+def test_algorithm1_trace():
+    """Jumpstart: each task alone, in order, laterals frozen, no evaluation. Main loop: the chosen
+    task is rolled out and trained (laterals trainable), then every other task is rolled out."""
+    model = small_model(jumpstart=2)
+    trace = Trace()
+    model.learn(10**9, callback=[trace, ScriptedTaskCallback([2, 0, 1, 1]), StopAfter(10)])
+    expected = []
+    for task in (0, 1, 2):
+        expected += [("rollout", task), ("train", task, True)] * 2
+    for task in (2, 0, 1, 1):
+        expected += [("rollout", task), ("train", task, False)] + [("rollout", t) for t in range(3) if t != task]
+    assert trace.events == expected
+    assert [r["phase"] for r in model.history] == ["jumpstart"] * 6 + ["main"] * 4
+    assert [r["task"] for r in model.history] == [0, 0, 1, 1, 2, 2, 2, 0, 1, 1]
+    for r in model.history:
+        recorded = [t for t in range(3) if r["return"][t] is not None]
+        assert recorded == ([r["task"]] if r["phase"] == "jumpstart" else [0, 1, 2])
+
+
+def test_budget_counts_every_step_and_episode():
+    model = small_model(jumpstart=1)
+    model.learn(total_timesteps=3 * 100 + 2 * 300, callback=ScriptedTaskCallback([0]))
+    # Jumpstart iterations take 100 steps (one task), main ones 300 (one trained, two evaluated).
+    assert [r["timesteps"] for r in model.history] == [100, 200, 300, 600, 900]
+    assert [r["episodes"] for r in model.history] == [2, 4, 6, 12, 18]
+    assert model.num_timesteps == 900
+
+    model = small_model(jumpstart=1)
+    model.learn(total_timesteps=10**9, callback=[RandomTaskCallback(), StopTrainingOnEpisodes(10)])
+    assert model.history[-1]["episodes"] == 12 and model.iteration == 4
+
+
+def test_returns_metrics_and_logger(tmp_path):
+    model = small_model(jumpstart=1)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(10**9, callback=[ERPCallback(window=2), StopAfter(5)])
+    record = model.history[-1]
+    for key in ("return", "return_norm", "distance", "path_deviation"):
+        assert all(v is not None and np.isfinite(v) for v in record[key]), key
+    assert all(-200 < r < 0 for r in record["return"])  # raw returns: -distance - sum(a^2), 50 steps
+    assert all(0 <= d < 0.5 for d in record["distance"])
+    rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
+    assert len(rows) == 5
+    for name in ("Reacher2DoF-v0", "Reacher3DoF-v0", "Reacher4DoF-v0"):
+        assert float(rows[-1][f"task/{name}/return"]) == pytest.approx(record["return"][model.task_names.index(name)])
+        assert f"task/{name}/erp" in rows[-1]
+    assert rows[-1]["multitask/trained_task"] == str(record["task"])
+
+
+def test_erp_slope_and_selection():
+    x, y = [3, 4, 5, 6, 7], [1.0, 2.5, 2.0, 4.0, 6.0]
+    w = len(x)
+    eq2 = (w * sum(a * b for a, b in zip(x, y)) - sum(x) * sum(y)) / (w * sum(a * a for a in x) - sum(x) ** 2)
+    assert least_squares_slope(x, y) == pytest.approx(eq2) == pytest.approx(np.polyfit(x, y, 1)[0])
+
+    def record(k, returns):
+        return {"iteration": k, "phase": "main", "return_norm": returns, "return": returns}
+
+    history = [record(k, [float(k), 2.0 * k, -float(k)]) for k in range(1, 8)]
+    stub = SimpleNamespace(history=history, n_tasks=3, task_rng=np.random.default_rng(0))
+    stub.request_task = lambda t: setattr(stub, "requested", t)
+    erp = ERPCallback(window=5)
+    erp.model = stub
+    assert erp.erp() == pytest.approx([1.0, 2.0, -1.0])
+    erp._on_iteration_end(dict(history[-1]))
+    assert stub.requested == 1
+    absolute = ERPCallback(window=5, absolute=True)
+    absolute.model = stub
+    assert absolute.erp() == pytest.approx([1.0, 2.0, 1.0])
+
+    soft = ERPCallback(selection="softmax", temperature=1.0)
+    soft.model = stub
+    picks = np.bincount([soft.select({"erp": [0.0, np.log(3.0), -50.0]}) for _ in range(4000)], minlength=3)
+    assert picks[2] == 0 and picks[1] / picks[0] == pytest.approx(3.0, rel=0.15)
+    greedy = ERPCallback(selection="epsilon", epsilon=0.3)
+    greedy.model = stub
+    picks = np.bincount([greedy.select({"erp": [0.0, 1.0, 0.5]}) for _ in range(4000)], minlength=3)
+    assert picks[0] / 4000 == pytest.approx(0.1, abs=0.03) and picks[1] / 4000 == pytest.approx(0.8, abs=0.03)
+
+
+def test_erp_callback_validates():
+    with pytest.raises(ValueError, match="window"):
+        ERPCallback(window=1)
+    with pytest.raises(ValueError, match="selection"):
+        ERPCallback(selection="greedy")
+    with pytest.raises(ValueError, match="returns"):
+        ERPCallback(returns="scaled")
+
+
+def test_default_selection_is_erp_and_only_one_selector():
+    model = small_model(jumpstart=1)
+    model.learn(10**9, callback=StopAfter(4))
+    assert model.history[-1]["erp"] is not None
+    with pytest.raises(ValueError, match="at most one task selection"):
+        small_model().learn(1000, callback=[ERPCallback(), RandomTaskCallback()])
+
+
+def test_composes_with_sb3_callbacks(tmp_path):
+    class CountSteps(BaseCallback):
+        def _on_step(self):
+            return True
+
+    counter = CountSteps()
+    model = small_model(jumpstart=1)
+    callbacks = CallbackList(
+        [counter, CheckpointCallback(save_freq=150, save_path=str(tmp_path), name_prefix="ckpt"), ERPCallback(), StopAfter(5)]
+    )
+    model.learn(10**9, callback=callbacks, progress_bar=True)
+    # One on_step per vectorised step of every rollout, training and evaluation alike.
+    assert counter.n_calls == model.num_timesteps // 2
+    checkpoints = sorted(tmp_path.glob("ckpt_*.zip"))
+    assert len(checkpoints) == (model.num_timesteps // 2) // 150
+    loaded = MultiTaskPPO.load(checkpoints[-1], envs=make_reacher_tasks(n_envs=2, seed=0))
+    assert loaded.n_tasks == 3
+
+
+def test_save_load_continue_training(tmp_path):
+    model = small_model(jumpstart=1)
+    model.learn(10**9, callback=[ERPCallback(), StopAfter(5)])
+    model.save(tmp_path / "m")
+    stats = [unwrap_vec_normalize(e).obs_rms.mean.copy() for e in model.task_envs]
+    assert not np.allclose(stats[0], stats[2])  # every task keeps its own normalisation
+    loaded = MultiTaskPPO.load(tmp_path / "m.zip", envs=make_reacher_tasks(n_envs=2, seed=0))
+    assert loaded.history == model.history and loaded.iteration == 5
+    for env, mean in zip(loaded.task_envs, stats):
+        np.testing.assert_array_equal(unwrap_vec_normalize(env).obs_rms.mean, mean)
+    for a, b in zip(
+        loaded.policy.optimizer.state_dict()["state"].values(), model.policy.optimizer.state_dict()["state"].values()
+    ):
+        np.testing.assert_array_equal(a["exp_avg"].numpy(), b["exp_avg"].numpy())
+    loaded.learn(10**9, callback=[ERPCallback(), StopAfter(7)], reset_num_timesteps=False)
+    assert [r["iteration"] for r in loaded.history] == list(range(1, 8))
+    assert loaded.history[-1]["phase"] == "main"
+
+
+def test_load_rejects_mismatched_envs(tmp_path):
+    model = small_model(jumpstart=1)
+    model.save(tmp_path / "m")
+    with pytest.raises(ValueError, match="saved with 3 tasks, got 2"):
+        MultiTaskPPO.load(tmp_path / "m.zip", envs=make_reacher_tasks(n_envs=2, dofs=(2, 3)))
+    with pytest.raises(ValueError, match="task 1: saved action space"):
+        MultiTaskPPO.load(tmp_path / "m.zip", envs=make_reacher_tasks(n_envs=2, dofs=(2, 4, 3)))
+
+
+def test_constructor_validates():
+    envs = make_reacher_tasks(n_envs=2)
+    with pytest.raises(ValueError, match="batch_size=500 is larger than a rollout"):
+        MultiTaskPPO("BPNNPolicy", envs, n_steps=50, batch_size=500)
+    with pytest.raises(TypeError, match="one VecEnv"):
+        MultiTaskPPO("BPNNPolicy", envs[0])
+    import gymnasium as gym
+    from stable_baselines3.common.env_util import make_vec_env
+
+    with pytest.raises(ValueError, match="pad every task"):
+        MultiTaskPPO(
+            "BPNNPolicy", [envs[0], make_vec_env(gym.make, env_kwargs={"id": "Reacher-v5"})], n_steps=50, batch_size=50
+        )
+
+
+def test_evaluation_can_leave_normalization_alone():
+    model = small_model(jumpstart=1, eval_updates_normalization=False)
+    model.learn(10**9, callback=[ScriptedTaskCallback([0]), StopAfter(3)])
+    counts = [unwrap_vec_normalize(e).obs_rms.count for e in model.task_envs]
+    model.learn(10**9, callback=[ScriptedTaskCallback([0]), StopAfter(5)], reset_num_timesteps=False)
+    after = [unwrap_vec_normalize(e).obs_rms.count for e in model.task_envs]
+    assert after[0] > counts[0] and after[1:] == counts[1:]
+
+
+def test_same_seed_same_history():
+    def run():
+        model = small_model(jumpstart=1, seed=3)
+        model.learn(10**9, callback=[ERPCallback(selection="softmax"), StopAfter(6)])
+        return model.history
+
+    assert run() == run()
+
+
+@pytest.mark.slow
+def test_jumpstart_improves_return():
+    """Twenty PPO iterations on the 2-DoF arm (the paper's settings) raise its average return."""
+    model = MultiTaskPPO("BPNNPolicy", make_reacher_tasks(n_envs=8, seed=0, dofs=(2,)), jumpstart_iterations=60, seed=0)
+    model.learn(10**9, callback=StopAfter(60))
+    returns = [r["return"][0] for r in model.history]
+    assert np.mean(returns[-10:]) > np.mean(returns[:10]) + 5
