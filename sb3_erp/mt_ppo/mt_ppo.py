@@ -348,7 +348,9 @@ class MultiTaskPPO(PPO):
                 ERPCallback(),
             ]
         callback = super()._init_callback(callback, progress_bar)
-        self._iteration_callbacks = [c for c in _iter_callbacks(callback) if isinstance(c, MultiTaskCallback)]
+        iteration_callbacks = [c for c in _iter_callbacks(callback) if isinstance(c, MultiTaskCallback)]
+        # The task selector runs first, so the record every other callback sees carries ERP.
+        self._iteration_callbacks = sorted(iteration_callbacks, key=lambda c: not isinstance(c, TaskSelectionCallback))
         return callback
 
     def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:

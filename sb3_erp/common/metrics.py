@@ -1,0 +1,134 @@
+"""The paper's evaluation metrics, one CSV row per iteration, and the best policies as they come.
+
+Per iteration and task (means over that iteration's episodes, raw units):
+
+* ``return``: episodic return, the raw sum of rewards (higher is better);
+* ``distance``: fingertip-to-target distance at the episode's last step, in metres;
+* ``path_deviation``: fingertip path length minus the straight line from its start to the goal, m.
+
+``best_*`` is the best value so far (max return, min distance, min deviation) of that task, the
+paper's reporting ("we save the best policies obtained up to that iteration"), and ``mean/best_*``
+its average over tasks, the figure Table I reports.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_erp.common.callbacks import MultiTaskCallback
+
+METRICS = ("return", "distance", "path_deviation")
+#: For each metric, whether larger is better.
+HIGHER_IS_BETTER = {"return": True, "distance": False, "path_deviation": False}
+RECORD_COLUMNS = ("iteration", "episodes", "timesteps", "phase", "task")
+
+
+def metric_columns(task_names: Sequence[str]) -> list[str]:
+    """The columns of ``metrics.csv`` for these tasks, in order."""
+    columns = list(RECORD_COLUMNS)
+    for name in task_names:
+        columns += [f"{name}/{m}" for m in METRICS]
+        columns += [f"{name}/best_{m}" for m in METRICS]
+        columns.append(f"{name}/erp")
+    columns += [f"mean/best_{m}" for m in METRICS]
+    return columns
+
+
+class MetricRows:
+    """Turns iteration records into ``metrics.csv`` rows, tracking each task's best values so far.
+
+    :param task_names: the tasks, in the model's order.
+    """
+
+    def __init__(self, task_names: Sequence[str]) -> None:
+        self.task_names = list(task_names)
+        self.columns = metric_columns(self.task_names)
+        self.best: dict[tuple[int, str], float] = {}
+
+    def row(self, record: dict[str, Any]) -> dict[str, Any]:
+        """The row of ``record``; updates the running bests."""
+        row: dict[str, Any] = {key: record[key] for key in RECORD_COLUMNS}
+        row["task"] = self.task_names[record["task"]]
+        for k, name in enumerate(self.task_names):
+            for m in METRICS:
+                value = record[m][k]
+                row[f"{name}/{m}"] = value
+                old = self.best.get((k, m))
+                if value is not None and (old is None or (value > old if HIGHER_IS_BETTER[m] else value < old)):
+                    self.best[(k, m)] = value
+                row[f"{name}/best_{m}"] = self.best.get((k, m))
+            row[f"{name}/erp"] = record["erp"][k]
+        for m in METRICS:
+            values = [self.best.get((k, m)) for k in range(len(self.task_names))]
+            row[f"mean/best_{m}"] = float(np.mean(values)) if all(v is not None for v in values) else None
+        return row
+
+
+class MetricsCallback(MultiTaskCallback):
+    """Write ``metrics.csv`` (one row per iteration) and save each task's best model by return.
+
+    The file is rewritten from ``model.history`` when training starts (so a resumed run continues
+    it exactly) and then appended to, one flushed row per iteration.
+
+    :param path: the CSV file.
+    :param best_model_dir: folder for ``<task>.zip``, the whole model at that task's best return
+        (laterals make a task's policy depend on every module); ``None`` to save none.
+    :param verbose: verbosity.
+    """
+
+    def __init__(self, path: str | Path, best_model_dir: str | Path | None = None, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.path = Path(path)
+        self.best_model_dir = Path(best_model_dir) if best_model_dir is not None else None
+        self._file: Any = None
+        self._writer: csv.DictWriter | None = None
+        self._rows: MetricRows | None = None
+
+    def _on_training_start(self) -> None:
+        self._rows = MetricRows(self.model.task_names)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.best_model_dir is not None:
+            self.best_model_dir.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "w", newline="")  # noqa: SIM115 (closed at training end)
+        self._writer = csv.DictWriter(self._file, fieldnames=self._rows.columns)
+        self._writer.writeheader()
+        self._writer.writerows(self._rows.row(record) for record in self.model.history)
+        self._file.flush()
+
+    def _on_iteration_end(self, record: dict[str, Any]) -> bool:
+        assert self._writer is not None and self._rows is not None
+        previous_best = {k: self._rows.best.get((k, "return")) for k in range(self.model.n_tasks)}
+        self._writer.writerow(self._rows.row(record))
+        self._file.flush()
+        if self.best_model_dir is not None:
+            for k, name in enumerate(self.model.task_names):
+                if self._rows.best.get((k, "return")) != previous_best[k]:
+                    self.model.save(self.best_model_dir / f"{name}.zip")
+        return True
+
+    def _on_training_end(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+def read_metrics(path: str | Path) -> list[dict[str, Any]]:
+    """Read a ``metrics.csv`` back, numbers as floats and blanks as ``None``."""
+    rows = []
+    with open(path, newline="") as f:
+        for raw in csv.DictReader(f):
+            row: dict[str, Any] = {}
+            for key, value in raw.items():
+                if key in ("phase", "task"):
+                    row[key] = value
+                elif value == "":
+                    row[key] = None
+                else:
+                    row[key] = float(value)
+            rows.append(row)
+    return rows

@@ -1,0 +1,238 @@
+"""One typed config per run (CleanRL style), read from rl-zoo3-style YAML and validated up front.
+
+Every key of a method's entry maps to a field of :class:`TrainConfig`; unknown keys, wrong types
+and impossible values raise :class:`ConfigError` naming the file, the method and the key, before
+anything is built or trained.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+#: The packaged copy of the repository's ``hyperparams/`` folder.
+HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
+DEFAULT_CONFIG = HYPERPARAMS_DIR / "reacher.yml"
+
+POLICIES = ("BPNNPolicy", "IndependentMlpPolicy")
+TASK_SELECTIONS = ("erp", "random")
+
+
+class ConfigError(ValueError):
+    """A configuration problem, with where it is and what was expected."""
+
+
+@dataclass
+class TrainConfig:
+    """Everything a run depends on. Field names are the YAML keys."""
+
+    envs: list[str] = field(
+        default_factory=lambda: ["sb3_erp/Reacher2DoF-v0", "sb3_erp/Reacher3DoF-v0", "sb3_erp/Reacher4DoF-v0"]
+    )
+    n_envs: int = 8
+    normalize: bool = True
+    policy: str = "BPNNPolicy"
+    policy_kwargs: str = "dict(net_arch=[2, 2, 2], activation_fn=nn.Tanh)"
+    n_episodes: int = 100_000
+    n_steps: int = 100
+    batch_size: int = 32
+    n_epochs: int = 5
+    gamma: float = 0.9
+    gae_lambda: float = 1.0
+    learning_rate: float | str = 1.04019e-4
+    clip_range: float | str = 0.3
+    ent_coef: float = 7.52585e-08
+    vf_coef: float = 0.950368
+    max_grad_norm: float = 0.9
+    jumpstart_iterations: int = 20
+    task_selection: str = "erp"
+    window: int = 5
+    selection: str = "argmax"
+    temperature: float = 1.0
+    epsilon: float = 0.1
+    erp_returns: str = "normalized"
+    erp_absolute: bool = False
+    eval_updates_normalization: bool = True
+    seed: int = 0
+    checkpoint_every: int = 50
+    callback: Any = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+_FIELDS = {f.name: f for f in dataclasses.fields(TrainConfig)}
+_TYPES: dict[str, tuple[type, ...]] = {
+    "envs": (list,),
+    "n_envs": (int,),
+    "normalize": (bool,),
+    "policy": (str,),
+    "policy_kwargs": (str, dict),
+    "n_episodes": (int,),
+    "n_steps": (int,),
+    "batch_size": (int,),
+    "n_epochs": (int,),
+    "gamma": (float, int),
+    "gae_lambda": (float, int),
+    "learning_rate": (float, int, str),
+    "clip_range": (float, int, str),
+    "ent_coef": (float, int),
+    "vf_coef": (float, int),
+    "max_grad_norm": (float, int),
+    "jumpstart_iterations": (int,),
+    "task_selection": (str,),
+    "window": (int,),
+    "selection": (str,),
+    "temperature": (float, int),
+    "epsilon": (float, int),
+    "erp_returns": (str,),
+    "erp_absolute": (bool,),
+    "eval_updates_normalization": (bool,),
+    "seed": (int,),
+    "checkpoint_every": (int,),
+    "callback": (str, list, dict, type(None)),
+}
+assert set(_TYPES) == set(_FIELDS)
+
+
+def _type_name(types: tuple[type, ...]) -> str:
+    return " or ".join("null" if t is type(None) else t.__name__ for t in types)
+
+
+def _schedule_ok(value: Any) -> bool:
+    if isinstance(value, str):
+        kind, _, number = value.partition("_")
+        try:
+            return kind == "lin" and float(number) > 0
+        except ValueError:
+            return False
+    return value > 0
+
+
+def validate(raw: Any, where: str = "config") -> TrainConfig:
+    """Check a method's entry and build its :class:`TrainConfig`; raise :class:`ConfigError` otherwise.
+
+    :param raw: the mapping read from YAML (keys as :class:`TrainConfig`'s fields).
+    :param where: how to name the entry in errors, e.g. ``"hyperparams/reacher.yml [erp-bpnn]"``.
+    """
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{where}: expected a mapping of hyperparameters, got {type(raw).__name__}")
+    for key, value in raw.items():
+        if not isinstance(key, str) or key not in _FIELDS:
+            hint = difflib.get_close_matches(str(key), list(_FIELDS), n=1)
+            raise ConfigError(f"{where}: unknown key {key!r}" + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+        types = _TYPES[key]
+        # bool is an int in Python: a boolean where a number is expected is a typo, not a 1.
+        if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
+            raise ConfigError(f"{where}: {key} must be {_type_name(types)}, got {value!r} ({type(value).__name__})")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{where}: {key} must be finite, got {value!r}")
+    config = TrainConfig(**raw)
+
+    def require(ok: bool, key: str, expected: str) -> None:
+        if not ok:
+            raise ConfigError(f"{where}: {key} {expected}, got {getattr(config, key)!r}")
+
+    require(
+        len(config.envs) >= 1 and all(isinstance(e, str) and e for e in config.envs),
+        "envs",
+        "must be a non-empty list of env ids",
+    )
+    require(len(set(config.envs)) == len(config.envs), "envs", "must not repeat an env id")
+    import gymnasium as gym
+
+    import sb3_erp.envs  # noqa: F401  (registers the reachers)
+
+    for env_id in config.envs:
+        if env_id not in gym.registry:
+            hint = difflib.get_close_matches(env_id, list(gym.registry), n=1)
+            raise ConfigError(f"{where}: envs: unknown env id {env_id!r}" + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+    for key in ("n_envs", "n_steps", "n_epochs", "n_episodes", "checkpoint_every"):
+        require(getattr(config, key) >= 1, key, "must be >= 1")
+    require(config.batch_size >= 2, "batch_size", "must be >= 2")
+    require(
+        config.batch_size <= config.n_steps * config.n_envs,
+        "batch_size",
+        f"must be at most a rollout (n_steps x n_envs = {config.n_steps * config.n_envs})",
+    )
+    require(0 < config.gamma <= 1, "gamma", "must be in (0, 1]")
+    require(0 <= config.gae_lambda <= 1, "gae_lambda", "must be in [0, 1]")
+    require(_schedule_ok(config.learning_rate), "learning_rate", "must be > 0 or 'lin_<value>'")
+    require(_schedule_ok(config.clip_range), "clip_range", "must be > 0 or 'lin_<value>'")
+    for key in ("ent_coef", "vf_coef"):
+        require(getattr(config, key) >= 0, key, "must be >= 0")
+    require(config.max_grad_norm > 0, "max_grad_norm", "must be > 0")
+    require(config.policy in POLICIES, "policy", f"must be one of {POLICIES}")
+    require(config.task_selection in TASK_SELECTIONS, "task_selection", f"must be one of {TASK_SELECTIONS}")
+    require(config.selection in ("argmax", "softmax", "epsilon"), "selection", "must be argmax, softmax or epsilon")
+    require(config.erp_returns in ("normalized", "raw"), "erp_returns", "must be normalized or raw")
+    require(config.window >= 2, "window", "must be >= 2 (a slope needs two points)")
+    require(
+        config.jumpstart_iterations >= config.window,
+        "jumpstart_iterations",
+        f"must be at least the ERP window ({config.window}) so every task has an ERP when the main loop starts",
+    )
+    require(config.temperature > 0, "temperature", "must be > 0")
+    require(0 <= config.epsilon <= 1, "epsilon", "must be in [0, 1]")
+    require(config.seed >= 0, "seed", "must be >= 0")
+    policy_kwargs(config, where)
+    return config
+
+
+def policy_kwargs(config: TrainConfig, where: str = "config") -> dict[str, Any]:
+    """``policy_kwargs`` as a dict, evaluated the rl-zoo3 way (config files are trusted code)."""
+    if isinstance(config.policy_kwargs, dict):
+        return dict(config.policy_kwargs)
+    from torch import nn
+
+    try:
+        value = eval(config.policy_kwargs, {"nn": nn, "dict": dict, "__builtins__": {}})
+    except Exception as exc:
+        raise ConfigError(f"{where}: policy_kwargs {config.policy_kwargs!r} is not a valid expression: {exc}") from None
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where}: policy_kwargs must evaluate to a dict, got {type(value).__name__}")
+    return value
+
+
+def methods(path: str | Path = DEFAULT_CONFIG) -> list[str]:
+    """The method names (top-level keys) of a hyperparameter file."""
+    return list(_read(Path(path)))
+
+
+def _read(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such config file")
+    try:
+        content = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(content, dict) or not content:
+        raise ConfigError(f"{path}: expected a mapping from method names to hyperparameters")
+    return content
+
+
+def load_config(path: str | Path, method: str, overrides: dict[str, Any] | None = None) -> TrainConfig:
+    """Read ``method``'s entry of a hyperparameter file, apply ``overrides`` and validate.
+
+    :param path: YAML file in rl-zoo3's format.
+    :param method: top-level key (e.g. ``erp-bpnn``).
+    :param overrides: values that replace the file's (e.g. from the command line).
+    """
+    path = Path(path)
+    content = _read(path)
+    if method not in content:
+        hint = difflib.get_close_matches(method, [str(k) for k in content], n=1)
+        raise ConfigError(
+            f"{path}: unknown method {method!r}; the file defines {sorted(map(str, content))}"
+            + (f" (did you mean {hint[0]!r}?)" if hint else "")
+        )
+    raw = content[method]
+    if isinstance(raw, dict):
+        raw = {**raw, **(overrides or {})}
+    return validate(raw, where=f"{path} [{method}]")

@@ -1,0 +1,117 @@
+"""One training run from a :class:`~sb3_erp.config.TrainConfig`: what ``sb3-erp train`` does.
+
+A run folder holds::
+
+    config.yml          the config used (every hyperparameter)
+    progress.csv, log.txt   SB3's logger output
+    metrics.csv         one row per iteration (see sb3_erp.common.metrics)
+    best/<task>.zip     the model at each task's best return so far
+    final_model.zip     the model at the end (normalisation statistics included)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch as th
+import yaml
+from rl_zoo3.exp_manager import ExperimentManager
+from rl_zoo3.utils import get_callback_list
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_erp.common.callbacks import ERPCallback, RandomTaskCallback, StopTrainingOnEpisodes, TaskSelectionCallback
+from sb3_erp.common.metrics import MetricsCallback
+from sb3_erp.config import TrainConfig, policy_kwargs
+from sb3_erp.envs import EPISODE_INFO_KEYS, EPISODE_STEPS, REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, reacher_id
+from sb3_erp.mt_ppo import MultiTaskPPO
+
+_REACHER_IDS = {reacher_id(d): d for d in REACHER_DOFS}
+
+
+def make_envs(config: TrainConfig) -> list[VecEnv]:
+    """The tasks' VecEnvs: the padded reachers, or plain ``make_vec_env`` for other ids."""
+    if all(env_id in _REACHER_IDS for env_id in config.envs):
+        return make_reacher_tasks(n_envs=config.n_envs, seed=config.seed, dofs=[_REACHER_IDS[e] for e in config.envs])
+    return [
+        make_vec_env(
+            env_id,
+            n_envs=config.n_envs,
+            seed=config.seed + k * TASK_SEED_STRIDE,
+            monitor_kwargs={"info_keywords": EPISODE_INFO_KEYS},
+        )
+        for k, env_id in enumerate(config.envs)
+    ]
+
+
+def make_selector(config: TrainConfig) -> TaskSelectionCallback:
+    """The task selection callback of the config."""
+    if config.task_selection == "random":
+        return RandomTaskCallback(window=config.window, returns=config.erp_returns)
+    return ERPCallback(
+        window=config.window,
+        selection=config.selection,
+        temperature=config.temperature,
+        epsilon=config.epsilon,
+        returns=config.erp_returns,
+        absolute=config.erp_absolute,
+    )
+
+
+def model_kwargs(config: TrainConfig) -> dict[str, Any]:
+    """``MultiTaskPPO`` keyword arguments of the config (schedules parsed the rl-zoo3 way)."""
+    hyperparams = ExperimentManager._preprocess_schedules(
+        {"learning_rate": config.learning_rate, "clip_range": config.clip_range}
+    )
+    return dict(
+        jumpstart_iterations=config.jumpstart_iterations,
+        normalize=config.normalize,
+        eval_updates_normalization=config.eval_updates_normalization,
+        n_steps=config.n_steps,
+        batch_size=config.batch_size,
+        n_epochs=config.n_epochs,
+        gamma=config.gamma,
+        gae_lambda=config.gae_lambda,
+        ent_coef=config.ent_coef,
+        vf_coef=config.vf_coef,
+        max_grad_norm=config.max_grad_norm,
+        policy_kwargs=policy_kwargs(config),
+        seed=config.seed,
+        **hyperparams,
+    )
+
+
+def save_config(config: TrainConfig, path: Path) -> None:
+    path.write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+
+
+def train(config: TrainConfig, out: str | Path, progress_bar: bool = False, verbose: int = 0) -> MultiTaskPPO:
+    """Train one run into ``out`` (see the module docstring for what it writes).
+
+    :param config: the validated config.
+    :param out: the run folder (created).
+    :param progress_bar: show a progress bar.
+    :param verbose: 1 to print SB3's logs every iteration.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    save_config(config, out / "config.yml")
+    th.set_num_threads(1)  # tiny networks: threads only add overhead, and runs go one per core
+    envs = make_envs(config)
+    model = MultiTaskPPO(config.policy, envs, verbose=verbose, **model_kwargs(config))
+    model.set_logger(configure(str(out), ["stdout", "csv", "log"] if verbose else ["csv", "log"]))
+    callbacks = [
+        make_selector(config),
+        StopTrainingOnEpisodes(config.n_episodes),
+        MetricsCallback(out / "metrics.csv", best_model_dir=out / "best"),
+        *get_callback_list({"callback": config.callback} if config.callback else {}),
+    ]
+    # Every reacher episode is 50 steps, so there the episode budget is also a step budget (the
+    # progress bar's); other envs stop on episodes alone.
+    reachers = all(env_id in _REACHER_IDS for env_id in config.envs)
+    total_timesteps = config.n_episodes * EPISODE_STEPS if reachers else 2**62
+    model.learn(total_timesteps, callback=callbacks, progress_bar=progress_bar)
+    model.save(out / "final_model.zip")
+    return model
