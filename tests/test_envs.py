@@ -97,7 +97,7 @@ def test_extra_arms_are_controllable(dof):
 
 
 def test_padding_puts_segments_at_shared_indices():
-    envs = make_reacher_tasks(n_envs=2, seed=0)
+    envs = make_reacher_tasks(n_envs=2, seed=0, vectorized=False)
     assert [e.action_space.shape for e in envs] == [(2,), (3,), (4,)]
     for dof, venv in zip((2, 3, 4), envs):
         assert isinstance(venv, VecEnv)
@@ -134,7 +134,7 @@ def test_pad_wrapper_is_generic_and_validates():
 
 def test_same_seed_same_rollout():
     def rollout():
-        venv = make_reacher_tasks(n_envs=2, seed=7, dofs=(3,))[0]
+        venv = make_reacher_tasks(n_envs=2, seed=7, dofs=(3,), vectorized=False)[0]
         obs = [venv.reset()]
         for _ in range(5):
             obs.append(venv.step(np.full((2, 3), 0.3, dtype=np.float32))[0])

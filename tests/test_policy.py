@@ -30,7 +30,7 @@ def reference_bpnn(net: BPNN, x: th.Tensor, task: int) -> th.Tensor:
                     pre = pre + h[t] @ mods[m].lateral_weights[layer - 1][k].T + mods[m].lateral_biases[layer - 1][k]
             new_h.append(act(pre))
         h = new_h
-    out = mods[task].head(h[task])
+    out = h[task] @ mods[task].head_weight.T + mods[task].head_bias
     if net.lateral_output:
         for k, t in enumerate(t for t in range(n) if t != task):
             out = out + h[t] @ mods[task].head_lateral_weight[k].T + mods[task].head_lateral_bias[k]
@@ -47,7 +47,9 @@ def test_bpnn_matches_loop_reference(lateral, lateral_output, n_tasks):
     with th.no_grad():
         for p in net.parameters():
             p.add_(th.randn_like(p) * 0.3)
-    x = th.randn(7, 16)
+    # In float64 the only differences left are summation order: ~1e-15, far below the tolerance.
+    net.double()
+    x = th.randn(7, 16, dtype=th.float64)
     for task in range(n_tasks):
         th.testing.assert_close(net(x, task), reference_bpnn(net, x, task), atol=1e-6, rtol=0)
 
@@ -163,7 +165,7 @@ class _Recorder(ScriptedTaskCallback):
                     assert th.equal(th.as_tensor(state[name][k]), th.as_tensor(old_state[name][k])), f"Adam {k} of {name}"
         moved = {name for name in allowed if not th.equal(params[name], old_params[name])}
         # The own weights always move; laterals move in the main loop.
-        assert any("weights" in n and "lateral" not in n for n in moved)
+        assert any(".weight" in n and "lateral" not in n for n in moved)
         if record["phase"] == "main":
             assert any("lateral" in n for n in moved), "laterals into the trained module must train in the main loop"
         self.before = (params, state)

@@ -43,27 +43,38 @@ class BPNNModule(nn.Module):
         super().__init__()
         sizes = [in_dim, *hidden]
         others = n_tasks - 1
-        self.weights = nn.ParameterList([nn.Parameter(th.empty(sizes[i + 1], sizes[i])) for i in range(len(hidden))])
-        self.biases = nn.ParameterList([nn.Parameter(th.zeros(sizes[i + 1])) for i in range(len(hidden))])
         has_laterals = lateral and others > 0
-        # Lateral l feeds hidden layer l + 1 (0-based) from layer l of the other modules.
-        self.lateral_weights = nn.ParameterList(
-            [nn.Parameter(th.empty(others, sizes[i + 1], sizes[i])) for i in range(1, len(hidden))] if has_laterals else []
+
+        # Plain attributes rather than ParameterLists: a flat module tree keeps parameters() cheap
+        # (SB3 walks it at every minibatch to clip gradients).
+        def param(name: str, *shape: int) -> nn.Parameter:
+            p = nn.Parameter(th.zeros(*shape))
+            self.register_parameter(name, p)
+            return p
+
+        n_layers = len(hidden)
+        self.weights = [param(f"weight{i}", sizes[i + 1], sizes[i]) for i in range(n_layers)]
+        self.biases = [param(f"bias{i}", sizes[i + 1]) for i in range(n_layers)]
+        # Lateral l feeds hidden layer l (0-based, l >= 1) from layer l - 1 of the other modules.
+        self.lateral_weights = (
+            [param(f"lateral_weight{i}", others, sizes[i + 1], sizes[i]) for i in range(1, n_layers)] if has_laterals else []
         )
-        self.lateral_biases = nn.ParameterList(
-            [nn.Parameter(th.zeros(others, sizes[i + 1])) for i in range(1, len(hidden))] if has_laterals else []
+        self.lateral_biases = (
+            [param(f"lateral_bias{i}", others, sizes[i + 1]) for i in range(1, n_layers)] if has_laterals else []
         )
-        self.head = nn.Linear(sizes[-1], out_dim)
+        self.head_weight = param("head_weight", out_dim, sizes[-1])
+        self.head_bias = param("head_bias", out_dim)
         self.head_lateral_weight = (
-            nn.Parameter(th.empty(others, out_dim, sizes[-1])) if has_laterals and lateral_output else None
+            param("head_lateral_weight", others, out_dim, sizes[-1]) if has_laterals and lateral_output else None
         )
-        self.head_lateral_bias = nn.Parameter(th.zeros(others, out_dim)) if has_laterals and lateral_output else None
+        self.head_lateral_bias = param("head_lateral_bias", others, out_dim) if has_laterals and lateral_output else None
 
     def own_parameters(self) -> Iterator[nn.Parameter]:
         """The module's own layers and head (frozen laterals excluded)."""
         yield from self.weights
         yield from self.biases
-        yield from self.head.parameters()
+        yield self.head_weight
+        yield self.head_bias
 
     def lateral_parameters(self) -> Iterator[nn.Parameter]:
         """The laterals coming into this module (hidden layers and head)."""
@@ -72,6 +83,37 @@ class BPNNModule(nn.Module):
         if self.head_lateral_weight is not None:
             yield self.head_lateral_weight
             yield self.head_lateral_bias
+
+    def fused(self, index: int) -> list[tuple[th.Tensor, th.Tensor]]:
+        """This module's layers as ``(weight, bias)`` acting on every module's previous layer at once.
+
+        Layer 0 acts on the input: ``(width, in_dim)``. Every later layer (and the head) acts on
+        the concatenation of all modules' previous activations, in module order: its weight is
+        ``(width, n_tasks * previous width)`` holding the own weight in block ``index`` and the
+        laterals in the others, and its bias is the own bias plus the lateral biases (Eq. 1 sums
+        them). Without laterals, the own weight and bias are returned unchanged.
+
+        :param index: this module's position among the modules.
+        """
+
+        def row(own: th.Tensor, lateral: th.Tensor) -> th.Tensor:
+            blocks = th.cat([lateral[:index], own[None], lateral[index:]])  # (n_tasks, out, in)
+            return blocks.permute(1, 0, 2).reshape(own.shape[0], -1)
+
+        layers = [(self.weights[0], self.biases[0])]
+        for layer in range(1, len(self.weights)):
+            if len(self.lateral_weights):
+                w = row(self.weights[layer], self.lateral_weights[layer - 1])
+                layers.append((w, self.biases[layer] + self.lateral_biases[layer - 1].sum(dim=0)))
+            else:
+                layers.append((self.weights[layer], self.biases[layer]))
+        if self.head_lateral_weight is not None:
+            layers.append(
+                (row(self.head_weight, self.head_lateral_weight), self.head_bias + self.head_lateral_bias.sum(dim=0))
+            )
+        else:
+            layers.append((self.head_weight, self.head_bias))
+        return layers
 
 
 class BPNN(nn.Module):
@@ -118,10 +160,10 @@ class BPNN(nn.Module):
         self.task_modules = nn.ModuleList(
             BPNNModule(n_tasks, in_dim, hidden, out_dim, self.lateral, self.lateral_output) for out_dim in out_dims
         )
-        # others[m] lists the modules t != m in increasing order: the order of module m's laterals.
-        others = th.tensor([[t for t in range(n_tasks) if t != m] for m in range(n_tasks)], dtype=th.long).reshape(n_tasks, -1)
-        self.register_buffer("others", others, persistent=False)
         self._init_weights(ortho_init, head_gain, lateral_gain)
+        self._module_params = [list(m.parameters()) for m in self.task_modules]
+        self._cache: dict[int, tuple[tuple, list[tuple[th.Tensor, th.Tensor]]]] = {}
+        self._stacked_cache: tuple[tuple, list[tuple[th.Tensor, th.Tensor]]] | None = None
 
     def _init_weights(self, ortho_init: bool, head_gain: float, lateral_gain: float) -> None:
         def orthogonal(w: th.Tensor, gain: float) -> None:
@@ -130,14 +172,11 @@ class BPNN(nn.Module):
                 nn.init.orthogonal_(matrix, gain=gain) if gain > 0 else nn.init.zeros_(matrix)
 
         for module in self.task_modules:
-            for w in module.weights:
+            for w in [*module.weights, module.head_weight]:
                 if ortho_init:
-                    orthogonal(w, math.sqrt(2))
+                    orthogonal(w, head_gain if w is module.head_weight else math.sqrt(2))
                 else:
-                    nn.init.kaiming_uniform_(w, a=math.sqrt(5))
-            if ortho_init:
-                orthogonal(module.head.weight, head_gain)
-                nn.init.zeros_(module.head.bias)
+                    nn.init.kaiming_uniform_(w, a=math.sqrt(5))  # nn.Linear's default
             for w in module.lateral_weights:
                 orthogonal(w, lateral_gain)
             if module.head_lateral_weight is not None:
@@ -155,44 +194,68 @@ class BPNN(nn.Module):
         if laterals:
             yield from module.lateral_parameters()
 
+    def _fused_module(self, index: int) -> list[tuple[th.Tensor, th.Tensor]]:
+        """Module ``index``'s fused layers, rebuilt only when autograd needs them or they changed.
+
+        A module that is frozen (or any module under ``no_grad``) gets its fused tensors from a
+        cache keyed on its parameters' versions: every in-place update (an optimizer step,
+        ``load_state_dict``) bumps a version, so a stale entry can never be used.
+        """
+        params = self._module_params[index]
+        if th.is_grad_enabled() and any(p.requires_grad for p in params):
+            return self.task_modules[index].fused(index)
+        key = tuple((p._version, p.data_ptr()) for p in params)
+        cached = self._cache.get(index)
+        if cached is None or cached[0] != key:
+            with th.no_grad():
+                cached = (key, self.task_modules[index].fused(index))
+            self._cache[index] = cached
+        return cached[1]
+
+    def _stacked(self) -> tuple[list[tuple[th.Tensor, th.Tensor]], list[list[tuple[th.Tensor, th.Tensor]]]]:
+        """Hidden layers of all modules stacked per layer, and each module's fused layers."""
+        fused = [self._fused_module(m) for m in range(self.n_tasks)]
+        if all(self._cache.get(m, (None, None))[1] is f for m, f in enumerate(fused)):
+            # Nothing rebuilt for autograd: the stacked tensors of the cached modules are reusable.
+            key = tuple(id(f) for f in fused)
+            if self._stacked_cache is None or self._stacked_cache[0] != key:
+                self._stacked_cache = (key, self._stack(fused))
+            return self._stacked_cache[1], fused
+        return self._stack(fused), fused
+
+    def _stack(self, fused: list[list[tuple[th.Tensor, th.Tensor]]]) -> list[tuple[th.Tensor, th.Tensor]]:
+        return [
+            (th.stack([f[layer][0] for f in fused]), th.stack([f[layer][1] for f in fused])[:, None])
+            for layer in range(len(self.hidden))
+        ]
+
     def hidden_activations(self, x: th.Tensor) -> list[th.Tensor]:
         """Hidden activations of every module, one ``(n_tasks, batch, width)`` tensor per layer."""
-        modules = self.task_modules
-        w = th.stack([m.weights[0] for m in modules])
-        b = th.stack([m.biases[0] for m in modules])
-        h = self.activation(th.einsum("mij,bj->mbi", w, x) + b[:, None])
+        return self._hidden(x, self._stacked()[0])
+
+    def _hidden(self, x: th.Tensor, stacked: list[tuple[th.Tensor, th.Tensor]]) -> list[th.Tensor]:
+        batch = x.shape[0]
+        w, b = stacked[0]
+        h = self.activation(th.matmul(x, w.transpose(1, 2)) + b)
         layers = [h]
-        for layer in range(1, len(self.hidden)):
-            w = th.stack([m.weights[layer] for m in modules])
-            b = th.stack([m.biases[layer] for m in modules])
-            pre = th.einsum("mij,mbj->mbi", w, h) + b[:, None]
-            if self.lateral:
-                u = th.stack([m.lateral_weights[layer - 1] for m in modules])
-                ub = th.stack([m.lateral_biases[layer - 1] for m in modules])
-                pre = pre + th.einsum("mkij,mkbj->mbi", u, h[self.others]) + ub.sum(dim=1)[:, None]
-            h = self.activation(pre)
+        for w, b in stacked[1:]:
+            # (n_tasks, batch, width) -> (batch, n_tasks * width): every module's input, laterals included.
+            h_all = h.transpose(0, 1).reshape(batch, -1)
+            h = self.activation(th.matmul(h_all, w.transpose(1, 2)) + b)
             layers.append(h)
         return layers
-
-    def _module_activation(self, x: th.Tensor, task: int) -> th.Tensor:
-        """Last hidden layer of one module alone (no laterals, so no other module is needed)."""
-        module = self.task_modules[task]
-        h = x
-        for w, b in zip(module.weights, module.biases):
-            h = self.activation(nn.functional.linear(h, w, b))
-        return h
-
-    def head(self, last_hidden: th.Tensor, task: int) -> th.Tensor:
-        """Output of ``task``'s head from the stacked last hidden layer ``(n_tasks, batch, width)``."""
-        module = self.task_modules[task]
-        out = module.head(last_hidden[task])
-        if module.head_lateral_weight is not None:
-            out = out + th.einsum("koj,kbj->bo", module.head_lateral_weight, last_hidden[self.others[task]])
-            out = out + module.head_lateral_bias.sum(dim=0)
-        return out
 
     def forward(self, x: th.Tensor, task: int) -> th.Tensor:
         """Output of ``task``'s head for a batch of inputs ``x`` of shape ``(batch, in_dim)``."""
         if not self.lateral:
-            return self.task_modules[task].head(self._module_activation(x, task))
-        return self.head(self.hidden_activations(x)[-1], task)
+            h = x
+            layers = self._fused_module(task)
+            for w, b in layers[:-1]:
+                h = self.activation(nn.functional.linear(h, w, b))
+            return nn.functional.linear(h, *layers[-1])
+        stacked, fused = self._stacked()
+        last = self._hidden(x, stacked)[-1]
+        head_w, head_b = fused[task][-1]
+        if self.lateral_output:
+            return nn.functional.linear(last.transpose(0, 1).reshape(x.shape[0], -1), head_w, head_b)
+        return nn.functional.linear(last[task], head_w, head_b)

@@ -94,7 +94,7 @@ class MetricsCallback(MultiTaskCallback):
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.best_model_dir is not None:
             self.best_model_dir.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "w", newline="")  # noqa: SIM115 (closed at training end)
+        self._file = open(self.path, "w", newline="")
         self._writer = csv.DictWriter(self._file, fieldnames=self._rows.columns)
         self._writer.writeheader()
         self._writer.writerows(self._rows.row(record) for record in self.model.history)

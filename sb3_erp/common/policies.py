@@ -87,6 +87,9 @@ class BPNNPolicy(ActorCriticPolicy):
         lateral_init_gain: float = math.sqrt(2),
         task: int = 0,
     ) -> None:
+        if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
+            # SB3's default, plus foreach: one kernel per step for all of a task's small tensors.
+            optimizer_kwargs = {"eps": 1e-5, "foreach": True}
         if use_sde:
             raise NotImplementedError("BPNNPolicy does not support gSDE (use_sde=True); use a Gaussian policy")
         action_spaces = [action_space] if action_spaces is None else list(action_spaces)

@@ -57,10 +57,11 @@ def make_reacher_tasks(
     dofs: Sequence[int] = (2, 3, 4),
     vec_env_cls: type[DummyVecEnv] | type[SubprocVecEnv] = DummyVecEnv,
     env_kwargs: dict[str, Any] | None = None,
+    vectorized: bool = True,
 ) -> list[VecEnv]:
     """One SB3 VecEnv per arm, observations padded onto :data:`REACHER_LAYOUT`.
 
-    Each VecEnv wraps every copy in SB3's ``Monitor`` (episode returns for the logger, plus the
+    Without ``vectorized``, each VecEnv wraps every copy in SB3's ``Monitor`` (episode returns for the logger, plus the
     final ``distance`` and ``path_deviation`` of each episode) and the padding wrapper; its action
     space is that arm's (``dof`` values). Env ``j`` of task ``k`` is seeded with ``seed + k * TASK_SEED_STRIDE + j``.
 
@@ -69,11 +70,23 @@ def make_reacher_tasks(
     :param dofs: the arms to build, by number of links (each at most 4).
     :param vec_env_cls: SB3 VecEnv class.
     :param env_kwargs: extra keyword arguments for every :class:`NLinkReacherEnv`.
+    :param vectorized: use :class:`~sb3_erp.envs.vec_reacher.ReacherVecEnv`, which steps all
+        copies in one loop and gives the same results as the gymnasium stack (``vec_env_cls`` is
+        then unused); ``False`` builds SB3's ``make_vec_env`` stack of gymnasium envs.
     :return: a list of VecEnvs, in the order of ``dofs``.
     """
     bad = [d for d in dofs if d not in REACHER_DOFS]
     if bad:
         raise ValueError(f"dofs must be among {REACHER_DOFS} (the padding layout is the {MAX_DOF}-DoF arm's), got {bad}")
+    if vectorized:
+        from sb3_erp.envs.vec_reacher import ReacherVecEnv
+
+        envs: list[VecEnv] = []
+        for k, dof in enumerate(dofs):
+            venv = ReacherVecEnv(dof, n_envs, REACHER_LAYOUT, EPISODE_STEPS, env_id=reacher_id(dof), env_kwargs=env_kwargs)
+            venv.seed(seed + k * TASK_SEED_STRIDE)
+            envs.append(venv)
+        return envs
     return [
         make_vec_env(
             reacher_id(dof),

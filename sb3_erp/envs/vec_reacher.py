@@ -1,0 +1,212 @@
+"""All copies of one reacher stepped in a single SB3 VecEnv, without a gymnasium wrapper stack.
+
+``ReacherVecEnv(n_links, n_envs)`` gives, seed for seed and action for action, the same
+observations, rewards, dones and infos as ``make_reacher_tasks(..., vectorized=False)`` (a
+``DummyVecEnv`` of ``NLinkReacherEnv`` wrapped in ``TimeLimit``, ``Monitor`` and
+``PadObservation``); ``tests/test_vec_reacher.py`` checks it. It shares one ``MjModel`` between
+copies, steps their ``MjData`` in one loop and computes observations and rewards as batched
+numpy. Monitor's episode info (``r``, ``l``, ``t`` and the ``distance`` and ``path_deviation``
+keywords) is reproduced, so VecNormalize, SB3's episode buffers and callbacks work unchanged.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium.spaces import Box
+from gymnasium.utils import seeding
+from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
+
+from sb3_erp.envs.reacher import NLinkReacherEnv
+from sb3_erp.envs.wrappers import padding_index
+
+
+class ReacherVecEnv(VecEnv):
+    """``n_envs`` copies of an ``n_links`` reacher with padded observations and 50-step episodes.
+
+    :param n_links: links of the arm.
+    :param n_envs: copies.
+    :param target_layout: layout the observations are padded onto (see ``PadObservation``).
+    :param max_episode_steps: truncation length.
+    :param env_id: gymnasium id reported as the copies' ``spec`` (task names in the logs).
+    :param env_kwargs: keyword arguments of :class:`NLinkReacherEnv` (its model and reward weights).
+    """
+
+    def __init__(
+        self,
+        n_links: int,
+        n_envs: int,
+        target_layout: Mapping[str, int],
+        max_episode_steps: int = 50,
+        env_id: str | None = None,
+        env_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        # One ordinary env provides the model, spaces and constants, so the two can never drift apart.
+        self._template = NLinkReacherEnv(n_links=n_links, **(env_kwargs or {}))
+        self.model = self._template.model
+        self.frame_skip = self._template.frame_skip
+        self._dist_weight = self._template._reward_dist_weight
+        self._ctrl_weight = self._template._reward_control_weight
+        self.n_links = n_links
+        self._index = padding_index(self._template.observation_layout, target_layout)
+        width = sum(target_layout.values())
+        observation_space = Box(-np.inf, np.inf, (width,), dtype=np.float64)
+        super().__init__(n_envs, observation_space, self._template.action_space)
+        self.max_episode_steps = max_episode_steps
+        self.spec = gym.spec(env_id) if env_id is not None else None
+        self.datas = [mujoco.MjData(self.model) for _ in range(n_envs)]
+        self._fingertip = self.model.body("fingertip").id
+        self._target = self.model.body("target").id
+        self.init_qpos = self._template.init_qpos.copy()
+        self.init_qvel = self._template.init_qvel.copy()
+        self.np_randoms: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n_envs)]
+        self._steps = np.zeros(n_envs, dtype=np.int64)
+        self._returns = [0.0] * n_envs
+        self._path_length = np.zeros(n_envs)
+        self._straight_line = np.zeros(n_envs)
+        self._previous_fingertip = np.zeros((n_envs, 2))
+        self._t_start = time.time()
+        self._actions: np.ndarray | None = None
+
+    # --- physics ---------------------------------------------------------------------------
+
+    def _reset_env(self, i: int, seed: int | None) -> None:
+        if seed is not None:
+            self.np_randoms[i], _ = seeding.np_random(seed)
+        rng, data = self.np_randoms[i], self.datas[i]
+        mujoco.mj_resetData(self.model, data)
+        # The draws of NLinkReacherEnv.reset_model, in the same order.
+        qpos = rng.uniform(low=-0.1, high=0.1, size=self.model.nq) + self.init_qpos
+        while True:
+            goal = rng.uniform(low=-0.2, high=0.2, size=2)
+            if np.linalg.norm(goal) < 0.2:
+                break
+        qpos[-2:] = goal
+        qvel = self.init_qvel + rng.uniform(low=-0.005, high=0.005, size=self.model.nv)
+        qvel[-2:] = 0
+        data.qpos[:] = qpos
+        data.qvel[:] = qvel
+        mujoco.mj_forward(self.model, data)
+        self._steps[i] = 0
+        self._returns[i] = 0.0
+        fingertip = data.xpos[self._fingertip, :2].copy()
+        self._previous_fingertip[i] = fingertip
+        self._path_length[i] = 0.0
+        self._straight_line[i] = np.linalg.norm(data.xpos[self._target, :2] - fingertip)
+
+    def _observations(self) -> np.ndarray:
+        n = self.n_links
+        qpos = np.stack([d.qpos for d in self.datas])
+        qvel = np.stack([d.qvel for d in self.datas])
+        xpos = np.stack([d.xpos for d in self.datas])
+        raw = np.concatenate(
+            [
+                np.cos(qpos[:, :n]),
+                np.sin(qpos[:, :n]),
+                qpos[:, n:],
+                qvel[:, :n],
+                (xpos[:, self._fingertip] - xpos[:, self._target])[:, :2],
+            ],
+            axis=1,
+        )
+        obs = np.zeros((self.num_envs, self.observation_space.shape[0]))
+        obs[:, self._index] = raw
+        return obs
+
+    # --- VecEnv API ------------------------------------------------------------------------
+
+    def reset(self) -> VecEnvObs:
+        for i in range(self.num_envs):
+            self._reset_env(i, self._seeds[i])
+        self._reset_seeds()
+        self._reset_options()
+        self.reset_infos = [
+            {"fingertip": d.xpos[self._fingertip, :2].copy(), "target": d.xpos[self._target, :2].copy()} for d in self.datas
+        ]
+        return self._observations()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        actions = self._actions
+        assert actions is not None, "step_async must come first"
+        for data, action in zip(self.datas, actions):
+            data.ctrl[:] = action
+            mujoco.mj_step(self.model, data, nstep=self.frame_skip)
+        obs = self._observations()
+        xpos = np.stack([d.xpos for d in self.datas])
+        fingertip, target = xpos[:, self._fingertip, :2], xpos[:, self._target, :2]
+        # Row by row: the 1-D norm rounds differently from the batched one, and must match the env's.
+        distance = np.array([np.linalg.norm(v) for v in xpos[:, self._fingertip] - xpos[:, self._target]])
+        reward_dist = -distance * self._dist_weight
+        reward_ctrl = -np.square(actions).sum(axis=1) * self._ctrl_weight
+        rewards = reward_dist + reward_ctrl
+        self._path_length += np.array([np.linalg.norm(v) for v in fingertip - self._previous_fingertip])
+        self._previous_fingertip = fingertip.copy()
+        deviation = self._path_length - self._straight_line
+        self._steps += 1
+        dones = self._steps >= self.max_episode_steps
+        infos: list[dict[str, Any]] = []
+        for i in range(self.num_envs):
+            # Monitor sums the float rewards in order: so does this.
+            self._returns[i] += float(rewards[i])
+            info = {
+                "reward_dist": reward_dist[i],
+                "reward_ctrl": reward_ctrl[i],
+                "fingertip": fingertip[i].copy(),
+                "target": target[i].copy(),
+                "distance": distance[i],
+                "path_deviation": deviation[i],
+                "TimeLimit.truncated": bool(dones[i]),
+            }
+            if dones[i]:
+                info["episode"] = {
+                    "r": round(self._returns[i], 6),
+                    "l": int(self._steps[i]),
+                    "t": round(time.time() - self._t_start, 6),
+                    "distance": distance[i],
+                    "path_deviation": deviation[i],
+                }
+                info["terminal_observation"] = obs[i].copy()
+                self._reset_env(i, None)
+            infos.append(info)
+        if dones.any():
+            fresh = self._observations()
+            obs[dones] = fresh[dones]
+        return obs, rewards.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        self._template.close()
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        if attr_name == "render_mode":
+            value = None  # no rendering: use the gymnasium env (vectorized=False) for pictures
+        else:
+            value = getattr(self, attr_name) if attr_name in ("spec", "n_links") else getattr(self._template, attr_name)
+        return [value for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise AttributeError(f"ReacherVecEnv copies share one model: cannot set {attr_name!r} per env")
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
+        raise AttributeError(f"ReacherVecEnv has no per-env {method_name!r}; use the gymnasium env (vectorized=False)")
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        # It behaves as a Monitor-wrapped env: it reports SB3's episode info itself.
+        from stable_baselines3.common.monitor import Monitor
+
+        return [wrapper_class is Monitor for _ in self._get_indices(indices)]
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:  # type: ignore[override]
+        if seed is not None:
+            self.action_space.seed(seed)
+        return super().seed(seed)
