@@ -26,6 +26,7 @@ erp-bpnn: &paper
   window: 5                  # ERP window w
   selection: argmax          # argmax | softmax | epsilon (ERP only)
   erp_returns: normalized    # normalized (the paper) | raw
+  checkpoint_every: 1        # iterations between checkpoints (a kill loses at most one)
 
 random-bpnn:
   <<: *paper

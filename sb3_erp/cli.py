@@ -7,22 +7,51 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from sb3_erp.common.checkpoint import CheckpointError
 from sb3_erp.config import DEFAULT_CONFIG, ConfigError, load_config
 
 
 def _train(args: argparse.Namespace) -> int:
+    import signal
+
+    from sb3_erp.config import validate
     from sb3_erp.run import train
 
-    overrides = {}
-    if args.seed is not None:
-        overrides["seed"] = args.seed
-    if args.episodes is not None:
-        overrides["n_episodes"] = args.episodes
-    config = load_config(args.config, args.method, overrides)
-    out = Path(args.out) if args.out else Path("runs") / args.method / f"seed{config.seed}"
-    model = train(config, out, progress_bar=not args.no_progress, verbose=args.verbose)
-    print(f"trained {args.method} for {model.num_episodes} episodes ({model.iteration} iterations); results in {out}")
+    if args.resume:
+        out = Path(args.resume)
+        saved = out / "config.yml"
+        if not saved.is_file():
+            raise ConfigError(f"{out}: no config.yml, so not a run folder to resume")
+        import yaml
+
+        config = validate(yaml.safe_load(saved.read_text()), where=str(saved))
+    else:
+        overrides = {}
+        if args.seed is not None:
+            overrides["seed"] = args.seed
+        if args.episodes is not None:
+            overrides["n_episodes"] = args.episodes
+        config = load_config(args.config, args.method, overrides)
+        out = Path(args.out) if args.out else Path("runs") / args.method / f"seed{config.seed}"
+    model, stopped_by = train(config, out, progress_bar=not args.no_progress, verbose=args.verbose, resume=bool(args.resume))
+    if stopped_by is not None:
+        print(
+            f"sb3-erp: stopped by {signal.Signals(stopped_by).name} after iteration {model.iteration}; "
+            f"checkpoint saved, continue with: sb3-erp train --resume {out}",
+            file=sys.stderr,
+        )
+        return 128 + stopped_by
+    print(f"trained for {model.num_episodes} episodes ({model.iteration} iterations); results in {out}")
     return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from sb3_erp.reproduce import reproduce
+
+    failed = reproduce(
+        args.methods, range(args.seeds), out=Path(args.out), jobs=args.jobs, config=args.config, episodes=args.episodes
+    )
+    return 1 if failed else 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,9 +64,19 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--seed", type=int, default=None, help="overrides the config's seed")
     train.add_argument("--episodes", type=int, default=None, help="episode budget across tasks (overrides n_episodes)")
     train.add_argument("--out", default=None, help="run folder (default: runs/<method>/seed<seed>)")
+    train.add_argument("--resume", metavar="DIR", default=None, help="continue the run in DIR from its last checkpoint")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.add_argument("-v", "--verbose", type=int, default=0, help="1: print SB3's logs every iteration")
     train.set_defaults(func=_train)
+
+    rep = commands.add_parser("reproduce", help="every method x seed as separate processes, resumable")
+    rep.add_argument("--methods", nargs="+", default=["erp-bpnn", "random-bpnn", "random-mlp"])
+    rep.add_argument("--seeds", type=int, default=5, help="seeds 0 .. N-1 (default 5)")
+    rep.add_argument("--jobs", type=int, default=2, help="runs at a time (default 2: one per core here)")
+    rep.add_argument("--out", default="runs/protocol", help="root folder: <out>/<method>/seed<k>")
+    rep.add_argument("--config", default=str(DEFAULT_CONFIG))
+    rep.add_argument("--episodes", type=int, default=None, help="episode budget of new runs (default: the config's)")
+    rep.set_defaults(func=_reproduce)
     return parser
 
 
@@ -47,6 +86,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return args.func(args)
     except ConfigError as exc:
         print(f"sb3-erp: config error: {exc}", file=sys.stderr)
+        return 2
+    except CheckpointError as exc:
+        print(f"sb3-erp: {exc}", file=sys.stderr)
         return 2
 
 

@@ -60,7 +60,7 @@ class TrainConfig:
     erp_absolute: bool = False
     eval_updates_normalization: bool = True
     seed: int = 0
-    checkpoint_every: int = 50
+    checkpoint_every: int = 1
     callback: Any = None
 
     def to_dict(self) -> dict[str, Any]:

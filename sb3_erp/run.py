@@ -3,10 +3,11 @@
 A run folder holds::
 
     config.yml          the config used (every hyperparameter)
-    progress.csv, log.txt   SB3's logger output
     metrics.csv         one row per iteration (see sb3_erp.common.metrics)
     best/<task>.zip     the model at each task's best return so far
-    final_model.zip     the model at the end (normalisation statistics included)
+    checkpoint.zip      the latest checkpoint: everything needed to continue exactly
+    final_model.zip     the model at the end (normalisation statistics included), written last
+    sb3_logs/NN/        SB3's logger output (progress.csv, log.txt), one folder per (re)start
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_erp.common.callbacks import ERPCallback, RandomTaskCallback, StopTrainingOnEpisodes, TaskSelectionCallback
+from sb3_erp.common.checkpoint import CheckpointEvery, StopOnSignal, atomic_save
 from sb3_erp.common.metrics import MetricsCallback
 from sb3_erp.config import TrainConfig, policy_kwargs
 from sb3_erp.envs import EPISODE_INFO_KEYS, EPISODE_STEPS, REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, reacher_id
@@ -87,31 +89,71 @@ def save_config(config: TrainConfig, path: Path) -> None:
     path.write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
 
 
-def train(config: TrainConfig, out: str | Path, progress_bar: bool = False, verbose: int = 0) -> MultiTaskPPO:
+CHECKPOINT = "checkpoint.zip"
+FINAL_MODEL = "final_model.zip"
+
+
+def _logger_dir(out: Path) -> Path:
+    """A fresh folder for SB3's logs at every (re)start, so a resume never truncates earlier logs."""
+    root = out / "sb3_logs"
+    root.mkdir(parents=True, exist_ok=True)
+    return root / f"{len(list(root.iterdir())):02d}"
+
+
+def is_finished(out: str | Path) -> bool:
+    """Whether the run in ``out`` has completed (its final model is written last)."""
+    return (Path(out) / FINAL_MODEL).is_file()
+
+
+def train(
+    config: TrainConfig, out: str | Path, progress_bar: bool = False, verbose: int = 0, resume: bool = False
+) -> tuple[MultiTaskPPO, int | None]:
     """Train one run into ``out`` (see the module docstring for what it writes).
+
+    With ``resume`` and a checkpoint in ``out``, training continues from it exactly as if it had
+    never stopped (same ``metrics.csv``); without a checkpoint it starts afresh.
 
     :param config: the validated config.
     :param out: the run folder (created).
     :param progress_bar: show a progress bar.
     :param verbose: 1 to print SB3's logs every iteration.
+    :param resume: continue from ``out/checkpoint.zip`` if there is one.
+    :return: the model, and the signal that stopped training early (``None`` if it finished).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    save_config(config, out / "config.yml")
     th.set_num_threads(1)  # tiny networks: threads only add overhead, and runs go one per core
     envs = make_envs(config)
-    model = MultiTaskPPO(config.policy, envs, verbose=verbose, **model_kwargs(config))
-    model.set_logger(configure(str(out), ["stdout", "csv", "log"] if verbose else ["csv", "log"]))
+    checkpoint = out / CHECKPOINT
+    if resume and checkpoint.exists():
+        model = MultiTaskPPO.load(checkpoint, envs=envs, restore_envs=True, verbose=verbose)
+        reset = False
+    else:
+        save_config(config, out / "config.yml")
+        model = MultiTaskPPO(config.policy, envs, verbose=verbose, **model_kwargs(config))
+        reset = True
+    model.set_logger(configure(str(_logger_dir(out)), ["stdout", "csv", "log"] if verbose else ["csv", "log"]))
+    stop = StopOnSignal()
     callbacks = [
         make_selector(config),
         StopTrainingOnEpisodes(config.n_episodes),
         MetricsCallback(out / "metrics.csv", best_model_dir=out / "best"),
+        CheckpointEvery(checkpoint, every=config.checkpoint_every),
+        stop,
         *get_callback_list({"callback": config.callback} if config.callback else {}),
     ]
     # Every reacher episode is 50 steps, so there the episode budget is also a step budget (the
     # progress bar's); other envs stop on episodes alone.
     reachers = all(env_id in _REACHER_IDS for env_id in config.envs)
     total_timesteps = config.n_episodes * EPISODE_STEPS if reachers else 2**62
-    model.learn(total_timesteps, callback=callbacks, progress_bar=progress_bar)
-    model.save(out / "final_model.zip")
-    return model
+    finished = bool(model.history) and model.history[-1]["episodes"] >= config.n_episodes
+    if not finished:
+        model.learn(
+            total_timesteps - model.num_timesteps, callback=callbacks, progress_bar=progress_bar, reset_num_timesteps=reset
+        )
+    if stop.received is not None:
+        atomic_save(model, checkpoint)
+        return model, stop.received
+    atomic_save(model, checkpoint)
+    atomic_save(model, out / FINAL_MODEL)
+    return model, None

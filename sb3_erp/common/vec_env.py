@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
@@ -33,3 +35,21 @@ class VecEpisodeReturn(VecEnvWrapper):
                 episode["r_norm"] = float(self._sums[i])
             self._sums[i] = 0.0
         return obs, rewards, dones, infos
+
+
+def get_env_state(venv: VecEnv) -> Any | None:
+    """The state of the innermost env that can save one (``get_state``), or ``None``."""
+    inner = venv
+    while isinstance(inner, VecEnvWrapper):
+        inner = inner.venv
+    return inner.get_state() if hasattr(inner, "get_state") else None
+
+
+def set_env_state(venv: VecEnv, state: Any) -> None:
+    """Restore :func:`get_env_state`'s result into the same kind of env."""
+    inner = venv
+    while isinstance(inner, VecEnvWrapper):
+        inner = inner.venv
+    if not hasattr(inner, "set_state"):
+        raise TypeError(f"{type(inner).__name__} cannot restore a saved env state")
+    inner.set_state(state)

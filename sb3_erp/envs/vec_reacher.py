@@ -182,6 +182,40 @@ class ReacherVecEnv(VecEnv):
             obs[dones] = fresh[dones]
         return obs, rewards.astype(np.float32), dones, infos
 
+    def get_state(self) -> dict[str, Any]:
+        """Everything the copies need to continue exactly: physics, random generators, counters."""
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        physics = []
+        for data in self.datas:
+            state = np.empty(mujoco.mj_stateSize(self.model, spec))
+            mujoco.mj_getState(self.model, data, state, spec)
+            physics.append(state)
+        return {
+            "physics": physics,
+            "rng": [g.bit_generator.state for g in self.np_randoms],
+            "steps": self._steps.copy(),
+            "returns": list(self._returns),
+            "path_length": self._path_length.copy(),
+            "straight_line": self._straight_line.copy(),
+            "previous_fingertip": self._previous_fingertip.copy(),
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`get_state` returned (from an env with the same arm and ``n_envs``)."""
+        if len(state["physics"]) != self.num_envs or state["physics"][0].shape[0] != mujoco.mj_stateSize(
+            self.model, mujoco.mjtState.mjSTATE_INTEGRATION
+        ):
+            raise ValueError("the saved env state is for a different arm or number of envs")
+        for data, physics, rng_state, rng in zip(self.datas, state["physics"], state["rng"], self.np_randoms):
+            mujoco.mj_setState(self.model, data, physics, mujoco.mjtState.mjSTATE_INTEGRATION)
+            mujoco.mj_forward(self.model, data)
+            rng.bit_generator.state = rng_state
+        self._steps[:] = state["steps"]
+        self._returns = list(state["returns"])
+        self._path_length[:] = state["path_length"]
+        self._straight_line[:] = state["straight_line"]
+        self._previous_fingertip[:] = state["previous_fingertip"]
+
     def close(self) -> None:
         self._template.close()
 

@@ -23,7 +23,8 @@ from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
 
 from sb3_erp.common.callbacks import ERPCallback, MultiTaskCallback, TaskSelectionCallback
-from sb3_erp.common.vec_env import VecEpisodeReturn
+from sb3_erp.common.checkpoint import CheckpointError, check_model_file
+from sb3_erp.common.vec_env import VecEpisodeReturn, get_env_state, set_env_state
 from sb3_erp.envs import EPISODE_INFO_KEYS, TASK_SEED_STRIDE
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
 
@@ -492,14 +493,27 @@ class MultiTaskPPO(PPO):
         :param include: attributes to save that would be excluded.
         """
         self._task_normalization = [
-            {"obs_rms": n.obs_rms, "ret_rms": n.ret_rms} if (n := unwrap_vec_normalize(env)) is not None else None
+            {"obs_rms": n.obs_rms, "ret_rms": n.ret_rms, "returns": n.returns.copy()}
+            if (n := unwrap_vec_normalize(env)) is not None
+            else None
             for env in self._task_envs
         ]
         self._global_rng_state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": th.get_rng_state()}
+        # Where every task's envs stand, so that a checkpoint continues exactly (see ``load``).
+        last = [
+            (self._last_obs, self._last_episode_starts) if k == self._active_task else (s.last_obs, s.last_episode_starts)
+            for k, s in enumerate(self._slots)
+        ]
+        self._task_envs_state = {
+            "last_obs": [o for o, _ in last],
+            "last_episode_starts": [e for _, e in last],
+            "episode_sums": [env._sums.copy() if isinstance(env, VecEpisodeReturn) else None for env in self._task_envs],
+            "envs": [get_env_state(env) for env in self._task_envs],
+        }
         try:
             super().save(path, exclude=exclude, include=include)
         finally:
-            del self._task_normalization, self._global_rng_state
+            del self._task_normalization, self._global_rng_state, self._task_envs_state
 
     @classmethod
     def load(  # type: ignore[override]
@@ -510,6 +524,7 @@ class MultiTaskPPO(PPO):
         custom_objects: dict[str, Any] | None = None,
         print_system_info: bool = False,
         restore_rng: bool = True,
+        restore_envs: bool = False,
         **kwargs: Any,
     ) -> SelfMultiTaskPPO:
         """Load a model saved with :meth:`save` onto ``envs`` (one per task, as at training).
@@ -522,13 +537,18 @@ class MultiTaskPPO(PPO):
         :param custom_objects: objects to use instead of the saved ones (see SB3).
         :param print_system_info: print the saving and loading systems' info.
         :param restore_rng: restore the random states saved with the model, to continue training.
+        :param restore_envs: put ``envs`` back where the saved ones stood (physics, random
+            generators, last observations), to continue a run exactly; needs envs that can save
+            their state (``ReacherVecEnv``). Otherwise every env is reset before training.
         :param kwargs: attributes to change on the loaded model.
         """
+        if not isinstance(path, io.BufferedIOBase):
+            check_model_file(path if str(path).endswith(".zip") or pathlib.Path(path).exists() else f"{path}.zip")
         data, params, _ = load_from_zip_file(
             path, device=device, custom_objects=custom_objects, print_system_info=print_system_info
         )
         if data is None or params is None or "task_action_spaces" not in data:
-            raise ValueError(f"{path} is not a MultiTaskPPO model file")
+            raise CheckpointError(f"{path} is not a MultiTaskPPO model file")
         saved_spaces = data["task_action_spaces"]
         model = cls(
             policy=data["policy_class"],
@@ -553,23 +573,44 @@ class MultiTaskPPO(PPO):
             )
         task_normalization = data.pop("_task_normalization")
         global_rng_state = data.pop("_global_rng_state")
+        envs_state = data.pop("_task_envs_state", None)
+        if restore_envs and envs_state is None:
+            raise ValueError(f"{path} holds no env state to restore")
         for key in ("task_names", "observation_space", "action_space", "n_envs"):
             data.pop(key, None)
         model.__dict__.update(data)
         model.__dict__.update(kwargs)
         model._setup_model()
         model.set_parameters(params, exact_match=True, device=device)
-        for env, stats in zip(model._task_envs, task_normalization):
-            normalizer = unwrap_vec_normalize(env)
-            if (normalizer is None) != (stats is None):
-                raise ValueError("normalisation of the envs does not match the saved model's")
-            if normalizer is not None:
-                normalizer.obs_rms, normalizer.ret_rms = stats["obs_rms"], stats["ret_rms"]
-        model._last_obs = None  # type: ignore[assignment]
-        for slot in model._slots:
-            slot.last_obs = None
+        model._restore_task_state(path, task_normalization, envs_state if restore_envs else None)
         if restore_rng:
             random.setstate(global_rng_state["python"])
             np.random.set_state(global_rng_state["numpy"])
             th.set_rng_state(global_rng_state["torch"])
         return model
+
+    def _restore_task_state(self, path: Any, task_normalization: list[Any], envs_state: dict[str, Any] | None) -> None:
+        """Per-task normalisation statistics and, given ``envs_state``, where the envs stood."""
+        for env, stats in zip(self._task_envs, task_normalization):
+            normalizer = unwrap_vec_normalize(env)
+            if (normalizer is None) != (stats is None):
+                raise ValueError("normalisation of the envs does not match the saved model's")
+            if normalizer is not None:
+                normalizer.obs_rms, normalizer.ret_rms = stats["obs_rms"], stats["ret_rms"]
+                if envs_state is not None:
+                    normalizer.returns = stats["returns"].copy()
+        for slot in self._slots:
+            slot.last_obs = None
+        if envs_state is None:
+            self._last_obs = None  # type: ignore[assignment]
+            return
+        if any(state is None for state in envs_state["envs"]):
+            raise ValueError(f"{path} holds no env state to restore (its envs could not save one)")
+        for k, (env, slot) in enumerate(zip(self._task_envs, self._slots)):
+            set_env_state(env, envs_state["envs"][k])
+            if isinstance(env, VecEpisodeReturn) and envs_state["episode_sums"][k] is not None:
+                env._sums[:] = envs_state["episode_sums"][k]
+            slot.last_obs = envs_state["last_obs"][k]
+            slot.last_episode_starts = envs_state["last_episode_starts"][k]
+        self._last_obs = self._slots[self._active_task].last_obs
+        self._last_episode_starts = self._slots[self._active_task].last_episode_starts

@@ -1,0 +1,64 @@
+"""``sb3-erp reproduce``: every method x seed as a separate ``sb3-erp train`` process, resumable.
+
+A finished run (``final_model.zip`` present) is skipped; an unfinished one with a checkpoint
+continues from it (``train --resume``); any other starts afresh. Each run's output goes to
+``<out>/<method>/seed<k>/train.log``. Interrupting ``reproduce`` passes the signal on: the runs
+save a checkpoint and stop, and the next ``reproduce`` continues them.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from collections.abc import Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from sb3_erp.config import load_config
+from sb3_erp.run import CHECKPOINT, is_finished
+
+
+def run_command(method: str, seed: int, run_dir: Path, config: str, episodes: int | None) -> list[str]:
+    """The ``sb3-erp train`` command line of one run (a resume if it has a checkpoint)."""
+    base = [sys.executable, "-m", "sb3_erp.cli", "train", "--no-progress"]
+    if (run_dir / CHECKPOINT).exists():
+        return [*base, "--resume", str(run_dir)]
+    cmd = [*base, "--method", method, "--seed", str(seed), "--config", config, "--out", str(run_dir)]
+    return cmd + (["--episodes", str(episodes)] if episodes is not None else [])
+
+
+def reproduce(
+    methods: Sequence[str], seeds: Iterable[int], out: Path, jobs: int = 2, config: str = "", episodes: int | None = None
+) -> list[str]:
+    """Run every method x seed, ``jobs`` at a time; return the runs that failed.
+
+    :param methods: entries of the config.
+    :param seeds: seeds.
+    :param out: root folder.
+    :param jobs: concurrent processes.
+    :param config: the hyperparameter file.
+    :param episodes: episode budget of runs that start now.
+    """
+    for method in methods:  # fail fast on a typo, before starting anything
+        load_config(config, method)
+    runs = [(m, s, out / m / f"seed{s}") for m in methods for s in seeds]
+    todo = [r for r in runs if not is_finished(r[2])]
+    print(f"reproduce: {len(runs) - len(todo)} of {len(runs)} runs already finished, {len(todo)} to run, {jobs} at a time")
+
+    def run(item: tuple[str, int, Path]) -> tuple[str, int]:
+        method, seed, run_dir = item
+        run_dir.mkdir(parents=True, exist_ok=True)
+        cmd = run_command(method, seed, run_dir, config, episodes)
+        start = time.time()
+        with open(run_dir / "train.log", "a") as log:
+            code = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT)
+        print(
+            f"reproduce: {method} seed {seed}: {'done' if code == 0 else f'exit {code}'} in {time.time() - start:.0f} s",
+            flush=True,
+        )
+        return f"{method}/seed{seed}", code
+
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        results = list(pool.map(run, todo))
+    return [name for name, code in results if code != 0]
