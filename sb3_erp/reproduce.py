@@ -42,7 +42,8 @@ def reproduce(
     """
     for method in methods:  # fail fast on a typo, before starting anything
         load_config(config, method)
-    runs = [(m, s, out / m / f"seed{s}") for m in methods for s in seeds]
+    # Seed-major, so that a partial protocol has the same seeds for every method.
+    runs = [(m, s, out / m / f"seed{s}") for s in seeds for m in methods]
     todo = [r for r in runs if not is_finished(r[2])]
     print(f"reproduce: {len(runs) - len(todo)} of {len(runs)} runs already finished, {len(todo)} to run, {jobs} at a time")
 

@@ -12,6 +12,8 @@ A run folder holds::
 
 from __future__ import annotations
 
+import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -89,6 +91,38 @@ def save_config(config: TrainConfig, path: Path) -> None:
     path.write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
 
 
+def save_run_info(path: Path) -> None:
+    """Versions, commit and machine of a run, so its numbers can be traced to the code that made them."""
+    import json
+    import platform
+    import subprocess
+
+    import gymnasium
+    import mujoco
+    import stable_baselines3
+
+    from sb3_erp.version import __version__
+
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        commit = None
+    info = {
+        "sb3_erp": __version__,
+        "commit": commit,
+        "python": platform.python_version(),
+        "torch": th.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "gymnasium": gymnasium.__version__,
+        "mujoco": mujoco.__version__,
+        "machine": f"{platform.machine()} {platform.processor()} ({os.cpu_count()} cores)",
+        "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+    }
+    path.write_text(json.dumps(info, indent=2))
+
+
 CHECKPOINT = "checkpoint.zip"
 FINAL_MODEL = "final_model.zip"
 
@@ -130,6 +164,7 @@ def train(
         reset = False
     else:
         save_config(config, out / "config.yml")
+        save_run_info(out / "run_info.json")
         model = MultiTaskPPO(config.policy, envs, verbose=verbose, **model_kwargs(config))
         reset = True
     model.set_logger(configure(str(_logger_dir(out)), ["stdout", "csv", "log"] if verbose else ["csv", "log"]))
