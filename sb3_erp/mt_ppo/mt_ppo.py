@@ -20,7 +20,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
-from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
+from stable_baselines3.common.vec_env import VecCheckNan, VecEnv, VecNormalize, unwrap_vec_normalize
 
 from sb3_erp.common.callbacks import ERPCallback, MultiTaskCallback, TaskSelectionCallback
 from sb3_erp.common.checkpoint import CheckpointError, check_model_file
@@ -200,6 +200,8 @@ class MultiTaskPPO(PPO):
             env = make_vec_env(env, n_envs=n_envs, seed=seed, monitor_kwargs={"info_keywords": EPISODE_INFO_KEYS})
         elif not isinstance(env, VecEnv):
             raise TypeError(f"each task must be a VecEnv or an env id, got {type(env).__name__}")
+        # NaN or inf from an env is an error at the step it appears, never silent corruption.
+        env = VecCheckNan(env, raise_exception=True)
         if self.normalize and unwrap_vec_normalize(env) is None:
             env = VecNormalize(env, **{"gamma": gamma, **self.normalize_kwargs})
         return VecEpisodeReturn(env)
@@ -580,7 +582,9 @@ class MultiTaskPPO(PPO):
             data.pop(key, None)
         model.__dict__.update(data)
         model.__dict__.update(kwargs)
+        task_rng = model.task_rng  # _setup_model reseeds everything from the seed: keep the saved state
         model._setup_model()
+        model.task_rng = task_rng
         model.set_parameters(params, exact_match=True, device=device)
         model._restore_task_state(path, task_normalization, envs_state if restore_envs else None)
         if restore_rng:
