@@ -301,5 +301,5 @@ def test_nan_or_inf_from_an_env_stops_at_that_step():
 
 def test_non_box_spaces_are_rejected():
     cartpole = make_vec_env("CartPole-v1", n_envs=2)
-    with pytest.raises(TypeError, match="task 1: observations must be a flat Box|task 1: actions must be a flat Box"):
+    with pytest.raises(TypeError, match=r"task 1: (observations|actions) must be a flat Box"):
         MultiTaskPPO("BPNNPolicy", [make_reacher_tasks(n_envs=2)[0], cartpole], n_steps=50, batch_size=50)
