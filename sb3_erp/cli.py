@@ -54,6 +54,15 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def _report(args: argparse.Namespace) -> int:
+    from sb3_erp.report import report
+
+    out = report(args.dir, args.out, path_episodes=args.path_episodes)
+    print((out / "table1.md").read_text())
+    print(f"report written to {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-erp", description="ERP-BPNN multi-task reinforcement learning on SB3")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -77,6 +86,14 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--config", default=str(DEFAULT_CONFIG))
     rep.add_argument("--episodes", type=int, default=None, help="episode budget of new runs (default: the config's)")
     rep.set_defaults(func=_reproduce)
+
+    rpt = commands.add_parser("report", help="Table I, IQM table and Figures 4-6 from a folder of runs")
+    rpt.add_argument("dir", help="folder with <method>/seed<k>/metrics.csv")
+    rpt.add_argument("--out", default=None, help="default: <dir>/report")
+    rpt.add_argument(
+        "--path-episodes", type=int, default=80_000, help="Figure 5 draws the best policies at this episode count"
+    )
+    rpt.set_defaults(func=_report)
     return parser
 
 

@@ -5,6 +5,7 @@ A run folder holds::
     config.yml          the config used (every hyperparameter)
     metrics.csv         one row per iteration (see sb3_erp.common.metrics)
     best/<task>.zip     the model at each task's best return so far
+    best_at_<N>/        best/ as it was when the run reached N episodes (60K, 75K, 80K, 100K)
     checkpoint.zip      the latest checkpoint: everything needed to continue exactly
     final_model.zip     the model at the end (normalisation statistics included), written last
     sb3_logs/NN/        SB3's logger output (progress.csv, log.txt), one folder per (re)start
@@ -124,6 +125,8 @@ def save_run_info(path: Path) -> None:
 
 
 CHECKPOINT = "checkpoint.zip"
+#: Episode counts at which the best models are kept (Table I's columns; Figure 5 draws at 80K).
+SNAPSHOT_EPISODES = (60_000, 75_000, 80_000, 100_000)
 FINAL_MODEL = "final_model.zip"
 
 
@@ -172,7 +175,7 @@ def train(
     callbacks = [
         make_selector(config),
         StopTrainingOnEpisodes(config.n_episodes),
-        MetricsCallback(out / "metrics.csv", best_model_dir=out / "best"),
+        MetricsCallback(out / "metrics.csv", best_model_dir=out / "best", snapshot_episodes=SNAPSHOT_EPISODES),
         CheckpointEvery(checkpoint, every=config.checkpoint_every),
         stop,
         *get_callback_list({"callback": config.callback} if config.callback else {}),

@@ -14,6 +14,7 @@ its average over tasks, the figure Table I reports.
 from __future__ import annotations
 
 import csv
+import shutil
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from sb3_erp.common.callbacks import MultiTaskCallback
+from sb3_erp.common.checkpoint import atomic_save
 
 METRICS = ("return", "distance", "path_deviation")
 #: For each metric, whether larger is better.
@@ -78,13 +80,22 @@ class MetricsCallback(MultiTaskCallback):
     :param path: the CSV file.
     :param best_model_dir: folder for ``<task>.zip``, the whole model at that task's best return
         (laterals make a task's policy depend on every module); ``None`` to save none.
+    :param snapshot_episodes: episode counts at which the best models are copied to
+        ``best_at_<N>/`` beside ``best_model_dir`` (what Figure 5 draws at, e.g., 80K episodes).
     :param verbose: verbosity.
     """
 
-    def __init__(self, path: str | Path, best_model_dir: str | Path | None = None, verbose: int = 0) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        best_model_dir: str | Path | None = None,
+        snapshot_episodes: Sequence[int] = (),
+        verbose: int = 0,
+    ) -> None:
         super().__init__(verbose)
         self.path = Path(path)
         self.best_model_dir = Path(best_model_dir) if best_model_dir is not None else None
+        self.snapshot_episodes = sorted(snapshot_episodes)
         self._file: Any = None
         self._writer: csv.DictWriter | None = None
         self._rows: MetricRows | None = None
@@ -108,7 +119,14 @@ class MetricsCallback(MultiTaskCallback):
         if self.best_model_dir is not None:
             for k, name in enumerate(self.model.task_names):
                 if self._rows.best.get((k, "return")) != previous_best[k]:
-                    self.model.save(self.best_model_dir / f"{name}.zip")
+                    atomic_save(self.model, self.best_model_dir / f"{name}.zip")
+            history = self.model.history
+            before = history[-2]["episodes"] if len(history) > 1 else 0
+            for n in self.snapshot_episodes:
+                if before < n <= record["episodes"]:
+                    snapshot = self.best_model_dir.with_name(f"best_at_{n}")
+                    shutil.rmtree(snapshot, ignore_errors=True)
+                    shutil.copytree(self.best_model_dir, snapshot)
         return True
 
     def _on_training_end(self) -> None:

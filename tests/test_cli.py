@@ -1,0 +1,110 @@
+"""The command line end to end, at toy scale: reproduce (resumable), report, rl-zoo3."""
+
+import subprocess
+import sys
+
+import pytest
+
+from sb3_erp.common.metrics import read_metrics
+from tests.test_reliability import tiny_config
+
+
+def run(cmd, **kwargs):
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=600, **kwargs)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return result
+
+
+@pytest.fixture(scope="module")
+def protocol(tmp_path_factory):
+    root = tmp_path_factory.mktemp("protocol")
+    config = tiny_config(root)
+    cmd = [
+        sys.executable,
+        "-m",
+        "sb3_erp.cli",
+        "reproduce",
+        "--seeds",
+        "2",
+        "--jobs",
+        "2",
+        "--config",
+        str(config),
+        "--out",
+        str(root / "runs"),
+    ]
+    first = run(cmd)
+    assert "0 of 6 runs already finished, 6 to run" in first.stdout
+    again = run(cmd)
+    assert "6 of 6 runs already finished, 0 to run" in again.stdout
+    return root / "runs"
+
+
+def test_reproduce_writes_every_run(protocol):
+    for method in ("erp-bpnn", "random-bpnn", "random-mlp"):
+        for seed in (0, 1):
+            run_dir = protocol / method / f"seed{seed}"
+            for name in ("config.yml", "run_info.json", "metrics.csv", "final_model.zip", "checkpoint.zip"):
+                assert (run_dir / name).is_file(), run_dir / name
+            assert len(list((run_dir / "best").glob("*.zip"))) == 3
+            rows = read_metrics(run_dir / "metrics.csv")
+            assert rows[-1]["episodes"] >= 66 and rows[-1]["phase"] == "main"
+    # Different seeds, different runs; the two baselines choose tasks at random, ERP by progress.
+    a = (protocol / "erp-bpnn/seed0/metrics.csv").read_text()
+    assert a != (protocol / "erp-bpnn/seed1/metrics.csv").read_text()
+
+
+def test_report_writes_table_and_figures(protocol, tmp_path):
+    out = tmp_path / "report"
+    result = run([sys.executable, "-m", "sb3_erp.cli", "report", str(protocol), "--out", str(out), "--path-episodes", "60"])
+    for name in ("table1.md", "table1.csv", "iqm.md", "fig4_metrics.png", "fig5_paths.png", "fig6_selection.png"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    table = (out / "table1.md").read_text()
+    assert "Episodic Return" in table and "Distance to Goal (cm)" in table and "-7.95 ± 0.48" in table
+    # The toy runs stop at 66 episodes, so no column of the paper's thresholds is reached...
+    assert "n/a" in table
+    # ...but the CSV and IQM machinery work at thresholds that are.
+    from sb3_erp import report as rpt
+
+    runs = rpt.find_runs(protocol)
+    metrics = {(m, s): read_metrics(d / "metrics.csv") for m, seeds in runs.items() for s, d in seeds.items()}
+    value = rpt.value_at(metrics[("erp-bpnn", 0)], 60, "return")
+    assert value is not None and value < 0
+    assert "Table" not in result.stderr
+
+
+def test_iqm_and_bootstrap():
+    import numpy as np
+
+    from sb3_erp.report import bootstrap_ci, iqm
+
+    assert iqm(np.array([1.0, 2.0, 3.0, 4.0])) == pytest.approx(2.5)
+    assert iqm(np.array([0.0, 1.0, 1.0, 1.0, 100.0, -100.0, 1.0, 1.0])) == pytest.approx(1.0)
+    lo, hi = bootstrap_ci(np.array([1.0, 2.0, 3.0, 4.0, 5.0]))
+    assert lo <= 3.0 <= hi
+
+
+def test_rl_zoo3_trains_a_single_reacher(tmp_path):
+    from sb3_erp.config import HYPERPARAMS_DIR
+
+    cmd = [
+        sys.executable,
+        "-m",
+        "rl_zoo3.train",
+        "--algo",
+        "ppo",
+        "--gym-packages",
+        "sb3_erp.envs",
+        "--env",
+        "sb3_erp/Reacher3DoF-v0",
+        "--conf-file",
+        str(HYPERPARAMS_DIR / "ppo.yml"),
+        "-n",
+        "1600",
+        "--log-folder",
+        str(tmp_path),
+        "--eval-freq",
+        "-1",
+    ]
+    run(cmd, cwd=tmp_path)
+    assert list(tmp_path.glob("ppo/sb3_erp-Reacher3DoF-v0_1/*.zip"))
