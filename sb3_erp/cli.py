@@ -63,6 +63,12 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from sb3_erp.bench import main
+
+    return main(args.method, args.iterations, naive=not args.no_naive)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-erp", description="ERP-BPNN multi-task reinforcement learning on SB3")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -94,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--path-episodes", type=int, default=80_000, help="Figure 5 draws the best policies at this episode count"
     )
     rpt.set_defaults(func=_report)
+
+    bn = commands.add_parser("bench", help="seconds per iteration against the naive stock-SB3 loop (JSON last line)")
+    bn.add_argument("--method", default="erp-bpnn")
+    bn.add_argument("--iterations", type=int, default=50)
+    bn.add_argument("--no-naive", action="store_true", help="skip the naive loop")
+    bn.set_defaults(func=_bench)
     return parser
 
 

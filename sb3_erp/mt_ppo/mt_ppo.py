@@ -368,6 +368,8 @@ class MultiTaskPPO(PPO):
         """Phase and task of the iteration about to run (Algorithm 1)."""
         if self.iteration < self.jumpstart_iterations * self.n_tasks:
             return JUMPSTART, self.iteration // self.jumpstart_iterations
+        if self._requested_task is None and not self.history:
+            return MAIN, 0  # no jumpstart: nothing to choose from yet
         if self._requested_task is None:
             raise RuntimeError(
                 "no task was requested for the main loop: pass a TaskSelectionCallback (e.g. ERPCallback) to learn()"
