@@ -2,6 +2,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -33,6 +34,7 @@ def test_arm_spaces_reward_and_info(dof):
     assert env.observation_space.shape == (3 * dof + 4,)
     assert env.action_space.shape == (dof,)
     check_env(env.unwrapped, skip_render_check=True)
+    gym_check_env(gym.make(reacher_id(dof)).unwrapped, skip_render_check=True)
     obs, _ = env.reset(seed=0)
     steps = 0
     truncated = False
@@ -152,3 +154,53 @@ def test_rgb_render():
     except Exception as exc:  # no offscreen GL on this machine
         pytest.skip(f"offscreen rendering unavailable: {exc}")
     assert frame.shape == (64, 64, 3) and frame.std() > 0
+
+
+def _inverse_kinematics(model, data, n, rng, restarts=8, iterations=100):
+    """Joint angles putting the fingertip on the target: damped least squares with random restarts."""
+    scratch = mujoco.MjData(model)
+    tip, target = model.body("fingertip").id, model.body("target").id
+    jac = np.zeros((3, model.nv))
+    best, best_err = None, np.inf
+    for restart in range(restarts):
+        scratch.qpos[:] = data.qpos
+        if restart:
+            scratch.qpos[:n] = rng.uniform(-2.5, 2.5, size=n)
+        for _ in range(iterations):
+            mujoco.mj_kinematics(model, scratch)
+            mujoco.mj_comPos(model, scratch)
+            err = (scratch.xpos[target] - scratch.xpos[tip])[:2]
+            mujoco.mj_jacBody(model, scratch, jac, None, tip)
+            j = jac[:2, :n]
+            scratch.qpos[:n] += j.T @ np.linalg.solve(j @ j.T + 1e-4 * np.eye(2), err)
+            scratch.qpos[1:n] = np.clip(scratch.qpos[1:n], -2.95, 2.95)  # inside the +-3 rad limits
+        mujoco.mj_kinematics(model, scratch)
+        e = np.linalg.norm((scratch.xpos[target] - scratch.xpos[tip])[:2])
+        if e < best_err:
+            best, best_err = scratch.qpos[:n].copy(), e
+    best[0] = data.qpos[0] + (best[0] - data.qpos[0] + np.pi) % (2 * np.pi) - np.pi  # unlimited base joint
+    return best
+
+
+@pytest.mark.parametrize("dof", [2, 3, 4])
+def test_every_arm_reaches_random_goals_within_1cm(dof):
+    """Inverse kinematics, then a joint PD controller through env.step: within 1 cm in 50 steps.
+
+    Goals closer than 3 cm to the base are skipped: with Reacher-v5's +-3 rad elbow limit the
+    2-DoF arm cannot fold closer than 1.8 cm (|0.1 - 0.11 e^{3i}|), a property of Reacher-v5 itself.
+    """
+    env = gym.make(reacher_id(dof))
+    rng = np.random.default_rng(0)
+    reached = 0
+    for seed in range(25):
+        env.reset(seed=seed)
+        sim = env.unwrapped
+        if np.linalg.norm(sim.goal) < 0.03:
+            continue
+        q_star = _inverse_kinematics(sim.model, sim.data, dof, rng)
+        for _ in range(50):
+            q, qd = sim.data.qpos[:dof], sim.data.qvel[:dof]
+            _, _, _, truncated, info = env.step(np.clip(q_star - q - 0.2 * qd, -1, 1).astype(np.float32))
+        assert truncated and info["distance"] < 0.01, (seed, info["distance"])
+        reached += 1
+    assert reached >= 20

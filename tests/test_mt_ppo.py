@@ -236,10 +236,46 @@ def test_same_seed_same_history():
     assert run() == run()
 
 
+def test_random_mlp_tasks_never_influence_each_other():
+    """Without laterals, training any task leaves every other task's actions and values unchanged."""
+    import torch as th
+
+    model = small_model(jumpstart=1, policy="IndependentMlpPolicy")
+    obs = th.as_tensor(np.random.default_rng(0).normal(size=(9, 16)), dtype=th.float32)
+
+    def outputs():
+        out = []
+        for task in range(3):
+            model.policy.set_task(task)
+            with th.no_grad():
+                out.append(
+                    (model.policy.get_distribution(obs).distribution.mean.clone(), model.policy.predict_values(obs).clone())
+                )
+        model.policy.set_task(model.active_task)
+        return out
+
+    class Check(MultiTaskCallback):
+        def _on_training_start(self):
+            self.before = outputs()
+
+        def _on_iteration_end(self, record):
+            after = outputs()
+            for task in range(3):
+                changed = not th.equal(after[task][0], self.before[task][0])
+                assert changed == (task == record["task"]), (record["iteration"], task)
+                assert th.equal(after[task][1], self.before[task][1]) == (task != record["task"])
+            self.before = after
+            return record["iteration"] < 7
+
+    model.learn(10**9, callback=[RandomTaskCallback(), Check()])
+    assert model.iteration == 7
+
+
 @pytest.mark.slow
-def test_jumpstart_improves_return():
-    """Twenty PPO iterations on the 2-DoF arm (the paper's settings) raise its average return."""
-    model = MultiTaskPPO("BPNNPolicy", make_reacher_tasks(n_envs=8, seed=0, dofs=(2,)), jumpstart_iterations=60, seed=0)
-    model.learn(10**9, callback=StopAfter(60))
-    returns = [r["return"][0] for r in model.history]
-    assert np.mean(returns[-10:]) > np.mean(returns[:10]) + 5
+def test_real_run_improves_every_task():
+    """The paper's settings on the three reachers: every task's return rises clearly."""
+    model = MultiTaskPPO("BPNNPolicy", make_reacher_tasks(n_envs=8, seed=0), jumpstart_iterations=20, seed=0)
+    model.learn(10**9, callback=[ERPCallback(), StopAfter(150)])
+    for task in range(3):
+        returns = [r["return"][task] for r in model.history if r["return"][task] is not None]
+        assert np.mean(returns[-5:]) > np.mean(returns[:5]) + 10, (task, returns[:5], returns[-5:])

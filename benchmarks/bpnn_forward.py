@@ -1,0 +1,78 @@
+"""Micro-benchmark: the batched BPNN forward against a loop over every pair of modules (Eq. 1).
+
+    python benchmarks/bpnn_forward.py
+
+Prints, for 3 and 10 tasks, microseconds per call of the rollout forward (no grad, batch 8) and
+of a training forward + backward (batch 32, one task trainable), each side on the same weights,
+and the last line as JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import torch as th
+
+from sb3_erp.common.bpnn import BPNN
+
+
+def loop_forward(net: BPNN, x: th.Tensor, task: int) -> th.Tensor:
+    """Eq. 1 as a loop over modules and over every ordered pair (m, t)."""
+    mods, n, act = net.task_modules, net.n_tasks, net.activation
+    h = [act(x @ m.weights[0].T + m.biases[0]) for m in mods]
+    for layer in range(1, len(net.hidden)):
+        new = []
+        for m in range(n):
+            pre = h[m] @ mods[m].weights[layer].T + mods[m].biases[layer]
+            for k, t in enumerate(t for t in range(n) if t != m):
+                pre = pre + h[t] @ mods[m].lateral_weights[layer - 1][k].T + mods[m].lateral_biases[layer - 1][k]
+            new.append(act(pre))
+        h = new
+    out = h[task] @ mods[task].head_weight.T + mods[task].head_bias
+    for k, t in enumerate(t for t in range(n) if t != task):
+        out = out + h[t] @ mods[task].head_lateral_weight[k].T + mods[task].head_lateral_bias[k]
+    return out
+
+
+def _time(fn, repeats: int) -> float:
+    fn()
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - start) / repeats * 1e6
+
+
+def main() -> dict:
+    th.set_num_threads(1)
+    results = {}
+    for n_tasks in (3, 10):
+        net = BPNN(n_tasks, 16, [2, 2, 2], [2 + k % 3 for k in range(n_tasks)])
+        for p in net.parameters():
+            p.requires_grad_(False)
+        for p in net.task_parameters(0):
+            p.requires_grad_(True)
+        x8, x32 = th.randn(8, 16), th.randn(32, 16)
+        assert th.allclose(net(x8, 0), loop_forward(net, x8, 0), atol=1e-5)
+
+        def rollout(f):
+            with th.no_grad():
+                f(x8, 0)
+
+        def update(f):
+            net.zero_grad(set_to_none=True)
+            f(x32, 0).sum().backward()
+
+        row = {}
+        for name, step in (("rollout", rollout), ("update", update)):
+            batched = _time(lambda s=step: s(net), 300)
+            loop = _time(lambda s=step: s(lambda x, t: loop_forward(net, x, t)), 300)
+            row[name] = {"batched_us": round(batched, 1), "loop_us": round(loop, 1), "speedup": round(loop / batched, 2)}
+        results[f"{n_tasks}_tasks"] = row
+        print(n_tasks, "tasks:", row)
+    print(json.dumps(results))
+    return results
+
+
+if __name__ == "__main__":
+    main()
