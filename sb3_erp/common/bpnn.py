@@ -229,11 +229,8 @@ class BPNN(nn.Module):
             for layer in range(len(self.hidden))
         ]
 
-    def hidden_activations(self, x: th.Tensor) -> list[th.Tensor]:
-        """Hidden activations of every module, one ``(n_tasks, batch, width)`` tensor per layer."""
-        return self._hidden(x, self._stacked()[0])
-
     def _hidden(self, x: th.Tensor, stacked: list[tuple[th.Tensor, th.Tensor]]) -> list[th.Tensor]:
+        """Hidden activations of every module, one ``(n_tasks, batch, width)`` tensor per layer."""
         batch = x.shape[0]
         w, b = stacked[0]
         h = self.activation(th.matmul(x, w.transpose(1, 2)) + b)

@@ -37,19 +37,21 @@ class VecEpisodeReturn(VecEnvWrapper):
         return obs, rewards, dones, infos
 
 
+def _innermost(venv: VecEnv) -> VecEnv:
+    while isinstance(venv, VecEnvWrapper):
+        venv = venv.venv
+    return venv
+
+
 def get_env_state(venv: VecEnv) -> Any | None:
-    """The state of the innermost env that can save one (``get_state``), or ``None``."""
-    inner = venv
-    while isinstance(inner, VecEnvWrapper):
-        inner = inner.venv
+    """The state of the innermost env if it can save one (``get_state``), else ``None``."""
+    inner = _innermost(venv)
     return inner.get_state() if hasattr(inner, "get_state") else None
 
 
 def set_env_state(venv: VecEnv, state: Any) -> None:
     """Restore :func:`get_env_state`'s result into the same kind of env."""
-    inner = venv
-    while isinstance(inner, VecEnvWrapper):
-        inner = inner.venv
+    inner = _innermost(venv)
     if not hasattr(inner, "set_state"):
         raise TypeError(f"{type(inner).__name__} cannot restore a saved env state")
     inner.set_state(state)
