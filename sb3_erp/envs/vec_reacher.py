@@ -12,7 +12,7 @@ keywords) is reproduced, so VecNormalize, SB3's episode buffers and callbacks wo
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
@@ -239,8 +239,3 @@ class ReacherVecEnv(VecEnv):
         from stable_baselines3.common.monitor import Monitor
 
         return [wrapper_class is Monitor for _ in self._get_indices(indices)]
-
-    def seed(self, seed: int | None = None) -> Sequence[int | None]:  # type: ignore[override]
-        if seed is not None:
-            self.action_space.seed(seed)
-        return super().seed(seed)
