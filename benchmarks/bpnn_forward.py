@@ -19,19 +19,24 @@ from sb3_erp.common.bpnn import BPNN
 
 def loop_forward(net: BPNN, x: th.Tensor, task: int) -> th.Tensor:
     """Eq. 1 as a loop over modules and over every ordered pair (m, t)."""
-    mods, n, act = net.task_modules, net.n_tasks, net.activation
-    h = [act(x @ m.weights[0].T + m.biases[0]) for m in mods]
-    for layer in range(1, len(net.hidden)):
-        new = []
+    mods = net.task_modules
+    n = net.n_tasks
+    act = net.activation
+    head = len(net.hidden)
+    h = [act(x @ m.own_weight(0).T + m.own_bias(0)) for m in mods]
+    for layer in range(1, head):
+        new_h = []
         for m in range(n):
-            pre = h[m] @ mods[m].weights[layer].T + mods[m].biases[layer]
-            for k, t in enumerate(t for t in range(n) if t != m):
-                pre = pre + h[t] @ mods[m].lateral_weights[layer - 1][k].T + mods[m].lateral_biases[layer - 1][k]
-            new.append(act(pre))
-        h = new
-    out = h[task] @ mods[task].head_weight.T + mods[task].head_bias
-    for k, t in enumerate(t for t in range(n) if t != task):
-        out = out + h[t] @ mods[task].head_lateral_weight[k].T + mods[task].head_lateral_bias[k]
+            pre = h[m] @ mods[m].own_weight(layer).T + mods[m].own_bias(layer)
+            if net.lateral:
+                for t in (t for t in range(n) if t != m):
+                    pre = pre + h[t] @ mods[m].lateral_weight(layer, t).T + mods[m].lateral_bias(layer, t)
+            new_h.append(act(pre))
+        h = new_h
+    out = h[task] @ mods[task].own_weight(head).T + mods[task].own_bias(head)
+    if net.lateral_output:
+        for t in (t for t in range(n) if t != task):
+            out = out + h[t] @ mods[task].lateral_weight(head, t).T + mods[task].lateral_bias(head, t)
     return out
 
 

@@ -20,20 +20,21 @@ def reference_bpnn(net: BPNN, x: th.Tensor, task: int) -> th.Tensor:
     mods = net.task_modules
     n = net.n_tasks
     act = net.activation
-    h = [act(x @ m.weights[0].T + m.biases[0]) for m in mods]
-    for layer in range(1, len(net.hidden)):
+    head = len(net.hidden)
+    h = [act(x @ m.own_weight(0).T + m.own_bias(0)) for m in mods]
+    for layer in range(1, head):
         new_h = []
         for m in range(n):
-            pre = h[m] @ mods[m].weights[layer].T + mods[m].biases[layer]
+            pre = h[m] @ mods[m].own_weight(layer).T + mods[m].own_bias(layer)
             if net.lateral:
-                for k, t in enumerate(t for t in range(n) if t != m):
-                    pre = pre + h[t] @ mods[m].lateral_weights[layer - 1][k].T + mods[m].lateral_biases[layer - 1][k]
+                for t in (t for t in range(n) if t != m):
+                    pre = pre + h[t] @ mods[m].lateral_weight(layer, t).T + mods[m].lateral_bias(layer, t)
             new_h.append(act(pre))
         h = new_h
-    out = h[task] @ mods[task].head_weight.T + mods[task].head_bias
+    out = h[task] @ mods[task].own_weight(head).T + mods[task].own_bias(head)
     if net.lateral_output:
-        for k, t in enumerate(t for t in range(n) if t != task):
-            out = out + h[t] @ mods[task].head_lateral_weight[k].T + mods[task].head_lateral_bias[k]
+        for t in (t for t in range(n) if t != task):
+            out = out + h[t] @ mods[task].lateral_weight(head, t).T + mods[task].lateral_bias(head, t)
     return out
 
 
@@ -56,10 +57,15 @@ def test_bpnn_matches_loop_reference(lateral, lateral_output, n_tasks):
 
 def test_first_layer_has_no_laterals_and_counts():
     net = BPNN(3, 16, [2, 2, 2], [2, 3, 4])
-    module = net.task_modules[0]
-    assert [tuple(w.shape) for w in module.lateral_weights] == [(2, 2, 2), (2, 2, 2)]
-    assert tuple(module.head_lateral_weight.shape) == (2, 2, 2)
-    assert len(BPNN(3, 16, [2, 2, 2], [2, 3, 4], lateral=False).task_modules[0].lateral_weights) == 0
+    module = net.task_modules[1]
+    # Layer 0 is the module's own; layers 1, 2 and the head hold the own block and two laterals.
+    assert module.fused == [False, True, True, True]
+    assert [tuple(w.shape) for w in module.weights] == [(2, 16), (2, 6), (2, 6), (3, 6)]
+    assert [tuple(b.shape) for b in module.biases] == [(2,), (3, 2), (3, 2), (3, 3)]
+    with pytest.raises(ValueError, match="no lateral"):
+        module.lateral_weight(0, 0)
+    assert BPNN(3, 16, [2, 2, 2], [2, 3, 4], lateral=False).task_modules[0].fused == [False] * 4
+    assert BPNN(3, 16, [2, 2, 2], [2, 3, 4], lateral_output=False).task_modules[0].fused == [False, True, True, False]
 
 
 @pytest.mark.parametrize("policy_class", [BPNNPolicy, IndependentMlpPolicy])
@@ -77,9 +83,11 @@ def test_output_shapes_per_task(policy_class):
 
 
 def _perturb_own(policy: BPNNPolicy, task: int) -> None:
+    module = policy.actor.task_modules[task]
     with th.no_grad():
-        for p in policy.actor.task_modules[task].own_parameters():
-            p.add_(th.randn_like(p))
+        for layer in range(len(module.weights)):
+            module.own_weight(layer).add_(th.randn_like(module.own_weight(layer)))
+            module.own_bias(layer).add_(th.randn_like(module.own_bias(layer)))
 
 
 @pytest.mark.parametrize("source, target", [(0, 2), (2, 0), (1, 0)])
@@ -107,14 +115,32 @@ def test_freezing_sets_requires_grad_exactly():
         for frozen_laterals in (True, False):
             policy.freeze_laterals(frozen_laterals)
             trainable = {id(p) for p in policy.parameters() if p.requires_grad}
-            expected = set()
-            for net in (policy.actor, policy.critic):
-                module = net.task_modules[task]
-                expected |= {id(p) for p in module.own_parameters()}
-                if not frozen_laterals:
-                    expected |= {id(p) for p in module.lateral_parameters()}
+            expected = {id(p) for net in (policy.actor, policy.critic) for p in net.task_modules[task].parameters()}
             expected.add(id(policy.log_stds[task]))
             assert trainable == expected
+            # Frozen laterals: the gradient reaches the own blocks only.
+            policy.optimizer.zero_grad()
+            values, log_prob, _ = policy.evaluate_actions(th.randn(4, 16), th.zeros(4, task + 2))
+            (values.sum() + log_prob.sum()).backward()
+            module = policy.critic.task_modules[task]
+            for layer in (1, 2, 3):
+                grad = module.weights[layer].grad
+                assert grad[:, module._block(layer, task)].abs().sum() > 0
+                laterals = [grad[:, module._block(layer, t)] for t in range(3) if t != task]
+                assert all(bool((g == 0).all()) for g in laterals) == frozen_laterals
+
+
+def test_trained_laterals_cannot_be_frozen_again():
+    policy = make_policy()
+    policy.set_task(0)
+    policy.freeze_laterals(False)
+    values, _, _ = policy.evaluate_actions(th.randn(4, 16), th.zeros(4, 2))
+    values.sum().backward()
+    policy.optimizer.step()
+    with pytest.raises(RuntimeError, match="have been trained"):
+        policy.freeze_laterals(True)
+    with pytest.raises(ValueError, match="weight decay"):
+        make_policy(optimizer_kwargs={"weight_decay": 1e-4}).freeze_laterals(True)
 
 
 def _snapshot(model: MultiTaskPPO) -> tuple[dict[str, th.Tensor], dict[str, dict]]:
@@ -127,16 +153,25 @@ def _snapshot(model: MultiTaskPPO) -> tuple[dict[str, th.Tensor], dict[str, dict
     return params, state
 
 
-def _expected_trainable(model: MultiTaskPPO, task: int, laterals: bool) -> set[str]:
-    names = set()
+def _expected_trainable(model: MultiTaskPPO, task: int) -> set[str]:
     index = {id(p): name for name, p in model.policy.named_parameters()}
-    for net in (model.policy.actor, model.policy.critic):
-        module = net.task_modules[task]
-        names |= {index[id(p)] for p in module.own_parameters()}
-        if laterals:
-            names |= {index[id(p)] for p in module.lateral_parameters()}
+    names = {index[id(p)] for net in (model.policy.actor, model.policy.critic) for p in net.task_modules[task].parameters()}
     names.add(index[id(model.policy.log_stds[task])])
     return names
+
+
+def _lateral_entries(model: MultiTaskPPO, task: int) -> dict[str, th.Tensor]:
+    """The lateral blocks of ``task``'s modules, by parameter name (cloned)."""
+    out = {}
+    for prefix, net in (("actor", model.policy.actor), ("critic", model.policy.critic)):
+        module = net.task_modules[task]
+        for layer, fused in enumerate(module.fused):
+            if fused:
+                for source in range(net.n_tasks):
+                    if source != task:
+                        out[f"{prefix}.{layer}.{source}.w"] = module.lateral_weight(layer, source).detach().clone()
+                        out[f"{prefix}.{layer}.{source}.b"] = module.lateral_bias(layer, source).detach().clone()
+    return out
 
 
 class _Recorder(ScriptedTaskCallback):
@@ -150,11 +185,12 @@ class _Recorder(ScriptedTaskCallback):
     def _on_rollout_start(self) -> None:
         if self.before is None:
             self.before = _snapshot(self.model)
+            self.laterals_before = {t: _lateral_entries(self.model, t) for t in range(self.model.n_tasks)}
 
     def _on_iteration_end(self, record):
         params, state = _snapshot(self.model)
         old_params, old_state = self.before
-        allowed = _expected_trainable(self.model, record["task"], laterals=record["phase"] == "main")
+        allowed = _expected_trainable(self.model, record["task"])
         for name, value in params.items():
             if name in allowed:
                 continue
@@ -164,11 +200,15 @@ class _Recorder(ScriptedTaskCallback):
                 for k in state[name]:
                     assert th.equal(th.as_tensor(state[name][k]), th.as_tensor(old_state[name][k])), f"Adam {k} of {name}"
         moved = {name for name in allowed if not th.equal(params[name], old_params[name])}
-        # The own weights always move; laterals move in the main loop.
-        assert any(".weight" in n and "lateral" not in n for n in moved)
+        assert any("layer0_weight" in n for n in moved)  # the own layers always train
+        laterals_after = _lateral_entries(self.model, record["task"])
+        laterals_moved = [k for k, v in laterals_after.items() if not th.equal(v, self.laterals_before[record["task"]][k])]
         if record["phase"] == "main":
-            assert any("lateral" in n for n in moved), "laterals into the trained module must train in the main loop"
+            assert laterals_moved, "laterals into the trained module must train in the main loop"
+        else:
+            assert not laterals_moved, f"frozen laterals moved in the jumpstart: {laterals_moved}"
         self.before = (params, state)
+        self.laterals_before = {t: _lateral_entries(self.model, t) for t in range(self.model.n_tasks)}
         self.checked += 1
         return super()._on_iteration_end(record)
 
@@ -209,7 +249,7 @@ def test_save_load_predict_roundtrip(tmp_path, policy):
     loaded = MultiTaskPPO.load(tmp_path / "model.zip", envs=make_reacher_tasks(n_envs=2, seed=0))
     assert loaded.active_task == 1 and loaded.policy.active_task == 1
     # Freezing is re-applied after load: only task 1's parameters are trainable.
-    assert {n for n, p in loaded.policy.named_parameters() if p.requires_grad} == _expected_trainable(loaded, 1, laterals=True)
+    assert {n for n, p in loaded.policy.named_parameters() if p.requires_grad} == _expected_trainable(loaded, 1)
     for task in range(3):
         loaded.set_task(task)
         actions = loaded.predict(obs, deterministic=True)[0]

@@ -11,109 +11,123 @@ when ``lateral_output=True`` (the default, as in progressive networks, Rusu et a
 receives laterals from the last hidden layer of every other module; Eq. 1 indexes layers up to the
 output layer ``L``, which we read as including it.
 
-Parameters are stored per module (:class:`BPNNModule`), so freezing is a matter of
-``requires_grad`` on whole tensors and an optimizer never holds state for a frozen entry of a
-tensor that is partly trained. The forward pass stacks the modules' weights and computes every
-layer of every module with two batched ``einsum`` calls, whatever the number of tasks.
+Storage: each module holds, for every layer that has laterals, **one** weight tensor of shape
+``(width, n_tasks * previous width)`` whose block ``t`` is ``U^(m:t)`` and whose block ``m`` is the
+own ``W^(m)``, and one bias tensor of shape ``(n_tasks, width)`` whose row ``t`` is ``b^(m:t)`` and
+row ``m`` the own bias (:meth:`BPNNModule.own_weight` and friends give the blocks as views). So:
+
+* a module's tensors are exactly what trains with its task (its layers and the laterals coming
+  into it), and freezing the other tasks is ``requires_grad`` on whole tensors;
+* a layer of every module is one ``matmul`` of the stacked rows with the concatenation of all
+  modules' previous activations, whatever the number of tasks, with nothing to assemble per call;
+* freezing only the laterals (the paper's jumpstart) masks their blocks' gradients to zero. Adam's
+  moments of those entries then stay exactly zero, so they cannot move; :meth:`BPNN.freeze_laterals`
+  refuses when they are not zero (laterals trained before), where masking would not be enough.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import torch as th
 from torch import nn
 
 
 class BPNNModule(nn.Module):
-    """The parameters of one task's module: its own layers, its head and the laterals coming into it.
+    """The tensors of one task's module: its own layers, its head and the laterals coming into it.
 
-    :param n_tasks: number of modules in the network (laterals come from the ``n_tasks - 1`` others).
+    :param index: this module's position among the modules (its block in the fused tensors).
+    :param n_tasks: number of modules in the network.
     :param in_dim: input size (the observation's).
     :param hidden: hidden layer sizes.
     :param out_dim: size of this task's output head.
-    :param lateral: whether the module has incoming laterals.
+    :param lateral: whether the module has incoming laterals (with ``n_tasks > 1``).
     :param lateral_output: whether the head has incoming laterals too (only with ``lateral``).
     """
 
     def __init__(
-        self, n_tasks: int, in_dim: int, hidden: Sequence[int], out_dim: int, lateral: bool, lateral_output: bool
+        self, index: int, n_tasks: int, in_dim: int, hidden: Sequence[int], out_dim: int, lateral: bool, lateral_output: bool
     ) -> None:
         super().__init__()
+        self.index = index
+        self.n_tasks = n_tasks
         sizes = [in_dim, *hidden]
-        others = n_tasks - 1
-        has_laterals = lateral and others > 0
-
+        outs = [*hidden, out_dim]
+        # Layer l (0-based) has laterals for l >= 1; the last "layer" is the head.
+        self.fused = [lateral and n_tasks > 1 and i >= 1 and (i < len(hidden) or lateral_output) for i in range(len(outs))]
+        self.weights: list[nn.Parameter] = []
+        self.biases: list[nn.Parameter] = []
         # Plain attributes rather than ParameterLists: a flat module tree keeps parameters() cheap
         # (SB3 walks it at every minibatch to clip gradients).
-        def param(name: str, *shape: int) -> nn.Parameter:
-            p = nn.Parameter(th.zeros(*shape))
-            self.register_parameter(name, p)
-            return p
+        for layer, (width, fused) in enumerate(zip(outs, self.fused)):
+            name = "head" if layer == len(hidden) else f"layer{layer}"
+            previous = sizes[layer]
+            weight = nn.Parameter(th.zeros(width, n_tasks * previous if fused else previous))
+            bias = nn.Parameter(th.zeros(n_tasks, width) if fused else th.zeros(width))
+            self.register_parameter(f"{name}_weight", weight)
+            self.register_parameter(f"{name}_bias", bias)
+            self.weights.append(weight)
+            self.biases.append(bias)
+        self._mask_laterals = False
+        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            if self.fused[layer]:
+                weight.register_hook(self._masker(self._own_mask(weight, layer, along_columns=True)))
+                bias.register_hook(self._masker(self._own_mask(bias, layer, along_columns=False)))
 
-        n_layers = len(hidden)
-        self.weights = [param(f"weight{i}", sizes[i + 1], sizes[i]) for i in range(n_layers)]
-        self.biases = [param(f"bias{i}", sizes[i + 1]) for i in range(n_layers)]
-        # Lateral l feeds hidden layer l (0-based, l >= 1) from layer l - 1 of the other modules.
-        self.lateral_weights = (
-            [param(f"lateral_weight{i}", others, sizes[i + 1], sizes[i]) for i in range(1, n_layers)] if has_laterals else []
-        )
-        self.lateral_biases = (
-            [param(f"lateral_bias{i}", others, sizes[i + 1]) for i in range(1, n_layers)] if has_laterals else []
-        )
-        self.head_weight = param("head_weight", out_dim, sizes[-1])
-        self.head_bias = param("head_bias", out_dim)
-        self.head_lateral_weight = (
-            param("head_lateral_weight", others, out_dim, sizes[-1]) if has_laterals and lateral_output else None
-        )
-        self.head_lateral_bias = param("head_lateral_bias", others, out_dim) if has_laterals and lateral_output else None
+    # --- blocks ----------------------------------------------------------------------------
 
-    def own_parameters(self) -> Iterator[nn.Parameter]:
-        """The module's own layers and head (frozen laterals excluded)."""
-        yield from self.weights
-        yield from self.biases
-        yield self.head_weight
-        yield self.head_bias
+    def _block(self, layer: int, source: int) -> slice:
+        width = self.weights[layer].shape[1] // self.n_tasks
+        return slice(source * width, (source + 1) * width)
 
-    def lateral_parameters(self) -> Iterator[nn.Parameter]:
-        """The laterals coming into this module (hidden layers and head)."""
-        yield from self.lateral_weights
-        yield from self.lateral_biases
-        if self.head_lateral_weight is not None:
-            yield self.head_lateral_weight
-            yield self.head_lateral_bias
-
-    def fused(self, index: int) -> list[tuple[th.Tensor, th.Tensor]]:
-        """This module's layers as ``(weight, bias)`` acting on every module's previous layer at once.
-
-        Layer 0 acts on the input: ``(width, in_dim)``. Every later layer (and the head) acts on
-        the concatenation of all modules' previous activations, in module order: its weight is
-        ``(width, n_tasks * previous width)`` holding the own weight in block ``index`` and the
-        laterals in the others, and its bias is the own bias plus the lateral biases (Eq. 1 sums
-        them). Without laterals, the own weight and bias are returned unchanged.
-
-        :param index: this module's position among the modules.
-        """
-
-        def row(own: th.Tensor, lateral: th.Tensor) -> th.Tensor:
-            blocks = th.cat([lateral[:index], own[None], lateral[index:]])  # (n_tasks, out, in)
-            return blocks.permute(1, 0, 2).reshape(own.shape[0], -1)
-
-        layers = [(self.weights[0], self.biases[0])]
-        for layer in range(1, len(self.weights)):
-            if len(self.lateral_weights):
-                w = row(self.weights[layer], self.lateral_weights[layer - 1])
-                layers.append((w, self.biases[layer] + self.lateral_biases[layer - 1].sum(dim=0)))
-            else:
-                layers.append((self.weights[layer], self.biases[layer]))
-        if self.head_lateral_weight is not None:
-            layers.append(
-                (row(self.head_weight, self.head_lateral_weight), self.head_bias + self.head_lateral_bias.sum(dim=0))
-            )
+    def _own_mask(self, tensor: th.Tensor, layer: int, along_columns: bool) -> th.Tensor:
+        mask = th.zeros_like(tensor)
+        if along_columns:
+            mask[:, self._block(layer, self.index)] = 1.0
         else:
-            layers.append((self.head_weight, self.head_bias))
-        return layers
+            mask[self.index] = 1.0
+        return mask
+
+    def _masker(self, mask: th.Tensor) -> Callable[[th.Tensor], th.Tensor]:
+        def hook(grad: th.Tensor) -> th.Tensor:
+            return grad * mask if self._mask_laterals else grad
+
+        return hook
+
+    def own_weight(self, layer: int) -> th.Tensor:
+        """``W^(m)`` of ``layer`` (the head is layer ``len(hidden)``), a view."""
+        w = self.weights[layer]
+        return w[:, self._block(layer, self.index)] if self.fused[layer] else w
+
+    def own_bias(self, layer: int) -> th.Tensor:
+        """``b^(m)`` of ``layer``, a view."""
+        b = self.biases[layer]
+        return b[self.index] if self.fused[layer] else b
+
+    def lateral_weight(self, layer: int, source: int) -> th.Tensor:
+        """``U^(m:source)`` of ``layer``, a view; only where the layer has laterals."""
+        if not self.fused[layer] or source == self.index:
+            raise ValueError(f"layer {layer} of module {self.index} has no lateral from module {source}")
+        return self.weights[layer][:, self._block(layer, source)]
+
+    def lateral_bias(self, layer: int, source: int) -> th.Tensor:
+        """``b^(m:source)`` of ``layer``, a view; only where the layer has laterals."""
+        if not self.fused[layer] or source == self.index:
+            raise ValueError(f"layer {layer} of module {self.index} has no lateral from module {source}")
+        return self.biases[layer][source]
+
+    def laterals_at_zero_moments(self, optimizer: th.optim.Optimizer) -> bool:
+        """Whether the optimizer holds no non-zero moment for any lateral entry of this module."""
+        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            if not self.fused[layer]:
+                continue
+            for p, along_columns in ((weight, True), (bias, False)):
+                lateral = 1.0 - self._own_mask(p, layer, along_columns)
+                for value in optimizer.state.get(p, {}).values():
+                    if th.is_tensor(value) and value.shape == p.shape and bool((value * lateral).any()):
+                        return False
+        return True
 
 
 class BPNN(nn.Module):
@@ -158,101 +172,95 @@ class BPNN(nn.Module):
         self.lateral_output = lateral_output and self.lateral
         self.activation = activation_fn()
         self.task_modules = nn.ModuleList(
-            BPNNModule(n_tasks, in_dim, hidden, out_dim, self.lateral, self.lateral_output) for out_dim in out_dims
+            BPNNModule(m, n_tasks, in_dim, hidden, out_dim, self.lateral, self.lateral_output)
+            for m, out_dim in enumerate(out_dims)
         )
         self._init_weights(ortho_init, head_gain, lateral_gain)
-        self._module_params = [list(m.parameters()) for m in self.task_modules]
-        self._cache: dict[int, tuple[tuple, list[tuple[th.Tensor, th.Tensor]]]] = {}
-        self._stacked_cache: tuple[tuple, list[tuple[th.Tensor, th.Tensor]]] | None = None
+        self._params = list(self.parameters())
+        self._cache: tuple[tuple, list[tuple[th.Tensor, th.Tensor]]] | None = None
 
     def _init_weights(self, ortho_init: bool, head_gain: float, lateral_gain: float) -> None:
-        def orthogonal(w: th.Tensor, gain: float) -> None:
-            # A stacked lateral tensor holds one map per source module: initialise each alone.
-            for matrix in w.data.reshape(-1, *w.shape[-2:]):
-                nn.init.orthogonal_(matrix, gain=gain) if gain > 0 else nn.init.zeros_(matrix)
+        heads = len(self.hidden)
+        with th.no_grad():
+            for module in self.task_modules:
+                for layer in range(heads + 1):
+                    own_gain = head_gain if layer == heads else math.sqrt(2)
+                    if ortho_init:
+                        nn.init.orthogonal_(module.own_weight(layer), gain=own_gain)
+                    else:
+                        nn.init.kaiming_uniform_(module.own_weight(layer), a=math.sqrt(5))  # nn.Linear's default
+                    if not module.fused[layer]:
+                        continue
+                    # Head laterals on the head's scale, so a small initial actor output stays small.
+                    gain = (head_gain if layer == heads else lateral_gain) if lateral_gain > 0 else 0.0
+                    for source in range(self.n_tasks):
+                        if source != module.index:
+                            block = module.lateral_weight(layer, source)
+                            nn.init.orthogonal_(block, gain=gain) if gain > 0 else nn.init.zeros_(block)
 
-        for module in self.task_modules:
-            for w in [*module.weights, module.head_weight]:
-                if ortho_init:
-                    orthogonal(w, head_gain if w is module.head_weight else math.sqrt(2))
-                else:
-                    nn.init.kaiming_uniform_(w, a=math.sqrt(5))  # nn.Linear's default
-            for w in module.lateral_weights:
-                orthogonal(w, lateral_gain)
-            if module.head_lateral_weight is not None:
-                # On the head's scale, so a small initial actor output stays small.
-                orthogonal(module.head_lateral_weight, head_gain if lateral_gain > 0 else 0.0)
-
-    def task_parameters(self, task: int, laterals: bool = True) -> Iterator[nn.Parameter]:
-        """Parameters that train with ``task``: its module, its head and (optionally) the laterals into it.
+    def task_parameters(self, task: int) -> Iterator[nn.Parameter]:
+        """The tensors that train with ``task``: its module, its head and the laterals into it.
 
         :param task: task index.
-        :param laterals: include the laterals coming into the task's module.
         """
+        yield from self.task_modules[task].parameters()
+
+    def freeze_laterals(self, frozen: bool, optimizer: th.optim.Optimizer | None = None) -> None:
+        """Mask (``True``) or unmask the lateral blocks' gradients of every module.
+
+        :param frozen: whether laterals are frozen.
+        :param optimizer: the optimizer training this network: freezing is refused if it holds
+            non-zero moments for a lateral entry, which would keep moving it.
+        """
+        if frozen and optimizer is not None:
+            bad = [m.index for m in self.task_modules if not m.laterals_at_zero_moments(optimizer)]
+            if bad:
+                raise RuntimeError(
+                    f"the laterals of modules {bad} have been trained: their optimizer moments would keep moving them, "
+                    "so they cannot be frozen again (the paper freezes them only in the jumpstart, before they ever train)"
+                )
+        for module in self.task_modules:
+            module._mask_laterals = frozen
+
+    def _stacked(self) -> list[tuple[th.Tensor, th.Tensor]]:
+        """Every module's hidden-layer rows stacked per layer, as ``(weights, biases)``.
+
+        Cached when no autograd is needed, keyed on the parameters' version counters (an optimizer
+        step, ``load_state_dict`` or any in-place change bumps them, so a stale entry is never used).
+        """
+        needs_graph = th.is_grad_enabled() and any(p.requires_grad for p in self._params)
+        if not needs_graph:
+            key = tuple((p._version, p.data_ptr()) for p in self._params)
+            if self._cache is not None and self._cache[0] == key:
+                return self._cache[1]
+        modules = self.task_modules
+        stacked = []
+        for layer in range(len(self.hidden)):
+            weights = th.stack([m.weights[layer] for m in modules])
+            biases = th.stack([m.biases[layer] for m in modules])
+            # Eq. 1 sums the own bias and one bias per lateral pair.
+            stacked.append((weights, (biases.sum(dim=1) if modules[0].fused[layer] else biases)[:, None]))
+        if not needs_graph:
+            self._cache = (key, stacked)
+        return stacked
+
+    def forward(self, x: th.Tensor, task: int) -> th.Tensor:
+        """Output of ``task``'s head for a batch of inputs ``x`` of shape ``(batch, in_dim)``."""
         module = self.task_modules[task]
-        yield from module.own_parameters()
-        if laterals:
-            yield from module.lateral_parameters()
-
-    def _fused_module(self, index: int) -> list[tuple[th.Tensor, th.Tensor]]:
-        """Module ``index``'s fused layers, rebuilt only when autograd needs them or they changed.
-
-        A module that is frozen (or any module under ``no_grad``) gets its fused tensors from a
-        cache keyed on its parameters' versions: every in-place update (an optimizer step,
-        ``load_state_dict``) bumps a version, so a stale entry can never be used.
-        """
-        params = self._module_params[index]
-        if th.is_grad_enabled() and any(p.requires_grad for p in params):
-            return self.task_modules[index].fused(index)
-        key = tuple((p._version, p.data_ptr()) for p in params)
-        cached = self._cache.get(index)
-        if cached is None or cached[0] != key:
-            with th.no_grad():
-                cached = (key, self.task_modules[index].fused(index))
-            self._cache[index] = cached
-        return cached[1]
-
-    def _stacked(self) -> tuple[list[tuple[th.Tensor, th.Tensor]], list[list[tuple[th.Tensor, th.Tensor]]]]:
-        """Hidden layers of all modules stacked per layer, and each module's fused layers."""
-        fused = [self._fused_module(m) for m in range(self.n_tasks)]
-        if all(self._cache.get(m, (None, None))[1] is f for m, f in enumerate(fused)):
-            # Nothing rebuilt for autograd: the stacked tensors of the cached modules are reusable.
-            key = tuple(id(f) for f in fused)
-            if self._stacked_cache is None or self._stacked_cache[0] != key:
-                self._stacked_cache = (key, self._stack(fused))
-            return self._stacked_cache[1], fused
-        return self._stack(fused), fused
-
-    def _stack(self, fused: list[list[tuple[th.Tensor, th.Tensor]]]) -> list[tuple[th.Tensor, th.Tensor]]:
-        return [
-            (th.stack([f[layer][0] for f in fused]), th.stack([f[layer][1] for f in fused])[:, None])
-            for layer in range(len(self.hidden))
-        ]
-
-    def _hidden(self, x: th.Tensor, stacked: list[tuple[th.Tensor, th.Tensor]]) -> list[th.Tensor]:
-        """Hidden activations of every module, one ``(n_tasks, batch, width)`` tensor per layer."""
+        if not self.lateral:
+            h = x
+            for w, b in zip(module.weights[:-1], module.biases[:-1]):
+                h = self.activation(nn.functional.linear(h, w, b))
+            return nn.functional.linear(h, module.weights[-1], module.biases[-1])
+        stacked = self._stacked()
         batch = x.shape[0]
         w, b = stacked[0]
         h = self.activation(th.matmul(x, w.transpose(1, 2)) + b)
-        layers = [h]
         for w, b in stacked[1:]:
             # (n_tasks, batch, width) -> (batch, n_tasks * width): every module's input, laterals included.
             h_all = h.transpose(0, 1).reshape(batch, -1)
             h = self.activation(th.matmul(h_all, w.transpose(1, 2)) + b)
-            layers.append(h)
-        return layers
-
-    def forward(self, x: th.Tensor, task: int) -> th.Tensor:
-        """Output of ``task``'s head for a batch of inputs ``x`` of shape ``(batch, in_dim)``."""
-        if not self.lateral:
-            h = x
-            layers = self._fused_module(task)
-            for w, b in layers[:-1]:
-                h = self.activation(nn.functional.linear(h, w, b))
-            return nn.functional.linear(h, *layers[-1])
-        stacked, fused = self._stacked()
-        last = self._hidden(x, stacked)[-1]
-        head_w, head_b = fused[task][-1]
-        if self.lateral_output:
-            return nn.functional.linear(last.transpose(0, 1).reshape(x.shape[0], -1), head_w, head_b)
-        return nn.functional.linear(last[task], head_w, head_b)
+        if not self.lateral_output:
+            return nn.functional.linear(h[task], module.weights[-1], module.biases[-1])
+        last = h.transpose(0, 1).reshape(batch, -1)
+        return nn.functional.linear(last, module.weights[-1], module.biases[-1].sum(dim=0))

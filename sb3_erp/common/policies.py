@@ -31,8 +31,9 @@ class BPNNPolicy(ActorCriticPolicy):
 
     ``set_task(i)`` selects the task whose head, action space and distribution ``forward``,
     ``evaluate_actions``, ``get_distribution``, ``predict_values`` and ``predict`` use, and makes
-    exactly that task's parameters trainable: its actor and critic modules, heads and log-std, and,
-    unless laterals are frozen (:meth:`freeze_laterals`), the laterals coming into its modules.
+    exactly that task's parameters trainable: its actor and critic modules, heads and log-std, and
+    the laterals coming into its modules, whose gradients are masked while laterals are frozen
+    (:meth:`freeze_laterals`, the paper's jumpstart).
     Every other parameter has ``requires_grad=False`` and no gradient, so SB3's Adam (which skips
     parameters without a gradient) leaves both it and its moments untouched.
 
@@ -190,8 +191,16 @@ class BPNNPolicy(ActorCriticPolicy):
     def freeze_laterals(self, frozen: bool = True) -> None:
         """Keep every lateral frozen even for the selected task (``True``), or train the selected task's.
 
+        Frozen laterals get no gradient, so with Adam (no weight decay) and moments still at zero
+        they cannot move; freezing laterals that have been trained is refused.
+
         :param frozen: whether laterals are frozen.
         """
+        if frozen and self.lateral:
+            if any(group.get("weight_decay", 0) for group in self.optimizer.param_groups):
+                raise ValueError("laterals cannot be frozen with weight decay: the decay would still move them")
+            for net in (self.actor, self.critic):
+                net.freeze_laterals(True, self.optimizer)  # raises if their moments are not zero
         self._laterals_frozen.fill_(frozen)
         self._apply_freezing()
 
@@ -201,9 +210,8 @@ class BPNNPolicy(ActorCriticPolicy):
         :param task: task index.
         """
         task = self.active_task if task is None else task
-        laterals = not self.laterals_frozen
-        yield from self.actor.task_parameters(task, laterals)
-        yield from self.critic.task_parameters(task, laterals)
+        yield from self.actor.task_parameters(task)
+        yield from self.critic.task_parameters(task)
         yield self.log_stds[task]
         yield from self.features_extractor.parameters()
 
@@ -213,6 +221,8 @@ class BPNNPolicy(ActorCriticPolicy):
             p.grad = None
         for p in self.trainable_parameters():
             p.requires_grad_(True)
+        for net in (self.actor, self.critic):
+            net.freeze_laterals(self.laterals_frozen)
 
     def load_state_dict(self, state_dict: Mapping[str, Any], strict: bool = True, assign: bool = False) -> Any:
         result = super().load_state_dict(state_dict, strict=strict, assign=assign)
