@@ -54,6 +54,25 @@ def test_reproduce_writes_every_run(protocol):
     assert a != (protocol / "erp-bpnn/seed1/metrics.csv").read_text()
 
 
+def test_reproduce_resumes_unfinished_runs(protocol, tmp_path):
+    """A run with a checkpoint but no final model is continued from it, not restarted."""
+    import shutil
+
+    runs = tmp_path / "runs"
+    shutil.copytree(protocol, runs)
+    run_dir = runs / "random-mlp" / "seed1"
+    before = (run_dir / "metrics.csv").read_bytes()
+    (run_dir / "final_model.zip").unlink()
+    config = tiny_config(tmp_path)
+    cmd = [sys.executable, "-m", "sb3_erp.cli", "reproduce", "--seeds", "2", "--config", str(config), "--out", str(runs)]
+    result = run(cmd)
+    assert "5 of 6 runs already finished, 1 to run" in result.stdout
+    assert (run_dir / "final_model.zip").is_file() and (run_dir / "metrics.csv").read_bytes() == before
+    from sb3_erp.reproduce import run_command
+
+    assert "--resume" in run_command("random-mlp", 1, run_dir, str(config), None)
+
+
 def test_report_writes_table_and_figures(protocol, tmp_path):
     out = tmp_path / "report"
     result = run([sys.executable, "-m", "sb3_erp.cli", "report", str(protocol), "--out", str(out), "--path-episodes", "60"])
