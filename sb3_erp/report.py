@@ -94,11 +94,11 @@ def table(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], list[
     return rows
 
 
-def _fmt(cell: tuple[float, float, int] | None, total: int) -> str:
+def _fmt(cell: tuple[float, float, int] | None) -> str:
     if cell is None:
         return "n/a"
     mean, std, n = cell
-    return f"{mean:.2f} ± {std:.2f}" + ("" if n == total else f" (n={n})")
+    return f"{mean:.2f} ± {std:.2f} (n={n})"
 
 
 def write_table(rows: list[dict[str, Any]], runs: dict[str, dict[int, Path]], out: Path) -> str:
@@ -114,7 +114,7 @@ def write_table(rows: list[dict[str, Any]], runs: dict[str, dict[int, Path]], ou
         ]
         lines += ["|---" * (1 + 2 * len(methods)) + "|"]
         for row in (r for r in rows if r["metric"] == metric):
-            ours = [_fmt(row[m], len(runs[m])) for m in methods]
+            ours = [_fmt(row[m]) for m in methods]
             paper = []
             for m in methods:
                 ref = PAPER_TABLE[metric].get(m)
