@@ -325,7 +325,6 @@ class MultiTaskPPO(PPO):
     ) -> tuple[int, BaseCallback]:
         if reset_num_timesteps:
             self.history, self.iteration, self.num_episodes, self._requested_task = [], 0, 0, None
-        fresh = reset_num_timesteps or any(s.last_obs is None for k, s in enumerate(self._slots) if k != self._active_task)
         total_timesteps, callback = super()._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
@@ -333,7 +332,8 @@ class MultiTaskPPO(PPO):
         for k, slot in enumerate(self._slots):
             if k == active:
                 continue
-            if fresh or slot.last_obs is None:
+            # As SB3 does for the active env: reset when starting over or when never reset.
+            if reset_num_timesteps or slot.last_obs is None:
                 slot.last_obs = slot.env.reset()  # type: ignore[assignment]
                 slot.last_episode_starts = np.ones((slot.env.num_envs,), dtype=bool)
             if reset_num_timesteps or not slot.ep_info_buffer.maxlen:
