@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Copy a protocol's run records (small) into docs/results and draw the report there.
+#   bash docs/results/collect.sh RUNS_DIR [CODE_DIR]
+# CODE_DIR: a checkout of the commit that made the runs (their run_info.json names it), needed
+# when the saved models' parameter layout differs from this checkout's (Figure 5 loads them).
+set -euo pipefail
+runs=$1
+code=${2:-}
+here=$(cd "$(dirname "$0")" && pwd)
+for run in "$runs"/*/seed*; do
+  [ -f "$run/metrics.csv" ] || continue
+  dest="$here/runs/$(basename "$(dirname "$run")")/$(basename "$run")"
+  mkdir -p "$dest"
+  gzip -9 -c "$run/metrics.csv" > "$dest/metrics.csv.gz"
+  cp "$run/config.yml" "$run/run_info.json" "$dest/"
+  if [ -f "$run/final_model.zip" ]; then echo finished > "$dest/STATUS"; else echo "unfinished: $(($(wc -l < "$run/metrics.csv") - 1)) iterations" > "$dest/STATUS"; fi
+done
+if [ -n "$code" ]; then
+  cp "$here/../../sb3_erp/report.py" "$code/sb3_erp/report_now.py"
+  PYTHONPATH="$code" python -c "import sys; from sb3_erp.report_now import report; report(sys.argv[1], sys.argv[2])" "$runs" "$here"
+else
+  python -m sb3_erp.cli report "$runs" --out "$here"
+fi
