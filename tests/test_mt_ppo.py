@@ -218,6 +218,14 @@ def test_constructor_validates():
         )
 
 
+def test_env_ids_make_differently_seeded_tasks():
+    # Reacher-v5 and our 2-DoF arm are the same env: only their seeds can tell the tasks apart.
+    model = MultiTaskPPO("BPNNPolicy", ["Reacher-v5", "sb3_erp/Reacher2DoF-v0"], n_envs=2, n_steps=50, batch_size=50, seed=0)
+    assert model.task_names == ["Reacher-v5", "Reacher2DoF-v0"]
+    first = [env.reset() for env in model.task_envs]
+    assert first[0].shape == first[1].shape == (2, 10) and not np.allclose(first[0], first[1])
+
+
 def test_evaluation_can_leave_normalization_alone():
     model = small_model(jumpstart=1, eval_updates_normalization=False)
     model.learn(10**9, callback=[ScriptedTaskCallback([0]), StopAfter(3)])

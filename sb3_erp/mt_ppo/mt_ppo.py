@@ -152,7 +152,10 @@ class MultiTaskPPO(PPO):
         self.normalize = normalize
         self.normalize_kwargs = dict(normalize_kwargs or {})
         self.eval_updates_normalization = eval_updates_normalization
-        self._task_envs = [self._make_task_env(env, n_envs, seed, gamma) for env in envs]
+        self._task_envs = [
+            self._make_task_env(env, n_envs, None if seed is None else seed + k * TASK_SEED_STRIDE, gamma)
+            for k, env in enumerate(envs)
+        ]
         self._check_task_spaces(self._task_envs)
         self.task_names = (
             list(task_names) if task_names is not None else [_task_name(e, k) for k, e in enumerate(self._task_envs)]
