@@ -7,6 +7,7 @@ from sb3_erp.common.callbacks import (
     RandomTaskCallback,
     ScriptedTaskCallback,
     StopTrainingOnEpisodes,
+    TaskEvalCallback,
     TaskSelectionCallback,
 )
 from sb3_erp.mt_ppo import BPNNPolicy, IndependentMlpPolicy, MultiTaskPPO
@@ -21,6 +22,7 @@ __all__ = [
     "RandomTaskCallback",
     "ScriptedTaskCallback",
     "StopTrainingOnEpisodes",
+    "TaskEvalCallback",
     "TaskSelectionCallback",
     "__version__",
 ]

@@ -175,6 +175,42 @@ def test_composes_with_sb3_callbacks(tmp_path):
     assert loaded.n_tasks == 3
 
 
+def test_task_eval_callback_evaluates_one_task_without_changing_training(tmp_path):
+    from sb3_erp import TaskEvalCallback
+
+    def train(with_eval):
+        model = small_model(jumpstart=1)
+        callbacks = [ScriptedTaskCallback([2, 0]), StopAfter(6)]
+        if with_eval:
+            evals = [
+                TaskEvalCallback(
+                    make_reacher_tasks(n_envs=1, seed=9, dofs=(d,))[0],
+                    task=k,
+                    eval_freq=70,
+                    n_eval_episodes=2,
+                    best_model_save_path=str(tmp_path / f"best{k}"),
+                    log_path=str(tmp_path / f"log{k}"),
+                    verbose=0,
+                )
+                for k, d in enumerate((2, 3, 4))
+            ]
+            callbacks += evals
+        model.learn(10**9, callback=callbacks)
+        return model, evals if with_eval else None
+
+    plain, _ = train(False)
+    evaluated, evals = train(True)
+    assert evaluated.history == plain.history  # evaluation changes nothing in training
+    for k, ev in enumerate(evals):
+        assert len(ev.evaluations_results) >= 2 and -200 < ev.last_mean_reward < 0
+        assert (tmp_path / f"best{k}" / "best_model.zip").exists()
+        # The evaluation env got its task's normalisation statistics.
+        np.testing.assert_array_equal(
+            unwrap_vec_normalize(ev.eval_env).obs_rms.mean.shape,
+            unwrap_vec_normalize(evaluated.task_envs[k]).obs_rms.mean.shape,
+        )
+
+
 def test_save_load_continue_training(tmp_path):
     model = small_model(jumpstart=1)
     model.learn(10**9, callback=[ERPCallback(), StopAfter(5)])

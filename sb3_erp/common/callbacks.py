@@ -14,7 +14,8 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.vec_env import VecEnv
 
 if TYPE_CHECKING:
     from sb3_erp.mt_ppo.mt_ppo import MultiTaskPPO
@@ -222,3 +223,41 @@ class StopTrainingOnEpisodes(MultiTaskCallback):
                 print(f"Stopping training: {record['episodes']} episodes >= {self.max_episodes}")
             return False
         return True
+
+
+class TaskEvalCallback(EvalCallback):
+    """SB3's ``EvalCallback`` for one task of a :class:`~sb3_erp.MultiTaskPPO`.
+
+    SB3's own ``EvalCallback`` evaluates whichever task happens to be active, with the active
+    task's normalisation. This one switches to ``task`` (its policy head and its normalisation
+    statistics, synced into ``eval_env``) for the evaluation and back afterwards, so it can fire
+    at any step, in a training or an evaluation rollout, without changing what training does.
+
+    :param eval_env: the task's evaluation env (same spaces as the task; e.g. from
+        ``make_reacher_tasks(..., dofs=(d,))``); it is wrapped like the training envs.
+    :param task: index of the task to evaluate.
+    :param kwargs: ``EvalCallback``'s arguments (``eval_freq``, ``n_eval_episodes``, ``best_model_save_path``...).
+    """
+
+    model: MultiTaskPPO
+
+    def __init__(self, eval_env: VecEnv, task: int, **kwargs: Any) -> None:
+        super().__init__(eval_env, **kwargs)
+        self.task = task
+
+    def _init_callback(self) -> None:
+        if not 0 <= self.task < self.model.n_tasks:
+            raise ValueError(f"task {self.task} out of range for {self.model.n_tasks} tasks")
+        # The same wrapper stack as the training envs, so SB3 can sync the normalisation statistics.
+        self.eval_env = self.model.wrap_eval_env(self.eval_env)
+        super()._init_callback()
+
+    def _on_step(self) -> bool:
+        if not (self.eval_freq > 0 and self.n_calls % self.eval_freq == 0):
+            return True
+        active = self.model.active_task
+        self.model.set_task(self.task)  # also makes training_env (model.get_env()) this task's
+        try:
+            return super()._on_step()
+        finally:
+            self.model.set_task(active)

@@ -209,6 +209,17 @@ class MultiTaskPPO(PPO):
             env = VecNormalize(env, **{"gamma": gamma, **self.normalize_kwargs})
         return VecEpisodeReturn(env)
 
+    def wrap_eval_env(self, env: VecEnv) -> VecEnv:
+        """Wrap an evaluation env like the training envs (normalisation frozen, raw rewards), so
+        that SB3's ``sync_envs_normalization`` can copy a task's statistics into it.
+
+        :param env: a VecEnv with a task's spaces.
+        """
+        env = VecCheckNan(env, raise_exception=True)
+        if self.normalize:
+            env = VecNormalize(env, training=False, norm_reward=False, **{"gamma": self.gamma, **self.normalize_kwargs})
+        return VecEpisodeReturn(env)
+
     @staticmethod
     def _check_task_spaces(envs: Sequence[VecEnv]) -> None:
         for k, env in enumerate(envs):
