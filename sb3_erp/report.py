@@ -9,6 +9,7 @@ tasks, at the first iteration by which the episode count reached the threshold.
 from __future__ import annotations
 
 import csv
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -181,7 +182,8 @@ def plot_curves(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int],
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     for method, seeds in runs.items():
-        reach = min(metrics[(method, s)][-1]["episodes"] for s in seeds)
+        # Each seed's curve ends where its run got to; the mean is over the seeds present there.
+        reach = max(metrics[(method, s)][-1]["episodes"] for s in seeds)
         grid = np.linspace(0, reach, 200)
         for ax, metric in zip(axes, METRICS):
             curves = []
@@ -190,11 +192,13 @@ def plot_curves(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int],
                 if rows:
                     x = np.array([r["episodes"] for r in rows])
                     y = np.array([r[f"mean/best_{metric}"] for r in rows]) * SCALE[metric]
-                    curves.append(np.interp(grid, x, y, left=np.nan))
+                    curves.append(np.interp(grid, x, y, left=np.nan, right=np.nan))
             if not curves:
                 continue
             curves_arr = np.array(curves)
-            mean, std = np.nanmean(curves_arr, axis=0), np.nanstd(curves_arr, axis=0)
+            with np.errstate(all="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # grid points no seed reached
+                mean, std = np.nanmean(curves_arr, axis=0), np.nanstd(curves_arr, axis=0)
             ax.plot(grid, mean, label=f"{method} (n={len(curves)})")
             ax.fill_between(grid, mean - std, mean + std, alpha=0.2)
     for ax, metric in zip(axes, METRICS):
