@@ -46,11 +46,17 @@ PAPER_TABLE = {
 }
 
 
-def find_runs(root: Path) -> dict[str, dict[int, Path]]:
-    """``{method: {seed: run folder}}`` for every folder holding a ``metrics.csv``."""
+def find_runs(root: Path, finished_only: bool = False) -> dict[str, dict[int, Path]]:
+    """``{method: {seed: run folder}}`` for every folder holding a ``metrics.csv``.
+
+    :param root: folder holding ``<method>/seed<k>/``.
+    :param finished_only: skip runs without a final model (still running, or stopped).
+    """
     runs: dict[str, dict[int, Path]] = {}
     for metrics in sorted(root.glob("*/seed*/metrics.csv")):
         run = metrics.parent
+        if finished_only and not (run / "final_model.zip").is_file():
+            continue
         runs.setdefault(run.parent.name, {})[int(run.name.removeprefix("seed"))] = run
     return runs
 
@@ -327,17 +333,21 @@ def plot_paths(runs: dict[str, dict[int, Path]], out: Path, episodes: int | None
     return path
 
 
-def report(root: str | Path, out: str | Path | None = None, path_episodes: int | None = 80_000) -> Path:
+def report(
+    root: str | Path, out: str | Path | None = None, path_episodes: int | None = 80_000, finished_only: bool = False
+) -> Path:
     """Write Table I (Markdown, CSV), the IQM table and Figures 4-6 for the runs under ``root``.
 
     :param root: folder holding ``<method>/seed<k>/metrics.csv``.
     :param out: where to write (default ``<root>/report``).
     :param path_episodes: episode count whose best policies Figure 5 draws (see :func:`rollout_paths`).
+    :param finished_only: leave out runs that have not finished (a partial curve would shift the
+        mean where it ends).
     """
     root = Path(root)
     out = Path(out) if out is not None else root / "report"
     out.mkdir(parents=True, exist_ok=True)
-    runs = find_runs(root)
+    runs = find_runs(root, finished_only)
     if not runs:
         raise FileNotFoundError(f"no runs under {root} (expected <method>/seed<k>/metrics.csv)")
     order = ["erp-bpnn", "random-bpnn", "random-mlp"]

@@ -17,7 +17,7 @@ for run in "$runs"/*/seed*; do
 done
 if [ -n "$code" ]; then
   cp "$here/../../sb3_erp/report.py" "$code/sb3_erp/report_now.py"
-  PYTHONPATH="$code" python -c "import sys; from sb3_erp.report_now import report; report(sys.argv[1], sys.argv[2])" "$runs" "$here"
+  PYTHONPATH="$code" python -c "import sys; from sb3_erp.report_now import report; report(sys.argv[1], sys.argv[2], finished_only=True)" "$runs" "$here"
 else
-  python -m sb3_erp.cli report "$runs" --out "$here"
+  python -m sb3_erp.cli report "$runs" --out "$here" --finished-only
 fi
