@@ -4,7 +4,7 @@
 # CODE_DIR: a checkout of the commit that made the runs (their run_info.json names it), needed
 # when the saved models' parameter layout differs from this checkout's (Figure 5 loads them).
 set -euo pipefail
-runs=$1
+runs=$(cd "$1" && pwd)
 code=${2:-}
 here=$(cd "$(dirname "$0")" && pwd)
 for run in "$runs"/*/seed*; do
@@ -17,7 +17,8 @@ for run in "$runs"/*/seed*; do
 done
 if [ -n "$code" ]; then
   cp "$here/../../sb3_erp/report.py" "$code/sb3_erp/report_now.py"
-  PYTHONPATH="$code" python -c "import sys; from sb3_erp.report_now import report; report(sys.argv[1], sys.argv[2], finished_only=True)" "$runs" "$here"
+  # From inside $code, so that its sb3_erp (not this checkout's) is the one imported.
+  cd "$code" && PYTHONPATH="$code" python -c "import sys; from sb3_erp.report_now import report; report(sys.argv[1], sys.argv[2], finished_only=True)" "$runs" "$here"
 else
   python -m sb3_erp.cli report "$runs" --out "$here" --finished-only
 fi
