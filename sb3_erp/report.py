@@ -179,13 +179,26 @@ def write_iqm(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], l
     return markdown
 
 
-def plot_curves(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], list[dict[str, Any]]], out: Path) -> Path:
-    """Figure 4: the three metrics against episodes, mean and std band over seeds per method."""
+def _pyplot() -> Any:
+    """matplotlib's pyplot on the file-only Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _save(fig: Any, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _pyplot().close(fig)
+    return path
+
+
+def plot_curves(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], list[dict[str, Any]]], out: Path) -> Path:
+    """Figure 4: the three metrics against episodes, mean and std band over seeds per method."""
+    plt = _pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     for method, seeds in runs.items():
         # Each seed's curve ends where its run got to; the mean is over the seeds present there.
@@ -212,11 +225,7 @@ def plot_curves(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int],
         ax.set_title(("max " if HIGHER_IS_BETTER[metric] else "min ") + LABELS[metric])
         ax.grid(alpha=0.3)
     axes[0].legend()
-    fig.tight_layout()
-    path = out / "fig4_metrics.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "fig4_metrics.png")
 
 
 def plot_selection(
@@ -225,11 +234,7 @@ def plot_selection(
     """Figure 6: how often ERP trained each task over a moving window of main-loop iterations."""
     if "erp-bpnn" not in runs:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     seeds = runs["erp-bpnn"]
     fig, axes = plt.subplots(len(seeds), 1, figsize=(10, 2.6 * len(seeds)), squeeze=False)
     for ax, seed in zip(axes[:, 0], seeds):
@@ -246,11 +251,7 @@ def plot_selection(
         ax.set_ylim(0, 1)
         ax.legend(loc="upper right")
     axes[-1, 0].set_xlabel("main-loop iteration")
-    fig.tight_layout()
-    path = out / "fig6_selection.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "fig6_selection.png")
 
 
 def rollout_paths(run: Path, episodes: int | None, seed: int = 12345) -> dict[str, dict[str, np.ndarray]] | None:
@@ -299,11 +300,7 @@ def rollout_paths(run: Path, episodes: int | None, seed: int = 12345) -> dict[st
 
 def plot_paths(runs: dict[str, dict[int, Path]], out: Path, episodes: int | None = 80_000) -> Path | None:
     """Figure 5: end-effector paths and final positions of each arm for each method (seed 0 runs)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     per_method = {m: rollout_paths(seeds[min(seeds)], episodes) for m, seeds in runs.items()}
     per_method = {m: p for m, p in per_method.items() if p}
     if not per_method:
@@ -326,11 +323,7 @@ def plot_paths(runs: dict[str, dict[int, Path]], out: Path, episodes: int | None
         ax.set_xlabel("x (cm)")
     axes[0, 0].set_ylabel("y (cm)")
     axes[0, 0].legend(loc="lower left", fontsize=8)
-    fig.tight_layout()
-    path = out / "fig5_paths.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, out / "fig5_paths.png")
 
 
 def report(
