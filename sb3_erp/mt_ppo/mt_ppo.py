@@ -376,7 +376,7 @@ class MultiTaskPPO(PPO):
             episode = info.get("episode")
             if episode is not None:
                 self._iteration_episodes.append(episode)
-        self.num_episodes += sum(1 for info in infos if info.get("episode") is not None)
+                self.num_episodes += 1
 
     def _phase_and_task(self) -> tuple[str, int]:
         """Phase and task of the iteration about to run (Algorithm 1)."""
