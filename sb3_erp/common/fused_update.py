@@ -1,0 +1,415 @@
+"""SB3's ``PPO.train`` for :class:`~sb3_erp.common.policies.BPNNPolicy`, fused into a few numpy calls.
+
+A minibatch step of SB3's PPO on the paper's tiny modules is almost all per-operation overhead:
+autograd nodes, ``torch.distributions`` objects, ``clip_grad_norm_`` and Adam over a dozen small
+tensors, about 2.6 ms for arithmetic worth microseconds. :class:`FusedPPOUpdate` runs the same
+update (same minibatches from the same numpy permutations, same loss, gradient clipping and Adam)
+with:
+
+* actor and critic as one stacked dense network: hidden layer ``l`` of every module is one
+  ``(2, in, out)`` matrix (2 = actor, critic) whose column block ``i`` is module ``i``'s rows of
+  Eq. 1 (its own weights and the laterals into it) and whose zero blocks are absent laterals;
+  modules are ordered with the trained task first, so what trains is the first column block;
+* a hand-written backward of that network and of PPO's clipped loss, Gaussian log-likelihood,
+  entropy and value loss;
+* Adam (``torch.optim.Adam``'s update, step for step) on one flat vector holding exactly the
+  trainable entries: the trained task's modules, heads and log-std and the laterals into its
+  modules, masked in the jumpstart. Nothing else is read back, so frozen parameters and their
+  optimizer state cannot move.
+
+At the end the flat vector and Adam's moments are written back into the policy's tensors and
+``policy.optimizer.state``, and SB3's ``train/*`` keys are logged, so the autograd path
+(``MultiTaskPPO(fused_update=False)``) and this one are interchangeable at any iteration. The
+results agree to float32 rounding, not bit for bit (sums run in another order);
+``tests/test_fused_update.py`` compares them. :func:`unsupported_reason` names what the fused
+path does not cover (other activations, value clipping, gSDE, ...): then SB3's ``train`` runs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from stable_baselines3.common.utils import explained_variance
+from torch import nn
+
+if TYPE_CHECKING:
+    from sb3_erp.common.policies import BPNNPolicy
+    from sb3_erp.mt_ppo.mt_ppo import MultiTaskPPO
+
+_LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+
+def unsupported_reason(model: MultiTaskPPO) -> str | None:
+    """Why the fused update cannot run ``model``'s update exactly, or ``None`` if it can.
+
+    :param model: the algorithm.
+    """
+    from sb3_erp.common.policies import BPNNPolicy
+
+    policy = model.policy
+    if not isinstance(policy, BPNNPolicy):
+        return f"policy {type(policy).__name__} is not a BPNNPolicy"
+    for name in ("evaluate_actions", "_distribution", "forward", "extract_features", "_features"):
+        if getattr(type(policy), name) is not getattr(BPNNPolicy, name):
+            return f"{type(policy).__name__} overrides {name}"
+    if policy.activation_fn is not nn.Tanh:
+        return f"activation {policy.activation_fn.__name__} (the fused update has tanh only)"
+    if not isinstance(policy.features_extractor, FlattenExtractor) or not policy.share_features_extractor:
+        return "a features extractor other than a shared FlattenExtractor"
+    if policy.actor.hidden != policy.critic.hidden:
+        return f"actor and critic of different sizes ({policy.actor.hidden} and {policy.critic.hidden})"
+    if model.clip_range_vf is not None:
+        return "value function clipping (clip_range_vf)"
+    optimizer = policy.optimizer
+    if type(optimizer) is not th.optim.Adam or len(optimizer.param_groups) != 1:
+        return f"optimizer {type(optimizer).__name__} (the fused update has Adam with one parameter group)"
+    group = optimizer.param_groups[0]
+    for key, plain in (("weight_decay", 0), ("amsgrad", False), ("maximize", False)):
+        if group.get(key, plain) != plain:
+            return f"Adam with {key}={group[key]}"
+    if any(p.dtype != th.float32 or p.device.type != "cpu" for p in policy.parameters()):
+        return "parameters that are not float32 on the CPU"
+    return None
+
+
+@dataclass
+class _Segment:
+    """Where one dense layer's trainable entries sit in the flat vector."""
+
+    layer: int
+    rows: slice
+    cols: slice
+    weight: slice
+    bias: slice
+    weight_shape: tuple[int, ...]
+    bias_shape: tuple[int, ...]
+
+
+class _Layout:
+    """Index maps between the policy's tensors, the dense stacked network and the flat vector.
+
+    Every policy parameter element has a label (its position in the concatenation of all
+    parameters); label ``n`` (one past the end) is a structural zero. Dense weights and biases
+    are label arrays, gathered from the concatenation once per update.
+    """
+
+    def __init__(self, policy: BPNNPolicy, task: int) -> None:
+        params = list(policy.parameters())
+        self.params = params
+        offsets = np.cumsum([0] + [p.numel() for p in params])
+        self.offsets = offsets
+        self.zero = int(offsets[-1])
+        where = {id(p): i for i, p in enumerate(params)}
+
+        def label(p: th.Tensor) -> np.ndarray:
+            i = where[id(p)]
+            return np.arange(offsets[i], offsets[i + 1]).reshape(tuple(p.shape))
+
+        nets = (policy.actor, policy.critic)
+        n_tasks = policy.n_tasks
+        order = [task] + [m for m in range(n_tasks) if m != task]
+        hidden = nets[0].hidden
+        in_dim = nets[0].task_modules[0].weights[0].shape[1]
+        self.action_dim = nets[0].out_dims[task]
+        self.in_dim = in_dim
+        lateral = np.zeros(self.zero + 1, dtype=bool)
+        for net in nets:
+            for module in net.task_modules:
+                for layer, fused in enumerate(module.fused):
+                    if not fused:
+                        continue
+                    w, b = label(module.weights[layer]), label(module.biases[layer])
+                    lateral[w.ravel()] = True
+                    lateral[b.ravel()] = True
+                    lateral[w[:, module._block(layer, module.index)].ravel()] = False
+                    lateral[b[module.index].ravel()] = False
+        self.weights: list[np.ndarray] = []
+        self.biases: list[np.ndarray] = []
+        for layer in range(len(hidden) + 1):
+            head = layer == len(hidden)
+            fused = nets[0].task_modules[task].fused[layer]
+            previous = in_dim if layer == 0 else hidden[layer - 1]
+            n_in = in_dim if layer == 0 else n_tasks * previous
+            n_out = self.action_dim if head else n_tasks * hidden[layer]
+            w_idx = np.full((2, n_in, n_out), self.zero, dtype=np.int64)
+            b_idx = np.full((2, n_out, n_tasks if fused else 1), self.zero, dtype=np.int64)
+            for n, net in enumerate(nets):
+                for i, m in enumerate([task] if head else order):
+                    module = net.task_modules[m]
+                    w, b = label(module.weights[layer]), label(module.biases[layer])
+                    width = w.shape[0]
+                    cols = slice(0, width) if head else slice(i * width, (i + 1) * width)
+                    if layer == 0:
+                        w_idx[n, :, cols] = w.T
+                    elif fused:
+                        for j, s in enumerate(order):
+                            w_idx[n, j * previous : (j + 1) * previous, cols] = w[:, s * previous : (s + 1) * previous].T
+                    else:
+                        w_idx[n, i * previous : (i + 1) * previous, cols] = w.T
+                    b_idx[n, cols, :] = b.T if fused else b[:, None]
+            self.weights.append(w_idx)
+            self.biases.append(b_idx)
+        # The trained module is column block 0; its inputs are every row where it has laterals.
+        labels: list[np.ndarray] = []
+        self.segments: list[_Segment] = []
+        start = 0
+        for layer, (w_idx, b_idx) in enumerate(zip(self.weights, self.biases)):
+            head = layer == len(hidden)
+            fused = b_idx.shape[2] > 1
+            previous = in_dim if layer == 0 else hidden[layer - 1]
+            rows = slice(None) if layer == 0 or fused else slice(0, previous)
+            cols = slice(None) if head else slice(0, hidden[layer])
+            w_part, b_part = w_idx[:, rows, cols], b_idx[:, cols, :]
+            labels += [w_part.ravel(), b_part.ravel()]
+            weight = slice(start, start + w_part.size)
+            bias = slice(weight.stop, weight.stop + b_part.size)
+            start = bias.stop
+            self.segments.append(_Segment(layer, rows, cols, weight, bias, w_part.shape, b_part.shape))
+        log_std = label(policy.log_stds[task])
+        labels.append(log_std.ravel())
+        self.log_std = slice(start, start + log_std.size)
+        self.labels = np.concatenate(labels)
+        real = self.labels != self.zero
+        trainable = list(policy.trainable_parameters(task))
+        expected = np.concatenate([label(p).ravel() for p in trainable])
+        if sorted(self.labels[real].tolist()) != sorted(expected.tolist()):
+            raise AssertionError("fused update layout does not cover the trainable parameters exactly once")
+        self.trainable = trainable
+        self.real = real
+        self.mask_main = real.astype(np.float32)
+        self.mask_jumpstart = (real & ~lateral[self.labels]).astype(np.float32)
+
+    def gather(self, tensors: list[th.Tensor | None]) -> np.ndarray:
+        """Concatenation of one tensor per parameter (``None``: zeros), plus the structural zero."""
+        parts = [
+            np.zeros(p.numel(), dtype=np.float32) if t is None else t.detach().numpy().reshape(-1)
+            for p, t in zip(self.params, tensors)
+        ]
+        return np.concatenate([*parts, np.zeros(1, dtype=np.float32)])
+
+    def scatter(self, flat: np.ndarray, into: list[th.Tensor]) -> None:
+        """Write the flat vector's entries into one tensor per trainable parameter."""
+        full = np.zeros(self.zero + 1, dtype=np.float32)
+        full[self.labels[self.real]] = flat[self.real]
+        index = {id(p): i for i, p in enumerate(self.params)}
+        with th.no_grad():
+            for p, tensor in zip(self.trainable, into):
+                i = index[id(p)]
+                tensor.copy_(th.from_numpy(full[self.offsets[i] : self.offsets[i + 1]]).view_as(tensor))
+
+
+class _FlatNet:
+    """The stacked dense actor-critic of one update, its flat trainable vector and Adam's moments."""
+
+    def __init__(self, layout: _Layout, optimizer: th.optim.Optimizer, laterals_frozen: bool) -> None:
+        self.layout = layout
+        steps = {float(optimizer.state[p]["step"]) if "step" in optimizer.state[p] else 0.0 for p in layout.trainable}
+        if len(steps) != 1:
+            raise RuntimeError(f"the trainable parameters have taken different numbers of Adam steps: {sorted(steps)}")
+        self.step = steps.pop()
+        values = layout.gather(list(layout.params))
+        self.weights = [values[w] for w in layout.weights]
+        self.biases = [values[b].sum(axis=2) for b in layout.biases]
+        self.theta = values[layout.labels]
+        self.exp_avg, self.exp_avg_sq = (
+            layout.gather([optimizer.state[p].get(key) if p in optimizer.state else None for p in layout.params])[
+                layout.labels
+            ]
+            for key in ("exp_avg", "exp_avg_sq")
+        )
+        self.mask = layout.mask_jumpstart if laterals_frozen else layout.mask_main
+
+    @property
+    def log_std(self) -> np.ndarray:
+        return self.theta[self.layout.log_std]
+
+    def forward(self, x: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        """Every layer's activations (input first) and the heads' output, actor and critic on axis 0."""
+        hs = [x]
+        h = x
+        for w, b in zip(self.weights[:-1], self.biases[:-1]):
+            h = np.tanh(np.matmul(h, w) + b[:, None, :])
+            hs.append(h)
+        return hs, np.matmul(h, self.weights[-1]) + self.biases[-1][:, None, :]
+
+    def gradient(self, hs: list[np.ndarray], d_out: np.ndarray, d_log_std: np.ndarray) -> np.ndarray:
+        """The flat vector's gradient, given the loss's gradient at the heads and at the log-std."""
+        segments = self.layout.segments
+        n_layers = len(self.weights)
+        grads: list[np.ndarray] = [d_log_std] * (2 * n_layers + 1)
+        grad = d_out
+        for layer in range(n_layers - 1, -1, -1):
+            seg = segments[layer]
+            if layer < n_layers - 1:
+                grad = grad * (1.0 - hs[layer + 1] * hs[layer + 1])
+            g_cols = grad[:, :, seg.cols]
+            if layer == 0:
+                grads[0] = np.matmul(hs[0].T, g_cols)
+            else:
+                grads[2 * layer] = np.matmul(hs[layer][:, :, seg.rows].transpose(0, 2, 1), g_cols)
+                grad = np.matmul(grad, self.weights[layer].transpose(0, 2, 1))
+            grads[2 * layer + 1] = np.broadcast_to(g_cols.sum(axis=1)[:, :, None], seg.bias_shape)
+        return np.concatenate([part.reshape(-1) for part in grads]) * self.mask
+
+    def adam_step(self, g: np.ndarray, lr: float, betas: tuple[float, float], eps: float, max_norm: float) -> None:
+        """``clip_grad_norm_`` then ``Adam.step`` as torch computes them, then the dense weights."""
+        beta1, beta2 = betas
+        total_norm = math.sqrt(float(np.dot(g, g)))
+        g *= min(max_norm / (total_norm + 1e-6), 1.0)
+        self.step += 1.0
+        self.exp_avg += (1.0 - beta1) * (g - self.exp_avg)
+        self.exp_avg_sq *= beta2
+        self.exp_avg_sq += (1.0 - beta2) * g * g
+        step_size = lr / (1.0 - beta1**self.step)
+        denom = np.sqrt(self.exp_avg_sq) / math.sqrt(1.0 - beta2**self.step) + eps
+        self.theta -= step_size * self.exp_avg / denom
+        theta = self.theta
+        for seg in self.layout.segments:
+            self.weights[seg.layer][:, seg.rows, seg.cols] = theta[seg.weight].reshape(seg.weight_shape)
+            self.biases[seg.layer][:, seg.cols] = theta[seg.bias].reshape(seg.bias_shape).sum(axis=2)
+
+    def write_back(self, optimizer: th.optim.Optimizer) -> None:
+        """The flat vector into the policy's tensors, the moments and step into the optimizer's state."""
+        layout = self.layout
+        layout.scatter(self.theta, layout.trainable)
+        for p in layout.trainable:
+            state = optimizer.state[p]
+            if "step" not in state:
+                state["step"] = th.tensor(0.0)
+                state["exp_avg"] = th.zeros_like(p, memory_format=th.preserve_format)
+                state["exp_avg_sq"] = th.zeros_like(p, memory_format=th.preserve_format)
+            state["step"].fill_(self.step)
+        layout.scatter(self.exp_avg, [optimizer.state[p]["exp_avg"] for p in layout.trainable])
+        layout.scatter(self.exp_avg_sq, [optimizer.state[p]["exp_avg_sq"] for p in layout.trainable])
+
+
+def _rollout_data(model: MultiTaskPPO) -> np.ndarray:
+    """The rollout buffer as one float32 array: observations, actions, log-probs, advantages, returns."""
+    buffer = model.rollout_buffer
+    if not buffer.generator_ready:  # flattened in place, as RolloutBuffer.get does
+        for name in ("observations", "actions", "values", "log_probs", "advantages", "returns"):
+            buffer.__dict__[name] = buffer.swap_and_flatten(buffer.__dict__[name])
+        buffer.generator_ready = True
+    n = buffer.buffer_size * buffer.n_envs
+    parts = [buffer.observations, buffer.actions, buffer.log_probs, buffer.advantages, buffer.returns]
+    return np.concatenate([part.reshape(n, -1) for part in parts], axis=1, dtype=np.float32)
+
+
+class FusedPPOUpdate:
+    """Runs ``model.train()``'s PPO update on the active task with the fused network and Adam.
+
+    Layouts are built once per task and reused (the module structure never changes).
+    """
+
+    def __init__(self) -> None:
+        self._layouts: dict[int, _Layout] = {}
+
+    def layout(self, policy: BPNNPolicy, task: int) -> _Layout:
+        """The index maps of ``task`` in ``policy`` (rebuilt if its parameters are other tensors)."""
+        layout = self._layouts.get(task)
+        params = list(policy.parameters())
+        if layout is None or len(params) != len(layout.params) or any(a is not b for a, b in zip(params, layout.params)):
+            layout = self._layouts[task] = _Layout(policy, task)
+        return layout
+
+    def train(self, model: MultiTaskPPO) -> None:
+        """One PPO update of ``model`` on its rollout buffer, as ``PPO.train`` does it.
+
+        :param model: the algorithm (its policy passes :func:`unsupported_reason`).
+        """
+        policy = model.policy
+        policy.set_training_mode(True)
+        model._update_learning_rate(policy.optimizer)
+        clip_range = float(model.clip_range(model._current_progress_remaining))  # type: ignore[operator]
+        layout = self.layout(policy, policy.active_task)
+        optimizer = policy.optimizer
+        group = optimizer.param_groups[0]
+        lr, betas, eps = float(group["lr"]), tuple(group["betas"]), float(group["eps"])
+        net = _FlatNet(layout, optimizer, policy.laterals_frozen)
+        data = _rollout_data(model)
+        n = data.shape[0]
+        d, a = layout.in_dim, layout.action_dim
+        ent_coef, vf_coef = float(model.ent_coef), float(model.vf_coef)
+        entropy_const = a * (0.5 + _LOG_SQRT_2PI)
+        records: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]] = []
+        approx_kl_divs: list[float] = []
+        last_epoch = 0
+        d_out = np.zeros((2, 0, 0), dtype=np.float32)
+        stop = False
+        for epoch in range(model.n_epochs):
+            approx_kl_divs, last_epoch = [], len(records)
+            indices = np.random.permutation(n)  # as RolloutBuffer.get, one permutation per epoch
+            for start in range(0, n, model.batch_size):
+                rows = data[indices[start : start + model.batch_size]]
+                x, actions = rows[:, :d], rows[:, d : d + a]
+                old_log_prob, advantages, returns = rows[:, d + a], rows[:, d + a + 1], rows[:, d + a + 2]
+                size = rows.shape[0]
+                if model.normalize_advantage and size > 1:
+                    advantages = (advantages - advantages.mean()) / (advantages.std(ddof=1) + 1e-8)
+                hs, out = net.forward(x)
+                log_std = net.log_std
+                inv_var = np.exp(-2.0 * log_std)
+                diff = actions - out[0]
+                z2 = diff * diff * inv_var
+                log_ratio = -0.5 * z2.sum(axis=1) - (log_std.sum() + a * _LOG_SQRT_2PI) - old_log_prob
+                ratio = np.exp(log_ratio)
+                pg1 = advantages * ratio
+                pg2 = advantages * np.clip(ratio, 1 - clip_range, 1 + clip_range)
+                error = out[1, :, 0] - returns
+                records.append((np.minimum(pg1, pg2), ratio, error, log_ratio, -(entropy_const + float(log_std.sum()))))
+                if model.target_kl is not None:
+                    approx_kl_divs.append(float(np.mean((ratio - 1) - log_ratio)))
+                    if approx_kl_divs[-1] > 1.5 * model.target_kl:
+                        stop = True
+                        if model.verbose >= 1:
+                            print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_divs[-1]:.2f}")
+                        break
+                # loss = pg loss + ent_coef * entropy loss + vf_coef * value loss; min() passes the
+                # gradient of the unclipped term where it is the smaller one (ties included).
+                d_log_prob = (-1.0 / size) * advantages * (pg1 <= pg2) * ratio
+                if d_out.shape[1:] != out.shape[1:]:
+                    d_out = np.zeros(out.shape, dtype=np.float32)
+                d_out[0] = d_log_prob[:, None] * diff * inv_var
+                d_out[1, :, 0] = (2.0 * vf_coef / size) * error
+                d_log_std = (d_log_prob[:, None] * (z2 - 1.0)).sum(axis=0) - ent_coef
+                net.adam_step(net.gradient(hs, d_out, d_log_std), lr, betas, eps, float(model.max_grad_norm))
+            model._n_updates += 1
+            if stop:
+                break
+        net.write_back(optimizer)
+        if model.target_kl is None:
+            # SB3 logs the mean over the last epoch's minibatches.
+            approx_kl_divs = [float(np.mean((r[1] - 1) - r[3])) for r in records[last_epoch:]]
+        self._log(model, records, approx_kl_divs, clip_range, vf_coef, ent_coef)
+
+    @staticmethod
+    def _log(
+        model: MultiTaskPPO,
+        records: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]],
+        approx_kl_divs: list[float],
+        clip_range: float,
+        vf_coef: float,
+        ent_coef: float,
+    ) -> None:
+        pg_losses = [-float(r[0].mean()) for r in records]
+        clip_fractions = [float(np.mean(np.abs(r[1] - 1) > clip_range)) for r in records]
+        value_losses = [float(np.mean(r[2] * r[2])) for r in records]
+        entropy_losses = [r[4] for r in records]
+        loss = pg_losses[-1] + ent_coef * entropy_losses[-1] + vf_coef * value_losses[-1]
+        buffer = model.rollout_buffer
+        explained_var = explained_variance(buffer.values.flatten(), buffer.returns.flatten())
+        model.logger.record("train/entropy_loss", np.mean(entropy_losses))
+        model.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
+        model.logger.record("train/value_loss", np.mean(value_losses))
+        model.logger.record("train/approx_kl", np.mean(approx_kl_divs))
+        model.logger.record("train/clip_fraction", np.mean(clip_fractions))
+        model.logger.record("train/loss", loss)
+        model.logger.record("train/explained_variance", explained_var)
+        model.logger.record("train/std", th.exp(model.policy.log_std).mean().item())
+        model.logger.record("train/n_updates", model._n_updates, exclude="tensorboard")
+        model.logger.record("train/clip_range", clip_range)

@@ -1,0 +1,167 @@
+"""The fused PPO update against SB3's autograd ``PPO.train``, from the same state."""
+
+import copy
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.logger import Logger
+
+from sb3_erp import MultiTaskCallback, MultiTaskPPO, ScriptedTaskCallback
+from sb3_erp.common.fused_update import unsupported_reason
+from sb3_erp.envs import make_reacher_tasks
+
+
+class _Capture(Logger):
+    def __init__(self):
+        super().__init__(folder=None, output_formats=[])
+
+    def record(self, key, value, exclude=None):
+        super().record(key, value, exclude)
+
+
+def _model(policy="BPNNPolicy", jumpstart=1, iterations=5, policy_kwargs=None, **kwargs):
+    settings = dict(n_steps=50, batch_size=25, n_epochs=3)
+    settings.update(kwargs)
+    model = MultiTaskPPO(
+        policy,
+        make_reacher_tasks(n_envs=2, seed=3),
+        jumpstart_iterations=jumpstart,
+        seed=3,
+        policy_kwargs=policy_kwargs,
+        **settings,
+    )
+    # Train a few iterations first, so Adam holds moments of several tasks.
+    model.learn(10**9, callback=[ScriptedTaskCallback([2, 0, 1, 2, 1, 0, 2]), _Stop(iterations)])
+    return model
+
+
+class _Stop(MultiTaskCallback):
+    def __init__(self, iterations):
+        super().__init__()
+        self.iterations = iterations
+
+    def _on_iteration_end(self, record):
+        return record["iteration"] < self.iterations
+
+
+def _update(model, fused, state):
+    """Restore ``state`` (policy, optimizer, buffer, numpy RNG) and run one update; what it produced."""
+    policy_state, optimizer_state, buffer_state, rng, n_updates = copy.deepcopy(state)
+    model.policy.load_state_dict(policy_state)
+    model.policy.optimizer.load_state_dict(optimizer_state)
+    model.rollout_buffer.__dict__.update(buffer_state)
+    np.random.set_state(rng)
+    model._n_updates = n_updates
+    model.fused_update = fused
+    model.set_logger(_Capture())
+    model.train()
+    params = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+    optim = {id(p): {k: v.clone() for k, v in model.policy.optimizer.state[p].items()} for p in model.policy.parameters()}
+    optim = [optim[id(p)] for p in model.policy.parameters()]
+    return params, optim, dict(model.logger.name_to_value), model._n_updates, np.random.get_state()[1].copy()
+
+
+def _snapshot(model):
+    buffer = model.rollout_buffer
+    arrays = {k: copy.deepcopy(v) for k, v in buffer.__dict__.items() if isinstance(v, np.ndarray)}
+    arrays["generator_ready"] = buffer.generator_ready
+    return (
+        copy.deepcopy(model.policy.state_dict()),
+        copy.deepcopy(model.policy.optimizer.state_dict()),
+        arrays,
+        np.random.get_state(),
+        model._n_updates,
+    )
+
+
+def _compare(model, phase_laterals_frozen, atol=2e-6):
+    assert unsupported_reason(model) is None
+    model.policy.freeze_laterals(phase_laterals_frozen)
+    state = _snapshot(model)
+    before = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+    before_optim = copy.deepcopy(model.policy.optimizer.state_dict())
+    fused = _update(model, True, state)
+    reference = _update(model, False, state)
+    trainable = {id(p) for p in model.policy.trainable_parameters()}
+    names = {id(p): n for n, p in model.policy.named_parameters()}
+    moved = set()
+    for p in model.policy.parameters():
+        name = names[id(p)]
+        a, b = fused[0][name], reference[0][name]
+        np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=0, atol=atol, err_msg=name)
+        if id(p) not in trainable:
+            # Frozen: bit for bit what it was, in both paths.
+            assert th.equal(a, before[name]), name
+        elif not th.equal(a, before[name]):
+            moved.add(name)
+    assert moved, "nothing trained"
+    for i, p in enumerate(model.policy.parameters()):
+        sa, sb = fused[1][i], reference[1][i]
+        assert sa.keys() == sb.keys(), names[id(p)]
+        for key in sa:
+            np.testing.assert_allclose(sa[key].numpy(), sb[key].numpy(), rtol=1e-4, atol=1e-9, err_msg=f"{names[id(p)]} {key}")
+        if id(p) not in trainable:
+            saved = before_optim["state"].get(i)
+            if saved is None:
+                assert not sa
+            else:
+                for key in sa:
+                    assert th.equal(sa[key], saved[key])
+    assert fused[2].keys() == reference[2].keys()
+    for key, value in reference[2].items():
+        np.testing.assert_allclose(fused[2][key], value, rtol=1e-4, atol=1e-6, err_msg=key)
+    assert fused[3] == reference[3]
+    np.testing.assert_array_equal(fused[4], reference[4])  # the same permutations were drawn
+    return moved
+
+
+@pytest.mark.parametrize("policy", ["BPNNPolicy", "IndependentMlpPolicy"])
+@pytest.mark.parametrize("laterals_frozen", [True, False])
+def test_fused_equals_autograd(policy, laterals_frozen):
+    # Frozen: mid-jumpstart (task 1 trained once, laterals never); else in the main loop.
+    model = _model(policy, jumpstart=2, iterations=3) if laterals_frozen else _model(policy)
+    model.set_task(1)
+    moved = _compare(model, laterals_frozen)
+    assert "actor.task_modules.1.layer1_weight" in moved
+    assert "log_stds.1" in moved
+
+
+def test_fused_laterals_frozen_do_not_move():
+    model = _model("BPNNPolicy", iterations=3)  # still in the jumpstart: laterals never trained
+    model.set_task(2)
+    model.policy.freeze_laterals(True)
+    module = model.policy.actor.task_modules[2]
+    before = [module.lateral_weight(layer, 0).detach().clone() for layer in (1, 2, 3)]
+    own_before = module.own_weight(1).detach().clone()
+    model.fused_update = True
+    model.set_logger(_Capture())
+    model.train()
+    for layer, b in zip((1, 2, 3), before):
+        assert th.equal(module.lateral_weight(layer, 0), b)
+    assert not th.equal(module.own_weight(1), own_before)
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        dict(policy_kwargs=dict(lateral_output=False)),
+        dict(batch_size=30),  # 100 samples: the last minibatch is smaller
+        dict(target_kl=1e-4),  # early stop inside an epoch
+        dict(normalize_advantage=False, ent_coef=0.01),
+        dict(policy_kwargs=dict(net_arch=[4, 3])),
+    ],
+)
+def test_fused_equals_autograd_settings(settings):
+    policy_kwargs = settings.pop("policy_kwargs", None)
+    model = _model("BPNNPolicy", policy_kwargs=policy_kwargs, **settings)
+    model.set_task(0)
+    _compare(model, False)
+
+
+def test_unsupported_falls_back():
+    model = _model("BPNNPolicy", iterations=1, clip_range_vf=0.2)
+    assert "clip_range_vf" in unsupported_reason(model)
+    model.set_logger(_Capture())
+    model.train()  # SB3's train runs
+    assert "train/clip_range_vf" in model.logger.name_to_value
