@@ -16,6 +16,7 @@ from typing import Any
 
 import torch as th
 
+from sb3_erp.common import fused_rollout
 from sb3_erp.common.callbacks import MultiTaskCallback
 from sb3_erp.config import DEFAULT_CONFIG, load_config
 from sb3_erp.mt_ppo import MultiTaskPPO
@@ -54,7 +55,8 @@ def bench_ours(method: str, iterations: int, config_path: str | Path = DEFAULT_C
     parts = {"env": 0.0, "forward": 0.0, "update": 0.0}
     for env in model.task_envs:
         _timed(env, "step", parts, "env")
-    _timed(model.policy, "forward", parts, "forward")
+    _timed(model.policy, "forward", parts, "forward")  # SB3's rollouts (fused=False)
+    _timed(fused_rollout, "dense_forward", parts, "forward")  # fused rollouts
     _timed(model, "train", parts, "update")
     steps = model.num_timesteps
     start = time.perf_counter()

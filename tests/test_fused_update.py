@@ -7,7 +7,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.logger import Logger
 
-from sb3_erp import MultiTaskCallback, MultiTaskPPO, ScriptedTaskCallback
+from sb3_erp import ERPCallback, MultiTaskCallback, MultiTaskPPO, ScriptedTaskCallback
 from sb3_erp.common.fused_update import unsupported_reason
 from sb3_erp.envs import make_reacher_tasks
 
@@ -53,7 +53,7 @@ def _update(model, fused, state):
     model.rollout_buffer.__dict__.update(buffer_state)
     np.random.set_state(rng)
     model._n_updates = n_updates
-    model.fused_update = fused
+    model.fused = fused
     model.set_logger(_Capture())
     model.train()
     params = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
@@ -134,7 +134,7 @@ def test_fused_laterals_frozen_do_not_move():
     module = model.policy.actor.task_modules[2]
     before = [module.lateral_weight(layer, 0).detach().clone() for layer in (1, 2, 3)]
     own_before = module.own_weight(1).detach().clone()
-    model.fused_update = True
+    model.fused = True
     model.set_logger(_Capture())
     model.train()
     for layer, b in zip((1, 2, 3), before):
@@ -165,3 +165,56 @@ def test_unsupported_falls_back():
     model.set_logger(_Capture())
     model.train()  # SB3's train runs
     assert "train/clip_range_vf" in model.logger.name_to_value
+
+
+@pytest.mark.parametrize("policy", ["BPNNPolicy", "IndependentMlpPolicy"])
+def test_fused_training_run_equals_sb3(policy):
+    """Fused rollouts and updates against SB3's own, through a jumpstart and a main loop chosen by ERP."""
+
+    def run(fused):
+        model = MultiTaskPPO(
+            policy,
+            make_reacher_tasks(n_envs=4, seed=1),
+            jumpstart_iterations=2,
+            n_steps=50,
+            batch_size=25,
+            seed=1,
+            fused=fused,
+        )
+        model.learn(10**9, callback=[ERPCallback(), _Stop(10)])
+        return model
+
+    fused, reference = run(True), run(False)
+    assert [r["task"] for r in fused.history] == [r["task"] for r in reference.history]
+    assert [r["phase"] for r in fused.history][-1] == "main"
+    for a, b in zip(fused.history, reference.history):
+        for key in ("return", "distance", "path_deviation"):
+            np.testing.assert_allclose(
+                np.array(a[key], dtype=float), np.array(b[key], dtype=float), rtol=1e-5, atol=1e-5, err_msg=key
+            )
+    for (name, a), b in zip(fused.policy.state_dict().items(), reference.policy.state_dict().values()):
+        np.testing.assert_allclose(a.float().numpy(), b.float().numpy(), rtol=0, atol=1e-5, err_msg=name)
+    for a, b in zip(fused.task_envs, reference.task_envs):
+        np.testing.assert_allclose(a.obs_rms.mean, b.obs_rms.mean, rtol=1e-6, atol=1e-8)
+    assert fused.num_timesteps == reference.num_timesteps
+
+
+def test_fused_rollout_fills_the_buffer_like_sb3():
+    """One rollout from the same state: observations, actions, rewards, values, log-probs, advantages."""
+    buffers = []
+    for fused in (True, False):
+        model = MultiTaskPPO(
+            "BPNNPolicy",
+            make_reacher_tasks(n_envs=4, seed=5),
+            jumpstart_iterations=1,
+            n_steps=50,
+            batch_size=25,
+            seed=5,
+            fused=fused,
+        )
+        model.learn(10**9, callback=[_Stop(1)])
+        buffers.append(model.rollout_buffer)
+    for name in ("observations", "actions", "rewards", "episode_starts", "values", "log_probs", "advantages", "returns"):
+        a, b = getattr(buffers[0], name), getattr(buffers[1], name)
+        assert a.shape == b.shape, name
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=name)

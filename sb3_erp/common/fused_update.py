@@ -19,7 +19,7 @@ with:
 
 At the end the flat vector and Adam's moments are written back into the policy's tensors and
 ``policy.optimizer.state``, and SB3's ``train/*`` keys are logged, so the autograd path
-(``MultiTaskPPO(fused_update=False)``) and this one are interchangeable at any iteration. The
+(``MultiTaskPPO(fused=False)``) and this one are interchangeable at any iteration. The
 results agree to float32 rounding, not bit for bit (sums run in another order);
 ``tests/test_fused_update.py`` compares them. :func:`unsupported_reason` names what the fused
 path does not cover (other activations, value clipping, gSDE, ...): then SB3's ``train`` runs.
@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.utils import explained_variance
 from torch import nn
@@ -72,9 +73,31 @@ def unsupported_reason(model: MultiTaskPPO) -> str | None:
     for key, plain in (("weight_decay", 0), ("amsgrad", False), ("maximize", False)):
         if group.get(key, plain) != plain:
             return f"Adam with {key}={group[key]}"
+    if policy.squash_output:
+        return "squashed actions"
+    if type(model.rollout_buffer) not in (RolloutBuffer,):
+        return f"rollout buffer {type(model.rollout_buffer).__name__}"
     if any(p.dtype != th.float32 or p.device.type != "cpu" for p in policy.parameters()):
         return "parameters that are not float32 on the CPU"
     return None
+
+
+def dense_forward(
+    weights: list[np.ndarray], biases: list[np.ndarray], x: np.ndarray, activations: list[np.ndarray] | None = None
+) -> np.ndarray:
+    """Output ``(2, batch, action_dim)`` of the stacked network: actor means in ``[0]``, values in ``[1, :, 0]``.
+
+    :param weights: the layers' ``(2, in, out)`` weights (:meth:`_Layout.dense`).
+    :param biases: the layers' ``(2, out)`` biases.
+    :param x: float32 inputs ``(batch, in_dim)``.
+    :param activations: if given, every hidden layer's activations are appended to it.
+    """
+    h = x
+    for w, b in zip(weights[:-1], biases[:-1]):
+        h = np.tanh(np.matmul(h, w) + b[:, None, :])
+        if activations is not None:
+            activations.append(h)
+    return np.matmul(h, weights[-1]) + biases[-1][:, None, :]
 
 
 @dataclass
@@ -115,6 +138,7 @@ class _Layout:
         order = [task] + [m for m in range(n_tasks) if m != task]
         hidden = nets[0].hidden
         in_dim = nets[0].task_modules[0].weights[0].shape[1]
+        self.task = task
         self.action_dim = nets[0].out_dims[task]
         self.in_dim = in_dim
         lateral = np.zeros(self.zero + 1, dtype=bool)
@@ -184,6 +208,10 @@ class _Layout:
         self.mask_main = real.astype(np.float32)
         self.mask_jumpstart = (real & ~lateral[self.labels]).astype(np.float32)
 
+    def dense(self, values: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """The stacked network's weights and biases from :meth:`gather`'s concatenation of the parameters."""
+        return [values[w] for w in self.weights], [values[b].sum(axis=2) for b in self.biases]
+
     def gather(self, tensors: list[th.Tensor | None]) -> np.ndarray:
         """Concatenation of one tensor per parameter (``None``: zeros), plus the structural zero."""
         parts = [
@@ -213,8 +241,7 @@ class _FlatNet:
             raise RuntimeError(f"the trainable parameters have taken different numbers of Adam steps: {sorted(steps)}")
         self.step = steps.pop()
         values = layout.gather(list(layout.params))
-        self.weights = [values[w] for w in layout.weights]
-        self.biases = [values[b].sum(axis=2) for b in layout.biases]
+        self.weights, self.biases = layout.dense(values)
         self.theta = values[layout.labels]
         self.exp_avg, self.exp_avg_sq = (
             layout.gather([optimizer.state[p].get(key) if p in optimizer.state else None for p in layout.params])[
@@ -231,11 +258,7 @@ class _FlatNet:
     def forward(self, x: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
         """Every layer's activations (input first) and the heads' output, actor and critic on axis 0."""
         hs = [x]
-        h = x
-        for w, b in zip(self.weights[:-1], self.biases[:-1]):
-            h = np.tanh(np.matmul(h, w) + b[:, None, :])
-            hs.append(h)
-        return hs, np.matmul(h, self.weights[-1]) + self.biases[-1][:, None, :]
+        return hs, dense_forward(self.weights, self.biases, x, hs)
 
     def gradient(self, hs: list[np.ndarray], d_out: np.ndarray, d_log_std: np.ndarray) -> np.ndarray:
         """The flat vector's gradient, given the loss's gradient at the heads and at the log-std."""

@@ -11,6 +11,7 @@ keywords) is reproduced, so VecNormalize, SB3's episode buffers and callbacks wo
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -100,11 +101,13 @@ class ReacherVecEnv(VecEnv):
         self._path_length[i] = 0.0
         self._straight_line[i] = np.linalg.norm(data.xpos[self._target, :2] - fingertip)
 
-    def _observations(self) -> np.ndarray:
+    def _observations(self, xpos: np.ndarray | None = None) -> np.ndarray:
         n = self.n_links
-        qpos = np.stack([d.qpos for d in self.datas])
-        qvel = np.stack([d.qvel for d in self.datas])
-        xpos = np.stack([d.xpos for d in self.datas])
+        # np.array of the copies' views costs half of np.stack's for these small arrays.
+        qpos = np.array([d.qpos for d in self.datas])
+        qvel = np.array([d.qvel for d in self.datas])
+        if xpos is None:
+            xpos = np.array([d.xpos for d in self.datas])
         raw = np.concatenate(
             [
                 np.cos(qpos[:, :n]),
@@ -137,38 +140,43 @@ class ReacherVecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         actions = self._actions
         assert actions is not None, "step_async must come first"
+        model, nstep = self.model, self.frame_skip
         for data, action in zip(self.datas, actions):
             data.ctrl[:] = action
-            mujoco.mj_step(self.model, data, nstep=self.frame_skip)
-        obs = self._observations()
-        xpos = np.stack([d.xpos for d in self.datas])
+            mujoco.mj_step(model, data, nstep=nstep)
+        xpos = np.array([d.xpos for d in self.datas])
+        obs = self._observations(xpos)
         fingertip, target = xpos[:, self._fingertip, :2], xpos[:, self._target, :2]
-        # Row by row: the 1-D norm rounds differently from the batched one, and must match the env's.
-        distance = np.array([np.linalg.norm(v) for v in xpos[:, self._fingertip] - xpos[:, self._target]])
+        # Row by row, as np.linalg.norm computes a 1-D norm (sqrt of x.dot(x)): the batched norm
+        # rounds differently, and these must match the gymnasium env's.
+        distance = np.array([math.sqrt(v.dot(v)) for v in xpos[:, self._fingertip] - xpos[:, self._target]])
         reward_dist = -distance * self._dist_weight
         reward_ctrl = -np.square(actions).sum(axis=1) * self._ctrl_weight
         rewards = reward_dist + reward_ctrl
-        self._path_length += np.array([np.linalg.norm(v) for v in fingertip - self._previous_fingertip])
-        self._previous_fingertip = fingertip.copy()
+        self._path_length += np.array([math.sqrt(v.dot(v)) for v in fingertip - self._previous_fingertip])
+        self._previous_fingertip = fingertip.copy()  # reset rows are written into it
         deviation = self._path_length - self._straight_line
         self._steps += 1
         dones = self._steps >= self.max_episode_steps
         infos: list[dict[str, Any]] = []
-        for i in range(self.num_envs):
+        returns = self._returns
+        reward_list, dist_list, ctrl_list = rewards.tolist(), reward_dist.tolist(), reward_ctrl.tolist()
+        for i, done in enumerate(dones.tolist()):
             # Monitor sums the float rewards in order: so does this.
-            self._returns[i] += float(rewards[i])
+            returns[i] += reward_list[i]
+            # fingertip and target rows are views of this step's fresh xpos array.
             info = {
-                "reward_dist": reward_dist[i],
-                "reward_ctrl": reward_ctrl[i],
-                "fingertip": fingertip[i].copy(),
-                "target": target[i].copy(),
+                "reward_dist": dist_list[i],
+                "reward_ctrl": ctrl_list[i],
+                "fingertip": fingertip[i],
+                "target": target[i],
                 "distance": distance[i],
                 "path_deviation": deviation[i],
-                "TimeLimit.truncated": bool(dones[i]),
+                "TimeLimit.truncated": done,
             }
-            if dones[i]:
+            if done:
                 info["episode"] = {
-                    "r": round(self._returns[i], 6),
+                    "r": round(returns[i], 6),
                     "l": int(self._steps[i]),
                     "t": round(time.time() - self._t_start, 6),
                     "distance": distance[i],

@@ -20,12 +20,13 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
-from stable_baselines3.common.vec_env import VecCheckNan, VecEnv, VecNormalize, unwrap_vec_normalize
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
 
 from sb3_erp.common.callbacks import ERPCallback, MultiTaskCallback, TaskSelectionCallback
 from sb3_erp.common.checkpoint import CheckpointError, check_model_file
+from sb3_erp.common.fused_rollout import FusedRollout
 from sb3_erp.common.fused_update import FusedPPOUpdate, unsupported_reason
-from sb3_erp.common.vec_env import VecEpisodeReturn, get_env_state, set_env_state
+from sb3_erp.common.vec_env import VecCheckFinite, VecEpisodeReturn, fast_statistics, get_env_state, set_env_state
 from sb3_erp.envs import EPISODE_INFO_KEYS, TASK_SEED_STRIDE
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
 
@@ -96,10 +97,12 @@ class MultiTaskPPO(PPO):
     :param eval_updates_normalization: whether the evaluation rollouts of non-trained tasks update
         their normalisation statistics. Default ``True``: they are on-policy samples of the same
         task and the paper records their (normalised) returns the same way as the trained task's.
-    :param fused_update: run each PPO update with :class:`~sb3_erp.common.fused_update.FusedPPOUpdate`
-        (the same update as SB3's ``PPO.train``, in numpy with a hand-written backward, about 15x
-        faster on the paper's modules; equal to float32 rounding) when the policy allows it (see
-        :func:`~sb3_erp.common.fused_update.unsupported_reason`); ``False`` always uses SB3's ``train``.
+    :param fused: run rollouts and PPO updates with the fused numpy implementations of SB3's
+        ``collect_rollouts`` and ``PPO.train`` (:mod:`sb3_erp.common.fused_rollout`,
+        :mod:`sb3_erp.common.fused_update`: same steps, callbacks and random draws, the policy's
+        forward and backward hand-written for the stacked modules; results equal to float32
+        rounding) when the policy allows it (:func:`~sb3_erp.common.fused_update.unsupported_reason`).
+        ``False`` always uses SB3's own methods.
     :param task_names: names used in the logs (``task/<name>/...``); default from the env ids.
     :param n_envs: copies per task when ``envs`` holds ids.
     :param learning_rate: see :class:`~stable_baselines3.PPO`; default rl-zoo3's Reacher value.
@@ -132,7 +135,7 @@ class MultiTaskPPO(PPO):
         normalize: bool = True,
         normalize_kwargs: dict[str, Any] | None = None,
         eval_updates_normalization: bool = True,
-        fused_update: bool = True,
+        fused: bool = True,
         task_names: Sequence[str] | None = None,
         n_envs: int = 8,
         learning_rate: float | Schedule = 1.04019e-4,
@@ -158,8 +161,9 @@ class MultiTaskPPO(PPO):
         self.normalize = normalize
         self.normalize_kwargs = dict(normalize_kwargs or {})
         self.eval_updates_normalization = eval_updates_normalization
-        self.fused_update = fused_update
+        self.fused = fused
         self._fused: FusedPPOUpdate | None = None
+        self._fused_rollout: FusedRollout | None = None
         self._task_envs = [
             self._make_task_env(env, n_envs, None if seed is None else seed + k * TASK_SEED_STRIDE, gamma)
             for k, env in enumerate(envs)
@@ -212,9 +216,11 @@ class MultiTaskPPO(PPO):
         elif not isinstance(env, VecEnv):
             raise TypeError(f"each task must be a VecEnv or an env id, got {type(env).__name__}")
         # NaN or inf from an env is an error at the step it appears, never silent corruption.
-        env = VecCheckNan(env, raise_exception=True)
+        env = VecCheckFinite(env, raise_exception=True)
         if self.normalize and unwrap_vec_normalize(env) is None:
             env = VecNormalize(env, **{"gamma": gamma, **self.normalize_kwargs})
+        if (normalizer := unwrap_vec_normalize(env)) is not None:
+            fast_statistics(normalizer)
         return VecEpisodeReturn(env)
 
     def wrap_eval_env(self, env: VecEnv) -> VecEnv:
@@ -223,7 +229,7 @@ class MultiTaskPPO(PPO):
 
         :param env: a VecEnv with a task's spaces.
         """
-        env = VecCheckNan(env, raise_exception=True)
+        env = VecCheckFinite(env, raise_exception=True)
         if self.normalize:
             env = VecNormalize(env, training=False, norm_reward=False, **{"gamma": self.gamma, **self.normalize_kwargs})
         return VecEpisodeReturn(env)
@@ -287,24 +293,44 @@ class MultiTaskPPO(PPO):
             "_iteration_episodes",
             "_iteration_callbacks",
             "_fused",
+            "_fused_rollout",
             "_fused_skipped",
         ]
 
-    def train(self) -> None:
-        """One PPO update on the active task's rollout buffer (fused when possible, see ``fused_update``)."""
-        if not getattr(self, "fused_update", False):
-            super().train()
-            return
+    def _use_fused(self) -> bool:
+        if not getattr(self, "fused", False):
+            return False
         reason = unsupported_reason(self)
         if reason is not None:
             if self.verbose >= 1 and getattr(self, "_fused_skipped", None) != reason:
-                print(f"MultiTaskPPO: SB3's PPO.train is used instead of the fused update: {reason}")
+                print(f"MultiTaskPPO: SB3's own rollouts and updates are used (not the fused ones): {reason}")
             self._fused_skipped = reason
-            super().train()
-            return
-        if self._fused is None:
+            return False
+        if getattr(self, "_fused", None) is None:
             self._fused = FusedPPOUpdate()
-        self._fused.train(self)
+            self._fused_rollout = FusedRollout(self._fused)
+        return True
+
+    def train(self) -> None:
+        """One PPO update on the active task's rollout buffer (fused when possible, see ``fused``)."""
+        if self._use_fused():
+            self._fused.train(self)  # type: ignore[union-attr]
+        else:
+            super().train()
+
+    def collect_rollouts(
+        self, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
+    ) -> bool:
+        """SB3's ``collect_rollouts`` (fused when possible, see ``fused``).
+
+        :param env: the active task's env.
+        :param callback: callbacks called at every step.
+        :param rollout_buffer: buffer to fill.
+        :param n_rollout_steps: steps per env.
+        """
+        if self._use_fused():
+            return self._fused_rollout.collect(self, env, callback, rollout_buffer, n_rollout_steps)  # type: ignore[union-attr]
+        return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
 
     # --- tasks -----------------------------------------------------------------------------
 
@@ -649,6 +675,7 @@ class MultiTaskPPO(PPO):
                 raise ValueError("normalisation of the envs does not match the saved model's")
             if normalizer is not None:
                 normalizer.obs_rms, normalizer.ret_rms = stats["obs_rms"], stats["ret_rms"]
+                fast_statistics(normalizer)
                 if envs_state is not None:
                     normalizer.returns = stats["returns"].copy()
         for slot in self._slots:
