@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import pathlib
+import pickle
 import random
 from collections import deque
 from collections.abc import Iterable, Sequence
@@ -292,6 +293,7 @@ class MultiTaskPPO(PPO):
             "_slots",
             "_iteration_episodes",
             "_iteration_callbacks",
+            "history",
             "_fused",
             "_fused_rollout",
             "_fused_skipped",
@@ -568,28 +570,39 @@ class MultiTaskPPO(PPO):
         :param exclude: attributes not to save.
         :param include: attributes to save that would be excluded.
         """
-        self._task_normalization = [
+        task_normalization = [
             {"obs_rms": n.obs_rms, "ret_rms": n.ret_rms, "returns": n.returns.copy()}
             if (n := unwrap_vec_normalize(env)) is not None
             else None
             for env in self._task_envs
         ]
-        self._global_rng_state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": th.get_rng_state()}
+        global_rng_state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": th.get_rng_state()}
         # Where every task's envs stand, so that a checkpoint continues exactly (see ``load``).
         last = [
             (self._last_obs, self._last_episode_starts) if k == self._active_task else (s.last_obs, s.last_episode_starts)
             for k, s in enumerate(self._slots)
         ]
-        self._task_envs_state = {
+        task_envs_state = {
             "last_obs": [o for o, _ in last],
             "last_episode_starts": [e for _, e in last],
             "episode_sums": [env._sums.copy() if isinstance(env, VecEpisodeReturn) else None for env in self._task_envs],
             "envs": [get_env_state(env) for env in self._task_envs],
         }
+        # One pickled blob rather than attributes: SB3 writes every attribute as indented JSON
+        # (plus the repr of every array in it), which made a checkpoint's cost grow with the history.
+        self._run_state = pickle.dumps(
+            {
+                "history": self.history,
+                "task_normalization": task_normalization,
+                "global_rng_state": global_rng_state,
+                "task_envs_state": task_envs_state,
+            },
+            protocol=pickle.HIGHEST_PROTOCOL,
+        )
         try:
             super().save(path, exclude=exclude, include=include)
         finally:
-            del self._task_normalization, self._global_rng_state, self._task_envs_state
+            del self._run_state
 
     @classmethod
     def load(  # type: ignore[override]
@@ -647,14 +660,24 @@ class MultiTaskPPO(PPO):
                 f"saved observation shape {data['task_observation_space'].shape}, "
                 f"envs have {model.task_observation_space.shape}"
             )
-        task_normalization = data.pop("_task_normalization")
-        global_rng_state = data.pop("_global_rng_state")
-        envs_state = data.pop("_task_envs_state", None)
+        if "_run_state" in data:
+            run_state = pickle.loads(data.pop("_run_state"))
+        else:  # files saved before the run state was one blob
+            run_state = {
+                "history": data.pop("history", []),
+                "task_normalization": data.pop("_task_normalization"),
+                "global_rng_state": data.pop("_global_rng_state"),
+                "task_envs_state": data.pop("_task_envs_state", None),
+            }
+        task_normalization = run_state["task_normalization"]
+        global_rng_state = run_state["global_rng_state"]
+        envs_state = run_state["task_envs_state"]
         if restore_envs and envs_state is None:
             raise ValueError(f"{path} holds no env state to restore")
         for key in ("task_names", "observation_space", "action_space", "n_envs"):
             data.pop(key, None)
         model.__dict__.update(data)
+        model.history = run_state["history"]
         model.__dict__.update(kwargs)
         task_rng = model.task_rng  # _setup_model reseeds everything from the seed: keep the saved state
         model._setup_model()
