@@ -72,6 +72,9 @@ class FusedRollout:
         low, high = model.action_space.low, model.action_space.high  # type: ignore[union-attr]
         n_envs, action_dim = env.num_envs, scale.shape[0]
         gamma = model.gamma
+        # Drawn in place at every step: the same draws as Normal.rsample's fresh tensor of this shape.
+        noise_tensor = th.empty((n_envs, action_dim))
+        noise = noise_tensor.numpy()
         n_steps = 0
         rollout_buffer.reset()
         callback.on_rollout_start()
@@ -79,7 +82,7 @@ class FusedRollout:
         while n_steps < n_rollout_steps:
             out = dense_forward(weights, biases, np.asarray(model._last_obs, dtype=np.float32))
             mean = out[0]
-            noise = th.empty((n_envs, action_dim)).normal_().numpy()  # Normal.rsample's draw
+            noise_tensor.normal_()
             actions = mean + noise * scale
             diff = actions - mean
             log_prob = (-(diff * diff) / two_var - log_scale - _LOG_SQRT_2PI).sum(axis=1)

@@ -276,7 +276,8 @@ class _FlatNet:
             else:
                 grads[2 * layer] = np.matmul(hs[layer][:, :, seg.rows].transpose(0, 2, 1), g_cols)
                 grad = np.matmul(grad, self.weights[layer].transpose(0, 2, 1))
-            grads[2 * layer + 1] = np.broadcast_to(g_cols.sum(axis=1)[:, :, None], seg.bias_shape)
+            # Every bias row of a unit (own and per-lateral) gets the unit's gradient.
+            grads[2 * layer + 1] = g_cols.sum(axis=1)[:, :, None].repeat(seg.bias_shape[2], axis=2)
         return np.concatenate([part.reshape(-1) for part in grads]) * self.mask
 
     def adam_step(self, g: np.ndarray, lr: float, betas: tuple[float, float], eps: float, max_norm: float) -> None:
@@ -323,6 +324,25 @@ def _rollout_data(model: MultiTaskPPO) -> np.ndarray:
     return np.concatenate([part.reshape(n, -1) for part in parts], axis=1, dtype=np.float32)
 
 
+def _normalized_per_minibatch(advantages: np.ndarray, batch_size: int) -> np.ndarray:
+    """Each consecutive minibatch's advantages minus their mean, over their std (ddof 1) + 1e-8.
+
+    As ``PPO.train`` (``normalize_advantage``), for all minibatches of an epoch at once; a last
+    minibatch of one sample stays as it is.
+    """
+    out = advantages.copy()
+    full = len(advantages) // batch_size * batch_size
+    if full:
+        block = advantages[:full].reshape(-1, batch_size)
+        std = block.std(axis=1, ddof=1, keepdims=True) if batch_size > 1 else None
+        if std is not None:
+            out[:full] = ((block - block.mean(axis=1, keepdims=True)) / (std + 1e-8)).reshape(-1)
+    tail = advantages[full:]
+    if len(tail) > 1:
+        out[full:] = (tail - tail.mean()) / (tail.std(ddof=1) + 1e-8)
+    return out
+
+
 class FusedPPOUpdate:
     """Runs ``model.train()``'s PPO update on the active task with the fused network and Adam.
 
@@ -366,14 +386,17 @@ class FusedPPOUpdate:
         stop = False
         for epoch in range(model.n_epochs):
             approx_kl_divs, last_epoch = [], len(records)
-            indices = np.random.permutation(n)  # as RolloutBuffer.get, one permutation per epoch
+            # As RolloutBuffer.get: one permutation per epoch, minibatches in its order.
+            epoch_rows = data[np.random.permutation(n)]
+            epoch_advantages = epoch_rows[:, d + a + 1]
+            if model.normalize_advantage:
+                epoch_advantages = _normalized_per_minibatch(epoch_advantages, model.batch_size)
             for start in range(0, n, model.batch_size):
-                rows = data[indices[start : start + model.batch_size]]
+                rows = epoch_rows[start : start + model.batch_size]
                 x, actions = rows[:, :d], rows[:, d : d + a]
-                old_log_prob, advantages, returns = rows[:, d + a], rows[:, d + a + 1], rows[:, d + a + 2]
+                old_log_prob, returns = rows[:, d + a], rows[:, d + a + 2]
+                advantages = epoch_advantages[start : start + model.batch_size]
                 size = rows.shape[0]
-                if model.normalize_advantage and size > 1:
-                    advantages = (advantages - advantages.mean()) / (advantages.std(ddof=1) + 1e-8)
                 hs, out = net.forward(x)
                 log_std = net.log_std
                 inv_var = np.exp(-2.0 * log_std)
@@ -419,9 +442,16 @@ class FusedPPOUpdate:
         vf_coef: float,
         ent_coef: float,
     ) -> None:
-        pg_losses = [-float(r[0].mean()) for r in records]
-        clip_fractions = [float(np.mean(np.abs(r[1] - 1) > clip_range)) for r in records]
-        value_losses = [float(np.mean(r[2] * r[2])) for r in records]
+        if len({len(r[1]) for r in records}) == 1:
+            # Equal minibatches: every per-minibatch mean in one call.
+            pg_losses = list(-np.stack([r[0] for r in records]).mean(axis=1))
+            clip_fractions = list((np.abs(np.stack([r[1] for r in records]) - 1) > clip_range).mean(axis=1))
+            errors = np.stack([r[2] for r in records])
+            value_losses = list((errors * errors).mean(axis=1))
+        else:
+            pg_losses = [-float(r[0].mean()) for r in records]
+            clip_fractions = [float(np.mean(np.abs(r[1] - 1) > clip_range)) for r in records]
+            value_losses = [float(np.mean(r[2] * r[2])) for r in records]
         entropy_losses = [r[4] for r in records]
         loss = pg_losses[-1] + ent_coef * entropy_losses[-1] + vf_coef * value_losses[-1]
         buffer = model.rollout_buffer

@@ -11,7 +11,6 @@ keywords) is reproduced, so VecNormalize, SB3's episode buffers and callbacks wo
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -26,6 +25,16 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvO
 
 from sb3_erp.envs.reacher import NLinkReacherEnv
 from sb3_erp.envs.wrappers import padding_index
+
+
+def _row_norms(v: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm`` of each row, rounded as the 1-D norm the gymnasium env computes.
+
+    The 1-D norm is ``sqrt(x.dot(x))``; a stacked ``matmul`` of each row with itself makes the same
+    dot product (``np.linalg.norm(v, axis=1)`` and ``einsum`` sum in another order and round
+    differently in the last bit, which the equality tests with the gymnasium env would catch).
+    """
+    return np.sqrt(np.matmul(v[:, None, :], v[:, :, None])[:, 0, 0])
 
 
 class ReacherVecEnv(VecEnv):
@@ -147,13 +156,11 @@ class ReacherVecEnv(VecEnv):
         xpos = np.array([d.xpos for d in self.datas])
         obs = self._observations(xpos)
         fingertip, target = xpos[:, self._fingertip, :2], xpos[:, self._target, :2]
-        # Row by row, as np.linalg.norm computes a 1-D norm (sqrt of x.dot(x)): the batched norm
-        # rounds differently, and these must match the gymnasium env's.
-        distance = np.array([math.sqrt(v.dot(v)) for v in xpos[:, self._fingertip] - xpos[:, self._target]])
+        distance = _row_norms(xpos[:, self._fingertip] - xpos[:, self._target])
         reward_dist = -distance * self._dist_weight
         reward_ctrl = -np.square(actions).sum(axis=1) * self._ctrl_weight
         rewards = reward_dist + reward_ctrl
-        self._path_length += np.array([math.sqrt(v.dot(v)) for v in fingertip - self._previous_fingertip])
+        self._path_length += _row_norms(fingertip - self._previous_fingertip)
         self._previous_fingertip = fingertip.copy()  # reset rows are written into it
         deviation = self._path_length - self._straight_line
         self._steps += 1

@@ -296,17 +296,20 @@ class MultiTaskPPO(PPO):
             "history",
             "_fused",
             "_fused_rollout",
-            "_fused_skipped",
+            "_fused_checked",
+            "_fused_reason",
         ]
 
     def _use_fused(self) -> bool:
         if not getattr(self, "fused", False):
             return False
-        reason = unsupported_reason(self)
-        if reason is not None:
-            if self.verbose >= 1 and getattr(self, "_fused_skipped", None) != reason:
-                print(f"MultiTaskPPO: SB3's own rollouts and updates are used (not the fused ones): {reason}")
-            self._fused_skipped = reason
+        if not getattr(self, "_fused_checked", False):
+            # Once per learn() call (the policy's structure does not change within one).
+            self._fused_reason = unsupported_reason(self)
+            self._fused_checked = True
+            if self._fused_reason is not None and self.verbose >= 1:
+                print(f"MultiTaskPPO: SB3's own rollouts and updates are used (not the fused ones): {self._fused_reason}")
+        if self._fused_reason is not None:
             return False
         if getattr(self, "_fused", None) is None:
             self._fused = FusedPPOUpdate()
@@ -399,6 +402,7 @@ class MultiTaskPPO(PPO):
     ) -> tuple[int, BaseCallback]:
         if reset_num_timesteps:
             self.history, self.iteration, self.num_episodes, self._requested_task = [], 0, 0, None
+        self._fused_checked = False
         total_timesteps, callback = super()._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
