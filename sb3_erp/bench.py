@@ -45,11 +45,14 @@ def _timed(obj: Any, name: str, bucket: dict[str, float], key: str) -> None:
     setattr(obj, name, wrapper)
 
 
-def bench_ours(method: str, iterations: int, config_path: str | Path = DEFAULT_CONFIG, warmup: int = 3) -> dict[str, float]:
+def bench_ours(
+    method: str, iterations: int, config_path: str | Path = DEFAULT_CONFIG, warmup: int = 3, fused: bool = True
+) -> dict[str, float]:
     """Main-loop iterations of the paper's configuration (no jumpstart: every iteration steps all tasks)."""
     config = load_config(config_path, method)
     kwargs = model_kwargs(config)
     kwargs["jumpstart_iterations"] = 0
+    kwargs["fused"] = fused
     model = MultiTaskPPO(config.policy, make_envs(config), **kwargs)
     model.learn(10**12, callback=[make_selector(config), _StopAfter(warmup)])
     parts = {"env": 0.0, "forward": 0.0, "update": 0.0}
@@ -84,25 +87,29 @@ def bench_naive(iterations: int, warmup: int = 3) -> dict[str, float]:
     return {"naive_seconds_per_iteration": (time.perf_counter() - start) / iterations}
 
 
-def bench(method: str = "erp-bpnn", iterations: int = 50, naive: bool = True) -> dict[str, Any]:
+def bench(method: str = "erp-bpnn", iterations: int = 50, naive: bool = True, unfused: bool = False) -> dict[str, Any]:
     """Run both sides and return the figures (also printed as JSON by the CLI).
 
     :param method: config entry to benchmark.
     :param iterations: timed iterations of each side.
     :param naive: also time the naive loop.
+    :param unfused: also time our code with SB3's own ``collect_rollouts`` and ``train`` (``fused=False``).
     """
     th.set_num_threads(1)
     result: dict[str, Any] = {"method": method, "iterations": iterations}
     result.update(bench_ours(method, iterations))
     result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    if unfused:
+        plain = bench_ours(method, iterations, fused=False)
+        result.update({f"unfused_{k}": v for k, v in plain.items()})
     if naive:
         result.update(bench_naive(iterations))
         result["speedup"] = result["naive_seconds_per_iteration"] / result["seconds_per_iteration"]
     return result
 
 
-def main(method: str, iterations: int, naive: bool = True) -> int:
-    result = bench(method, iterations, naive)
+def main(method: str, iterations: int, naive: bool = True, unfused: bool = False) -> int:
+    result = bench(method, iterations, naive, unfused)
     for key, value in result.items():
         print(f"{key:>40}: {value:.4f}" if isinstance(value, float) else f"{key:>40}: {value}")
     print(json.dumps(result))

@@ -66,7 +66,7 @@ def _report(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from sb3_erp.bench import main
 
-    return main(args.method, args.iterations, naive=not args.no_naive)
+    return main(args.method, args.iterations, naive=not args.no_naive, unfused=args.unfused)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -106,6 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--method", default="erp-bpnn")
     bn.add_argument("--iterations", type=int, default=50)
     bn.add_argument("--no-naive", action="store_true", help="skip the naive loop")
+    bn.add_argument(
+        "--unfused", action="store_true", help="also time our code with SB3's own rollouts and updates (fused=False)"
+    )
     bn.set_defaults(func=_bench)
     return parser
 
