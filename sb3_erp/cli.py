@@ -57,7 +57,13 @@ def _reproduce(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from sb3_erp.report import report
 
-    out = report(args.dir, args.out, path_episodes=args.path_episodes, finished_only=args.finished_only)
+    out = report(
+        args.dir,
+        args.out,
+        path_episodes=args.path_episodes,
+        finished_only=args.finished_only,
+        evaluate_policies=args.evaluate_policies,
+    )
     print((out / "table1.md").read_text())
     print(f"report written to {out}")
     return 0
@@ -100,6 +106,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--path-episodes", type=int, default=80_000, help="Figure 5 draws the best policies at this episode count"
     )
     rpt.add_argument("--finished-only", action="store_true", help="leave out runs without a final model")
+    rpt.add_argument(
+        "--evaluate-policies",
+        action="store_true",
+        help="re-run the best policies at 100K episodes with sampled and mean actions (policy_eval.md)",
+    )
     rpt.set_defaults(func=_report)
 
     bn = commands.add_parser("bench", help="seconds per iteration against the naive stock-SB3 loop (JSON last line)")

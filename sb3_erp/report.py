@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import csv
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -254,8 +254,8 @@ def plot_selection(
     return _save(fig, out / "fig6_selection.png")
 
 
-def rollout_paths(run: Path, episodes: int | None, seed: int = 12345) -> dict[str, dict[str, np.ndarray]] | None:
-    """Fingertip paths of one deterministic episode per arm with the run's best policies.
+def _best_models(run: Path, episodes: int | None, n_envs: int, seed: int) -> Iterator[tuple[str, Any, Any]]:
+    """``(task name, model, env)`` for each task's saved best policy, the env's normalisation frozen.
 
     Uses ``best_at_<N>/`` for the smallest saved N >= ``episodes`` when the run saved snapshots,
     else ``best/`` (the best up to the end of the run). Every method sees the same goals (same seed).
@@ -272,11 +272,10 @@ def rollout_paths(run: Path, episodes: int | None, seed: int = 12345) -> dict[st
         later = [p for n, p in snapshots if n >= episodes]
         folder = later[0] if later else folder
     if not folder.is_dir():
-        return None
+        return
     config = validate(yaml.safe_load((run / "config.yml").read_text()), where=str(run / "config.yml"))
-    config.n_envs = 1
+    config.n_envs = n_envs
     config.seed = seed
-    paths = {}
     for task_file in sorted(folder.glob("*.zip")):
         model = MultiTaskPPO.load(task_file, envs=make_envs(config))
         task = model.task_names.index(task_file.stem)
@@ -285,6 +284,13 @@ def rollout_paths(run: Path, episodes: int | None, seed: int = 12345) -> dict[st
         normalizer = unwrap_vec_normalize(env)
         if normalizer is not None:
             normalizer.training = False
+        yield task_file.stem, model, env
+
+
+def rollout_paths(run: Path, episodes: int | None, seed: int = 12345) -> dict[str, dict[str, np.ndarray]] | None:
+    """Fingertip paths of one deterministic episode per arm with the run's best policies (see :func:`_best_models`)."""
+    paths = {}
+    for name, model, env in _best_models(run, episodes, n_envs=1, seed=seed):
         obs = env.reset()
         tips, target = [], None
         for _ in range(50):
@@ -294,8 +300,76 @@ def rollout_paths(run: Path, episodes: int | None, seed: int = 12345) -> dict[st
             target = infos[0]["target"]
             if done[0]:
                 break
-        paths[task_file.stem] = {"path": np.array(tips), "target": np.array(target)}
-    return paths
+        paths[name] = {"path": np.array(tips), "target": np.array(target)}
+    return paths or None
+
+
+def evaluate_best(
+    run: Path, episodes: int | None, deterministic: bool, n_envs: int = 8, per_env: int = 2, seed: int = 12345
+) -> dict[str, dict[str, float]]:
+    """Each task's best policy re-run for ``n_envs * per_env`` episodes: mean return, final distance, deviation.
+
+    :param run: a run folder.
+    :param episodes: which snapshot (see :func:`_best_models`).
+    :param deterministic: actions are the policy's mean (``True``) or sampled, as in training.
+    :param n_envs: envs per task.
+    :param per_env: episodes per env.
+    :param seed: env seed (the same goals for every method).
+    """
+    results = {}
+    for name, model, env in _best_models(run, episodes, n_envs=n_envs, seed=seed):
+        obs = env.reset()
+        finished: list[dict[str, float]] = []
+        counts = np.zeros(n_envs, dtype=int)
+        while (counts < per_env).any():
+            action, _ = model.predict(obs, deterministic=deterministic)
+            obs, _, dones, infos = env.step(action)
+            for i in np.flatnonzero(dones):
+                if counts[i] < per_env and "episode" in infos[i]:
+                    finished.append(infos[i]["episode"])
+                counts[i] += 1
+        results[name] = {
+            "return": float(np.mean([e["r"] for e in finished])),
+            "distance": float(np.mean([e["distance"] for e in finished])),
+            "path_deviation": float(np.mean([e["path_deviation"] for e in finished])),
+        }
+    return results
+
+
+def write_policy_eval(runs: dict[str, dict[int, Path]], out: Path, episodes: int | None = 100_000) -> str | None:
+    """The best policies at ``episodes`` re-run with sampled and with mean actions (``policy_eval.md``).
+
+    The paper's metrics average the sampled training and evaluation episodes; this table shows how
+    much of the final distance and deviation is the exploration noise of a stochastic policy.
+    """
+    cells: dict[tuple[str, bool], list[dict[str, float]]] = {}
+    for method, seeds in runs.items():
+        for run in seeds.values():
+            for deterministic in (False, True):
+                per_task = evaluate_best(run, episodes, deterministic)
+                if per_task:
+                    keys = ("return", "distance", "path_deviation")
+                    mean = {k: float(np.mean([v[k] for v in per_task.values()])) for k in keys}
+                    cells.setdefault((method, deterministic), []).append(mean)
+    if not cells:
+        return None
+    lines = [
+        f"Best policies at {episodes:,} episodes (or the run's end) re-run on the same 16 goals per arm, mean over arms, "
+        "mean +- std over seeds (n). Distances in cm.",
+        "",
+        "| method | actions | return | final distance (cm) | deviation (cm) | n |",
+        "|---|---|---|---|---|---|",
+    ]
+    for (method, deterministic), values in cells.items():
+        row = [method, "mean (deterministic)" if deterministic else "sampled (as in training)"]
+        for key, scale in (("return", 1.0), ("distance", 100.0), ("path_deviation", 100.0)):
+            v = np.array([x[key] for x in values]) * scale
+            row.append(f"{v.mean():.2f} +- {v.std():.2f}")
+        row.append(str(len(values)))
+        lines.append("| " + " | ".join(row) + " |")
+    text = "\n".join(lines) + "\n"
+    (out / "policy_eval.md").write_text(text)
+    return text
 
 
 def plot_paths(runs: dict[str, dict[int, Path]], out: Path, episodes: int | None = 80_000) -> Path | None:
@@ -327,7 +401,11 @@ def plot_paths(runs: dict[str, dict[int, Path]], out: Path, episodes: int | None
 
 
 def report(
-    root: str | Path, out: str | Path | None = None, path_episodes: int | None = 80_000, finished_only: bool = False
+    root: str | Path,
+    out: str | Path | None = None,
+    path_episodes: int | None = 80_000,
+    finished_only: bool = False,
+    evaluate_policies: bool = False,
 ) -> Path:
     """Write Table I (Markdown, CSV), the IQM table and Figures 4-6 for the runs under ``root``.
 
@@ -336,6 +414,8 @@ def report(
     :param path_episodes: episode count whose best policies Figure 5 draws (see :func:`rollout_paths`).
     :param finished_only: leave out runs that have not finished (a partial curve would shift the
         mean where it ends).
+    :param evaluate_policies: also re-run the best policies at 100K episodes with sampled and with
+        mean actions (``policy_eval.md``, see :func:`write_policy_eval`).
     """
     root = Path(root)
     out = Path(out) if out is not None else root / "report"
@@ -352,4 +432,6 @@ def report(
     plot_curves(runs, metrics, out)
     plot_selection(runs, metrics, out)
     plot_paths(runs, out, path_episodes)
+    if evaluate_policies:
+        write_policy_eval(runs, out)
     return out

@@ -127,3 +127,19 @@ def test_rl_zoo3_trains_a_single_reacher(tmp_path):
     ]
     run(cmd, cwd=tmp_path)
     assert list(tmp_path.glob("ppo/sb3_erp-Reacher3DoF-v0_1/*.zip"))
+
+
+def test_report_evaluates_best_policies(protocol, tmp_path):
+    from sb3_erp.report import evaluate_best, write_policy_eval
+
+    run_dir = protocol / "erp-bpnn" / "seed0"
+    mean_actions = evaluate_best(run_dir, None, deterministic=True, n_envs=2, per_env=1)
+    assert set(mean_actions) == {"Reacher2DoF-v0", "Reacher3DoF-v0", "Reacher4DoF-v0"}
+    for values in mean_actions.values():
+        assert values["return"] < 0 and 0 < values["distance"] < 0.5
+    # Mean actions on the same goals: the same numbers twice; sampled actions differ from them.
+    assert evaluate_best(run_dir, None, deterministic=True, n_envs=2, per_env=1) == mean_actions
+    assert evaluate_best(run_dir, None, deterministic=False, n_envs=2, per_env=1) != mean_actions
+    text = write_policy_eval({"erp-bpnn": {0: run_dir}}, tmp_path)
+    assert "mean (deterministic)" in text and "sampled (as in training)" in text
+    assert (tmp_path / "policy_eval.md").read_text() == text
