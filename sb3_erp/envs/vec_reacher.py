@@ -65,6 +65,18 @@ class ReacherVecEnv(VecEnv):
         self._ctrl_weight = self._template._reward_control_weight
         self.n_links = n_links
         self._index = padding_index(self._template.observation_layout, target_layout)
+        # Where each part of the raw observation lands in the padded one, as slices when it is a
+        # contiguous run (always, for the reacher layouts): slice copies are cheaper than a gather.
+        self._blocks: list[tuple[slice, slice]] | None = []
+        start = 0
+        for width in self._template.observation_layout.values():
+            dest = self._index[start : start + width]
+            if width and not np.array_equal(dest, np.arange(dest[0], dest[0] + width)):
+                self._blocks = None
+                break
+            if width:
+                self._blocks.append((slice(start, start + width), slice(int(dest[0]), int(dest[0]) + width)))
+            start += width
         width = sum(target_layout.values())
         observation_space = Box(-np.inf, np.inf, (width,), dtype=np.float64)
         super().__init__(n_envs, observation_space, self._template.action_space)
@@ -117,18 +129,19 @@ class ReacherVecEnv(VecEnv):
         qvel = np.array([d.qvel for d in self.datas])
         if xpos is None:
             xpos = np.array([d.xpos for d in self.datas])
-        raw = np.concatenate(
-            [
-                np.cos(qpos[:, :n]),
-                np.sin(qpos[:, :n]),
-                qpos[:, n:],
-                qvel[:, :n],
-                (xpos[:, self._fingertip] - xpos[:, self._target])[:, :2],
-            ],
-            axis=1,
-        )
+        parts = [
+            np.cos(qpos[:, :n]),
+            np.sin(qpos[:, :n]),
+            qpos[:, n:],
+            qvel[:, :n],
+            (xpos[:, self._fingertip] - xpos[:, self._target])[:, :2],
+        ]
         obs = np.zeros((self.num_envs, self.observation_space.shape[0]))
-        obs[:, self._index] = raw
+        if self._blocks is not None and len(self._blocks) == len(parts):
+            for part, (_, dest) in zip(parts, self._blocks):
+                obs[:, dest] = part
+        else:
+            obs[:, self._index] = np.concatenate(parts, axis=1)
         return obs
 
     # --- VecEnv API ------------------------------------------------------------------------
