@@ -1,7 +1,7 @@
 """``sb3-erp bench``: seconds per multi-task iteration, ours against the naive stock-SB3 loop.
 
-Both run in the same process, one after the other, with torch on one thread; the last line
-printed is one JSON object. Our side is timed by part (env stepping, policy forwards during
+Every side runs in the same process, in alternating blocks of iterations, with torch on one
+thread; the last line printed is one JSON object. Our side is timed by part (env stepping, policy forwards during
 rollouts, PPO updates, the rest) by wrapping those calls.
 """
 
@@ -45,65 +45,102 @@ def _timed(obj: Any, name: str, bucket: dict[str, float], key: str) -> None:
     setattr(obj, name, wrapper)
 
 
-def bench_ours(
-    method: str, iterations: int, config_path: str | Path = DEFAULT_CONFIG, warmup: int = 3, fused: bool = True
-) -> dict[str, float]:
-    """Main-loop iterations of the paper's configuration (no jumpstart: every iteration steps all tasks)."""
-    config = load_config(config_path, method)
-    kwargs = model_kwargs(config)
-    kwargs["jumpstart_iterations"] = 0
-    kwargs["fused"] = fused
-    model = MultiTaskPPO(config.policy, make_envs(config), **kwargs)
-    model.learn(10**12, callback=[make_selector(config), _StopAfter(warmup)])
-    parts = {"env": 0.0, "forward": 0.0, "update": 0.0}
-    for env in model.task_envs:
-        _timed(env, "step", parts, "env")
-    _timed(model.policy, "forward", parts, "forward")  # SB3's rollouts (fused=False)
-    _timed(fused_rollout, "dense_forward", parts, "forward")  # fused rollouts
-    _timed(model, "train", parts, "update")
-    steps = model.num_timesteps
-    start = time.perf_counter()
-    model.learn(10**12, callback=[make_selector(config), _StopAfter(warmup + iterations)], reset_num_timesteps=False)
-    elapsed = time.perf_counter() - start
-    per = {k: v / iterations for k, v in parts.items()}
-    per["other"] = elapsed / iterations - sum(per.values())
-    return {
-        "seconds_per_iteration": elapsed / iterations,
-        "env_steps_per_second": (model.num_timesteps - steps) / elapsed,
-        **{f"{k}_seconds_per_iteration": v for k, v in per.items()},
-    }
+class _Ours:
+    """Our side: the paper's configuration in the main loop (no jumpstart: every iteration steps all tasks)."""
+
+    def __init__(self, method: str, config_path: str | Path = DEFAULT_CONFIG, fused: bool = True, warmup: int = 3) -> None:
+        self.config = load_config(config_path, method)
+        kwargs = model_kwargs(self.config)
+        kwargs["jumpstart_iterations"] = 0
+        kwargs["fused"] = fused
+        self.model = MultiTaskPPO(self.config.policy, make_envs(self.config), **kwargs)
+        self.done = 0
+        self.elapsed, self.iterations, self.steps = 0.0, 0, 0
+        self.run(warmup)
+        self.parts = {"env": 0.0, "forward": 0.0, "update": 0.0}
+        for env in self.model.task_envs:
+            _timed(env, "step", self.parts, "env")
+        _timed(self.model.policy, "forward", self.parts, "forward")  # SB3's rollouts (fused=False)
+        _timed(fused_rollout, "dense_forward", self.parts, "forward")  # fused rollouts
+        _timed(self.model, "train", self.parts, "update")
+        self.elapsed, self.iterations, self.steps = 0.0, 0, 0  # the warm-up does not count
+
+    def run(self, iterations: int) -> None:
+        steps = self.model.num_timesteps
+        start = time.perf_counter()
+        self.done += iterations
+        callback = [make_selector(self.config), _StopAfter(self.done)]
+        self.model.learn(10**12, callback=callback, reset_num_timesteps=self.model.num_timesteps == 0)
+        self.elapsed += time.perf_counter() - start
+        self.iterations += iterations
+        self.steps += self.model.num_timesteps - steps
+
+    def result(self) -> dict[str, float]:
+        n = self.iterations
+        per = {k: v / n for k, v in self.parts.items()}
+        per["other"] = self.elapsed / n - sum(per.values())
+        return {
+            "seconds_per_iteration": self.elapsed / n,
+            "env_steps_per_second": self.steps / self.elapsed,
+            **{f"{k}_seconds_per_iteration": v for k, v in per.items()},
+        }
 
 
-def bench_naive(iterations: int, warmup: int = 3) -> dict[str, float]:
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from benchmarks.naive import NaiveMultiTask
+class _Naive:
+    """The naive stock-SB3 loop of ``benchmarks/naive.py``."""
 
-    naive = NaiveMultiTask()
-    for _ in range(warmup):
-        naive.iteration()
-    start = time.perf_counter()
-    for _ in range(iterations):
-        naive.iteration()
-    return {"naive_seconds_per_iteration": (time.perf_counter() - start) / iterations}
+    def __init__(self, warmup: int = 3) -> None:
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+        from benchmarks.naive import NaiveMultiTask
+
+        self.naive = NaiveMultiTask()
+        for _ in range(warmup):
+            self.naive.iteration()
+        self.elapsed, self.iterations = 0.0, 0
+
+    def run(self, iterations: int) -> None:
+        start = time.perf_counter()
+        for _ in range(iterations):
+            self.naive.iteration()
+        self.elapsed += time.perf_counter() - start
+        self.iterations += iterations
+
+    def result(self) -> dict[str, float]:
+        return {"seconds_per_iteration": self.elapsed / self.iterations}
 
 
-def bench(method: str = "erp-bpnn", iterations: int = 50, naive: bool = True, unfused: bool = False) -> dict[str, Any]:
-    """Run both sides and return the figures (also printed as JSON by the CLI).
+def bench(
+    method: str = "erp-bpnn", iterations: int = 50, naive: bool = True, unfused: bool = False, blocks: int = 5
+) -> dict[str, Any]:
+    """Run every side and return the figures (also printed as JSON by the CLI).
+
+    The sides run in alternating blocks of ``iterations / blocks`` iterations (ours, unfused,
+    naive, ours, ...), so that a slow spell of a noisy machine falls on all of them alike.
 
     :param method: config entry to benchmark.
     :param iterations: timed iterations of each side.
     :param naive: also time the naive loop.
     :param unfused: also time our code with SB3's own ``collect_rollouts`` and ``train`` (``fused=False``).
+    :param blocks: number of alternating blocks.
     """
     th.set_num_threads(1)
     result: dict[str, Any] = {"method": method, "iterations": iterations}
-    result.update(bench_ours(method, iterations))
-    result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    ours = _Ours(method)
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    sides: dict[str, Any] = {"": ours}
     if unfused:
-        plain = bench_ours(method, iterations, fused=False)
-        result.update({f"unfused_{k}": v for k, v in plain.items()})
+        sides["unfused_"] = _Ours(method, fused=False)
     if naive:
-        result.update(bench_naive(iterations))
+        sides["naive_"] = _Naive()
+    blocks = max(1, min(blocks, iterations))
+    sizes = [iterations // blocks + (1 if b < iterations % blocks else 0) for b in range(blocks)]
+    for size in sizes:
+        for side in sides.values():
+            side.run(size)
+    for prefix, side in sides.items():
+        result.update({f"{prefix}{k}": v for k, v in side.result().items()})
+    result["peak_rss_mb"] = rss
+    if naive:
         result["speedup"] = result["naive_seconds_per_iteration"] / result["seconds_per_iteration"]
     return result
 
