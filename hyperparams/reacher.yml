@@ -27,6 +27,7 @@ erp-bpnn: &paper
   selection: argmax          # argmax | softmax | epsilon (ERP only)
   erp_returns: normalized    # normalized (the paper) | raw
   checkpoint_every: 1        # iterations between checkpoints (a kill loses at most one)
+  fused: true                # numpy rollouts and updates (SB3's results to float32 rounding); false: SB3's own
 
 random-bpnn:
   <<: *paper

@@ -59,6 +59,7 @@ class TrainConfig:
     erp_returns: str = "normalized"
     erp_absolute: bool = False
     eval_updates_normalization: bool = True
+    fused: bool = True
     seed: int = 0
     checkpoint_every: int = 1
     callback: Any = None
@@ -94,6 +95,7 @@ _TYPES: dict[str, tuple[type, ...]] = {
     "erp_returns": (str,),
     "erp_absolute": (bool,),
     "eval_updates_normalization": (bool,),
+    "fused": (bool,),
     "seed": (int,),
     "checkpoint_every": (int,),
     "callback": (str, list, dict, type(None)),

@@ -74,6 +74,7 @@ def model_kwargs(config: TrainConfig) -> dict[str, Any]:
         jumpstart_iterations=config.jumpstart_iterations,
         normalize=config.normalize,
         eval_updates_normalization=config.eval_updates_normalization,
+        fused=config.fused,
         n_steps=config.n_steps,
         batch_size=config.batch_size,
         n_epochs=config.n_epochs,

@@ -20,5 +20,5 @@ if [ -n "$code" ]; then
   # From inside $code, so that its sb3_erp (not this checkout's) is the one imported.
   cd "$code" && PYTHONPATH="$code" python -c "import sys; from sb3_erp.report_now import report; report(sys.argv[1], sys.argv[2], finished_only=True)" "$runs" "$here"
 else
-  python -m sb3_erp.cli report "$runs" --out "$here" --finished-only
+  python -m sb3_erp.cli report "$runs" --out "$here" --finished-only --evaluate-policies
 fi
