@@ -7,9 +7,10 @@ import pytest
 import torch as th
 from stable_baselines3.common.logger import Logger
 
-from sb3_erp import ERPCallback, MultiTaskCallback, MultiTaskPPO, ScriptedTaskCallback
+from sb3_erp import ERPCallback, MultiTaskPPO, ScriptedTaskCallback
 from sb3_erp.common.fused_update import unsupported_reason
 from sb3_erp.envs import make_reacher_tasks
+from tests.test_mt_ppo import StopAfter
 
 
 class _Capture(Logger):
@@ -32,17 +33,8 @@ def _model(policy="BPNNPolicy", jumpstart=1, iterations=5, policy_kwargs=None, *
         **settings,
     )
     # Train a few iterations first, so Adam holds moments of several tasks.
-    model.learn(10**9, callback=[ScriptedTaskCallback([2, 0, 1, 2, 1, 0, 2]), _Stop(iterations)])
+    model.learn(10**9, callback=[ScriptedTaskCallback([2, 0, 1, 2, 1, 0, 2]), StopAfter(iterations)])
     return model
-
-
-class _Stop(MultiTaskCallback):
-    def __init__(self, iterations):
-        super().__init__()
-        self.iterations = iterations
-
-    def _on_iteration_end(self, record):
-        return record["iteration"] < self.iterations
 
 
 def _update(model, fused, state):
@@ -167,24 +159,17 @@ def test_unsupported_falls_back():
     assert "train/clip_range_vf" in model.logger.name_to_value
 
 
+def _trained(policy, seed, fused, jumpstart, callback):
+    envs = make_reacher_tasks(n_envs=4, seed=seed)
+    model = MultiTaskPPO(policy, envs, jumpstart_iterations=jumpstart, n_steps=50, batch_size=25, seed=seed, fused=fused)
+    return model.learn(10**9, callback=callback)
+
+
 @pytest.mark.parametrize("policy", ["BPNNPolicy", "IndependentMlpPolicy"])
 def test_fused_training_run_equals_sb3(policy):
     """Fused rollouts and updates against SB3's own, through a jumpstart and a main loop chosen by ERP."""
 
-    def run(fused):
-        model = MultiTaskPPO(
-            policy,
-            make_reacher_tasks(n_envs=4, seed=1),
-            jumpstart_iterations=2,
-            n_steps=50,
-            batch_size=25,
-            seed=1,
-            fused=fused,
-        )
-        model.learn(10**9, callback=[ERPCallback(), _Stop(10)])
-        return model
-
-    fused, reference = run(True), run(False)
+    fused, reference = (_trained(policy, 1, f, jumpstart=2, callback=[ERPCallback(), StopAfter(10)]) for f in (True, False))
     assert [r["task"] for r in fused.history] == [r["task"] for r in reference.history]
     assert [r["phase"] for r in fused.history][-1] == "main"
     for a, b in zip(fused.history, reference.history):
@@ -201,19 +186,7 @@ def test_fused_training_run_equals_sb3(policy):
 
 def test_fused_rollout_fills_the_buffer_like_sb3():
     """One rollout from the same state: observations, actions, rewards, values, log-probs, advantages."""
-    buffers = []
-    for fused in (True, False):
-        model = MultiTaskPPO(
-            "BPNNPolicy",
-            make_reacher_tasks(n_envs=4, seed=5),
-            jumpstart_iterations=1,
-            n_steps=50,
-            batch_size=25,
-            seed=5,
-            fused=fused,
-        )
-        model.learn(10**9, callback=[_Stop(1)])
-        buffers.append(model.rollout_buffer)
+    buffers = [_trained("BPNNPolicy", 5, f, jumpstart=1, callback=[StopAfter(1)]).rollout_buffer for f in (True, False)]
     for name in ("observations", "actions", "rewards", "episode_starts", "values", "log_probs", "advantages", "returns"):
         a, b = getattr(buffers[0], name), getattr(buffers[1], name)
         assert a.shape == b.shape, name
