@@ -10,34 +10,17 @@ and the last line as JSON.
 from __future__ import annotations
 
 import json
+import sys
 import time
+from pathlib import Path
 
 import torch as th
 
 from sb3_erp.common.bpnn import BPNN
 
-
-def loop_forward(net: BPNN, x: th.Tensor, task: int) -> th.Tensor:
-    """Eq. 1 as a loop over modules and over every ordered pair (m, t)."""
-    mods = net.task_modules
-    n = net.n_tasks
-    act = net.activation
-    head = len(net.hidden)
-    h = [act(x @ m.own_weight(0).T + m.own_bias(0)) for m in mods]
-    for layer in range(1, head):
-        new_h = []
-        for m in range(n):
-            pre = h[m] @ mods[m].own_weight(layer).T + mods[m].own_bias(layer)
-            if net.lateral:
-                for t in (t for t in range(n) if t != m):
-                    pre = pre + h[t] @ mods[m].lateral_weight(layer, t).T + mods[m].lateral_bias(layer, t)
-            new_h.append(act(pre))
-        h = new_h
-    out = h[task] @ mods[task].own_weight(head).T + mods[task].own_bias(head)
-    if net.lateral_output:
-        for t in (t for t in range(n) if t != task):
-            out = out + h[t] @ mods[task].lateral_weight(head, t).T + mods[task].lateral_bias(head, t)
-    return out
+# Eq. 1 loop by loop: the tests' reference, from the repository root.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.test_policy import reference_bpnn as loop_forward
 
 
 def _time(fn, repeats: int) -> float:

@@ -128,6 +128,7 @@ class _Layout:
         self.offsets = offsets
         self.zero = int(offsets[-1])
         where = {id(p): i for i, p in enumerate(params)}
+        self._where = where
 
         def label(p: th.Tensor) -> np.ndarray:
             i = where[id(p)]
@@ -224,10 +225,9 @@ class _Layout:
         """Write the flat vector's entries into one tensor per trainable parameter."""
         full = np.zeros(self.zero + 1, dtype=np.float32)
         full[self.labels[self.real]] = flat[self.real]
-        index = {id(p): i for i, p in enumerate(self.params)}
         with th.no_grad():
             for p, tensor in zip(self.trainable, into):
-                i = index[id(p)]
+                i = self._where[id(p)]
                 tensor.copy_(th.from_numpy(full[self.offsets[i] : self.offsets[i + 1]]).view_as(tensor))
 
 
@@ -331,12 +331,13 @@ def _normalized_per_minibatch(advantages: np.ndarray, batch_size: int) -> np.nda
     minibatch of one sample stays as it is.
     """
     out = advantages.copy()
+    if batch_size < 2:
+        return out
     full = len(advantages) // batch_size * batch_size
     if full:
         block = advantages[:full].reshape(-1, batch_size)
-        std = block.std(axis=1, ddof=1, keepdims=True) if batch_size > 1 else None
-        if std is not None:
-            out[:full] = ((block - block.mean(axis=1, keepdims=True)) / (std + 1e-8)).reshape(-1)
+        mean, std = block.mean(axis=1, keepdims=True), block.std(axis=1, ddof=1, keepdims=True)
+        out[:full] = ((block - mean) / (std + 1e-8)).reshape(-1)
     tail = advantages[full:]
     if len(tail) > 1:
         out[full:] = (tail - tail.mean()) / (tail.std(ddof=1) + 1e-8)
@@ -377,7 +378,7 @@ class FusedPPOUpdate:
         data = _rollout_data(model)
         n = data.shape[0]
         d, a = layout.in_dim, layout.action_dim
-        ent_coef, vf_coef = float(model.ent_coef), float(model.vf_coef)
+        ent_coef, vf_coef, max_norm = float(model.ent_coef), float(model.vf_coef), float(model.max_grad_norm)
         entropy_const = a * (0.5 + _LOG_SQRT_2PI)
         records: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]] = []
         approx_kl_divs: list[float] = []
@@ -423,35 +424,39 @@ class FusedPPOUpdate:
                 d_out[0] = d_log_prob[:, None] * diff * inv_var
                 d_out[1, :, 0] = (2.0 * vf_coef / size) * error
                 d_log_std = (d_log_prob[:, None] * (z2 - 1.0)).sum(axis=0) - ent_coef
-                net.adam_step(net.gradient(hs, d_out, d_log_std), lr, betas, eps, float(model.max_grad_norm))
+                net.adam_step(net.gradient(hs, d_out, d_log_std), lr, betas, eps, max_norm)
             model._n_updates += 1
             if stop:
                 break
         net.write_back(optimizer)
-        if model.target_kl is None:
-            # SB3 logs the mean over the last epoch's minibatches.
-            approx_kl_divs = [float(np.mean((r[1] - 1) - r[3])) for r in records[last_epoch:]]
-        self._log(model, records, approx_kl_divs, clip_range, vf_coef, ent_coef)
+        self._log(model, records, last_epoch, approx_kl_divs, clip_range, vf_coef, ent_coef)
 
     @staticmethod
     def _log(
         model: MultiTaskPPO,
         records: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]],
+        last_epoch: int,
         approx_kl_divs: list[float],
         clip_range: float,
         vf_coef: float,
         ent_coef: float,
     ) -> None:
-        if len({len(r[1]) for r in records}) == 1:
-            # Equal minibatches: every per-minibatch mean in one call.
-            pg_losses = list(-np.stack([r[0] for r in records]).mean(axis=1))
-            clip_fractions = list((np.abs(np.stack([r[1] for r in records]) - 1) > clip_range).mean(axis=1))
-            errors = np.stack([r[2] for r in records])
-            value_losses = list((errors * errors).mean(axis=1))
-        else:
-            pg_losses = [-float(r[0].mean()) for r in records]
-            clip_fractions = [float(np.mean(np.abs(r[1] - 1) > clip_range)) for r in records]
-            value_losses = [float(np.mean(r[2] * r[2])) for r in records]
+        sizes = np.array([len(r[1]) for r in records])
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+
+        def per_minibatch(values: np.ndarray) -> np.ndarray:
+            """Means over each minibatch's samples of ``values`` (all minibatches concatenated)."""
+            return np.add.reduceat(values, starts) / sizes
+
+        ratio = np.concatenate([r[1] for r in records])
+        error = np.concatenate([r[2] for r in records])
+        pg_losses = -per_minibatch(np.concatenate([r[0] for r in records]))
+        clip_fractions = per_minibatch((np.abs(ratio - 1) > clip_range).astype(np.float32))
+        value_losses = per_minibatch(error * error)
+        if model.target_kl is None:
+            # SB3 logs the mean over the last epoch's minibatches.
+            log_ratio = np.concatenate([r[3] for r in records])
+            approx_kl_divs = list(per_minibatch((ratio - 1) - log_ratio)[last_epoch:])
         entropy_losses = [r[4] for r in records]
         loss = pg_losses[-1] + ent_coef * entropy_losses[-1] + vf_coef * value_losses[-1]
         buffer = model.rollout_buffer

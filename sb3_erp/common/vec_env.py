@@ -50,9 +50,6 @@ class VecCheckFinite(VecCheckNan):
     :param check_inf: also look for inf (otherwise NaN only).
     """
 
-    def __init__(self, venv: VecEnv, raise_exception: bool = False, warn_once: bool = True, check_inf: bool = True) -> None:
-        super().__init__(venv, raise_exception=raise_exception, warn_once=warn_once, check_inf=check_inf)
-
     def _check_val(self, event: str, **kwargs: Any) -> None:
         for value in kwargs.values():
             if not isinstance(value, np.ndarray) or (value.dtype.kind == "f" and not np.isfinite(value).all()):
@@ -89,21 +86,15 @@ def fast_statistics(normalizer: VecNormalize) -> None:
     normalizer.ret_rms = FastRunningMeanStd.like(normalizer.ret_rms)
 
 
-def _innermost(venv: VecEnv) -> VecEnv:
-    while isinstance(venv, VecEnvWrapper):
-        venv = venv.venv
-    return venv
-
-
 def get_env_state(venv: VecEnv) -> Any | None:
     """The state of the innermost env if it can save one (``get_state``), else ``None``."""
-    inner = _innermost(venv)
+    inner = venv.unwrapped
     return inner.get_state() if hasattr(inner, "get_state") else None
 
 
 def set_env_state(venv: VecEnv, state: Any) -> None:
     """Restore :func:`get_env_state`'s result into the same kind of env."""
-    inner = _innermost(venv)
+    inner = venv.unwrapped
     if not hasattr(inner, "set_state"):
         raise TypeError(f"{type(inner).__name__} cannot restore a saved env state")
     inner.set_state(state)

@@ -163,8 +163,10 @@ class MultiTaskPPO(PPO):
         self.normalize_kwargs = dict(normalize_kwargs or {})
         self.eval_updates_normalization = eval_updates_normalization
         self.fused = fused
-        self._fused: FusedPPOUpdate | None = None
-        self._fused_rollout: FusedRollout | None = None
+        self._fused = FusedPPOUpdate()
+        self._fused_rollout = FusedRollout(self._fused)
+        self._fused_checked = False
+        self._fused_reason: str | None = None
         self._task_envs = [
             self._make_task_env(env, n_envs, None if seed is None else seed + k * TASK_SEED_STRIDE, gamma)
             for k, env in enumerate(envs)
@@ -301,25 +303,20 @@ class MultiTaskPPO(PPO):
         ]
 
     def _use_fused(self) -> bool:
-        if not getattr(self, "fused", False):
+        if not self.fused:
             return False
-        if not getattr(self, "_fused_checked", False):
+        if not self._fused_checked:
             # Once per learn() call (the policy's structure does not change within one).
             self._fused_reason = unsupported_reason(self)
             self._fused_checked = True
             if self._fused_reason is not None and self.verbose >= 1:
                 print(f"MultiTaskPPO: SB3's own rollouts and updates are used (not the fused ones): {self._fused_reason}")
-        if self._fused_reason is not None:
-            return False
-        if getattr(self, "_fused", None) is None:
-            self._fused = FusedPPOUpdate()
-            self._fused_rollout = FusedRollout(self._fused)
-        return True
+        return self._fused_reason is None
 
     def train(self) -> None:
         """One PPO update on the active task's rollout buffer (fused when possible, see ``fused``)."""
         if self._use_fused():
-            self._fused.train(self)  # type: ignore[union-attr]
+            self._fused.train(self)
         else:
             super().train()
 
@@ -334,7 +331,7 @@ class MultiTaskPPO(PPO):
         :param n_rollout_steps: steps per env.
         """
         if self._use_fused():
-            return self._fused_rollout.collect(self, env, callback, rollout_buffer, n_rollout_steps)  # type: ignore[union-attr]
+            return self._fused_rollout.collect(self, env, callback, rollout_buffer, n_rollout_steps)
         return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
 
     # --- tasks -----------------------------------------------------------------------------
