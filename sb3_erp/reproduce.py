@@ -16,13 +16,13 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from sb3_erp.config import load_config
-from sb3_erp.run import CHECKPOINT, is_finished
+from sb3_erp.run import has_checkpoint, is_finished
 
 
 def run_command(method: str, seed: int, run_dir: Path, config: str, episodes: int | None) -> list[str]:
     """The ``sb3-erp train`` command line of one run (a resume if it has a checkpoint)."""
     base = [sys.executable, "-m", "sb3_erp.cli", "train", "--no-progress"]
-    if (run_dir / CHECKPOINT).exists():
+    if has_checkpoint(run_dir):
         return [*base, "--resume", str(run_dir)]
     cmd = [*base, "--method", method, "--seed", str(seed), "--config", config, "--out", str(run_dir)]
     return cmd + (["--episodes", str(episodes)] if episodes is not None else [])

@@ -6,7 +6,9 @@ A run folder holds::
     metrics.csv         one row per iteration (see sb3_erp.common.metrics)
     best/<task>.zip     the model at each task's best return so far
     best_at_<N>/        best/ as it was when the run reached N episodes (60K, 75K, 80K, 100K)
-    checkpoint.zip      the latest checkpoint: everything needed to continue exactly
+    checkpoint.ckpt     the latest checkpoint: everything needed to continue exactly
+                        (``MultiTaskPPO.load_checkpoint``; runs of sb3-erp 0.x before it wrote
+                        checkpoint.zip, which ``--resume`` still reads)
     final_model.zip     the model at the end (normalisation statistics included), written last
     sb3_logs/NN/        SB3's logger output (progress.csv, log.txt), one folder per (re)start
 """
@@ -125,7 +127,9 @@ def save_run_info(path: Path) -> None:
     path.write_text(json.dumps(info, indent=2))
 
 
-CHECKPOINT = "checkpoint.zip"
+CHECKPOINT = "checkpoint.ckpt"
+#: The checkpoint of earlier versions: an SB3 archive (``MultiTaskPPO.save``).
+LEGACY_CHECKPOINT = "checkpoint.zip"
 #: Episode counts at which the best models are kept (Table I's columns; Figure 5 draws at 80K).
 SNAPSHOT_EPISODES = (60_000, 75_000, 80_000, 100_000)
 FINAL_MODEL = "final_model.zip"
@@ -136,6 +140,11 @@ def _logger_dir(out: Path) -> Path:
     root = out / "sb3_logs"
     root.mkdir(parents=True, exist_ok=True)
     return root / f"{len(list(root.iterdir())):02d}"
+
+
+def has_checkpoint(out: str | Path) -> bool:
+    """Whether the run in ``out`` can be continued with ``--resume``."""
+    return (Path(out) / CHECKPOINT).is_file() or (Path(out) / LEGACY_CHECKPOINT).is_file()
 
 
 def is_finished(out: str | Path) -> bool:
@@ -155,16 +164,19 @@ def train(
     :param out: the run folder (created).
     :param progress_bar: show a progress bar.
     :param verbose: 1 to print SB3's logs every iteration.
-    :param resume: continue from ``out/checkpoint.zip`` if there is one.
+    :param resume: continue from ``out``'s checkpoint if there is one.
     :return: the model, and the signal that stopped training early (``None`` if it finished).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     th.set_num_threads(1)  # tiny networks: threads only add overhead, and runs go one per core
     envs = make_envs(config)
-    checkpoint = out / CHECKPOINT
+    checkpoint, legacy = out / CHECKPOINT, out / LEGACY_CHECKPOINT
     if resume and checkpoint.exists():
-        model = MultiTaskPPO.load(checkpoint, envs=envs, restore_envs=True, verbose=verbose)
+        model = MultiTaskPPO.load_checkpoint(checkpoint, envs=envs, verbose=verbose)
+        reset = False
+    elif resume and legacy.exists():
+        model = MultiTaskPPO.load(legacy, envs=envs, restore_envs=True, verbose=verbose)
         reset = False
     else:
         save_config(config, out / "config.yml")
@@ -190,9 +202,8 @@ def train(
         model.learn(
             total_timesteps - model.num_timesteps, callback=callbacks, progress_bar=progress_bar, reset_num_timesteps=reset
         )
+    model.save_checkpoint(checkpoint)
     if stop.received is not None:
-        atomic_save(model, checkpoint)
         return model, stop.received
-    atomic_save(model, checkpoint)
     atomic_save(model, out / FINAL_MODEL)
     return model, None

@@ -6,6 +6,7 @@ import sys
 import pytest
 
 from sb3_erp.common.metrics import read_metrics
+from sb3_erp.run import CHECKPOINT
 from tests.test_reliability import tiny_config
 
 
@@ -44,7 +45,7 @@ def test_reproduce_writes_every_run(protocol):
     for method in ("erp-bpnn", "random-bpnn", "random-mlp"):
         for seed in (0, 1):
             run_dir = protocol / method / f"seed{seed}"
-            for name in ("config.yml", "run_info.json", "metrics.csv", "final_model.zip", "checkpoint.zip"):
+            for name in ("config.yml", "run_info.json", "metrics.csv", "final_model.zip", CHECKPOINT):
                 assert (run_dir / name).is_file(), run_dir / name
             assert len(list((run_dir / "best").glob("*.zip"))) == 3
             rows = read_metrics(run_dir / "metrics.csv")

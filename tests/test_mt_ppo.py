@@ -3,6 +3,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import unwrap_vec_normalize
@@ -228,6 +229,54 @@ def test_save_load_continue_training(tmp_path):
     loaded.learn(10**9, callback=[ERPCallback(), StopAfter(7)], reset_num_timesteps=False)
     assert [r["iteration"] for r in loaded.history] == list(range(1, 8))
     assert loaded.history[-1]["phase"] == "main"
+
+
+def _params(model):
+    return [p.detach().clone() for p in model.policy.parameters()]
+
+
+@pytest.mark.parametrize("kind", ["checkpoint", "save"])
+@pytest.mark.parametrize("policy", ["BPNNPolicy", "IndependentMlpPolicy"])
+def test_checkpoint_continues_exactly(tmp_path, kind, policy):
+    """Continuing from a checkpoint (or a save with restore_envs) gives the uninterrupted run."""
+    from sb3_erp import ScriptedTaskCallback
+
+    def callbacks(stop):
+        return [ScriptedTaskCallback([2, 0, 0, 1]), StopAfter(stop)]
+
+    full = small_model(jumpstart=1, policy=policy)
+    full.learn(10**9, callback=callbacks(6))
+    if kind == "checkpoint":
+        full.save_checkpoint(tmp_path / "ckpt")
+    else:
+        full.save(tmp_path / "ckpt.zip")
+    full.learn(10**9, callback=callbacks(9), reset_num_timesteps=False)
+
+    envs = make_reacher_tasks(n_envs=2, seed=123)  # where they stand is restored, seeds and all
+    if kind == "checkpoint":
+        resumed = MultiTaskPPO.load_checkpoint(tmp_path / "ckpt", envs=envs)
+    else:
+        resumed = MultiTaskPPO.load(tmp_path / "ckpt.zip", envs=envs, restore_envs=True)
+    assert len(resumed.history) == 6
+    resumed.learn(10**9, callback=callbacks(9), reset_num_timesteps=False)
+    assert resumed.history == full.history
+    for a, b in zip(_params(resumed), _params(full)):
+        assert th.equal(a, b)
+    for a, b in zip(
+        resumed.policy.optimizer.state_dict()["state"].values(), full.policy.optimizer.state_dict()["state"].values()
+    ):
+        assert all(th.equal(a[key], b[key]) for key in ("step", "exp_avg", "exp_avg_sq"))
+
+
+def test_checkpoint_takes_closure_schedules(tmp_path):
+    """rl-zoo3's "lin_" schedules are closures, which plain pickle cannot write."""
+    from rl_zoo3.utils import linear_schedule
+
+    model = small_model(jumpstart=1, learning_rate=linear_schedule(3e-4))
+    model.learn(10**9, callback=StopAfter(2))
+    model.save_checkpoint(tmp_path / "ckpt")
+    loaded = MultiTaskPPO.load_checkpoint(tmp_path / "ckpt", envs=make_reacher_tasks(n_envs=2, seed=0))
+    assert loaded.lr_schedule(0.5) == pytest.approx(1.5e-4) and loaded.history == model.history
 
 
 def test_load_rejects_mismatched_envs(tmp_path):

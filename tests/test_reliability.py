@@ -1,5 +1,6 @@
 """Checkpoints, resume, determinism and clear errors on bad input."""
 
+import io
 import os
 import signal
 import subprocess
@@ -20,6 +21,7 @@ from sb3_erp import MultiTaskPPO
 from sb3_erp.common.checkpoint import CheckpointError, atomic_save
 from sb3_erp.config import DEFAULT_CONFIG, ConfigError, TrainConfig, load_config, validate
 from sb3_erp.envs import make_reacher_tasks
+from sb3_erp.run import CHECKPOINT, LEGACY_CHECKPOINT
 
 # A tiny protocol: 2 envs x 50 steps, jumpstart 5 per task, then ~6 main-loop iterations.
 TINY = dict(n_envs=2, n_steps=50, batch_size=50, n_epochs=1, jumpstart_iterations=5, window=5, n_episodes=66)
@@ -146,7 +148,7 @@ def test_sigkill_during_checkpoint_write_resumes_from_previous(tmp_path):
     ]
     assert leftovers, "the kill should have interrupted a write"
     # The previous checkpoint is intact and loads; resuming gives the uninterrupted run's metrics.
-    MultiTaskPPO.load(cut / "checkpoint.zip", envs=make_reacher_tasks(n_envs=2, seed=0))
+    MultiTaskPPO.load_checkpoint(cut / CHECKPOINT, envs=make_reacher_tasks(n_envs=2, seed=0))
     resumed = run([sys.executable, "-m", "sb3_erp.cli", "train", "--resume", str(cut), "--no-progress"])
     assert resumed.returncode == 0, resumed.stderr
     assert (cut / "metrics.csv").read_bytes() == (tmp_path / "full" / "metrics.csv").read_bytes()
@@ -156,40 +158,66 @@ def test_sigkill_during_checkpoint_write_resumes_from_previous(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def saved_model(tmp_path_factory):
-    path = tmp_path_factory.mktemp("model") / "model.zip"
+def saved_files(tmp_path_factory):
+    """A model archive (``save``) and a run checkpoint (``save_checkpoint``) of the same model."""
+    root = tmp_path_factory.mktemp("model")
     model = MultiTaskPPO("BPNNPolicy", make_reacher_tasks(n_envs=2), n_steps=50, batch_size=50, jumpstart_iterations=1)
-    atomic_save(model, path)
-    return path
+    atomic_save(model, root / "model.zip")
+    model.save_checkpoint(root / CHECKPOINT)
+    return {"model": root / "model.zip", "checkpoint": root / CHECKPOINT}
 
 
-@pytest.mark.parametrize("damage", ["truncate", "flip", "garbage", "empty", "foreign_zip"])
-def test_corrupt_model_files_give_a_clear_error(tmp_path, saved_model, damage):
-    data = saved_model.read_bytes()
-    bad = tmp_path / "bad.zip"
+def _damaged(data: bytes, damage: str) -> bytes:
     if damage == "truncate":
-        bad.write_bytes(data[: len(data) // 2])
-    elif damage == "flip":
+        return data[: len(data) // 2]
+    if damage == "flip":
         mid = len(data) // 3
-        bad.write_bytes(data[:mid] + bytes([data[mid] ^ 0xFF]) + data[mid + 1 :])
-    elif damage == "garbage":
-        bad.write_bytes(os.urandom(4096))
-    elif damage == "empty":
-        bad.write_bytes(b"")
-    else:
-        import zipfile
+        return data[:mid] + bytes([data[mid] ^ 0xFF]) + data[mid + 1 :]
+    if damage == "garbage":
+        return os.urandom(4096)
+    if damage == "empty":
+        return b""
+    import zipfile
 
-        with zipfile.ZipFile(bad, "w") as z:
-            z.writestr("hello.txt", "not a model")
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as z:
+        z.writestr("hello.txt", "not a model")
+    return buffer.getvalue()
+
+
+DAMAGES = ["truncate", "flip", "garbage", "empty", "foreign_zip"]
+
+
+@pytest.mark.parametrize("damage", DAMAGES)
+def test_corrupt_model_files_give_a_clear_error(tmp_path, saved_files, damage):
+    bad = tmp_path / "bad.zip"
+    bad.write_bytes(_damaged(saved_files["model"].read_bytes(), damage))
     with pytest.raises(CheckpointError, match=str(bad.name)):
         MultiTaskPPO.load(bad, envs=make_reacher_tasks(n_envs=2))
+
+
+@pytest.mark.parametrize("damage", [*DAMAGES, "model_archive"])
+@pytest.mark.parametrize("name", [CHECKPOINT, LEGACY_CHECKPOINT])
+def test_corrupt_checkpoints_give_a_clear_error(tmp_path, saved_files, damage, name):
+    kind = "checkpoint" if name == CHECKPOINT else "model"
+    if damage == "model_archive":  # a whole file of the other kind
+        data = saved_files["model" if kind == "checkpoint" else "checkpoint"].read_bytes()
+    else:
+        data = _damaged(saved_files[kind].read_bytes(), damage)
+    bad = tmp_path / name
+    bad.write_bytes(data)
+    with pytest.raises(CheckpointError, match=name):
+        if kind == "checkpoint":
+            MultiTaskPPO.load_checkpoint(bad, envs=make_reacher_tasks(n_envs=2))
+        else:
+            MultiTaskPPO.load(bad, envs=make_reacher_tasks(n_envs=2))
     # The command line reports it without a traceback.
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     (run_dir / "config.yml").write_text(yaml.safe_dump(TrainConfig(**TINY).to_dict()))
-    (run_dir / "checkpoint.zip").write_bytes(bad.read_bytes())
+    (run_dir / name).write_bytes(data)
     result = run([sys.executable, "-m", "sb3_erp.cli", "train", "--resume", str(run_dir), "--no-progress"])
-    assert result.returncode == 2 and "checkpoint.zip" in result.stderr and "Traceback" not in result.stderr
+    assert result.returncode == 2 and name in result.stderr and "Traceback" not in result.stderr
 
 
 # --- bad configs --------------------------------------------------------------------------

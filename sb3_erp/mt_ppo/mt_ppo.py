@@ -24,7 +24,14 @@ from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
 
 from sb3_erp.common.callbacks import ERPCallback, MultiTaskCallback, TaskSelectionCallback
-from sb3_erp.common.checkpoint import CheckpointError, check_model_file
+from sb3_erp.common.checkpoint import (
+    CheckpointError,
+    check_model_file,
+    read_checkpoint,
+    to_arrays,
+    to_tensors,
+    write_checkpoint,
+)
 from sb3_erp.common.fused_rollout import FusedRollout
 from sb3_erp.common.fused_update import FusedPPOUpdate, unsupported_reason
 from sb3_erp.common.vec_env import VecCheckFinite, VecEpisodeReturn, fast_statistics, get_env_state, set_env_state
@@ -571,6 +578,17 @@ class MultiTaskPPO(PPO):
         :param exclude: attributes not to save.
         :param include: attributes to save that would be excluded.
         """
+        # One pickled blob rather than attributes: SB3 writes every attribute as indented JSON
+        # (plus the repr of every array in it), which made a save's cost grow with the history.
+        self._run_state = pickle.dumps(self._collect_run_state(), protocol=pickle.HIGHEST_PROTOCOL)
+        try:
+            super().save(path, exclude=exclude, include=include)
+        finally:
+            del self._run_state
+
+    def _collect_run_state(self) -> dict[str, Any]:
+        """What a save holds beyond SB3's attributes and state dicts: the history, every task's
+        normalisation statistics, the global random states and where every task's envs stand."""
         task_normalization = [
             {"obs_rms": n.obs_rms, "ret_rms": n.ret_rms, "returns": n.returns.copy()}
             if (n := unwrap_vec_normalize(env)) is not None
@@ -589,21 +607,36 @@ class MultiTaskPPO(PPO):
             "episode_sums": [env._sums.copy() if isinstance(env, VecEpisodeReturn) else None for env in self._task_envs],
             "envs": [get_env_state(env) for env in self._task_envs],
         }
-        # One pickled blob rather than attributes: SB3 writes every attribute as indented JSON
-        # (plus the repr of every array in it), which made a checkpoint's cost grow with the history.
-        self._run_state = pickle.dumps(
+        return {
+            "history": self.history,
+            "task_normalization": task_normalization,
+            "global_rng_state": global_rng_state,
+            "task_envs_state": task_envs_state,
+        }
+
+    def save_checkpoint(self, path: str | pathlib.Path) -> None:
+        """Write a run checkpoint: what :meth:`save` writes (the attributes SB3 saves, the state
+        dicts, the run state), as one checksummed pickle instead of SB3's archive, atomically.
+
+        It takes a few milliseconds where :meth:`save` takes about 15, so it can be written after
+        every iteration. Continue from it with :meth:`load_checkpoint`; for a model to share or
+        evaluate, use :meth:`save`.
+
+        :param path: the checkpoint file (written as given, no suffix added).
+        """
+        state_dicts, torch_variables = self._get_torch_save_params()
+        if torch_variables:
+            raise NotImplementedError(f"checkpoints do not hold torch variables {torch_variables}")
+        # The attributes BaseAlgorithm.save writes to its "data" member, with the same exclusions.
+        excluded = set(self._excluded_save_params()) | {name.split(".")[0] for name in state_dicts}
+        write_checkpoint(
+            path,
             {
-                "history": self.history,
-                "task_normalization": task_normalization,
-                "global_rng_state": global_rng_state,
-                "task_envs_state": task_envs_state,
+                "data": {key: value for key, value in self.__dict__.items() if key not in excluded},
+                "params": to_arrays(self.get_parameters()),
+                "run_state": self._collect_run_state(),
             },
-            protocol=pickle.HIGHEST_PROTOCOL,
         )
-        try:
-            super().save(path, exclude=exclude, include=include)
-        finally:
-            del self._run_state
 
     @classmethod
     def load(  # type: ignore[override]
@@ -639,6 +672,58 @@ class MultiTaskPPO(PPO):
         )
         if data is None or params is None or "task_action_spaces" not in data:
             raise CheckpointError(f"{path} is not a MultiTaskPPO model file")
+        if "_run_state" in data:
+            run_state = pickle.loads(data.pop("_run_state"))
+        else:  # files saved before the run state was one blob
+            run_state = {
+                "history": data.pop("history", []),
+                "task_normalization": data.pop("_task_normalization"),
+                "global_rng_state": data.pop("_global_rng_state"),
+                "task_envs_state": data.pop("_task_envs_state", None),
+            }
+        return cls._restore(path, data, params, run_state, envs, device, restore_rng, restore_envs, kwargs)
+
+    @classmethod
+    def load_checkpoint(
+        cls: type[SelfMultiTaskPPO],
+        path: str | pathlib.Path,
+        envs: Sequence[VecEnv | str],
+        device: th.device | str = "auto",
+        restore_envs: bool = True,
+        **kwargs: Any,
+    ) -> SelfMultiTaskPPO:
+        """Load a checkpoint written by :meth:`save_checkpoint`, to continue the run exactly.
+
+        Like :meth:`load` with ``restore_rng=True``. Checkpoints hold pickles: load only files
+        from a trusted source.
+
+        :param path: the checkpoint file.
+        :param envs: the tasks' environments, in the saved order and with the saved spaces.
+        :param device: torch device.
+        :param restore_envs: put ``envs`` back where the saved ones stood (see :meth:`load`).
+        :param kwargs: attributes to change on the loaded model.
+        """
+        state = read_checkpoint(path)
+        if not {"data", "params", "run_state"} <= state.keys() or "task_action_spaces" not in state["data"]:
+            raise CheckpointError(f"{path}: not a MultiTaskPPO checkpoint")
+        return cls._restore(
+            path, state["data"], to_tensors(state["params"]), state["run_state"], envs, device, True, restore_envs, kwargs
+        )
+
+    @classmethod
+    def _restore(
+        cls: type[SelfMultiTaskPPO],
+        path: Any,
+        data: dict[str, Any],
+        params: dict[str, Any],
+        run_state: dict[str, Any],
+        envs: Sequence[VecEnv | str],
+        device: th.device | str,
+        restore_rng: bool,
+        restore_envs: bool,
+        kwargs: dict[str, Any],
+    ) -> SelfMultiTaskPPO:
+        """A model on ``envs`` from saved attributes, state dicts and run state (see :meth:`load`)."""
         saved_spaces = data["task_action_spaces"]
         model = cls(
             policy=data["policy_class"],
@@ -661,20 +746,12 @@ class MultiTaskPPO(PPO):
                 f"saved observation shape {data['task_observation_space'].shape}, "
                 f"envs have {model.task_observation_space.shape}"
             )
-        if "_run_state" in data:
-            run_state = pickle.loads(data.pop("_run_state"))
-        else:  # files saved before the run state was one blob
-            run_state = {
-                "history": data.pop("history", []),
-                "task_normalization": data.pop("_task_normalization"),
-                "global_rng_state": data.pop("_global_rng_state"),
-                "task_envs_state": data.pop("_task_envs_state", None),
-            }
         task_normalization = run_state["task_normalization"]
         global_rng_state = run_state["global_rng_state"]
         envs_state = run_state["task_envs_state"]
         if restore_envs and envs_state is None:
             raise ValueError(f"{path} holds no env state to restore")
+        data = dict(data)
         for key in ("task_names", "observation_space", "action_space", "n_envs"):
             data.pop(key, None)
         model.__dict__.update(data)
