@@ -3,7 +3,7 @@ import pytest
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from sb3_erp.common.vec_env import FastRunningMeanStd, VecCheckFinite, fast_statistics
+from sb3_erp.common.vec_env import FastRunningMeanStd, FastVecNormalize, VecCheckFinite, fast_statistics
 from sb3_erp.envs import make_reacher_tasks
 
 
@@ -31,6 +31,42 @@ def test_fast_statistics_keep_values():
     np.testing.assert_array_equal(env.obs_rms.mean, mean)
     np.testing.assert_array_equal(env.obs_rms.var, var)
     assert env.obs_rms.count == count
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"norm_reward": False}, {"training": False}, {"clip_obs": 0.5, "clip_reward": 0.2}])
+def test_fast_vec_normalize_is_sb3s_bit_for_bit(kwargs):
+    """Observations, rewards, terminal observations and statistics, over several episodes."""
+    envs = [
+        cls(make_reacher_tasks(n_envs=4, seed=3, dofs=(3,))[0], gamma=0.9, **kwargs)
+        for cls in (VecNormalize, FastVecNormalize)
+    ]
+    if kwargs.get("training") is False:  # frozen statistics that are not the initial ones
+        for env in envs:
+            env.obs_rms.mean, env.obs_rms.var = np.linspace(-1, 1, 16), np.linspace(0.5, 2, 16)
+            env.ret_rms.var = np.float64(3.0)
+    first = [env.reset() for env in envs]
+    np.testing.assert_array_equal(first[0], first[1])
+    rng = np.random.default_rng(0)
+    terminal = 0
+    for _ in range(120):  # two resets of every copy
+        actions = rng.uniform(-1, 1, size=(4, 3)).astype(np.float32)
+        (obs_a, rew_a, done_a, info_a), (obs_b, rew_b, done_b, info_b) = [env.step(actions) for env in envs]
+        np.testing.assert_array_equal(obs_a, obs_b)
+        assert obs_a.dtype == obs_b.dtype and rew_a.dtype == rew_b.dtype
+        np.testing.assert_array_equal(rew_a, rew_b)
+        np.testing.assert_array_equal(done_a, done_b)
+        for a, b in zip(info_a, info_b):
+            if "terminal_observation" in a:
+                np.testing.assert_array_equal(a["terminal_observation"], b["terminal_observation"])
+                terminal += 1
+        np.testing.assert_array_equal(envs[0].get_original_obs(), envs[1].get_original_obs())
+    assert terminal == 8
+    for name in ("obs_rms", "ret_rms"):
+        a, b = getattr(envs[0], name), getattr(envs[1], name)
+        np.testing.assert_array_equal(a.mean, b.mean)
+        np.testing.assert_array_equal(a.var, b.var)
+        assert a.count == b.count
+    np.testing.assert_array_equal(envs[0].returns, envs[1].returns)
 
 
 class _Broken(DummyVecEnv):

@@ -9,6 +9,11 @@ from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import VecCheckNan, VecEnv, VecEnvWrapper, VecNormalize
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
+try:  # the clip ufunc itself, which np.clip reaches through three Python layers
+    from numpy._core.umath import clip as _clip
+except ImportError:  # numpy < 2
+    from numpy.core.umath import clip as _clip
+
 
 class VecEpisodeReturn(VecEnvWrapper):
     """Add each episode's sum of the rewards seen *here* to SB3's episode info as ``r_norm``.
@@ -77,7 +82,74 @@ class FastRunningMeanStd(RunningMeanStd):
         mean = np.add.reduce(arr, axis=0) / count
         deviation = arr - mean
         var = np.add.reduce(np.multiply(deviation, deviation, out=deviation), axis=0) / count
-        self.update_from_moments(mean, var, count)
+        if arr.dtype == np.float64 and arr.ndim == 1:
+            self._update_scalar(float(mean), float(var), count)
+        else:
+            self.update_from_moments(mean, var, count)
+
+    def _update_scalar(self, batch_mean: float, batch_var: float, batch_count: int) -> None:
+        """``update_from_moments`` for scalar statistics (VecNormalize's returns) in Python floats:
+        the same IEEE double operations in the same order as numpy's on 0-d values, at a fraction
+        of their cost; the results are stored as the ``np.float64`` SB3's code leaves there."""
+        mean, var, count = float(self.mean), float(self.var), self.count
+        delta = batch_mean - mean
+        tot_count = count + batch_count
+        new_mean = mean + delta * batch_count / tot_count
+        m_a = var * count
+        m_b = batch_var * batch_count
+        m_2 = m_a + m_b + (delta * delta) * count * batch_count / (count + batch_count)
+        self.mean = np.float64(new_mean)
+        self.var = np.float64(m_2 / (count + batch_count))
+        self.count = batch_count + count
+
+
+class FastVecNormalize(VecNormalize):
+    """SB3's ``VecNormalize`` with a leaner step for array observations, bit for bit the same.
+
+    At 8 envs SB3's step costs more in Python than in arithmetic: a ``deepcopy`` of the
+    observations that the normalised array replaces anyway, ``np.clip``'s dispatch layers and a
+    Python loop over every env for terminal observations. This one makes the same numpy
+    operations in the same order without them (``tests/test_vec_env.py`` compares it with SB3's
+    over whole episodes). Dict observations go through SB3's code unchanged. Being a
+    ``VecNormalize``, it saves, loads and syncs as one.
+
+    :param venv: the vectorised environment.
+    :param kwargs: ``VecNormalize``'s arguments (``gamma``, ``clip_obs``, ``norm_reward``...).
+    """
+
+    def __init__(self, venv: VecEnv, **kwargs: Any) -> None:
+        super().__init__(venv, **kwargs)
+        fast_statistics(self)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if not isinstance(self.obs_rms, RunningMeanStd):
+            return super().step_wait()
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self.old_obs = obs
+        self.old_reward = rewards
+        if self.training and self.norm_obs:
+            self.obs_rms.update(obs)
+        obs = self.normalize_obs(obs)
+        if self.training:
+            self._update_reward(rewards)
+        rewards = self.normalize_reward(rewards)
+        for idx in np.flatnonzero(dones):
+            if "terminal_observation" in infos[idx]:
+                infos[idx]["terminal_observation"] = self.normalize_obs(infos[idx]["terminal_observation"])
+        self.returns[dones] = 0
+        return obs, rewards, dones, infos
+
+    def normalize_obs(self, obs: np.ndarray | dict[str, np.ndarray]) -> np.ndarray | dict[str, np.ndarray]:
+        if not (self.norm_obs and isinstance(obs, np.ndarray) and isinstance(self.obs_rms, RunningMeanStd)):
+            return super().normalize_obs(obs)
+        normalized = (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
+        return _clip(normalized, -self.clip_obs, self.clip_obs, out=normalized).astype(np.float32)
+
+    def normalize_reward(self, reward: np.ndarray) -> np.ndarray:
+        if self.norm_reward:
+            reward = reward / np.sqrt(self.ret_rms.var + self.epsilon)
+            _clip(reward, -self.clip_reward, self.clip_reward, out=reward)
+        return reward.astype(np.float32)
 
 
 def fast_statistics(normalizer: VecNormalize) -> None:

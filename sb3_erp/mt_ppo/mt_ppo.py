@@ -21,7 +21,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
-from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
+from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_erp.common.callbacks import ERPCallback, MultiTaskCallback, TaskSelectionCallback
 from sb3_erp.common.checkpoint import (
@@ -34,7 +34,14 @@ from sb3_erp.common.checkpoint import (
 )
 from sb3_erp.common.fused_rollout import FusedRollout
 from sb3_erp.common.fused_update import FusedPPOUpdate, unsupported_reason
-from sb3_erp.common.vec_env import VecCheckFinite, VecEpisodeReturn, fast_statistics, get_env_state, set_env_state
+from sb3_erp.common.vec_env import (
+    FastVecNormalize,
+    VecCheckFinite,
+    VecEpisodeReturn,
+    fast_statistics,
+    get_env_state,
+    set_env_state,
+)
 from sb3_erp.envs import EPISODE_INFO_KEYS, TASK_SEED_STRIDE
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
 
@@ -228,8 +235,8 @@ class MultiTaskPPO(PPO):
         # NaN or inf from an env is an error at the step it appears, never silent corruption.
         env = VecCheckFinite(env, raise_exception=True)
         if self.normalize and unwrap_vec_normalize(env) is None:
-            env = VecNormalize(env, **{"gamma": gamma, **self.normalize_kwargs})
-        if (normalizer := unwrap_vec_normalize(env)) is not None:
+            env = FastVecNormalize(env, **{"gamma": gamma, **self.normalize_kwargs})
+        elif (normalizer := unwrap_vec_normalize(env)) is not None:
             fast_statistics(normalizer)
         return VecEpisodeReturn(env)
 
@@ -241,7 +248,7 @@ class MultiTaskPPO(PPO):
         """
         env = VecCheckFinite(env, raise_exception=True)
         if self.normalize:
-            env = VecNormalize(env, training=False, norm_reward=False, **{"gamma": self.gamma, **self.normalize_kwargs})
+            env = FastVecNormalize(env, training=False, norm_reward=False, **{"gamma": self.gamma, **self.normalize_kwargs})
         return VecEpisodeReturn(env)
 
     @staticmethod
