@@ -83,6 +83,12 @@ class ReacherVecEnv(VecEnv):
         self.max_episode_steps = max_episode_steps
         self.spec = gym.spec(env_id) if env_id is not None else None
         self.datas = [mujoco.MjData(self.model) for _ in range(n_envs)]
+        # Each copy's arrays, viewed once: a fresh attribute view of an MjData array costs more
+        # than copying the few numbers out of it. MuJoCo never reallocates them.
+        self._ctrl = [d.ctrl for d in self.datas]
+        self._qpos = [d.qpos for d in self.datas]
+        self._qvel = [d.qvel for d in self.datas]
+        self._xpos = [d.xpos for d in self.datas]
         self._fingertip = self.model.body("fingertip").id
         self._target = self.model.body("target").id
         self.init_qpos = self._template.init_qpos.copy()
@@ -125,10 +131,10 @@ class ReacherVecEnv(VecEnv):
     def _observations(self, xpos: np.ndarray | None = None) -> np.ndarray:
         n = self.n_links
         # np.array of the copies' views costs half of np.stack's for these small arrays.
-        qpos = np.array([d.qpos for d in self.datas])
-        qvel = np.array([d.qvel for d in self.datas])
+        qpos = np.array(self._qpos)
+        qvel = np.array(self._qvel)
         if xpos is None:
-            xpos = np.array([d.xpos for d in self.datas])
+            xpos = np.array(self._xpos)
         parts = [
             np.cos(qpos[:, :n]),
             np.sin(qpos[:, :n]),
@@ -162,11 +168,11 @@ class ReacherVecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         actions = self._actions
         assert actions is not None, "step_async must come first"
-        model, nstep = self.model, self.frame_skip
-        for data, action in zip(self.datas, actions):
-            data.ctrl[:] = action
-            mujoco.mj_step(model, data, nstep=nstep)
-        xpos = np.array([d.xpos for d in self.datas])
+        model, nstep, step = self.model, self.frame_skip, mujoco.mj_step
+        for data, ctrl, action in zip(self.datas, self._ctrl, actions):
+            ctrl[:] = action
+            step(model, data, nstep)
+        xpos = np.array(self._xpos)
         obs = self._observations(xpos)
         fingertip, target = xpos[:, self._fingertip, :2], xpos[:, self._target, :2]
         distance = _row_norms(xpos[:, self._fingertip] - xpos[:, self._target])
