@@ -191,3 +191,44 @@ def test_fused_rollout_fills_the_buffer_like_sb3():
         a, b = getattr(buffers[0], name), getattr(buffers[1], name)
         assert a.shape == b.shape, name
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=name)
+
+
+def test_fused_rollout_gives_callbacks_sb3s_locals():
+    """Callbacks read collect_rollouts' variables by SB3's names, with the same values."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Record(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.seen = []
+
+        def _on_step(self):
+            loc = self.locals
+            self.seen.append(
+                (
+                    loc["self"] is self.model,
+                    loc["env"] is self.model.env,
+                    loc["rollout_buffer"] is self.model.rollout_buffer,
+                    loc["n_steps"],
+                    loc["n_rollout_steps"],
+                    loc["obs_tensor"].numpy().copy(),
+                    loc["actions"].copy(),
+                    loc["clipped_actions"].copy(),
+                    loc["values"].numpy().ravel().copy(),
+                    loc["log_probs"].numpy().copy(),
+                    loc["new_obs"].copy(),
+                    loc["rewards"].copy(),
+                    loc["dones"].copy(),
+                    len(loc["infos"]),
+                )
+            )
+            return True
+
+    fused, reference = Record(), Record()
+    for record, flag in ((fused, True), (reference, False)):
+        _trained("BPNNPolicy", 2, flag, jumpstart=1, callback=[record, StopAfter(1)])
+    assert len(fused.seen) == len(reference.seen) == 50
+    for a, b in zip(fused.seen, reference.seen):
+        assert a[:5] == b[:5] and a[0] and a[1] and a[2] and a[-1] == b[-1] == 4
+        for x, y in zip(a[5:-1], b[5:-1]):
+            np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)

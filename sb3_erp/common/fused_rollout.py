@@ -21,6 +21,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_erp.common.fused_update import FusedPPOUpdate, dense_forward
+from sb3_erp.common.vec_env import clip_ufunc
 
 if TYPE_CHECKING:
     from sb3_erp.mt_ppo.mt_ppo import MultiTaskPPO
@@ -79,19 +80,40 @@ class FusedRollout:
         rollout_buffer.reset()
         callback.on_rollout_start()
         new_obs = dones = None
+        # What callbacks see as ``self.locals``: SB3's collect_rollouts variables, by SB3's names
+        # (this function's own helpers would only make every callback's dict.update longer).
+        step_locals: dict[str, Any] = {
+            "self": model,
+            "env": env,
+            "callback": callback,
+            "rollout_buffer": rollout_buffer,
+            "n_rollout_steps": n_rollout_steps,
+        }
         while n_steps < n_rollout_steps:
-            out = dense_forward(weights, biases, np.asarray(model._last_obs, dtype=np.float32))
+            obs = np.asarray(model._last_obs, dtype=np.float32)
+            out = dense_forward(weights, biases, obs)
             mean = out[0]
             noise_tensor.normal_()
             actions = mean + noise * scale
             diff = actions - mean
-            log_prob = (-(diff * diff) / two_var - log_scale - _LOG_SQRT_2PI).sum(axis=1)
+            log_prob = np.add.reduce(-(diff * diff) / two_var - log_scale - _LOG_SQRT_2PI, axis=1)
             value = out[1, :, :1]
-            clipped_actions = np.clip(actions, low, high)
+            clipped_actions = clip_ufunc(actions, low, high)
             new_obs, rewards, dones, infos = env.step(clipped_actions)
             model.num_timesteps += n_envs
-            values, log_probs = th.from_numpy(value), th.from_numpy(log_prob)
-            callback.update_locals(locals())
+            step_locals.update(
+                n_steps=n_steps,
+                obs_tensor=th.from_numpy(obs),
+                actions=actions,
+                values=th.from_numpy(value),
+                log_probs=th.from_numpy(log_prob),
+                clipped_actions=clipped_actions,
+                new_obs=new_obs,
+                rewards=rewards,
+                dones=dones,
+                infos=infos,
+            )
+            callback.update_locals(step_locals)
             if not callback.on_step():
                 return False
             model._update_info_buffer(infos, dones)
@@ -111,7 +133,8 @@ class FusedRollout:
         last = dense_forward(weights, biases, np.asarray(new_obs, dtype=np.float32))[1, :, :1]
         values = th.from_numpy(last)
         rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)  # type: ignore[arg-type]
-        callback.update_locals(locals())
+        step_locals.update(n_steps=n_steps, values=values)
+        callback.update_locals(step_locals)
         callback.on_rollout_end()
         return True
 

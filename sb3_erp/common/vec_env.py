@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -10,9 +11,9 @@ from stable_baselines3.common.vec_env import VecCheckNan, VecEnv, VecEnvWrapper,
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
 try:  # the clip ufunc itself, which np.clip reaches through three Python layers
-    from numpy._core.umath import clip as _clip
+    from numpy._core.umath import clip as clip_ufunc
 except ImportError:  # numpy < 2
-    from numpy.core.umath import clip as _clip
+    from numpy.core.umath import clip as clip_ufunc
 
 
 class VecEpisodeReturn(VecEnvWrapper):
@@ -57,7 +58,11 @@ class VecCheckFinite(VecCheckNan):
 
     def _check_val(self, event: str, **kwargs: Any) -> None:
         for value in kwargs.values():
-            if not isinstance(value, np.ndarray) or (value.dtype.kind == "f" and not np.isfinite(value).all()):
+            # A sum is finite only if every term is (a finite sum that overflows, which would need
+            # values near 1e308, only sends the step through SB3's exact check, which passes it).
+            if not isinstance(value, np.ndarray) or (
+                value.dtype.kind == "f" and not math.isfinite(np.add.reduce(value, axis=None))
+            ):
                 super()._check_val(event, **kwargs)
                 return
 
@@ -143,12 +148,12 @@ class FastVecNormalize(VecNormalize):
         if not (self.norm_obs and isinstance(obs, np.ndarray) and isinstance(self.obs_rms, RunningMeanStd)):
             return super().normalize_obs(obs)
         normalized = (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon)
-        return _clip(normalized, -self.clip_obs, self.clip_obs, out=normalized).astype(np.float32)
+        return clip_ufunc(normalized, -self.clip_obs, self.clip_obs, out=normalized).astype(np.float32)
 
     def normalize_reward(self, reward: np.ndarray) -> np.ndarray:
         if self.norm_reward:
             reward = reward / np.sqrt(self.ret_rms.var + self.epsilon)
-            _clip(reward, -self.clip_reward, self.clip_reward, out=reward)
+            clip_ufunc(reward, -self.clip_reward, self.clip_reward, out=reward)
         return reward.astype(np.float32)
 
 

@@ -177,7 +177,7 @@ class ReacherVecEnv(VecEnv):
         fingertip, target = xpos[:, self._fingertip, :2], xpos[:, self._target, :2]
         distance = _row_norms(xpos[:, self._fingertip] - xpos[:, self._target])
         reward_dist = -distance * self._dist_weight
-        reward_ctrl = -np.square(actions).sum(axis=1) * self._ctrl_weight
+        reward_ctrl = -np.add.reduce(np.square(actions), axis=1) * self._ctrl_weight
         rewards = reward_dist + reward_ctrl
         self._path_length += _row_norms(fingertip - self._previous_fingertip)
         self._previous_fingertip = fingertip.copy()  # reset rows are written into it
