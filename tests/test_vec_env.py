@@ -98,3 +98,33 @@ def test_vec_check_finite_checks_actions_and_ignores_inf_when_asked():
     lenient = VecCheckFinite(_Broken(np.inf), raise_exception=True, check_inf=False)
     lenient.reset()
     lenient.step(np.zeros((1, 2), dtype=np.float32))  # inf alone is let through, as SB3 does
+
+
+@pytest.mark.parametrize(("gamma", "gae_lambda"), [(0.9, 1.0), (0.99, 0.95), (0.5, 0.0)])
+def test_fast_rollout_buffer_gae_is_sb3s_bit_for_bit(gamma, gae_lambda):
+    import torch as th
+    from gymnasium import spaces
+    from stable_baselines3.common.buffers import RolloutBuffer
+
+    from sb3_erp.common.buffers import FastRolloutBuffer
+
+    obs_space, act_space = spaces.Box(-1, 1, (3,)), spaces.Box(-1, 1, (2,))
+    buffers = [
+        cls(100, obs_space, act_space, gamma=gamma, gae_lambda=gae_lambda, n_envs=8)
+        for cls in (RolloutBuffer, FastRolloutBuffer)
+    ]
+    rng = np.random.default_rng(1)
+    for buffer in buffers:
+        buffer.reset()
+    for _ in range(100):
+        obs, action = rng.normal(size=(8, 3)), rng.normal(size=(8, 2))
+        reward, start = rng.normal(size=8) * 3, rng.random(8) < 0.1
+        value, log_prob = th.from_numpy(rng.normal(size=(8, 1))), th.from_numpy(rng.normal(size=8))
+        for buffer in buffers:
+            buffer.add(obs, action, reward, start, value, log_prob)
+    last_values, dones = th.from_numpy(rng.normal(size=(8, 1)).astype(np.float32)), rng.random(8) < 0.3
+    for buffer in buffers:
+        buffer.compute_returns_and_advantage(last_values, dones)
+    np.testing.assert_array_equal(buffers[0].advantages, buffers[1].advantages)
+    np.testing.assert_array_equal(buffers[0].returns, buffers[1].returns)
+    assert buffers[1].advantages.dtype == np.float32 and np.abs(buffers[1].advantages).sum() > 0

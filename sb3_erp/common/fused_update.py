@@ -38,6 +38,8 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.utils import explained_variance
 from torch import nn
 
+from sb3_erp.common.buffers import FastRolloutBuffer
+
 if TYPE_CHECKING:
     from sb3_erp.common.policies import BPNNPolicy
     from sb3_erp.mt_ppo.mt_ppo import MultiTaskPPO
@@ -75,7 +77,7 @@ def unsupported_reason(model: MultiTaskPPO) -> str | None:
             return f"Adam with {key}={group[key]}"
     if policy.squash_output:
         return "squashed actions"
-    if type(model.rollout_buffer) not in (RolloutBuffer,):
+    if type(model.rollout_buffer) not in (RolloutBuffer, FastRolloutBuffer):
         return f"rollout buffer {type(model.rollout_buffer).__name__}"
     if any(p.dtype != th.float32 or p.device.type != "cpu" for p in policy.parameters()):
         return "parameters that are not float32 on the CPU"

@@ -23,6 +23,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
+from sb3_erp.common.buffers import FastRolloutBuffer
 from sb3_erp.common.callbacks import ERPCallback, MultiTaskCallback, TaskSelectionCallback
 from sb3_erp.common.checkpoint import (
     CheckpointError,
@@ -266,6 +267,8 @@ class MultiTaskPPO(PPO):
 
     def _setup_model(self) -> None:
         self.policy_kwargs = {**self.policy_kwargs, "action_spaces": self.task_action_spaces}
+        if self.rollout_buffer_class is None and isinstance(self.observation_space, spaces.Box):
+            self.rollout_buffer_class = FastRolloutBuffer
         super()._setup_model()
         self._slots = []
         for k, env in enumerate(self._task_envs):
