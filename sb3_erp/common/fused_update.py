@@ -39,6 +39,7 @@ from stable_baselines3.common.utils import explained_variance
 from torch import nn
 
 from sb3_erp.common.buffers import FastRolloutBuffer
+from sb3_erp.common.vec_env import clip_ufunc
 
 if TYPE_CHECKING:
     from sb3_erp.common.policies import BPNNPolicy
@@ -279,7 +280,7 @@ class _FlatNet:
                 grads[2 * layer] = np.matmul(hs[layer][:, :, seg.rows].transpose(0, 2, 1), g_cols)
                 grad = np.matmul(grad, self.weights[layer].transpose(0, 2, 1))
             # Every bias row of a unit (own and per-lateral) gets the unit's gradient.
-            grads[2 * layer + 1] = g_cols.sum(axis=1)[:, :, None].repeat(seg.bias_shape[2], axis=2)
+            grads[2 * layer + 1] = np.add.reduce(g_cols, axis=1)[:, :, None].repeat(seg.bias_shape[2], axis=2)
         return np.concatenate([part.reshape(-1) for part in grads]) * self.mask
 
     def adam_step(self, g: np.ndarray, lr: float, betas: tuple[float, float], eps: float, max_norm: float) -> None:
@@ -297,7 +298,7 @@ class _FlatNet:
         theta = self.theta
         for seg in self.layout.segments:
             self.weights[seg.layer][:, seg.rows, seg.cols] = theta[seg.weight].reshape(seg.weight_shape)
-            self.biases[seg.layer][:, seg.cols] = theta[seg.bias].reshape(seg.bias_shape).sum(axis=2)
+            self.biases[seg.layer][:, seg.cols] = np.add.reduce(theta[seg.bias].reshape(seg.bias_shape), axis=2)
 
     def write_back(self, optimizer: th.optim.Optimizer) -> None:
         """The flat vector into the policy's tensors, the moments and step into the optimizer's state."""
@@ -405,12 +406,13 @@ class FusedPPOUpdate:
                 inv_var = np.exp(-2.0 * log_std)
                 diff = actions - out[0]
                 z2 = diff * diff * inv_var
-                log_ratio = -0.5 * z2.sum(axis=1) - (log_std.sum() + a * _LOG_SQRT_2PI) - old_log_prob
+                log_std_sum = np.add.reduce(log_std)
+                log_ratio = -0.5 * np.add.reduce(z2, axis=1) - (log_std_sum + a * _LOG_SQRT_2PI) - old_log_prob
                 ratio = np.exp(log_ratio)
                 pg1 = advantages * ratio
-                pg2 = advantages * np.clip(ratio, 1 - clip_range, 1 + clip_range)
+                pg2 = advantages * clip_ufunc(ratio, 1 - clip_range, 1 + clip_range)
                 error = out[1, :, 0] - returns
-                records.append((np.minimum(pg1, pg2), ratio, error, log_ratio, -(entropy_const + float(log_std.sum()))))
+                records.append((np.minimum(pg1, pg2), ratio, error, log_ratio, -(entropy_const + float(log_std_sum))))
                 if model.target_kl is not None:
                     approx_kl_divs.append(float(np.mean((ratio - 1) - log_ratio)))
                     if approx_kl_divs[-1] > 1.5 * model.target_kl:
@@ -425,7 +427,7 @@ class FusedPPOUpdate:
                     d_out = np.zeros(out.shape, dtype=np.float32)
                 d_out[0] = d_log_prob[:, None] * diff * inv_var
                 d_out[1, :, 0] = (2.0 * vf_coef / size) * error
-                d_log_std = (d_log_prob[:, None] * (z2 - 1.0)).sum(axis=0) - ent_coef
+                d_log_std = np.add.reduce(d_log_prob[:, None] * (z2 - 1.0), axis=0) - ent_coef
                 net.adam_step(net.gradient(hs, d_out, d_log_std), lr, betas, eps, max_norm)
             model._n_updates += 1
             if stop:
