@@ -206,11 +206,13 @@ def test_corrupt_checkpoints_give_a_clear_error(tmp_path, saved_files, damage, n
         data = _damaged(saved_files[kind].read_bytes(), damage)
     bad = tmp_path / name
     bad.write_bytes(data)
-    with pytest.raises(CheckpointError, match=name):
+    with pytest.raises(CheckpointError, match=name) as error:
         if kind == "checkpoint":
             MultiTaskPPO.load_checkpoint(bad, envs=make_reacher_tasks(n_envs=2))
         else:
             MultiTaskPPO.load(bad, envs=make_reacher_tasks(n_envs=2))
+    if damage == "model_archive" and kind == "model":  # a checkpoint given to load: say what to use
+        assert "load_checkpoint" in str(error.value)
     # The command line reports it without a traceback.
     run_dir = tmp_path / "run"
     run_dir.mkdir()

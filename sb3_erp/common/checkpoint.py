@@ -153,6 +153,11 @@ def check_model_file(path: str | Path) -> None:
             names = set(archive.namelist())
             bad = archive.testzip()
     except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        with open(path, "rb") as f:
+            if f.read(len(_MAGIC)) == _MAGIC:
+                raise CheckpointError(
+                    f"{path}: a run checkpoint, not a model archive: load it with MultiTaskPPO.load_checkpoint"
+                ) from None
         raise CheckpointError(f"{path}: not a readable model archive (truncated or corrupt?): {exc}") from None
     if bad is not None:
         raise CheckpointError(f"{path}: corrupt member {bad!r} (CRC mismatch)")
