@@ -7,8 +7,8 @@ A run folder holds::
     best/<task>.zip     the model at each task's best return so far
     best_at_<N>/        best/ as it was when the run reached N episodes (60K, 75K, 80K, 100K)
     checkpoint.ckpt     the latest checkpoint: everything needed to continue exactly
-                        (``MultiTaskPPO.load_checkpoint``; runs of sb3-erp 0.x before it wrote
-                        checkpoint.zip, which ``--resume`` still reads)
+                        (``MultiTaskPPO.load_checkpoint``; earlier versions wrote an SB3
+                        archive, checkpoint.zip, which ``--resume`` still reads)
     final_model.zip     the model at the end (normalisation statistics included), written last
     sb3_logs/NN/        SB3's logger output (progress.csv, log.txt), one folder per (re)start
 """

@@ -45,10 +45,10 @@ class VecEpisodeReturn(VecEnvWrapper):
 
 
 class VecCheckFinite(VecCheckNan):
-    """SB3's ``VecCheckNan``, checking each array with one ``isfinite`` call per step.
+    """SB3's ``VecCheckNan``, checking each float array with one sum per step.
 
-    SB3's own check (``isnan`` and ``isinf`` per array, with its error message) runs only when
-    something is not finite or is not a numpy array, so errors and warnings are SB3's.
+    SB3's own check (``isnan`` and ``isinf`` per array, with its error message) runs only when a
+    sum is not finite or a value is not a numpy array, so errors and warnings are SB3's.
 
     :param venv: the vectorised environment.
     :param raise_exception: raise on NaN or inf instead of warning.

@@ -65,17 +65,17 @@ class ReacherVecEnv(VecEnv):
         self._ctrl_weight = self._template._reward_control_weight
         self.n_links = n_links
         self._index = padding_index(self._template.observation_layout, target_layout)
-        # Where each part of the raw observation lands in the padded one, as slices when it is a
-        # contiguous run (always, for the reacher layouts): slice copies are cheaper than a gather.
-        self._blocks: list[tuple[slice, slice]] | None = []
+        # Where each part of the raw observation (one per layout segment, in order) lands in the
+        # padded one, as slices when every part is a contiguous run (always, for the reacher
+        # layouts): slice copies are cheaper than a gather.
+        self._blocks: list[slice] | None = []
         start = 0
         for width in self._template.observation_layout.values():
             dest = self._index[start : start + width]
-            if width and not np.array_equal(dest, np.arange(dest[0], dest[0] + width)):
+            if not np.array_equal(dest, np.arange(dest[0], dest[0] + width)):
                 self._blocks = None
                 break
-            if width:
-                self._blocks.append((slice(start, start + width), slice(int(dest[0]), int(dest[0]) + width)))
+            self._blocks.append(slice(int(dest[0]), int(dest[0]) + width))
             start += width
         width = sum(target_layout.values())
         observation_space = Box(-np.inf, np.inf, (width,), dtype=np.float64)
@@ -143,8 +143,8 @@ class ReacherVecEnv(VecEnv):
             (xpos[:, self._fingertip] - xpos[:, self._target])[:, :2],
         ]
         obs = np.zeros((self.num_envs, self.observation_space.shape[0]))
-        if self._blocks is not None and len(self._blocks) == len(parts):
-            for part, (_, dest) in zip(parts, self._blocks):
+        if self._blocks is not None:
+            for part, dest in zip(parts, self._blocks):
                 obs[:, dest] = part
         else:
             obs[:, self._index] = np.concatenate(parts, axis=1)
