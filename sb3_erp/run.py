@@ -22,8 +22,6 @@ from typing import Any
 
 import torch as th
 import yaml
-from rl_zoo3.exp_manager import ExperimentManager
-from rl_zoo3.utils import get_callback_list
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecEnv
@@ -69,9 +67,14 @@ def make_selector(config: TrainConfig) -> TaskSelectionCallback:
 
 def model_kwargs(config: TrainConfig) -> dict[str, Any]:
     """``MultiTaskPPO`` keyword arguments of the config (schedules parsed the rl-zoo3 way)."""
-    hyperparams = ExperimentManager._preprocess_schedules(
-        {"learning_rate": config.learning_rate, "clip_range": config.clip_range}
-    )
+    hyperparams: dict[str, Any] = {"learning_rate": config.learning_rate, "clip_range": config.clip_range}
+    schedules = {key: value for key, value in hyperparams.items() if isinstance(value, str)}
+    if schedules:
+        # Only schedule strings go through rl-zoo3's parser (numbers are SB3's constants either
+        # way): its module imports optuna and matplotlib, 0.8 s of every run's start-up.
+        from rl_zoo3.exp_manager import ExperimentManager
+
+        hyperparams.update(ExperimentManager._preprocess_schedules(schedules))
     return dict(
         jumpstart_iterations=config.jumpstart_iterations,
         normalize=config.normalize,
@@ -89,6 +92,15 @@ def model_kwargs(config: TrainConfig) -> dict[str, Any]:
         seed=config.seed,
         **hyperparams,
     )
+
+
+def _user_callbacks(config: TrainConfig) -> list[Any]:
+    """The config's ``callback`` entry, built as rl-zoo3 builds it (imported only if there is one)."""
+    if not config.callback:
+        return []
+    from rl_zoo3.utils import get_callback_list
+
+    return get_callback_list({"callback": config.callback})
 
 
 def save_config(config: TrainConfig, path: Path) -> None:
@@ -191,7 +203,7 @@ def train(
         MetricsCallback(out / "metrics.csv", best_model_dir=out / "best", snapshot_episodes=SNAPSHOT_EPISODES),
         CheckpointEvery(checkpoint, every=config.checkpoint_every),
         stop,
-        *get_callback_list({"callback": config.callback} if config.callback else {}),
+        *_user_callbacks(config),
     ]
     # Every reacher episode is 50 steps, so there the episode budget is also a step budget (the
     # progress bar's); other envs stop on episodes alone.

@@ -5,9 +5,11 @@ import copy
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EveryNTimesteps
 from stable_baselines3.common.logger import Logger
 
 from sb3_erp import ERPCallback, MultiTaskPPO, ScriptedTaskCallback
+from sb3_erp.common.callbacks import locals_updater
 from sb3_erp.common.fused_update import unsupported_reason
 from sb3_erp.envs import make_reacher_tasks
 from tests.test_mt_ppo import StopAfter
@@ -195,7 +197,6 @@ def test_fused_rollout_fills_the_buffer_like_sb3():
 
 def test_fused_rollout_gives_callbacks_sb3s_locals():
     """Callbacks read collect_rollouts' variables by SB3's names, with the same values."""
-    from stable_baselines3.common.callbacks import BaseCallback
 
     class Record(BaseCallback):
         def __init__(self):
@@ -232,3 +233,79 @@ def test_fused_rollout_gives_callbacks_sb3s_locals():
         assert a[:5] == b[:5] and a[0] and a[1] and a[2] and a[-1] == b[-1] == 4
         for x, y in zip(a[5:-1], b[5:-1]):
             np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
+
+
+class _Seen(BaseCallback):
+    """Records the step index and new observations its ``locals`` hold at each step."""
+
+    def __init__(self):
+        super().__init__()
+        self.seen = []
+
+    def _on_step(self):
+        self.seen.append((self.locals["n_steps"], self.locals["new_obs"].copy()))
+        return True
+
+
+@pytest.mark.parametrize("own_locals", [False, True])
+def test_every_callback_of_a_tree_sees_each_steps_locals(own_locals):
+    """One update of the shared dict (fast path) or SB3's walk (a callback with its own
+    ``update_locals``): either way every callback, nested ones included, reads this step's values."""
+
+    class OwnLocals(_Seen):
+        def update_locals(self, locals_):
+            self.locals = dict(locals_)  # a dict of its own: the shared update cannot reach it
+
+    class Probe(_Seen):
+        def _on_rollout_start(self):
+            update = locals_updater(tree)
+            paths.append("walk" if update == tree.update_locals else "shared" if update == tree.locals.update else "?")
+
+    leaf, nested, last, probe = _Seen(), _Seen(), OwnLocals() if own_locals else _Seen(), Probe()
+    tree = CallbackList([leaf, EveryNTimesteps(1, nested), last, probe, StopAfter(1)])
+    paths = []
+    model = _trained("BPNNPolicy", 2, True, jumpstart=1, callback=[tree])
+    assert paths == ["walk" if own_locals else "shared"]
+    buffer = model.rollout_buffer  # flattened env-major by the update: back to (step, env, obs)
+    observations = buffer.observations.reshape(buffer.n_envs, buffer.buffer_size, -1).swapaxes(0, 1)
+    for callback in (leaf, nested, last, probe):
+        assert [n for n, _ in callback.seen] == list(range(50))
+        for t, (_, new_obs) in enumerate(callback.seen[:-1]):
+            np.testing.assert_array_equal(new_obs, observations[t + 1])  # step t's new_obs, stored at t + 1
+
+
+def test_locals_updater_walks_callbacks_that_do_not_share_the_dict():
+    """Before ``on_training_start`` every callback has a dict of its own: the full walk is kept."""
+    tree = CallbackList([_Seen(), _Seen()])
+    assert locals_updater(tree) == tree.update_locals
+    shared = {}
+    for callback in (tree, *tree.callbacks):
+        callback.locals = shared
+    assert locals_updater(tree) == shared.update
+
+
+def test_info_buffer_matches_sb3():
+    """Episodes and successes are recorded as SB3 records them, reading only the finished envs."""
+    from collections import deque
+
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+    model = MultiTaskPPO("BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0), n_steps=50, batch_size=25)
+    infos = [
+        {"episode": {"r": 1.0, "l": 50, "t": 0.0}, "is_success": True},
+        {"is_success": False},  # success of an env that is not done: SB3 ignores it
+        {"episode": {"r": 2.0, "l": 50, "t": 0.0}},
+        {},
+    ]
+    steps = [(infos, np.array([True, False, True, False])), (infos[1:2], None), (infos[:1], None)]
+    for method in (MultiTaskPPO._update_info_buffer, BaseAlgorithm._update_info_buffer):
+        model.ep_info_buffer, model.ep_success_buffer = deque(maxlen=100), deque(maxlen=100)
+        model._iteration_episodes, model.num_episodes = [], 0
+        for step_infos, dones in steps:
+            method(model, step_infos, dones)
+        buffers = (list(model.ep_info_buffer), list(model.ep_success_buffer))
+        if method is MultiTaskPPO._update_info_buffer:
+            ours = buffers
+            assert model.num_episodes == 3 and model._iteration_episodes == buffers[0]
+    assert ours == buffers
+    assert [e["r"] for e in ours[0]] == [1.0, 2.0, 1.0] and ours[1] == [True]

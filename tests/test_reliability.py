@@ -276,6 +276,26 @@ def test_shipped_configs_validate():
         assert config.n_envs * config.n_steps == 800 and config.jumpstart_iterations == 20 and config.window == 5
 
 
+def test_schedule_strings_and_config_callbacks_are_built_as_rl_zoo3_builds_them(tmp_path):
+    """rl-zoo3's parsers are imported only when needed, and still used: a "lin_" schedule string
+    becomes its linear schedule, a ``callback`` entry becomes that callback, called at every step."""
+    from sb3_erp.run import model_kwargs, train
+
+    config = load_config(tiny_config(tmp_path), "erp-bpnn", {"learning_rate": "lin_3e-4", "clip_range": 0.2})
+    kwargs = model_kwargs(config)
+    assert kwargs["learning_rate"](0.5) == pytest.approx(1.5e-4) and kwargs["clip_range"] == 0.2
+    plain = load_config(tiny_config(tmp_path), "erp-bpnn")
+    assert model_kwargs(plain)["learning_rate"] == plain.learning_rate
+    overrides = {
+        "callback": [
+            {"stable_baselines3.common.callbacks.CheckpointCallback": {"save_freq": 100, "save_path": str(tmp_path / "zoo")}}
+        ]
+    }
+    model, stopped = train(load_config(tiny_config(tmp_path), "erp-bpnn", overrides), tmp_path / "run")
+    assert stopped is None and model.lr_schedule(1.0) == plain.learning_rate
+    assert len(list((tmp_path / "zoo").glob("*.zip"))) == model.num_timesteps // 200  # every 100 calls of 2 envs
+
+
 values = st.one_of(
     st.none(),
     st.booleans(),

@@ -10,11 +10,11 @@ before the next rollout, so a switch can never land between a rollout and its up
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback, EventCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 if TYPE_CHECKING:
@@ -36,6 +36,34 @@ def least_squares_slope(x: Sequence[float], y: Sequence[float]) -> float:
     if w < 2 or denominator == 0:
         raise ValueError(f"a slope needs at least two distinct abscissae, got {list(x)}")
     return float((w * np.sum(x_arr * y_arr) - np.sum(x_arr) * np.sum(y_arr)) / denominator)
+
+
+def locals_updater(callback: BaseCallback) -> Callable[[dict[str, Any]], None]:
+    """``callback.update_locals``, or one ``dict.update`` when that is all it would amount to.
+
+    SB3 hands every callback of a tree the same ``locals`` dict at ``on_training_start``, and
+    ``update_locals`` then updates that one dict once per callback, a dozen microseconds a step
+    for six callbacks. When every callback in the tree still holds the root's dict and none
+    overrides ``update_locals`` or how it reaches its children, one update of the shared dict
+    leaves every callback's ``locals`` exactly as the full walk would; otherwise the full walk runs.
+
+    :param callback: the root of the callback tree (as passed to ``collect_rollouts``).
+    """
+    shared = callback.locals
+    stack = [callback]
+    while stack:
+        node = stack.pop()
+        if type(node).update_locals is not BaseCallback.update_locals or node.locals is not shared:
+            return callback.update_locals
+        walk = type(node).update_child_locals
+        if walk is CallbackList.update_child_locals:
+            stack.extend(node.callbacks)  # type: ignore[attr-defined]
+        elif walk in (EventCallback.update_child_locals, EvalCallback.update_child_locals):
+            if node.callback is not None:  # type: ignore[attr-defined]
+                stack.append(node.callback)  # type: ignore[attr-defined]
+        elif walk is not BaseCallback.update_child_locals:
+            return callback.update_locals
+    return shared.update
 
 
 class MultiTaskCallback(BaseCallback):

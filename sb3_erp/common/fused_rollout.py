@@ -20,6 +20,7 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_erp.common.callbacks import locals_updater
 from sb3_erp.common.fused_update import FusedPPOUpdate, dense_forward
 from sb3_erp.common.vec_env import clip_ufunc
 
@@ -82,6 +83,7 @@ class FusedRollout:
         new_obs = dones = None
         # What callbacks see as ``self.locals``: SB3's collect_rollouts variables, by SB3's names
         # (this function's own helpers would only make every callback's dict.update longer).
+        update_locals = locals_updater(callback)
         step_locals: dict[str, Any] = {
             "self": model,
             "env": env,
@@ -113,14 +115,14 @@ class FusedRollout:
                 dones=dones,
                 infos=infos,
             )
-            callback.update_locals(step_locals)
+            update_locals(step_locals)
             if not callback.on_step():
                 return False
             model._update_info_buffer(infos, dones)
             n_steps += 1
             truncated = [
                 i
-                for i in np.flatnonzero(dones)
+                for i in dones.nonzero()[0]
                 if infos[i].get("terminal_observation") is not None and infos[i].get("TimeLimit.truncated", False)
             ]
             if truncated:
@@ -134,7 +136,7 @@ class FusedRollout:
         values = th.from_numpy(last)
         rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)  # type: ignore[arg-type]
         step_locals.update(n_steps=n_steps, values=values)
-        callback.update_locals(step_locals)
+        update_locals(step_locals)
         callback.on_rollout_end()
         return True
 

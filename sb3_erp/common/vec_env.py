@@ -36,7 +36,7 @@ class VecEpisodeReturn(VecEnvWrapper):
     def step_wait(self) -> VecEnvStepReturn:
         obs, rewards, dones, infos = self.venv.step_wait()
         self._sums += rewards
-        for i in np.flatnonzero(dones):
+        for i in dones.nonzero()[0]:
             episode = infos[i].get("episode")
             if episode is not None:
                 episode["r_norm"] = float(self._sums[i])
@@ -138,7 +138,7 @@ class FastVecNormalize(VecNormalize):
         if self.training:
             self._update_reward(rewards)
         rewards = self.normalize_reward(rewards)
-        for idx in np.flatnonzero(dones):
+        for idx in dones.nonzero()[0]:
             if "terminal_observation" in infos[idx]:
                 infos[idx]["terminal_observation"] = self.normalize_obs(infos[idx]["terminal_observation"])
         self.returns[dones] = 0

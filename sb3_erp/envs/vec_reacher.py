@@ -187,7 +187,8 @@ class ReacherVecEnv(VecEnv):
         infos: list[dict[str, Any]] = []
         returns = self._returns
         reward_list, dist_list, ctrl_list = rewards.tolist(), reward_dist.tolist(), reward_ctrl.tolist()
-        for i, done in enumerate(dones.tolist()):
+        done_list = dones.tolist()
+        for i, done in enumerate(done_list):
             # Monitor sums the float rewards in order: so does this.
             returns[i] += reward_list[i]
             # fingertip and target rows are views of this step's fresh xpos array.
@@ -211,7 +212,7 @@ class ReacherVecEnv(VecEnv):
                 info["terminal_observation"] = obs[i].copy()
                 self._reset_env(i, None)
             infos.append(info)
-        if dones.any():
+        if True in done_list:
             fresh = self._observations()
             obs[dones] = fresh[dones]
         return obs, rewards.astype(np.float32), dones, infos

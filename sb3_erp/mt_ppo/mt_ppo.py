@@ -449,12 +449,23 @@ class MultiTaskPPO(PPO):
         return callback
 
     def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
-        super()._update_info_buffer(infos, dones)
-        for info in infos:
+        """SB3's episode and success buffers, and this iteration's finished episodes.
+
+        Given ``dones``, only the finished envs' infos are read: SB3 records a success only at
+        an episode's end (never without ``dones``), and Monitor (and ``ReacherVecEnv``) report
+        ``episode`` only there, so the result is SB3's without two dict lookups per env and step.
+        """
+        assert self.ep_info_buffer is not None and self.ep_success_buffer is not None
+        for i in range(len(infos)) if dones is None else np.asarray(dones).nonzero()[0]:
+            info = infos[i]
             episode = info.get("episode")
             if episode is not None:
+                self.ep_info_buffer.append(episode)
                 self._iteration_episodes.append(episode)
                 self.num_episodes += 1
+            success = info.get("is_success")
+            if success is not None and dones is not None:
+                self.ep_success_buffer.append(success)
 
     def _phase_and_task(self) -> tuple[str, int]:
         """Phase and task of the iteration about to run (Algorithm 1)."""
