@@ -276,6 +276,17 @@ def test_shipped_configs_validate():
         assert config.n_envs * config.n_steps == 800 and config.jumpstart_iterations == 20 and config.window == 5
 
 
+def test_training_imports_rl_zoo3_only_when_needed(tmp_path):
+    """A run of plain numbers and no config callback starts without rl-zoo3 (optuna, matplotlib)."""
+    code = (
+        "import sys; from sb3_erp.config import load_config; from sb3_erp.run import model_kwargs, _user_callbacks; "
+        f"c = load_config({str(tiny_config(tmp_path))!r}, 'erp-bpnn'); model_kwargs(c); _user_callbacks(c); "
+        "print(sorted(m for m in ('rl_zoo3', 'optuna', 'matplotlib') if m in sys.modules))"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0 and result.stdout.strip() == "[]", result.stdout + result.stderr
+
+
 def test_schedule_strings_and_config_callbacks_are_built_as_rl_zoo3_builds_them(tmp_path):
     """rl-zoo3's parsers are imported only when needed, and still used: a "lin_" schedule string
     becomes its linear schedule, a ``callback`` entry becomes that callback, called at every step."""
