@@ -63,6 +63,10 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 1
     callback: Any = None
+    #: Reacher goal: ``null`` (a new one every episode, Reacher-v5), ``[x, y]`` (fixed), or
+    #: ``seed`` (the "single goal" protocol: one goal drawn from Reacher-v5's distribution with
+    #: the run's seed, the same for every arm, kept for the whole run).
+    goal: Any = None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -99,6 +103,7 @@ _TYPES: dict[str, tuple[type, ...]] = {
     "seed": (int,),
     "checkpoint_every": (int,),
     "callback": (str, list, dict, type(None)),
+    "goal": (str, list, type(None)),
 }
 assert set(_TYPES) == set(_FIELDS)
 
@@ -184,7 +189,31 @@ def validate(raw: Any, where: str = "config") -> TrainConfig:
     require(0 <= config.epsilon <= 1, "epsilon", "must be in [0, 1]")
     require(config.seed >= 0, "seed", "must be >= 0")
     policy_kwargs(config, where)
+    if config.goal is not None:
+        from sb3_erp.envs import REACHER_DOFS, reacher_id
+        from sb3_erp.envs.reacher import check_goal
+
+        reacher_ids = {reacher_id(d) for d in REACHER_DOFS}
+        require(all(e in reacher_ids for e in config.envs), "goal", "applies to the sb3_erp reachers only (envs are not all reachers)")
+        if config.goal != "seed":
+            try:
+                check_goal(config.goal)
+            except ValueError as exc:
+                raise ConfigError(f"{where}: goal must be null, 'seed' or [x, y]: {exc}") from None
     return config
+
+
+def resolve_goal(config: TrainConfig) -> tuple[float, float] | None:
+    """The reacher goal a run uses: ``None`` (random goals), the config's ``[x, y]``, or for
+    ``goal: seed`` the one drawn with the run's seed (:func:`sb3_erp.envs.reacher.single_goal`)."""
+    if config.goal is None:
+        return None
+    if config.goal == "seed":
+        from sb3_erp.envs.reacher import single_goal
+
+        return single_goal(config.seed)
+    x, y = config.goal
+    return float(x), float(y)
 
 
 def policy_kwargs(config: TrainConfig, where: str = "config") -> dict[str, Any]:

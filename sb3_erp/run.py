@@ -29,7 +29,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_erp.common.callbacks import ERPCallback, RandomTaskCallback, StopTrainingOnEpisodes, TaskSelectionCallback
 from sb3_erp.common.checkpoint import CheckpointEvery, StopOnSignal, atomic_save
 from sb3_erp.common.metrics import MetricsCallback
-from sb3_erp.config import TrainConfig, policy_kwargs
+from sb3_erp.config import TrainConfig, policy_kwargs, resolve_goal
 from sb3_erp.envs import EPISODE_INFO_KEYS, EPISODE_STEPS, REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, reacher_id
 from sb3_erp.mt_ppo import MultiTaskPPO
 
@@ -39,7 +39,13 @@ _REACHER_IDS = {reacher_id(d): d for d in REACHER_DOFS}
 def make_envs(config: TrainConfig) -> list[VecEnv]:
     """The tasks' VecEnvs: the padded reachers, or plain ``make_vec_env`` for other ids."""
     if all(env_id in _REACHER_IDS for env_id in config.envs):
-        return make_reacher_tasks(n_envs=config.n_envs, seed=config.seed, dofs=[_REACHER_IDS[e] for e in config.envs])
+        goal = resolve_goal(config)
+        return make_reacher_tasks(
+            n_envs=config.n_envs,
+            seed=config.seed,
+            dofs=[_REACHER_IDS[e] for e in config.envs],
+            env_kwargs=None if goal is None else {"goal": goal},
+        )
     return [
         make_vec_env(
             env_id,

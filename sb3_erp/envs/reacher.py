@@ -44,6 +44,51 @@ def _fmt(x: float) -> str:
     return f"{x:.10g}"
 
 
+#: Radius of the disc Reacher-v5 draws its goals from (every arm reaches it).
+GOAL_RADIUS = 0.2
+
+
+def sample_goal(rng: np.random.Generator) -> np.ndarray:
+    """A goal drawn as Reacher-v5 draws it: uniform in the square, until inside the disc.
+
+    :param rng: the generator to draw from (the env's ``np_random``).
+    """
+    while True:
+        goal = rng.uniform(low=-GOAL_RADIUS, high=GOAL_RADIUS, size=2)
+        if np.linalg.norm(goal) < GOAL_RADIUS:
+            return goal
+
+
+def single_goal(seed: int) -> tuple[float, float]:
+    """The "single goal" protocol's target for ``seed``: one draw of Reacher-v5's goal
+    distribution from a generator seeded with ``seed`` (gymnasium's seeding), kept for the run.
+
+    :param seed: the run's seed.
+    """
+    from gymnasium.utils import seeding
+
+    x, y = sample_goal(seeding.np_random(seed)[0])
+    return float(x), float(y)
+
+
+def check_goal(goal: Any) -> np.ndarray | None:
+    """``goal`` as a float array of two, or ``None``; a clear error if it is not a reachable (x, y).
+
+    :param goal: ``None`` (a new goal every episode) or a fixed ``(x, y)`` in metres.
+    """
+    if goal is None:
+        return None
+    try:
+        array = np.asarray(goal, dtype=np.float64)
+    except (TypeError, ValueError):
+        array = None
+    if array is None or array.shape != (2,) or not np.all(np.isfinite(array)):
+        raise ValueError(f"goal must be None or a pair (x, y) of finite numbers, got {goal!r}")
+    if np.linalg.norm(array) >= GOAL_RADIUS:
+        raise ValueError(f"goal {tuple(array.tolist())} is not inside the reachable disc of radius {GOAL_RADIUS} m")
+    return array
+
+
 def reacher_mjcf(
     n_links: int,
     arm_length: float = 0.2,
@@ -150,6 +195,9 @@ class NLinkReacherEnv(MujocoEnv, utils.EzPickle):
     :param default_camera_config: camera configuration for rendering.
     :param reward_dist_weight: weight of the distance term.
     :param reward_control_weight: weight of the control term.
+    :param goal: ``None`` (Reacher-v5: a new goal drawn at every reset) or a fixed ``(x, y)``
+        target, inside the disc of radius 0.2 m, used at every reset; the reset's other draws
+        (initial joint angles and velocities) are made as usual, the goal draw is skipped.
     :param kwargs: forwarded to :class:`gymnasium.envs.mujoco.MujocoEnv` (``render_mode``, ``width``...).
     """
 
@@ -165,6 +213,7 @@ class NLinkReacherEnv(MujocoEnv, utils.EzPickle):
         default_camera_config: dict[str, Any] | None = None,
         reward_dist_weight: float = 1.0,
         reward_control_weight: float = 1.0,
+        goal: Any = None,
         **kwargs: Any,
     ) -> None:
         utils.EzPickle.__init__(
@@ -177,9 +226,11 @@ class NLinkReacherEnv(MujocoEnv, utils.EzPickle):
             default_camera_config,
             reward_dist_weight,
             reward_control_weight,
+            goal,
             **kwargs,
         )
         self.n_links = n_links
+        self.fixed_goal = check_goal(goal)
         self.observation_layout = reacher_observation_layout(n_links)
         self._reward_dist_weight = reward_dist_weight
         self._reward_control_weight = reward_control_weight
@@ -225,10 +276,7 @@ class NLinkReacherEnv(MujocoEnv, utils.EzPickle):
     def reset_model(self) -> np.ndarray:
         # Same draws in the same order as Reacher-v5, so n_links=2 reproduces it seed for seed.
         qpos = self.np_random.uniform(low=-0.1, high=0.1, size=self.model.nq) + self.init_qpos
-        while True:
-            self.goal = self.np_random.uniform(low=-0.2, high=0.2, size=2)
-            if np.linalg.norm(self.goal) < 0.2:
-                break
+        self.goal = sample_goal(self.np_random) if self.fixed_goal is None else self.fixed_goal.copy()
         qpos[-2:] = self.goal
         qvel = self.init_qvel + self.np_random.uniform(low=-0.005, high=0.005, size=self.model.nv)
         qvel[-2:] = 0

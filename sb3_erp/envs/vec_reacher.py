@@ -23,7 +23,7 @@ from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from sb3_erp.envs.reacher import NLinkReacherEnv
+from sb3_erp.envs.reacher import NLinkReacherEnv, sample_goal
 from sb3_erp.envs.wrappers import padding_index
 
 
@@ -111,11 +111,8 @@ class ReacherVecEnv(VecEnv):
         mujoco.mj_resetData(self.model, data)
         # The draws of NLinkReacherEnv.reset_model, in the same order.
         qpos = rng.uniform(low=-0.1, high=0.1, size=self.model.nq) + self.init_qpos
-        while True:
-            goal = rng.uniform(low=-0.2, high=0.2, size=2)
-            if np.linalg.norm(goal) < 0.2:
-                break
-        qpos[-2:] = goal
+        fixed = self._template.fixed_goal
+        qpos[-2:] = sample_goal(rng) if fixed is None else fixed
         qvel = self.init_qvel + rng.uniform(low=-0.005, high=0.005, size=self.model.nv)
         qvel[-2:] = 0
         data.qpos[:] = qpos
