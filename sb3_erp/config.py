@@ -194,7 +194,7 @@ def validate(raw: Any, where: str = "config") -> TrainConfig:
         from sb3_erp.envs.reacher import check_goal
 
         reacher_ids = {reacher_id(d) for d in REACHER_DOFS}
-        require(all(e in reacher_ids for e in config.envs), "goal", "applies to the sb3_erp reachers only (envs are not all reachers)")
+        require(all(e in reacher_ids for e in config.envs), "goal", "applies to the sb3_erp reachers only")
         if config.goal != "seed":
             try:
                 check_goal(config.goal)

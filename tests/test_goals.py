@@ -13,10 +13,10 @@ from sb3_erp.run import make_envs
 def _targets(env, episodes: int, seed: int) -> np.ndarray:
     goals = []
     for episode in range(episodes):
-        obs, info = env.reset(seed=seed + episode)
+        _, info = env.reset(seed=seed + episode)
         goals.append(info["target"])
         for _ in range(5):
-            obs, *_ = env.step(env.action_space.sample())
+            env.step(env.action_space.sample())
     return np.array(goals)
 
 
