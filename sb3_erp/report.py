@@ -255,13 +255,12 @@ def plot_selection(
 
 
 def _best_models(run: Path, episodes: int | None, n_envs: int, seed: int) -> Iterator[tuple[str, Any, Any]]:
-    """``(task name, model, env)`` for each task's saved best policy, the env's normalisation frozen.
+    """``(task name, task view, raw env)`` for each task's saved best policy (the view
+    normalises the env's raw observations with the task's saved statistics).
 
     Uses ``best_at_<N>/`` for the smallest saved N >= ``episodes`` when the run saved snapshots,
     else ``best/`` (the best up to the end of the run). Every method sees the same goals (same seed).
     """
-    from stable_baselines3.common.vec_env import unwrap_vec_normalize
-
     from sb3_erp.config import validate
     from sb3_erp.mt_ppo import MultiTaskPPO
     from sb3_erp.run import make_envs
@@ -276,15 +275,11 @@ def _best_models(run: Path, episodes: int | None, n_envs: int, seed: int) -> Ite
     config = validate(yaml.safe_load((run / "config.yml").read_text()), where=str(run / "config.yml"))
     config.n_envs = n_envs
     config.seed = seed
+    envs = make_envs(config)
     for task_file in sorted(folder.glob("*.zip")):
-        model = MultiTaskPPO.load(task_file, envs=make_envs(config))
-        task = model.task_names.index(task_file.stem)
-        model.set_task(task)
-        env = model.task_envs[task]
-        normalizer = unwrap_vec_normalize(env)
-        if normalizer is not None:
-            normalizer.training = False
-        yield task_file.stem, model, env
+        model = MultiTaskPPO.load(task_file)
+        view = model.task_policy(task_file.stem)
+        yield task_file.stem, view, envs[view.task]
 
 
 def rollout_paths(run: Path, episodes: int | None, seed: int = 12345) -> dict[str, dict[str, np.ndarray]] | None:

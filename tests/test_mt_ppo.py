@@ -205,11 +205,7 @@ def test_task_eval_callback_evaluates_one_task_without_changing_training(tmp_pat
     for k, ev in enumerate(evals):
         assert len(ev.evaluations_results) >= 2 and -200 < ev.last_mean_reward < 0
         assert (tmp_path / f"best{k}" / "best_model.zip").exists()
-        # The evaluation env got its task's normalisation statistics.
-        np.testing.assert_array_equal(
-            unwrap_vec_normalize(ev.eval_env).obs_rms.mean.shape,
-            unwrap_vec_normalize(evaluated.task_envs[k]).obs_rms.mean.shape,
-        )
+        assert ev.model.task == k and unwrap_vec_normalize(ev.eval_env) is None  # raw env, the view normalises
 
 
 def test_save_load_continue_training(tmp_path):

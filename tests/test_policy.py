@@ -72,11 +72,15 @@ def test_first_layer_has_no_laterals_and_counts():
 def test_output_shapes_per_task(policy_class):
     policy = make_policy(policy_class)
     obs = np.random.default_rng(0).normal(size=(5, 16))
+    with pytest.raises(ValueError, match="3 tasks: pass task="):
+        policy.predict(obs)
     for task, space in enumerate(ACTS):
-        policy.set_task(task)
-        actions, _ = policy.predict(obs)
+        # predict takes the task explicitly, whatever the training loop's selected task.
+        actions, _ = policy.predict(obs, task=task)
         assert actions.shape == (5, *space.shape)
         assert np.all(actions >= -1) and np.all(actions <= 1)
+        assert policy.predict(obs[0], task=task)[0].shape == space.shape
+        policy.set_task(task)
         a, v, logp = policy(th.as_tensor(obs, dtype=th.float32))
         assert a.shape == (5, space.shape[0]) and v.shape == (5, 1) and logp.shape == (5,)
         assert policy.log_std.shape == space.shape
@@ -240,10 +244,7 @@ def test_save_load_predict_roundtrip(tmp_path, policy):
     model = MultiTaskPPO(policy, envs, jumpstart_iterations=1, n_steps=50, batch_size=50, n_epochs=1, seed=1)
     model.learn(total_timesteps=10**9, callback=[ScriptedTaskCallback([1]), _stop_after(4)])
     obs = np.random.default_rng(0).normal(size=(6, 16))
-    expected = []
-    for task in range(3):
-        model.set_task(task)
-        expected.append(model.predict(obs, deterministic=True)[0])
+    expected = [model.predict(obs, deterministic=True, task=task)[0] for task in range(3)]
     model.set_task(1)
     model.save(tmp_path / "model.zip")
     loaded = MultiTaskPPO.load(tmp_path / "model.zip", envs=make_reacher_tasks(n_envs=2, seed=0))
@@ -251,16 +252,18 @@ def test_save_load_predict_roundtrip(tmp_path, policy):
     # Freezing is re-applied after load: only task 1's parameters are trainable.
     assert {n for n, p in loaded.policy.named_parameters() if p.requires_grad} == _expected_trainable(loaded, 1)
     for task in range(3):
-        loaded.set_task(task)
-        actions = loaded.predict(obs, deterministic=True)[0]
+        actions = loaded.predict(obs, deterministic=True, task=task)[0]
         assert actions.shape == (6, task + 2)
         np.testing.assert_array_equal(actions, expected[task])
-    # Policy-level round trip with SB3's get_parameters / set_parameters.
+    # Policy-level round trip with SB3's get_parameters / set_parameters (the networks only:
+    # the fresh model's normalisation statistics are its own).
     fresh = MultiTaskPPO(policy, make_reacher_tasks(n_envs=2, seed=0), seed=5)
     fresh.set_parameters(model.get_parameters())
     for task in range(3):
-        fresh.set_task(task)
-        np.testing.assert_array_equal(fresh.predict(obs, deterministic=True)[0], expected[task])
+        np.testing.assert_array_equal(
+            fresh.policy.predict(obs, deterministic=True, task=task)[0],
+            model.policy.predict(obs, deterministic=True, task=task)[0],
+        )
 
 
 def test_policy_rejects_bad_spaces():

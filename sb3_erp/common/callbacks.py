@@ -10,11 +10,13 @@ before the next rollout, so a switch can never land between a rollout and its up
 
 from __future__ import annotations
 
+import contextlib
+import io
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback, EventCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback, EventCallback, ProgressBarCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 if TYPE_CHECKING:
@@ -253,39 +255,71 @@ class StopTrainingOnEpisodes(MultiTaskCallback):
         return True
 
 
+class EpisodeProgressBarCallback(ProgressBarCallback):
+    """SB3's progress bar, counting finished episodes against an episode budget (what
+    ``learn(progress_bar=True)`` shows when a :class:`StopTrainingOnEpisodes` sets the budget).
+
+    A resumed run's bar starts at the episodes already done, so its rate and ETA are this
+    session's.
+
+    :param max_episodes: the episode budget.
+    """
+
+    def __init__(self, max_episodes: int) -> None:
+        super().__init__()
+        self.max_episodes = max_episodes
+
+    def _on_training_start(self) -> None:
+        from tqdm.rich import tqdm  # as SB3's bar; ProgressBarCallback has checked it is installed
+
+        done = min(self.model.num_episodes, self.max_episodes)  # type: ignore[attr-defined]
+        self.pbar = tqdm(total=self.max_episodes, initial=done, unit="episodes")
+
+    def _on_step(self) -> bool:
+        done = min(self.model.num_episodes, self.max_episodes)  # type: ignore[attr-defined]
+        if done > self.pbar.n:
+            self.pbar.update(done - self.pbar.n)
+        return True
+
+    def _on_training_end(self) -> None:
+        self._on_step()
+        super()._on_training_end()
+
+
 class TaskEvalCallback(EvalCallback):
     """SB3's ``EvalCallback`` for one task of a :class:`~sb3_erp.MultiTaskPPO`.
 
-    SB3's own ``EvalCallback`` evaluates whichever task happens to be active, with the active
-    task's normalisation. This one switches to ``task`` (its policy head and its normalisation
-    statistics, synced into ``eval_env``) for the evaluation and back afterwards, so it can fire
-    at any step, in a training or an evaluation rollout, without changing what training does.
+    It is SB3's callback run on the task's view (``model.task_policy(task)``): the task's head,
+    raw observations normalised with the task's statistics at the moment of the evaluation, and
+    nothing of the training state touched, so it can fire at any step. Results are logged under
+    ``eval/<task name>/...`` (``eval/<task name>/mean_reward``...), printed lines start with the
+    task's name, and ``best_model_save_path`` receives the whole model when this task's mean
+    reward improves. (SB3's own ``EvalCallback`` on a multi-task model is refused by ``learn``.)
 
-    :param eval_env: the task's evaluation env (same spaces as the task; e.g. from
-        ``make_reacher_tasks(..., dofs=(d,))``); it is wrapped like the training envs.
-    :param task: index of the task to evaluate.
+    :param eval_env: an env of the task, *without* ``VecNormalize`` (e.g. from
+        ``make_reacher_tasks(..., dofs=(d,))``): returns are the raw ones.
+    :param task: the task, by index or name.
     :param kwargs: ``EvalCallback``'s arguments (``eval_freq``, ``n_eval_episodes``, ``best_model_save_path``...).
     """
 
-    model: MultiTaskPPO
-
-    def __init__(self, eval_env: VecEnv, task: int, **kwargs: Any) -> None:
+    def __init__(self, eval_env: VecEnv, task: int | str, **kwargs: Any) -> None:
         super().__init__(eval_env, **kwargs)
         self.task = task
 
-    def _init_callback(self) -> None:
-        if not 0 <= self.task < self.model.n_tasks:
-            raise ValueError(f"task {self.task} out of range for {self.model.n_tasks} tasks")
-        # The same wrapper stack as the training envs, so SB3 can sync the normalisation statistics.
-        self.eval_env = self.model.wrap_eval_env(self.eval_env)
-        super()._init_callback()
+    def init_callback(self, model: Any) -> None:
+        if not hasattr(model, "task_policy"):
+            raise TypeError(f"TaskEvalCallback needs a MultiTaskPPO, got {type(model).__name__}")
+        view = model.task_policy(self.task)
+        self.task = view.task
+        self.task_name = view.task_name
+        super().init_callback(view)
 
     def _on_step(self) -> bool:
-        if not (self.eval_freq > 0 and self.n_calls % self.eval_freq == 0):
-            return True
-        active = self.model.active_task
-        self.model.set_task(self.task)  # also makes training_env (model.get_env()) this task's
-        try:
+        if self.verbose < 1 or not (self.eval_freq > 0 and self.n_calls % self.eval_freq == 0):
             return super()._on_step()
-        finally:
-            self.model.set_task(active)
+        printed = io.StringIO()
+        with contextlib.redirect_stdout(printed):
+            result = super()._on_step()
+        for line in printed.getvalue().splitlines():
+            print(f"[{self.task_name}] {line}")
+        return result

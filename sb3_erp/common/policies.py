@@ -6,6 +6,7 @@ import math
 from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
@@ -29,8 +30,10 @@ def _hidden_sizes(net_arch: list[int] | dict[str, list[int]]) -> tuple[list[int]
 class BPNNPolicy(ActorCriticPolicy):
     """Actor-critic policy made of two BPNNs (actor and critic), one module per task.
 
-    ``set_task(i)`` selects the task whose head, action space and distribution ``forward``,
-    ``evaluate_actions``, ``get_distribution``, ``predict_values`` and ``predict`` use, and makes
+    ``predict(observation, task=i)`` acts with task ``i``'s head in its own action space; the
+    task is an argument, never implied. For SB3's training machinery, ``set_task(i)`` selects the
+    task whose head, action space and distribution ``forward``, ``evaluate_actions``,
+    ``get_distribution`` and ``predict_values`` use, and makes
     exactly that task's parameters trainable: its actor and critic modules, heads and log-std, and
     the laterals coming into its modules, whose gradients are masked while laterals are frozen
     (:meth:`freeze_laterals`, the paper's jumpstart).
@@ -230,6 +233,57 @@ class BPNNPolicy(ActorCriticPolicy):
         return result
 
     # --- SB3 interface ---------------------------------------------------------------------
+
+    def check_task(self, task: int | None) -> int:
+        """``task`` as an index; ``None`` only for a one-task policy.
+
+        :param task: task index, or ``None``.
+        """
+        if task is None:
+            if self.n_tasks == 1:
+                return 0
+            raise ValueError(f"this policy has {self.n_tasks} tasks: pass task= (an index in 0..{self.n_tasks - 1})")
+        if isinstance(task, (bool, np.bool_)) or not isinstance(task, (int, np.integer)) or not 0 <= task < self.n_tasks:
+            raise ValueError(f"task must be an index in 0..{self.n_tasks - 1}, got {task!r}")
+        return int(task)
+
+    def predict(  # type: ignore[override]
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+        task: int | None = None,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """SB3's ``predict`` for one task: its head, its log-std, actions clipped to its space.
+
+        The observation goes to the network as given (already normalised, if the task's env is;
+        ``MultiTaskPPO.predict`` takes raw observations and normalises them).
+
+        :param observation: one observation or a batch (``(n, *observation shape)``).
+        :param state: unused (no recurrent state); returned as given.
+        :param episode_start: unused.
+        :param deterministic: the distribution's mean instead of a sample.
+        :param task: task index; required when the policy has more than one task.
+        :return: the actions (in the task's action space) and ``state``.
+        """
+        task = self.check_task(task)
+        if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
+            return super().predict(observation, state, episode_start, deterministic)  # SB3's error for Gym's API
+        self.set_training_mode(False)
+        obs_tensor, vectorized_env = self.obs_to_tensor(observation)
+        space = self.action_spaces[task]
+        with th.no_grad():
+            features = super(ActorCriticPolicy, self).extract_features(obs_tensor, self.pi_features_extractor)
+            # A distribution object of its own: the task's shared one may be mid-rollout.
+            distribution = DiagGaussianDistribution(space.shape[0]).proba_distribution(
+                self.actor(features, task), self.log_stds[task]
+            )
+            actions = distribution.get_actions(deterministic=deterministic)
+        actions = np.clip(actions.cpu().numpy().reshape((-1, *space.shape)), space.low, space.high)
+        if not vectorized_env:
+            actions = actions.squeeze(axis=0)
+        return actions, state
 
     @property
     def log_std(self) -> nn.Parameter:  # type: ignore[override]

@@ -16,15 +16,22 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EventCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback, EventCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
-from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
 
 from sb3_erp.common.buffers import FastRolloutBuffer
-from sb3_erp.common.callbacks import ERPCallback, MultiTaskCallback, TaskSelectionCallback
+from sb3_erp.common.callbacks import (
+    EpisodeProgressBarCallback,
+    ERPCallback,
+    MultiTaskCallback,
+    StopTrainingOnEpisodes,
+    TaskEvalCallback,
+    TaskSelectionCallback,
+)
 from sb3_erp.common.checkpoint import (
     CheckpointError,
     check_model_file,
@@ -35,6 +42,7 @@ from sb3_erp.common.checkpoint import (
 )
 from sb3_erp.common.fused_rollout import FusedRollout
 from sb3_erp.common.fused_update import FusedPPOUpdate, unsupported_reason
+from sb3_erp.common.normalization import SETTINGS, NormalizationStatistics, TaskNormalizers
 from sb3_erp.common.vec_env import (
     FastVecNormalize,
     VecCheckFinite,
@@ -45,6 +53,7 @@ from sb3_erp.common.vec_env import (
 )
 from sb3_erp.envs import EPISODE_INFO_KEYS, TASK_SEED_STRIDE
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
+from sb3_erp.mt_ppo.task_policy import TaskPolicy
 
 SelfMultiTaskPPO = TypeVar("SelfMultiTaskPPO", bound="MultiTaskPPO")
 
@@ -78,6 +87,13 @@ def _iter_callbacks(callback: Any) -> Iterable[BaseCallback]:
         yield from _iter_callbacks(callback.callback)
 
 
+def _below_model_wrappers(env: VecEnv) -> VecEnv:
+    """The env under the wrappers the model adds (episode sums, normalisation, finite checks)."""
+    while isinstance(env, (VecEpisodeReturn, VecNormalize, VecCheckFinite)):
+        env = env.venv
+    return env
+
+
 def _task_name(env: VecEnv, index: int) -> str:
     try:
         spec = env.get_attr("spec", indices=[0])[0]
@@ -102,10 +118,17 @@ class MultiTaskPPO(PPO):
     The defaults are the paper's: rl-zoo3's PPO hyperparameters for Reacher, 100 steps x 8 envs
     (2 episodes per env), reward and observation normalisation with rewards clipped to (-10, 10).
 
+    After training, every call that concerns one task takes it as an argument (an index or a
+    name from ``task_names``): ``predict(obs, task=...)`` takes the *raw* observations the task's
+    env returns and normalises them with that task's statistics; ``task_policy(task)`` is a view
+    of one task for SB3's ``evaluate_policy`` and ``EvalCallback``. ``load(path)`` without envs
+    gives a model that predicts for every task.
+
     :param policy: ``"BPNNPolicy"``, ``"IndependentMlpPolicy"`` or a :class:`BPNNPolicy` subclass.
     :param envs: one environment per task: a VecEnv, or a gymnasium id made into ``n_envs`` copies.
         All share the observation shape (pad them, see :class:`sb3_erp.envs.PadObservation`);
-        each keeps its own Box action space.
+        each keeps its own Box action space. Give them without ``VecNormalize``: ``normalize``
+        adds one per task. ``None`` only when loading (see :meth:`load`).
     :param jumpstart_iterations: iterations per task in the jumpstart (the paper's K_init = 20).
     :param normalize: wrap every task in its own ``VecNormalize`` (rl-zoo3's ``normalize: true``),
         unless it already has one; the stats of each task travel with ``save``.
@@ -169,7 +192,10 @@ class MultiTaskPPO(PPO):
         _init_setup_model: bool = True,
         **ppo_kwargs: Any,
     ) -> None:
-        if isinstance(envs, (str, VecEnv)) or len(envs) == 0:
+        if envs is None and _init_setup_model:
+            raise TypeError("envs must be a list with one VecEnv (or env id) per task (None only when loading a model)")
+        envs = [] if envs is None else envs
+        if isinstance(envs, (str, VecEnv)) or (len(envs) == 0 and _init_setup_model):
             raise TypeError("envs must be a non-empty list with one VecEnv (or env id) per task")
         if jumpstart_iterations < 0:
             raise ValueError(f"jumpstart_iterations must be >= 0, got {jumpstart_iterations}")
@@ -186,13 +212,16 @@ class MultiTaskPPO(PPO):
             self._make_task_env(env, n_envs, None if seed is None else seed + k * TASK_SEED_STRIDE, gamma)
             for k, env in enumerate(envs)
         ]
+        self._raw_envs = [_below_model_wrappers(env) for env in self._task_envs]
+        #: Each task's normalisation statistics when the model has no envs (loaded for inference).
+        self._detached_normalization: list[NormalizationStatistics | None] = []
         self._check_task_spaces(self._task_envs)
         self.task_names = (
             list(task_names) if task_names is not None else [_task_name(e, k) for k, e in enumerate(self._task_envs)]
         )
         if len(self.task_names) != len(self._task_envs) or len(set(self.task_names)) != len(self.task_names):
             raise ValueError(f"task_names must be {len(self._task_envs)} distinct names, got {self.task_names}")
-        self.task_observation_space = self._task_envs[0].observation_space
+        self.task_observation_space = self._task_envs[0].observation_space if self._task_envs else None
         self.task_action_spaces = [e.action_space for e in self._task_envs]
         for k, env in enumerate(self._task_envs):
             if batch_size > n_steps * env.num_envs:
@@ -209,7 +238,7 @@ class MultiTaskPPO(PPO):
         self._slots: list[_TaskSlot] = []
         super().__init__(
             policy,
-            self._task_envs[0],
+            self._task_envs[0] if self._task_envs else None,  # type: ignore[arg-type]
             learning_rate=learning_rate,
             n_steps=n_steps,
             batch_size=batch_size,
@@ -287,7 +316,10 @@ class MultiTaskPPO(PPO):
                 )
             )
             self._slots.append(_TaskSlot(env=env, rollout_buffer=buffer))
-        self._load_slot(self._active_task)
+        if self._slots:
+            self._load_slot(self._active_task)
+        else:  # loaded without envs: inference only
+            self.policy.set_task(self._active_task)
 
     def set_random_seed(self, seed: int | None = None) -> None:
         if seed is None:
@@ -309,6 +341,8 @@ class MultiTaskPPO(PPO):
         return [
             *super()._excluded_save_params(),
             "_task_envs",
+            "_raw_envs",
+            "_detached_normalization",
             "_slots",
             "_iteration_episodes",
             "_iteration_callbacks",
@@ -356,17 +390,128 @@ class MultiTaskPPO(PPO):
     @property
     def n_tasks(self) -> int:
         """Number of tasks."""
-        return len(self._task_envs)
+        return len(self.task_action_spaces)
 
     @property
     def active_task(self) -> int:
-        """Index of the task whose env, buffer and policy head are in use."""
+        """Index of the task whose env, buffer and policy head the training loop is using (the
+        algorithm's state, which no public call that concerns one task depends on)."""
         return self._active_task
 
     @property
     def task_envs(self) -> list[VecEnv]:
-        """The tasks' environments, as wrapped by the algorithm (normalisation included)."""
+        """The tasks' environments, as wrapped by the algorithm (normalisation included); empty
+        for a model loaded without envs."""
         return list(self._task_envs)
+
+    def task_index(self, task: int | str) -> int:
+        """The index of ``task``, given as an index or a name from :attr:`task_names`.
+
+        :param task: task index or name.
+        """
+        if isinstance(task, str):
+            if task in self.task_names:
+                return self.task_names.index(task)
+            raise ValueError(f"no task named {task!r}; the tasks are {self.task_names}")
+        if isinstance(task, (bool, np.bool_)) or not isinstance(task, (int, np.integer)) or not 0 <= task < self.n_tasks:
+            raise ValueError(f"task must be an index in 0..{self.n_tasks - 1} or a name in {self.task_names}, got {task!r}")
+        return int(task)
+
+    def task_raw_env(self, task: int | str) -> VecEnv | None:
+        """The env of ``task`` as given to the model, below the model's wrappers (raw observations
+        and rewards), or ``None`` for a model loaded without envs.
+
+        :param task: task index or name.
+        """
+        index = self.task_index(task)
+        return self._raw_envs[index] if self._raw_envs else None
+
+    def task_normalization(self, task: int | str) -> VecNormalize | NormalizationStatistics | None:
+        """The observation (and reward) normalisation of ``task``: its env's ``VecNormalize``, the
+        statistics saved with the model when it has no envs, or ``None`` without normalisation.
+
+        :param task: task index or name.
+        """
+        index = self.task_index(task)
+        if self._task_envs:
+            return unwrap_vec_normalize(self._task_envs[index])
+        return self._detached_normalization[index] if self._detached_normalization else None
+
+    def task_policy(self, task: int | str) -> TaskPolicy:
+        """A view of ``task`` with SB3's ``predict`` signature, for ``evaluate_policy`` and
+        ``EvalCallback`` (raw observations in, see :class:`~sb3_erp.mt_ppo.task_policy.TaskPolicy`).
+
+        :param task: task index or name.
+        """
+        return TaskPolicy(self, task)
+
+    def predict(  # type: ignore[override]
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+        task: int | str | None = None,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """The action of ``task`` for raw observations of that task.
+
+        ``observation`` is what the task's env returns, before any normalisation (one observation
+        or a batch); it is normalised with the task's statistics (:meth:`task_normalization`,
+        read, never updated) and fed to the task's head. The actions are in the task's own action
+        space. On a model of several tasks, ``task`` is required: there is no implied task.
+
+        :param observation: raw observation(s) of ``task``.
+        :param state: unused (no recurrent state); returned as given.
+        :param episode_start: unused.
+        :param deterministic: the mean action instead of a sample.
+        :param task: task index or name (see :attr:`task_names`); optional for a one-task model.
+        :return: the actions and ``state``.
+        """
+        if task is None:
+            if self.n_tasks != 1:
+                raise ValueError(
+                    f"this model has {self.n_tasks} tasks, so predict needs task= (an index or one of {self.task_names}); "
+                    "model.task_policy(task) gives a view with SB3's predict signature"
+                )
+            task = 0
+        index = self.task_index(task)
+        if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
+            return self.policy.predict(observation, state, episode_start, deterministic, task=index)  # SB3's error
+        shape = self.task_observation_space.shape
+        observation = np.asarray(observation)
+        if observation.shape[-len(shape) :] != shape or observation.ndim not in (len(shape), len(shape) + 1):
+            raise ValueError(
+                f"task {self.task_names[index]!r} observes shape {shape} (or (n_envs, *{shape})), got {observation.shape}"
+            )
+        normalization = self.task_normalization(index)
+        if normalization is not None:
+            observation = normalization.normalize_obs(observation)  # type: ignore[assignment]
+        return self.policy.predict(observation, state, episode_start, deterministic, task=index)
+
+    def get_vec_normalize_env(self, task: int | str | None = None) -> VecNormalize | TaskNormalizers | None:  # type: ignore[override]
+        """The normalisation of ``task``, or of every task.
+
+        With ``task``, that task's ``VecNormalize``. Without, on a model of several tasks, a
+        :class:`~sb3_erp.common.normalization.TaskNormalizers` of every task, whose ``save``
+        writes all their statistics to one file: so SB3's ``CheckpointCallback(save_vecnormalize=True)``
+        and rl-zoo3's ``SaveVecNormalizeCallback`` save every task's (the model file holds them
+        too). ``None`` when nothing is normalised.
+
+        :param task: task index or name.
+        """
+        if task is not None or self.n_tasks == 1:
+            return self.task_normalization(0 if task is None else task)  # type: ignore[return-value]
+        normalizers = [self.task_normalization(k) for k in range(self.n_tasks)]
+        if all(n is None for n in normalizers):
+            return None
+        return TaskNormalizers(self.task_names, normalizers)
+
+    def set_env(self, env: Any, force_reset: bool = True) -> None:
+        """Not for a multi-task model, which has one env per task: to train a loaded model,
+        load it with its envs (``MultiTaskPPO.load(path, envs=[...])``)."""
+        raise NotImplementedError(
+            "MultiTaskPPO has one env per task: load the model with them, MultiTaskPPO.load(path, envs=[...])"
+        )
 
     def request_task(self, task: int) -> None:
         """Ask for ``task`` to be trained in the next main-loop iteration (task selection callbacks).
@@ -414,6 +559,11 @@ class MultiTaskPPO(PPO):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
+        if not self._task_envs:
+            raise RuntimeError(
+                f"this model was loaded without envs, for predict only; to train it, load it with one env per task "
+                f"({self.task_names}, in this order): MultiTaskPPO.load(path, envs=[...])"
+            )
         if reset_num_timesteps:
             self.history, self.iteration, self.num_episodes, self._requested_task = [], 0, 0, None
         self._fused_checked = False
@@ -434,14 +584,24 @@ class MultiTaskPPO(PPO):
         return total_timesteps, callback
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
-        found = [c for c in _iter_callbacks(callback) if isinstance(c, TaskSelectionCallback)]
+        every = list(_iter_callbacks(callback))
+        found = [c for c in every if isinstance(c, TaskSelectionCallback)]
         if len(found) > 1:
             raise ValueError(f"at most one task selection callback per learn() call, got {[type(c).__name__ for c in found]}")
-        if not found:
-            callback = [
-                *(callback if isinstance(callback, list) else [callback] if callback is not None else []),
-                ERPCallback(),
-            ]
+        untargeted = [c for c in every if isinstance(c, EvalCallback) and not isinstance(c, TaskEvalCallback)]
+        if untargeted and self.n_tasks > 1:
+            raise ValueError(
+                f"{type(untargeted[0]).__name__} evaluates one policy, and this model has {self.n_tasks} tasks "
+                f"({self.task_names}): use sb3_erp.TaskEvalCallback(eval_env, task=..., ...), one per task to evaluate"
+            )
+        extra: list[BaseCallback] = [] if found else [ERPCallback()]
+        budgets = [c.max_episodes for c in every if isinstance(c, StopTrainingOnEpisodes)]
+        if progress_bar and budgets:
+            # The budget is in episodes, so the bar counts episodes (SB3's counts timesteps).
+            extra.append(EpisodeProgressBarCallback(min(budgets)))
+            progress_bar = False
+        if extra:
+            callback = [*(callback if isinstance(callback, list) else [callback] if callback is not None else []), *extra]
         callback = super()._init_callback(callback, progress_bar)
         iteration_callbacks = [c for c in _iter_callbacks(callback) if isinstance(c, MultiTaskCallback)]
         # The task selector runs first, so the record every other callback sees carries ERP.
@@ -610,13 +770,21 @@ class MultiTaskPPO(PPO):
     def _collect_run_state(self) -> dict[str, Any]:
         """What a save holds beyond SB3's attributes and state dicts: the history, every task's
         normalisation statistics, the global random states and where every task's envs stand."""
-        task_normalization = [
-            {"obs_rms": n.obs_rms, "ret_rms": n.ret_rms, "returns": n.returns.copy()}
-            if (n := unwrap_vec_normalize(env)) is not None
-            else None
-            for env in self._task_envs
-        ]
+        task_normalization: list[dict[str, Any] | None] = []
+        for k in range(self.n_tasks):
+            n = self.task_normalization(k)
+            state = None if n is None else {"obs_rms": n.obs_rms, "ret_rms": n.ret_rms, **{s: getattr(n, s) for s in SETTINGS}}
+            if state is not None and isinstance(n, VecNormalize):
+                state["returns"] = n.returns.copy()
+            task_normalization.append(state)
         global_rng_state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": th.get_rng_state()}
+        if not self._task_envs:  # loaded without envs: nothing stands anywhere
+            return {
+                "history": self.history,
+                "task_normalization": task_normalization,
+                "global_rng_state": global_rng_state,
+                "task_envs_state": None,
+            }
         # Where every task's envs stand, so that a checkpoint continues exactly (see ``load``).
         last = [
             (self._last_obs, self._last_episode_starts) if k == self._active_task else (s.last_obs, s.last_episode_starts)
@@ -663,7 +831,7 @@ class MultiTaskPPO(PPO):
     def load(  # type: ignore[override]
         cls: type[SelfMultiTaskPPO],
         path: str | pathlib.Path | io.BufferedIOBase,
-        envs: Sequence[VecEnv | str],
+        envs: Sequence[VecEnv | str] | None = None,
         device: th.device | str = "auto",
         custom_objects: dict[str, Any] | None = None,
         print_system_info: bool = False,
@@ -671,12 +839,15 @@ class MultiTaskPPO(PPO):
         restore_envs: bool = False,
         **kwargs: Any,
     ) -> SelfMultiTaskPPO:
-        """Load a model saved with :meth:`save` onto ``envs`` (one per task, as at training).
+        """Load a model saved with :meth:`save`, onto ``envs`` (one per task, as at training) to
+        train or evaluate it, or without envs to :meth:`predict`: the task names, spaces and every
+        task's normalisation statistics are in the file.
 
         SB3 model files hold pickles: load only files from a trusted source.
 
         :param path: the saved model.
-        :param envs: the tasks' environments, in the saved order and with the saved spaces.
+        :param envs: the tasks' environments, in the saved order and with the saved spaces; ``None``
+            for a model that predicts (every task, raw observations in) but cannot ``learn``.
         :param device: torch device.
         :param custom_objects: objects to use instead of the saved ones (see SB3).
         :param print_system_info: print the saving and loading systems' info.
@@ -745,6 +916,8 @@ class MultiTaskPPO(PPO):
         kwargs: dict[str, Any],
     ) -> SelfMultiTaskPPO:
         """A model on ``envs`` from saved attributes, state dicts and run state (see :meth:`load`)."""
+        if envs is None:
+            return cls._restore_without_envs(path, data, params, run_state, device, kwargs)
         saved_spaces = data["task_action_spaces"]
         model = cls(
             policy=data["policy_class"],
@@ -787,6 +960,39 @@ class MultiTaskPPO(PPO):
             random.setstate(global_rng_state["python"])
             np.random.set_state(global_rng_state["numpy"])
             th.set_rng_state(global_rng_state["torch"])
+        return model
+
+    @classmethod
+    def _restore_without_envs(
+        cls: type[SelfMultiTaskPPO],
+        path: Any,
+        data: dict[str, Any],
+        params: dict[str, Any],
+        run_state: dict[str, Any],
+        device: th.device | str,
+        kwargs: dict[str, Any],
+    ) -> SelfMultiTaskPPO:
+        """A model for inference from saved attributes: no envs, every task's statistics detached."""
+        model = cls(policy=data["policy_class"], envs=None, device=device, _init_setup_model=False)
+        model.__dict__.update(data)
+        model.history = run_state["history"]
+        model.__dict__.update(kwargs)
+        # No training loop to continue: the policy is built on task 0 (predict names its task).
+        model._active_task, model.action_space = 0, model.task_action_spaces[0]
+        model._setup_model()
+        model.set_parameters(params, exact_match=True, device=device)
+        defaults = {"gamma": model.gamma, **model.normalize_kwargs}
+        model._detached_normalization = [
+            None
+            if stats is None
+            else NormalizationStatistics(
+                stats["obs_rms"],
+                stats["ret_rms"],
+                # Files of earlier versions hold the statistics only: the settings are the model's.
+                **{s: stats[s] if s in stats else defaults[s] for s in SETTINGS if s in stats or s in defaults},
+            )
+            for stats in run_state["task_normalization"]
+        ]
         return model
 
     def _restore_task_state(self, path: Any, task_normalization: list[Any], envs_state: dict[str, Any] | None) -> None:
