@@ -6,34 +6,48 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from sb3_erp.common.checkpoint import CheckpointError
 from sb3_erp.config import DEFAULT_CONFIG, ConfigError, load_config
+from sb3_erp.run_folder import RunFolderError
+
+DEFAULT_METHOD = "erp-bpnn"
 
 
 def _train(args: argparse.Namespace) -> int:
+    import dataclasses
     import signal
 
-    from sb3_erp.config import validate
+    from sb3_erp.config import read_run_config
     from sb3_erp.run import train
+    from sb3_erp.run_folder import CONFIG
 
     if args.resume:
         out = Path(args.resume)
-        saved = out / "config.yml"
-        if not saved.is_file():
-            raise ConfigError(f"{out}: no config.yml, so not a run folder to resume")
-        import yaml
-
-        config = validate(yaml.safe_load(saved.read_text()), where=str(saved))
+        if not (out / CONFIG).is_file():
+            raise ConfigError(f"{out}: no {CONFIG}, so not a run folder to resume")
+        config = read_run_config(out / CONFIG)
+        _check_resume_flags(args, out, config)
+        if args.episodes is not None:
+            config = dataclasses.replace(config, n_episodes=args.episodes)
     else:
         overrides = {}
         if args.seed is not None:
             overrides["seed"] = args.seed
         if args.episodes is not None:
             overrides["n_episodes"] = args.episodes
-        config = load_config(args.config, args.method, overrides)
-        out = Path(args.out) if args.out else Path("runs") / args.method / f"seed{config.seed}"
-    model, stopped_by = train(config, out, progress_bar=not args.no_progress, verbose=args.verbose, resume=bool(args.resume))
+        method = args.method or DEFAULT_METHOD
+        config = load_config(args.config or DEFAULT_CONFIG, method, overrides)
+        out = Path(args.out) if args.out else Path("runs") / method / f"seed{config.seed}"
+    model, stopped_by = train(
+        config,
+        out,
+        progress_bar=not args.no_progress,
+        verbose=args.verbose,
+        resume=bool(args.resume),
+        overwrite=args.overwrite,
+    )
     if stopped_by is not None:
         print(
             f"sb3-erp: stopped by {signal.Signals(stopped_by).name} after iteration {model.iteration}; "
@@ -43,6 +57,35 @@ def _train(args: argparse.Namespace) -> int:
         return 128 + stopped_by
     print(f"trained for {model.num_episodes} episodes ({model.iteration} iterations); results in {out}")
     return 0
+
+
+def _check_resume_flags(args: argparse.Namespace, out: Path, config: Any) -> None:
+    """With ``--resume`` the run keeps its config: a flag that would change it is an error (one
+    that agrees with it is accepted, so ``reproduce`` can state what it expects)."""
+    if args.overwrite:
+        raise RunFolderError("--resume continues a run and --overwrite replaces it: use one of them")
+    if args.out is not None and Path(args.out).resolve() != out.resolve():
+        raise RunFolderError(f"--resume {out} continues the run in that folder: --out {args.out} cannot move it")
+    if args.seed is not None and args.seed != config.seed:
+        raise RunFolderError(
+            f"--seed {args.seed} with --resume: the run in {out} has seed {config.seed}, and a resumed run keeps it "
+            "(start a new run with --out DIR)"
+        )
+    if args.method is not None or args.config is not None:
+        expected = load_config(
+            args.config or DEFAULT_CONFIG,
+            args.method or DEFAULT_METHOD,
+            {"seed": config.seed, "n_episodes": config.n_episodes},
+        )
+        changed = [k for k, v in expected.to_dict().items() if config.to_dict()[k] != v]
+        if changed:
+            given = " ".join(
+                f"--{name} {value}" for name, value in (("method", args.method), ("config", args.config)) if value
+            )
+            raise RunFolderError(
+                f"{given} with --resume: the run in {out} differs in {', '.join(changed)}; "
+                "a resumed run keeps its own config (start a new run with --out DIR)"
+            )
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -80,12 +123,22 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
 
     train = commands.add_parser("train", help="train one method with one seed")
-    train.add_argument("--method", default="erp-bpnn", help="top-level entry of the config (default: erp-bpnn)")
-    train.add_argument("--config", default=str(DEFAULT_CONFIG), help="rl-zoo3-style YAML hyperparameters")
+    train.add_argument("--method", default=None, help=f"top-level entry of the config (default: {DEFAULT_METHOD})")
+    train.add_argument(
+        "--config", default=None, help=f"rl-zoo3-style YAML hyperparameters (default: {DEFAULT_CONFIG.name}, shipped)"
+    )
     train.add_argument("--seed", type=int, default=None, help="overrides the config's seed")
-    train.add_argument("--episodes", type=int, default=None, help="episode budget across tasks (overrides n_episodes)")
-    train.add_argument("--out", default=None, help="run folder (default: runs/<method>/seed<seed>)")
-    train.add_argument("--resume", metavar="DIR", default=None, help="continue the run in DIR from its last checkpoint")
+    train.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="episode budget across tasks (overrides n_episodes); with --resume, extends the run to this budget",
+    )
+    train.add_argument("--out", default=None, help="run folder (default: runs/<method>/seed<seed>); refused if it holds a run")
+    train.add_argument(
+        "--resume", metavar="DIR", default=None, help="continue the run in DIR from its last checkpoint, with its own config"
+    )
+    train.add_argument("--overwrite", action="store_true", help="replace the run found in the run folder")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.add_argument("-v", "--verbose", type=int, default=0, help="1: print SB3's logs every iteration")
     train.set_defaults(func=_train)
@@ -131,7 +184,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"sb3-erp: config error: {exc}", file=sys.stderr)
         return 2
-    except CheckpointError as exc:
+    except (CheckpointError, RunFolderError) as exc:
         print(f"sb3-erp: {exc}", file=sys.stderr)
         return 2
 

@@ -67,6 +67,9 @@ class TrainConfig:
     #: ``seed`` (the "single goal" protocol: one goal drawn from Reacher-v5's distribution with
     #: the run's seed, the same for every arm, kept for the whole run).
     goal: Any = None
+    #: SB3's ``tensorboard_log``: a folder for TensorBoard event files (``null``: none). Each run
+    #: writes to ``<tensorboard_log>/<method>_<seed folder>_<N>``, as SB3 names its runs.
+    tensorboard_log: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -104,6 +107,7 @@ _TYPES: dict[str, tuple[type, ...]] = {
     "checkpoint_every": (int,),
     "callback": (str, list, dict, type(None)),
     "goal": (str, list, type(None)),
+    "tensorboard_log": (str, type(None)),
 }
 assert set(_TYPES) == set(_FIELDS)
 
@@ -231,18 +235,51 @@ def policy_kwargs(config: TrainConfig, where: str = "config") -> dict[str, Any]:
     return value
 
 
+def read_run_config(path: str | Path) -> TrainConfig:
+    """The validated config a run saved (its ``config.yml``).
+
+    :param path: the run's ``config.yml``.
+    """
+    return validate(read_yaml(path), where=str(path))
+
+
+#: Config keys whose value makes a run depend on its budget (a ``lin_`` schedule runs over it).
+BUDGET_DEPENDENT = ("learning_rate", "clip_range")
+
+
+def budget_dependent_keys(config: TrainConfig) -> list[str]:
+    """The keys of ``config`` that make its rows depend on ``n_episodes`` (schedule strings)."""
+    return [key for key in BUDGET_DEPENDENT if isinstance(getattr(config, key), str)]
+
+
 def methods(path: str | Path = DEFAULT_CONFIG) -> list[str]:
     """The method names (top-level keys) of a hyperparameter file."""
     return list(_read(Path(path)))
 
 
+def read_yaml(path: str | Path) -> Any:
+    """The content of a YAML file; :class:`ConfigError` naming the file and line if it is not valid.
+
+    :param path: the file.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot be read ({exc})") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"{path}, line {mark.line + 1}, column {mark.column + 1}" if mark is not None else str(path)
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError(f"{where}: not valid YAML: {problem}") from None
+
+
 def _read(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError(f"{path}: no such config file")
-    try:
-        content = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    content = read_yaml(path)
     if not isinstance(content, dict) or not content:
         raise ConfigError(f"{path}: expected a mapping from method names to hyperparameters")
     return content

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from sb3_erp.common.metrics import HIGHER_IS_BETTER, METRICS, read_metrics
 
@@ -261,7 +260,7 @@ def _best_models(run: Path, episodes: int | None, n_envs: int, seed: int) -> Ite
     Uses ``best_at_<N>/`` for the smallest saved N >= ``episodes`` when the run saved snapshots,
     else ``best/`` (the best up to the end of the run). Every method sees the same goals (same seed).
     """
-    from sb3_erp.config import validate
+    from sb3_erp.config import read_run_config
     from sb3_erp.mt_ppo import MultiTaskPPO
     from sb3_erp.run import make_envs
 
@@ -272,7 +271,7 @@ def _best_models(run: Path, episodes: int | None, n_envs: int, seed: int) -> Ite
         folder = later[0] if later else folder
     if not folder.is_dir():
         return
-    config = validate(yaml.safe_load((run / "config.yml").read_text()), where=str(run / "config.yml"))
+    config = read_run_config(run / "config.yml")
     config.n_envs = n_envs
     config.seed = seed
     envs = make_envs(config)

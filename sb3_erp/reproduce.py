@@ -1,7 +1,8 @@
 """``sb3-erp reproduce``: every method x seed as a separate ``sb3-erp train`` process, resumable.
 
 A finished run (``final_model.zip`` present) is skipped; an unfinished one with a checkpoint
-continues from it (``train --resume``); any other starts afresh. Each run's output goes to
+continues from it (``train --resume``); any other starts afresh, under ``train``'s rules for run
+folders (a folder holding another run is refused, a locked one is reported as failed). Each run's output goes to
 ``<out>/<method>/seed<k>/train.log``. Interrupting ``reproduce`` passes the signal on: the runs
 save a checkpoint and stop, and the next ``reproduce`` continues them.
 """
@@ -16,15 +17,24 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from sb3_erp.config import load_config
-from sb3_erp.run import has_checkpoint, is_finished
+from sb3_erp.run_folder import has_checkpoint, holds_run, is_finished, metric_rows
 
 
 def run_command(method: str, seed: int, run_dir: Path, config: str, episodes: int | None) -> list[str]:
-    """The ``sb3-erp train`` command line of one run (a resume if it has a checkpoint)."""
-    base = [sys.executable, "-m", "sb3_erp.cli", "train", "--no-progress"]
+    """The ``sb3-erp train`` command line of one run.
+
+    A run with a checkpoint is resumed, stating the method, seed and config it should have (so
+    that a folder holding another run is an error, not continued); a run that started but never
+    wrote a row of metrics is started again (``--overwrite``: nothing of it is lost); any other
+    folder gets a new run, which ``train`` refuses if the folder holds one.
+    """
+    base = [sys.executable, "-m", "sb3_erp.cli", "train", "--no-progress", "--method", method, "--seed", str(seed)]
+    base += ["--config", config]
     if has_checkpoint(run_dir):
         return [*base, "--resume", str(run_dir)]
-    cmd = [*base, "--method", method, "--seed", str(seed), "--config", config, "--out", str(run_dir)]
+    cmd = [*base, "--out", str(run_dir)]
+    if holds_run(run_dir) and metric_rows(run_dir) == 0:
+        cmd.append("--overwrite")
     return cmd + (["--episodes", str(episodes)] if episodes is not None else [])
 
 

@@ -11,6 +11,7 @@ A run folder holds::
                         archive, checkpoint.zip, which ``--resume`` still reads)
     final_model.zip     the model at the end (normalisation statistics included), written last
     sb3_logs/NN/        SB3's logger output (progress.csv, log.txt), one folder per (re)start
+    .lock               while a training writes the folder: its process id and host
 """
 
 from __future__ import annotations
@@ -29,9 +30,26 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_erp.common.callbacks import ERPCallback, RandomTaskCallback, StopTrainingOnEpisodes, TaskSelectionCallback
 from sb3_erp.common.checkpoint import CheckpointEvery, StopOnSignal, atomic_save
 from sb3_erp.common.metrics import MetricsCallback
-from sb3_erp.config import TrainConfig, policy_kwargs, resolve_goal
+from sb3_erp.config import TrainConfig, budget_dependent_keys, policy_kwargs, read_run_config, resolve_goal
 from sb3_erp.envs import EPISODE_INFO_KEYS, EPISODE_STEPS, REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, reacher_id
 from sb3_erp.mt_ppo import MultiTaskPPO
+from sb3_erp.run_folder import (
+    CHECKPOINT,
+    CONFIG,
+    FINAL_MODEL,
+    LEGACY_CHECKPOINT,
+    METRICS,
+    RUN_INFO,
+    RunFolderError,
+    RunLock,
+    clear_run,
+    describe_run,
+    has_checkpoint,
+    holds_run,
+    is_finished,
+)
+
+__all__ = ["CHECKPOINT", "FINAL_MODEL", "LEGACY_CHECKPOINT", "has_checkpoint", "is_finished", "make_envs", "train"]
 
 _REACHER_IDS = {reacher_id(d): d for d in REACHER_DOFS}
 
@@ -110,7 +128,10 @@ def _user_callbacks(config: TrainConfig) -> list[Any]:
 
 
 def save_config(config: TrainConfig, path: Path) -> None:
-    path.write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+    """Write ``config`` as the run's ``config.yml`` (atomically: a resume reads it back)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+    os.replace(tmp, path)
 
 
 def save_run_info(path: Path) -> None:
@@ -145,12 +166,8 @@ def save_run_info(path: Path) -> None:
     path.write_text(json.dumps(info, indent=2))
 
 
-CHECKPOINT = "checkpoint.ckpt"
-#: The checkpoint of earlier versions: an SB3 archive (``MultiTaskPPO.save``).
-LEGACY_CHECKPOINT = "checkpoint.zip"
 #: Episode counts at which the best models are kept (Table I's columns; Figure 5 draws at 80K).
 SNAPSHOT_EPISODES = (60_000, 75_000, 80_000, 100_000)
-FINAL_MODEL = "final_model.zip"
 
 
 def _logger_dir(out: Path) -> Path:
@@ -160,65 +177,124 @@ def _logger_dir(out: Path) -> Path:
     return root / f"{len(list(root.iterdir())):02d}"
 
 
-def has_checkpoint(out: str | Path) -> bool:
-    """Whether the run in ``out`` can be continued with ``--resume``."""
-    return (Path(out) / CHECKPOINT).is_file() or (Path(out) / LEGACY_CHECKPOINT).is_file()
+def _tensorboard_dir(tensorboard_log: str, out: Path, resume: bool) -> Path:
+    """SB3's naming, ``<tensorboard_log>/<name>_<N>``, named after the run folder; a resumed run
+    continues in its latest folder, as SB3 does with ``reset_num_timesteps=False``."""
+    from stable_baselines3.common.utils import get_latest_run_id
+
+    folder = out.resolve()
+    name = f"{folder.parent.name}_{folder.name}"
+    latest = get_latest_run_id(tensorboard_log, name)
+    return Path(tensorboard_log) / f"{name}_{latest if resume and latest > 0 else latest + 1}"
 
 
-def is_finished(out: str | Path) -> bool:
-    """Whether the run in ``out`` has completed (its final model is written last)."""
-    return (Path(out) / FINAL_MODEL).is_file()
+def _check_extension(saved: TrainConfig, config: TrainConfig, out: Path) -> None:
+    """A resumed run may change its episode budget and nothing else (and only where no key depends on it)."""
+    old, new = saved.to_dict(), config.to_dict()
+    changed = [f"{key} (the run has {old[key]!r})" for key in new if key != "n_episodes" and old[key] != new[key]]
+    if changed:
+        raise RunFolderError(f"{out}: resuming cannot change {', '.join(changed)}; start a new run with --out DIR")
+    dependent = budget_dependent_keys(saved)
+    if config.n_episodes != saved.n_episodes and dependent:
+        schedules = ", ".join(f"{key}={old[key]!r}" for key in dependent)
+        raise RunFolderError(
+            f"{out}: cannot change the episode budget of this run: {schedules} is a schedule over the budget, so its "
+            "rows would differ from a run started with the new budget; start a new run with --out DIR and --episodes"
+        )
 
 
 def train(
-    config: TrainConfig, out: str | Path, progress_bar: bool = False, verbose: int = 0, resume: bool = False
+    config: TrainConfig,
+    out: str | Path,
+    progress_bar: bool = False,
+    verbose: int = 0,
+    resume: bool = False,
+    overwrite: bool = False,
 ) -> tuple[MultiTaskPPO, int | None]:
     """Train one run into ``out`` (see the module docstring for what it writes).
 
-    With ``resume`` and a checkpoint in ``out``, training continues from it exactly as if it had
-    never stopped (same ``metrics.csv``); without a checkpoint it starts afresh.
+    The folder is locked while the run writes it (:class:`~sb3_erp.run_folder.RunLock`).
+    A new run into a folder that holds another is refused unless ``overwrite``. With ``resume``,
+    training continues from ``out``'s checkpoint exactly as if it had never stopped (same
+    ``metrics.csv``); ``config`` is then the run's own, except that ``n_episodes`` may extend (or
+    shorten, down to what is done) the budget of a finished or unfinished run.
 
     :param config: the validated config.
     :param out: the run folder (created).
-    :param progress_bar: show a progress bar.
+    :param progress_bar: show a progress bar (episodes against the budget).
     :param verbose: 1 to print SB3's logs every iteration.
-    :param resume: continue from ``out``'s checkpoint if there is one.
+    :param resume: continue the run in ``out`` (an error if it has no checkpoint).
+    :param overwrite: replace a run found in ``out`` (a new run only).
     :return: the model, and the signal that stopped training early (``None`` if it finished).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    with RunLock(out):
+        return _train_locked(config, out, progress_bar, verbose, resume, overwrite)
+
+
+def _train_locked(
+    config: TrainConfig, out: Path, progress_bar: bool, verbose: int, resume: bool, overwrite: bool
+) -> tuple[MultiTaskPPO, int | None]:
     th.set_num_threads(1)  # tiny networks: threads only add overhead, and runs go one per core
-    envs = make_envs(config)
     checkpoint, legacy = out / CHECKPOINT, out / LEGACY_CHECKPOINT
+    if resume:
+        if not has_checkpoint(out):
+            what = f"holds a run ({describe_run(out)}) but" if holds_run(out) else "has"
+            raise RunFolderError(
+                f"{out} {what} no checkpoint ({CHECKPOINT}) to resume from: start the run again with --overwrite, "
+                "or a new one with --out DIR"
+            )
+        saved = read_run_config(out / CONFIG)
+        _check_extension(saved, config, out)
+    elif holds_run(out):
+        if not overwrite:
+            raise RunFolderError(
+                f"{out} already holds a run ({describe_run(out)}): continue it with `sb3-erp train --resume {out}`, "
+                "start this one in another folder with --out DIR, or replace it with --overwrite"
+            )
+        clear_run(out)
+    envs = make_envs(config)
     if resume and checkpoint.exists():
         model = MultiTaskPPO.load_checkpoint(checkpoint, envs=envs, verbose=verbose)
-        reset = False
-    elif resume and legacy.exists():
+    elif resume:
         model = MultiTaskPPO.load(legacy, envs=envs, restore_envs=True, verbose=verbose)
-        reset = False
     else:
-        save_config(config, out / "config.yml")
-        save_run_info(out / "run_info.json")
+        save_config(config, out / CONFIG)
+        save_run_info(out / RUN_INFO)
         model = MultiTaskPPO(config.policy, envs, verbose=verbose, **model_kwargs(config))
-        reset = True
-    model.set_logger(configure(str(_logger_dir(out)), ["stdout", "csv", "log"] if verbose else ["csv", "log"]))
+    done = model.history[-1]["episodes"] if model.history else 0
+    if resume and config.n_episodes != saved.n_episodes:
+        if config.n_episodes < done:
+            raise RunFolderError(f"{out}: the run has already done {done} episodes, more than --episodes {config.n_episodes}")
+        save_config(config, out / CONFIG)  # the run's budget is now this one
+    if done < config.n_episodes:
+        (out / FINAL_MODEL).unlink(missing_ok=True)  # an extended run is unfinished until its new end
+    logger = configure(str(_logger_dir(out)), ["stdout", "csv", "log"] if verbose else ["csv", "log"])
+    if config.tensorboard_log:
+        from stable_baselines3.common.logger import TensorBoardOutputFormat
+
+        logger.output_formats.append(TensorBoardOutputFormat(str(_tensorboard_dir(config.tensorboard_log, out, resume))))
+    model.set_logger(logger)
     stop = StopOnSignal()
     callbacks = [
         make_selector(config),
         StopTrainingOnEpisodes(config.n_episodes),
-        MetricsCallback(out / "metrics.csv", best_model_dir=out / "best", snapshot_episodes=SNAPSHOT_EPISODES),
+        MetricsCallback(out / METRICS, best_model_dir=out / "best", snapshot_episodes=SNAPSHOT_EPISODES),
         CheckpointEvery(checkpoint, every=config.checkpoint_every),
         stop,
         *_user_callbacks(config),
     ]
-    # Every reacher episode is 50 steps, so there the episode budget is also a step budget (the
-    # progress bar's); other envs stop on episodes alone.
+    # Every reacher episode is 50 steps, so there the episode budget is also a step budget; other
+    # envs stop on episodes alone. The progress bar counts episodes either way.
     reachers = all(env_id in _REACHER_IDS for env_id in config.envs)
     total_timesteps = config.n_episodes * EPISODE_STEPS if reachers else 2**62
-    finished = bool(model.history) and model.history[-1]["episodes"] >= config.n_episodes
-    if not finished:
+    if done < config.n_episodes:
         model.learn(
-            total_timesteps - model.num_timesteps, callback=callbacks, progress_bar=progress_bar, reset_num_timesteps=reset
+            total_timesteps - model.num_timesteps,
+            callback=callbacks,
+            progress_bar=progress_bar,
+            reset_num_timesteps=not resume,
         )
     model.save_checkpoint(checkpoint)
     if stop.received is not None:

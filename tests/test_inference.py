@@ -65,7 +65,7 @@ def test_predict_without_a_task_is_an_error_listing_the_tasks(trained):
         assert name in str(error.value)
     with pytest.raises(ValueError, match="no task named 'Reacher5DoF-v0'"):
         trained.predict(_raw_obs(0), task="Reacher5DoF-v0")
-    with pytest.raises(ValueError, match="index in 0..2"):
+    with pytest.raises(ValueError, match=r"index in 0\.\.2"):
         trained.predict(_raw_obs(0), task=3)
     with pytest.raises(ValueError, match="'Reacher3DoF-v0' observes shape"):
         trained.predict(np.zeros((2, 10)), task=1)
@@ -153,7 +153,9 @@ def test_task_eval_callbacks_log_distinct_tags_and_name_their_task(tmp_path, cap
     model = small_model(jumpstart=1)
     model.set_logger(configure(str(tmp_path / "logs"), ["csv"]))
     evals = [
-        TaskEvalCallback(make_reacher_tasks(n_envs=1, seed=9, dofs=(d,))[0], task=k, eval_freq=60, n_eval_episodes=1, verbose=1)
+        TaskEvalCallback(
+            make_reacher_tasks(n_envs=1, seed=9, dofs=(d,))[0], task=k, eval_freq=60, n_eval_episodes=1, verbose=1
+        )
         for k, d in ((0, 2), (2, 4))
     ]
     model.learn(10**9, callback=[ScriptedTaskCallback([0]), StopAfter(4), *evals])
@@ -178,7 +180,7 @@ def test_checkpoint_callback_saves_every_tasks_normalization(tmp_path):
     means = [normalizers[name].obs_rms.mean for name in NAMES]
     assert not np.allclose(means[0], means[2])
     assert model.get_vec_normalize_env(task=1) is model.task_envs[1].venv
-    with pytest.raises(ValueError, match="not a (readable )?task normalisation file"):
+    with pytest.raises(ValueError, match=r"not a (readable )?task normalisation file"):
         TaskNormalizers.load(tmp_path / files[-1].name.replace("vecnormalize_", "").replace(".pkl", ".zip"))
 
 

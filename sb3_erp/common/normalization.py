@@ -86,7 +86,9 @@ class TaskNormalizers:
         ``None`` for a task without normalisation.
     """
 
-    def __init__(self, task_names: Sequence[str], normalizers: Sequence[VecNormalize | NormalizationStatistics | None]) -> None:
+    def __init__(
+        self, task_names: Sequence[str], normalizers: Sequence[VecNormalize | NormalizationStatistics | None]
+    ) -> None:
         if len(task_names) != len(normalizers):
             raise ValueError(f"{len(task_names)} task names for {len(normalizers)} normalizers")
         self.task_names = list(task_names)
@@ -115,9 +117,7 @@ class TaskNormalizers:
         :param path: the file.
         """
         with open(path, "wb") as f:
-            pickle.dump(
-                {"format": _FORMAT, "version": 1, "task_names": self.task_names, "statistics": self.statistics()}, f
-            )
+            pickle.dump({"format": _FORMAT, "version": 1, "task_names": self.task_names, "statistics": self.statistics()}, f)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> TaskNormalizers:
