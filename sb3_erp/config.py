@@ -21,7 +21,7 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 DEFAULT_CONFIG = HYPERPARAMS_DIR / "reacher.yml"
 
 POLICIES = ("BPNNPolicy", "IndependentMlpPolicy")
-TASK_SELECTIONS = ("erp", "random")
+TASK_SELECTIONS = ("erp", "random", "round-robin", "tscl-online", "tscl-window", "tscl-sampling")
 
 
 class ConfigError(ValueError):
@@ -59,6 +59,10 @@ class TrainConfig:
     erp_returns: str = "normalized"
     erp_absolute: bool = False
     eval_updates_normalization: bool = True
+    #: Rollouts of n_steps per evaluated task and main-loop iteration (1: the paper).
+    eval_rollouts: int = 1
+    #: Step of TSCL's Online teacher (task_selection: tscl-online).
+    teacher_alpha: float = 0.1
     fused: bool = True
     seed: int = 0
     checkpoint_every: int = 1
@@ -102,6 +106,8 @@ _TYPES: dict[str, tuple[type, ...]] = {
     "erp_returns": (str,),
     "erp_absolute": (bool,),
     "eval_updates_normalization": (bool,),
+    "eval_rollouts": (int,),
+    "teacher_alpha": (float, int),
     "fused": (bool,),
     "seed": (int,),
     "checkpoint_every": (int,),
@@ -164,7 +170,8 @@ def validate(raw: Any, where: str = "config") -> TrainConfig:
         if env_id not in gym.registry:
             hint = difflib.get_close_matches(env_id, list(gym.registry), n=1)
             raise ConfigError(f"{where}: envs: unknown env id {env_id!r}" + (f" (did you mean {hint[0]!r}?)" if hint else ""))
-    for key in ("n_envs", "n_steps", "n_epochs", "n_episodes", "checkpoint_every"):
+    require(0 < config.teacher_alpha <= 1, "teacher_alpha", "must be in (0, 1]")
+    for key in ("n_envs", "n_steps", "n_epochs", "n_episodes", "checkpoint_every", "eval_rollouts"):
         require(getattr(config, key) >= 1, key, "must be >= 1")
     require(config.batch_size >= 2, "batch_size", "must be >= 2")
     require(

@@ -27,7 +27,16 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_erp.common.callbacks import ERPCallback, RandomTaskCallback, StopTrainingOnEpisodes, TaskSelectionCallback
+from sb3_erp.common.callbacks import (
+    ERPCallback,
+    RandomTaskCallback,
+    RoundRobinTaskCallback,
+    StopTrainingOnEpisodes,
+    TaskSelectionCallback,
+    TSCLOnlineCallback,
+    TSCLSamplingCallback,
+    TSCLWindowCallback,
+)
 from sb3_erp.common.checkpoint import CheckpointEvery, StopOnSignal, atomic_save
 from sb3_erp.common.metrics import MetricsCallback
 from sb3_erp.config import TrainConfig, budget_dependent_keys, policy_kwargs, read_run_config, resolve_goal
@@ -77,8 +86,21 @@ def make_envs(config: TrainConfig) -> list[VecEnv]:
 
 def make_selector(config: TrainConfig) -> TaskSelectionCallback:
     """The task selection callback of the config."""
+    policy = dict(selection=config.selection, temperature=config.temperature, epsilon=config.epsilon)
     if config.task_selection == "random":
         return RandomTaskCallback(window=config.window, returns=config.erp_returns)
+    if config.task_selection == "round-robin":
+        return RoundRobinTaskCallback(window=config.window, returns=config.erp_returns)
+    if config.task_selection == "tscl-online":
+        return TSCLOnlineCallback(
+            alpha=config.teacher_alpha, returns=config.erp_returns, absolute=config.erp_absolute, **policy
+        )
+    if config.task_selection == "tscl-window":
+        return TSCLWindowCallback(window=config.window, returns=config.erp_returns, absolute=config.erp_absolute, **policy)
+    if config.task_selection == "tscl-sampling":
+        return TSCLSamplingCallback(
+            window=config.window, epsilon=config.epsilon, returns=config.erp_returns, absolute=config.erp_absolute
+        )
     return ERPCallback(
         window=config.window,
         selection=config.selection,
@@ -103,6 +125,7 @@ def model_kwargs(config: TrainConfig) -> dict[str, Any]:
         jumpstart_iterations=config.jumpstart_iterations,
         normalize=config.normalize,
         eval_updates_normalization=config.eval_updates_normalization,
+        eval_rollouts=config.eval_rollouts,
         fused=config.fused,
         n_steps=config.n_steps,
         batch_size=config.batch_size,

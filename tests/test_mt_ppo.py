@@ -368,3 +368,14 @@ def test_real_run_improves_every_task():
     for task in range(3):
         returns = [r["return"][task] for r in model.history if r["return"][task] is not None]
         assert np.mean(returns[-5:]) > np.mean(returns[:5]) + 10, (task, returns[:5], returns[-5:])
+
+
+def test_more_evaluation_rollouts_average_more_episodes_and_count_in_the_budget():
+    model = small_model(jumpstart=1, eval_rollouts=3)
+    model.learn(10**9, callback=[ScriptedTaskCallback([0]), StopAfter(5)])
+    episodes = [r["episodes"] for r in model.history]
+    # Jumpstart: 2 episodes an iteration (the trained task only); main loop: 2 trained + 2 x 3 x 2 evaluated.
+    assert np.diff(episodes).tolist() == [2, 2, 14, 14]
+    assert model.history[-1]["timesteps"] == 50 * episodes[-1]
+    with pytest.raises(ValueError, match="eval_rollouts"):
+        small_model(eval_rollouts=0)

@@ -136,6 +136,10 @@ class MultiTaskPPO(PPO):
     :param eval_updates_normalization: whether the evaluation rollouts of non-trained tasks update
         their normalisation statistics. Default ``True``: they are on-policy samples of the same
         task and the paper records their (normalised) returns the same way as the trained task's.
+    :param eval_rollouts: rollouts of ``n_steps`` per evaluated (non-trained) task and main-loop
+        iteration; its recorded return is the mean over all of their episodes. Default 1 (the
+        paper: as many episodes as the trained task's). More gives ERP a less noisy signal at the
+        cost of budget (evaluation episodes count, as always).
     :param fused: run rollouts and PPO updates with the fused numpy implementations of SB3's
         ``collect_rollouts`` and ``PPO.train`` (:mod:`sb3_erp.common.fused_rollout`,
         :mod:`sb3_erp.common.fused_update`: same steps, callbacks and random draws, the policy's
@@ -174,6 +178,7 @@ class MultiTaskPPO(PPO):
         normalize: bool = True,
         normalize_kwargs: dict[str, Any] | None = None,
         eval_updates_normalization: bool = True,
+        eval_rollouts: int = 1,
         fused: bool = True,
         task_names: Sequence[str] | None = None,
         n_envs: int = 8,
@@ -203,6 +208,9 @@ class MultiTaskPPO(PPO):
         self.normalize = normalize
         self.normalize_kwargs = dict(normalize_kwargs or {})
         self.eval_updates_normalization = eval_updates_normalization
+        if eval_rollouts < 1:
+            raise ValueError(f"eval_rollouts must be >= 1, got {eval_rollouts}")
+        self.eval_rollouts = eval_rollouts
         self.fused = fused
         self._fused = FusedPPOUpdate()
         self._fused_rollout = FusedRollout(self._fused)
@@ -639,12 +647,13 @@ class MultiTaskPPO(PPO):
             )
         return MAIN, self._requested_task
 
-    def _rollout(self, task: int, callback: BaseCallback) -> dict[str, float | None] | None:
-        """One rollout of ``n_steps`` on ``task`` into its buffer; the mean of its finished episodes."""
+    def _rollout(self, task: int, callback: BaseCallback, rollouts: int = 1) -> dict[str, float | None] | None:
+        """``rollouts`` rollouts of ``n_steps`` on ``task`` into its buffer; the mean of their finished episodes."""
         self.set_task(task)
         self._iteration_episodes = []
-        if not self.collect_rollouts(self.env, callback, self.rollout_buffer, n_rollout_steps=self.n_steps):
-            return None
+        for _ in range(rollouts):
+            if not self.collect_rollouts(self.env, callback, self.rollout_buffer, n_rollout_steps=self.n_steps):
+                return None
         episodes = self._iteration_episodes
         keys = {"return": "r", "return_norm": "r_norm", **{k: k for k in EPISODE_INFO_KEYS}}
         return {
@@ -659,7 +668,7 @@ class MultiTaskPPO(PPO):
         if normalizer is not None and not self.eval_updates_normalization:
             normalizer.training = False
         try:
-            return self._rollout(task, callback)
+            return self._rollout(task, callback, self.eval_rollouts)
         finally:
             if normalizer is not None:
                 normalizer.training = training

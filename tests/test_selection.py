@@ -1,0 +1,125 @@
+"""Task selection callbacks beyond ERP (issue 4/7): each picks what its definition says on a
+scripted history."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from sb3_erp.common.callbacks import (
+    RoundRobinTaskCallback,
+    TSCLOnlineCallback,
+    TSCLSamplingCallback,
+    TSCLWindowCallback,
+    choose,
+)
+
+
+def _record(iteration, scores, phase="main", task=0):
+    return {"iteration": iteration, "phase": phase, "task": task, "return_norm": list(scores), "return": list(scores)}
+
+
+def _stub(history, seed=0):
+    stub = SimpleNamespace(history=history, n_tasks=3, task_rng=np.random.default_rng(seed))
+    stub.request_task = lambda t: setattr(stub, "requested", t)
+    return stub
+
+
+# Jumpstart (one task recorded per iteration), then three main-loop iterations, every task recorded.
+SCRIPTED = [
+    _record(1, [0.0, None, None], "jumpstart"),
+    _record(2, [None, 0.0, None], "jumpstart", 1),
+    _record(3, [None, None, 0.0], "jumpstart", 2),
+    _record(4, [1.0, 0.0, 0.0]),
+    _record(5, [1.0, 2.0, 0.0]),
+    _record(6, [1.0, 2.0, 1.0]),
+]
+
+
+def test_round_robin_trains_the_next_task():
+    callback = RoundRobinTaskCallback()
+    callback.model = _stub(SCRIPTED)
+    assert [callback.select({"task": t}) for t in (2, 0, 1)] == [0, 1, 2]
+
+
+def test_online_teacher_is_a_moving_average_of_score_changes():
+    callback = TSCLOnlineCallback(alpha=0.5, selection="argmax")
+    callback.model = _stub(SCRIPTED)
+    # Changes from the last jumpstart scores (0, 0, 0): (1, 0, 0), (0, 2, 0), (0, 0, 1).
+    # Q: (0.5, 0, 0) -> (0.25, 1, 0) -> (0.125, 0.5, 0.5); argmax ties go to the lowest index.
+    assert callback.select(SCRIPTED[-1]) == 1
+    assert callback.last_signal == pytest.approx([0.125, 0.5, 0.5])
+    falling = [*SCRIPTED, _record(7, [1.0, -2.0, 1.0])]
+    callback.model = _stub(falling)
+    callback.select(falling[-1])  # Q_1 = 0.5 + 0.5 * (-4 - 0.5) = -1.75
+    assert callback.last_signal == pytest.approx([0.0625, -1.75, 0.25])
+    absolute = TSCLOnlineCallback(alpha=0.5, selection="argmax", absolute=True)
+    absolute.model = _stub(falling)
+    assert absolute.select(falling[-1]) == 1  # |Q|: forgetting counts as progress
+
+
+def test_window_teacher_is_the_slope_of_the_last_scores():
+    history = [_record(k, [float(k), 2.0 * k, 5.0]) for k in range(1, 9)]
+    history[-1]["return_norm"][2] = 100.0  # task 2 jumps at the last iteration only
+    callback = TSCLWindowCallback(window=3, selection="argmax")
+    callback.model = _stub(history)
+    # Slopes over iterations 6-8: 1, 2 and (100 - 5) / 2 = 47.5 (least squares of 5, 5, 100).
+    assert callback.select(history[-1]) == 2
+    assert callback.last_signal == pytest.approx([1.0, 2.0, 47.5])
+    wide = TSCLWindowCallback(window=8, selection="argmax")
+    wide.model = _stub(history)
+    wide.select(history[-1])
+    assert wide.last_signal[2] == pytest.approx(np.polyfit(range(1, 9), [5.0] * 7 + [100.0], 1)[0])
+    # A task with fewer than two scores gets slope 1, as in TSCL.
+    lone = TSCLWindowCallback(window=3, selection="argmax")
+    lone.model = _stub([_record(1, [0.0, None, None], "jumpstart")])
+    lone.select({})
+    assert lone.last_signal == [1.0, 1.0, 1.0]
+
+
+def test_sampling_teacher_draws_one_recent_change_per_task():
+    # Changes: task 0 always +1, task 1 always 0, task 2 alternately +5 and -5.
+    history = [_record(0, [0.0, 0.0, 0.0], "jumpstart")]
+    for k in range(1, 11):
+        history.append(_record(k, [float(k), 0.0, 5.0 if k % 2 else 0.0]))
+    callback = TSCLSamplingCallback(window=4, epsilon=0.0)
+    callback.model = _stub(history, seed=3)
+    picks = np.bincount([callback.select(history[-1]) for _ in range(600)], minlength=3)
+    # Task 2 wins when it draws +5 (half of its last four changes), else task 0 (+1 > 0 and > -5).
+    assert picks[1] == 0
+    assert picks[2] / 600 == pytest.approx(0.5, abs=0.07)
+    first = TSCLSamplingCallback(window=4, epsilon=0.0)
+    first.model = _stub(history[:1])
+    first.select({})
+    assert first.last_signal == [1.0, 1.0, 1.0]  # nothing recorded yet
+
+
+def test_teachers_replay_exactly_from_the_history():
+    """A resumed run's fresh callback makes the same choices: all state comes from the history and
+    the model's task_rng."""
+    history = [_record(0, [0.0, 0.0, 0.0], "jumpstart")]
+    rng = np.random.default_rng(1)
+    for k in range(1, 30):
+        history.append(_record(k, rng.normal(size=3).tolist()))
+    for make in (
+        lambda: TSCLOnlineCallback(),
+        lambda: TSCLWindowCallback(),
+        lambda: TSCLSamplingCallback(),
+    ):
+        choices = []
+        for _ in range(2):
+            callback = make()
+            callback.model = _stub(history, seed=11)
+            choices.append([callback.select(history[-1]) for _ in range(20)])
+        assert choices[0] == choices[1]
+
+
+def test_choose_policies():
+    rng = np.random.default_rng(0)
+    assert choose([0.0, 3.0, 3.0], "argmax", rng, 1.0, 0.1) == 1
+    picks = np.bincount([choose([0.0, 1.0, 0.5], "epsilon", rng, 1.0, 0.3) for _ in range(4000)], minlength=3)
+    assert picks[1] / 4000 == pytest.approx(0.8, abs=0.03)
+    with pytest.raises(ValueError, match="alpha"):
+        TSCLOnlineCallback(alpha=0.0)
+    with pytest.raises(ValueError, match="selection"):
+        TSCLWindowCallback(selection="thompson")
