@@ -98,16 +98,20 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from sb3_erp.report import report
+    from sb3_erp.report import READINGS, report
 
+    readings = READINGS if args.reading == "all" else (args.reading,)
     out = report(
         args.dir,
         args.out,
         path_episodes=args.path_episodes,
         finished_only=args.finished_only,
         evaluate_policies=args.evaluate_policies,
+        readings=readings,
+        baseline=args.baseline,
     )
-    print((out / "table1.md").read_text())
+    stem = "table1" if readings[0] == READINGS[0] else f"table1_{readings[0]}"
+    print((out / f"{stem}.md").read_text())
     print(f"report written to {out}")
     return 0
 
@@ -153,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=_reproduce)
 
     rpt = commands.add_parser("report", help="Table I, IQM table and Figures 4-6 from a folder of runs")
-    rpt.add_argument("dir", help="folder with <method>/seed<k>/metrics.csv")
+    rpt.add_argument("dir", nargs="+", help="folder(s) with <method>/seed<k>/metrics.csv (or records' metrics.csv.gz)")
     rpt.add_argument("--out", default=None, help="default: <dir>/report")
     rpt.add_argument(
         "--path-episodes", type=int, default=80_000, help="Figure 5 draws the best policies at this episode count"
@@ -164,6 +168,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="re-run the best policies at 100K episodes with sampled and mean actions (policy_eval.md)",
     )
+    rpt.add_argument(
+        "--reading",
+        default="mean-of-task-bests",
+        choices=["mean-of-task-bests", "best-task", "best-of-task-mean", "all"],
+        help="how Table I aggregates the tasks (default: each task's best so far, mean over tasks)",
+    )
+    rpt.add_argument("--baseline", default=None, help="a method to compare every other with (improvement.md)")
     rpt.set_defaults(func=_report)
 
     bn = commands.add_parser("bench", help="seconds per iteration against the naive stock-SB3 loop (JSON last line)")

@@ -3,7 +3,8 @@
 Units: returns are raw episode returns; distances are reported in centimetres (the scale of the
 paper's Table I, whose values only make sense in cm for a 0.21 m arm) and, in the CSV, in metres
 too. Every value is a run's ``mean/best_<metric>``: the best so far of each task, averaged over
-tasks, at the first iteration by which the episode count reached the threshold.
+tasks, at the first iteration by which the episode count reached the threshold (the reading
+``mean-of-task-bests``; :data:`READINGS` has the others the paper's words allow).
 """
 
 from __future__ import annotations
@@ -19,6 +20,13 @@ import numpy as np
 from sb3_erp.common.metrics import HIGHER_IS_BETTER, METRICS, read_metrics
 
 THRESHOLDS = (60_000, 75_000, 80_000, 100_000)
+#: How a run's value at a threshold aggregates the tasks (the paper: "achieved across all tasks",
+#: "minimum ... obtained over all tasks", "the smallest expected deviation" E_T[...]):
+#: ``mean-of-task-bests``: each task's best so far, then the mean over tasks (``mean/best_*``);
+#: ``best-task``: the best task's best so far;
+#: ``best-of-task-mean``: the mean over tasks at each main-loop iteration (every task recorded),
+#: then the best of those means so far.
+READINGS = ("mean-of-task-bests", "best-task", "best-of-task-mean")
 LABELS = {
     "return": "Episodic Return",
     "distance": "Distance to Goal (cm)",
@@ -45,27 +53,66 @@ PAPER_TABLE = {
 }
 
 
+def metrics_file(run: Path) -> Path | None:
+    """A run's ``metrics.csv``, or the gzipped record of it (``docs/results/runs/``)."""
+    for name in ("metrics.csv", "metrics.csv.gz"):
+        if (run / name).is_file():
+            return run / name
+    return None
+
+
+def is_finished_record(run: Path) -> bool:
+    """Whether a run folder (final model) or a committed record (``STATUS``) is of a finished run."""
+    status = run / "STATUS"
+    return (run / "final_model.zip").is_file() or (status.is_file() and status.read_text().strip() == "finished")
+
+
 def find_runs(root: Path, finished_only: bool = False) -> dict[str, dict[int, Path]]:
-    """``{method: {seed: run folder}}`` for every folder holding a ``metrics.csv``.
+    """``{method: {seed: run folder}}`` for every folder holding a ``metrics.csv`` (or a record's
+    ``metrics.csv.gz``).
 
     :param root: folder holding ``<method>/seed<k>/``.
-    :param finished_only: skip runs without a final model (still running, or stopped).
+    :param finished_only: skip runs that have not finished (still running, or stopped).
     """
     runs: dict[str, dict[int, Path]] = {}
-    for metrics in sorted(root.glob("*/seed*/metrics.csv")):
-        run = metrics.parent
-        if finished_only and not (run / "final_model.zip").is_file():
+    for run in sorted({p.parent for p in root.glob("*/seed*/metrics.csv*")}):
+        if metrics_file(run) is None or (finished_only and not is_finished_record(run)):
             continue
         runs.setdefault(run.parent.name, {})[int(run.name.removeprefix("seed"))] = run
     return runs
 
 
-def value_at(rows: Sequence[dict[str, Any]], episodes: int, metric: str) -> float | None:
-    """``mean/best_<metric>`` at the first row with at least ``episodes`` episodes (``None`` if not reached)."""
-    for row in rows:
-        if row["episodes"] >= episodes:
-            return row[f"mean/best_{metric}"]
-    return None
+def _task_names(row: dict[str, Any]) -> list[str]:
+    return [key.removesuffix("/best_return") for key in row if key.endswith("/best_return") and not key.startswith("mean/")]
+
+
+def value_at(rows: Sequence[dict[str, Any]], episodes: int, metric: str, reading: str = READINGS[0]) -> float | None:
+    """A run's value of ``metric`` at the first row with at least ``episodes`` episodes, under
+    ``reading`` (see :data:`READINGS`); ``None`` if the run did not get there.
+
+    :param rows: the run's ``metrics.csv`` rows.
+    :param episodes: the threshold.
+    :param metric: ``return``, ``distance`` or ``path_deviation``.
+    :param reading: how the tasks are aggregated.
+    """
+    if reading not in READINGS:
+        raise ValueError(f"reading must be one of {READINGS}, got {reading!r}")
+    end = next((i for i, row in enumerate(rows) if row["episodes"] >= episodes), None)
+    if end is None:
+        return None
+    best = max if HIGHER_IS_BETTER[metric] else min
+    if reading == "mean-of-task-bests":
+        return rows[end][f"mean/best_{metric}"]
+    names = _task_names(rows[end])
+    if reading == "best-task":
+        values = [rows[end][f"{name}/best_{metric}"] for name in names]
+        return None if any(v is None for v in values) else best(values)
+    means = []
+    for row in rows[: end + 1]:
+        values = [row[f"{name}/{metric}"] for name in names]
+        if all(v is not None for v in values):
+            means.append(float(np.mean(values)))
+    return best(means) if means else None
 
 
 def iqm(values: np.ndarray) -> float:
@@ -86,14 +133,16 @@ def bootstrap_ci(values: np.ndarray, stat: Any = iqm, n: int = 2000, seed: int =
     return float(np.percentile(samples, 2.5)), float(np.percentile(samples, 97.5))
 
 
-def table(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], list[dict[str, Any]]]) -> list[dict[str, Any]]:
+def table(
+    runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], list[dict[str, Any]]], reading: str = READINGS[0]
+) -> list[dict[str, Any]]:
     """Rows of Table I: one per metric and threshold, with mean, std and n per method."""
     rows = []
     for metric in METRICS:
         for threshold in THRESHOLDS:
             row: dict[str, Any] = {"metric": metric, "episodes": threshold}
             for method, seeds in runs.items():
-                values = [value_at(metrics[(method, s)], threshold, metric) for s in seeds]
+                values = [value_at(metrics[(method, s)], threshold, metric, reading) for s in seeds]
                 values = [v * SCALE[metric] for v in values if v is not None]
                 row[method] = (float(np.mean(values)), float(np.std(values)), len(values)) if values else None
             rows.append(row)
@@ -107,9 +156,11 @@ def _fmt(cell: tuple[float, float, int] | None) -> str:
     return f"{mean:.2f} ± {std:.2f} (n={n})"
 
 
-def write_table(rows: list[dict[str, Any]], runs: dict[str, dict[int, Path]], out: Path) -> str:
+def write_table(rows: list[dict[str, Any]], runs: dict[str, dict[int, Path]], out: Path, reading: str = READINGS[0]) -> str:
+    """Table I as ``table1.md`` and ``table1.csv`` (``table1_<reading>.*`` for the other readings)."""
     methods = list(runs)
-    lines = []
+    stem = "table1" if reading == READINGS[0] else f"table1_{reading}"
+    lines = [f"Reading: {reading}. Mean ± std over seeds (n).", ""]
     for metric in METRICS:
         lines += [
             f"| {LABELS[metric]} | "
@@ -130,8 +181,8 @@ def write_table(rows: list[dict[str, Any]], runs: dict[str, dict[int, Path]], ou
             lines.append(f"| {row['episodes']:,} episodes | " + " | ".join(ours) + " | " + " | ".join(paper) + " |")
         lines.append("")
     markdown = "\n".join(lines)
-    (out / "table1.md").write_text(markdown)
-    with open(out / "table1.csv", "w", newline="") as f:
+    (out / f"{stem}.md").write_text(markdown)
+    with open(out / f"{stem}.csv", "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["metric", "episodes", "method", "mean", "std", "n", "unit", "mean_si", "std_si", "unit_si"])
         for row in rows:
@@ -176,6 +227,70 @@ def write_iqm(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], l
     markdown = "\n".join(lines) + "\n"
     (out / "iqm.md").write_text(markdown)
     return markdown
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray, higher_is_better: bool = True) -> float:
+    """P(X > Y) for a run X of one method and a run Y of another (rliable's definition: the
+    Mann-Whitney U statistic over all pairs, ties counting one half).
+
+    :param x: one value per run of the first method.
+    :param y: one value per run of the second.
+    :param higher_is_better: whether larger values are better (else ``X < Y`` is the improvement).
+    """
+    x, y = np.asarray(x, dtype=np.float64)[:, None], np.asarray(y, dtype=np.float64)[None, :]
+    better = x > y if higher_is_better else x < y
+    return float(np.mean(better + 0.5 * (x == y)))
+
+
+def improvement_ci(x: np.ndarray, y: np.ndarray, higher_is_better: bool, n: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """95% stratified bootstrap interval of :func:`probability_of_improvement` (runs resampled
+    within each method, as rliable does)."""
+    rng = np.random.default_rng(seed)
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    samples = [probability_of_improvement(rng.choice(x, len(x)), rng.choice(y, len(y)), higher_is_better) for _ in range(n)]
+    return float(np.percentile(samples, 2.5)), float(np.percentile(samples, 97.5))
+
+
+def write_improvement(
+    runs: dict[str, dict[int, Path]],
+    metrics: dict[tuple[str, int], list[dict[str, Any]]],
+    out: Path,
+    baseline: str,
+    reading: str = READINGS[0],
+) -> str | None:
+    """``improvement.md``: for every method, the probability of improvement over ``baseline``
+    at each threshold and metric, with its 95% interval (above 0.5: better than the baseline)."""
+    if baseline not in runs:
+        return None
+    others = [m for m in runs if m != baseline]
+    lines = [
+        f"Probability of improvement over {baseline} (rliable's P(X > Y) over runs, 95% stratified bootstrap interval; "
+        f"reading: {reading}). Above 0.5 means better than {baseline}.",
+        "",
+        "| metric | episodes | " + " | ".join(others) + " |",
+        "|---" * (2 + len(others)) + "|",
+    ]
+
+    def values(method: str, threshold: int, metric: str) -> np.ndarray:
+        found = [value_at(metrics[(method, s)], threshold, metric, reading) for s in runs[method]]
+        return np.array([v for v in found if v is not None])
+
+    for metric in METRICS:
+        for threshold in THRESHOLDS:
+            base = values(baseline, threshold, metric)
+            cells = []
+            for method in others:
+                mine = values(method, threshold, metric)
+                if len(mine) == 0 or len(base) == 0:
+                    cells.append("n/a")
+                    continue
+                p = probability_of_improvement(mine, base, HIGHER_IS_BETTER[metric])
+                lo, hi = improvement_ci(mine, base, HIGHER_IS_BETTER[metric])
+                cells.append(f"{p:.2f} [{lo:.2f}, {hi:.2f}] (n={len(mine)})")
+            lines.append(f"| {LABELS[metric]} | {threshold:,} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    (out / "improvement.md").write_text(text)
+    return text
 
 
 def _pyplot() -> Any:
@@ -395,34 +510,50 @@ def plot_paths(runs: dict[str, dict[int, Path]], out: Path, episodes: int | None
 
 
 def report(
-    root: str | Path,
+    root: str | Path | Sequence[str | Path],
     out: str | Path | None = None,
     path_episodes: int | None = 80_000,
     finished_only: bool = False,
     evaluate_policies: bool = False,
+    readings: Sequence[str] = (READINGS[0],),
+    baseline: str | None = None,
 ) -> Path:
     """Write Table I (Markdown, CSV), the IQM table and Figures 4-6 for the runs under ``root``.
 
-    :param root: folder holding ``<method>/seed<k>/metrics.csv``.
-    :param out: where to write (default ``<root>/report``).
+    :param root: folder holding ``<method>/seed<k>/metrics.csv`` (or the records'
+        ``metrics.csv.gz``), or several such folders (their methods must differ).
+    :param out: where to write (default ``<first root>/report``).
     :param path_episodes: episode count whose best policies Figure 5 draws (see :func:`rollout_paths`).
     :param finished_only: leave out runs that have not finished (a partial curve would shift the
         mean where it ends).
     :param evaluate_policies: also re-run the best policies at 100K episodes with sampled and with
         mean actions (``policy_eval.md``, see :func:`write_policy_eval`).
+    :param readings: the readings Table I is written under (:data:`READINGS`; the first of them
+        is ``table1.md`` when it is the default one, the others ``table1_<reading>.md``).
+    :param baseline: a method to compare every other with (``improvement.md``).
     """
-    root = Path(root)
-    out = Path(out) if out is not None else root / "report"
+    roots = [Path(root)] if isinstance(root, (str, Path)) else [Path(r) for r in root]
+    out = Path(out) if out is not None else roots[0] / "report"
     out.mkdir(parents=True, exist_ok=True)
-    runs = find_runs(root, finished_only)
+    runs: dict[str, dict[int, Path]] = {}
+    for folder in roots:
+        for method, seeds in find_runs(folder, finished_only).items():
+            if method in runs:
+                raise ValueError(f"method {method!r} is in more than one of {[str(r) for r in roots]}")
+            runs[method] = seeds
     if not runs:
-        raise FileNotFoundError(f"no runs under {root} (expected <method>/seed<k>/metrics.csv)")
+        raise FileNotFoundError(f"no runs under {', '.join(map(str, roots))} (expected <method>/seed<k>/metrics.csv)")
+    for reading in readings:
+        if reading not in READINGS:
+            raise ValueError(f"reading must be one of {READINGS}, got {reading!r}")
     order = ["erp-bpnn", "random-bpnn", "random-mlp"]
     runs = dict(sorted(runs.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)))
-    metrics = {(m, s): read_metrics(run / "metrics.csv") for m, seeds in runs.items() for s, run in seeds.items()}
-    rows = table(runs, metrics)
-    write_table(rows, runs, out)
+    metrics = {(m, s): read_metrics(metrics_file(run)) for m, seeds in runs.items() for s, run in seeds.items()}  # type: ignore[arg-type]
+    for reading in readings:
+        write_table(table(runs, metrics, reading), runs, out, reading)
     write_iqm(runs, metrics, out)
+    if baseline is not None:
+        write_improvement(runs, metrics, out, baseline)
     plot_curves(runs, metrics, out)
     plot_selection(runs, metrics, out)
     plot_paths(runs, out, path_episodes)

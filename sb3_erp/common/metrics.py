@@ -136,9 +136,12 @@ class MetricsCallback(MultiTaskCallback):
 
 
 def read_metrics(path: str | Path) -> list[dict[str, Any]]:
-    """Read a ``metrics.csv`` back, numbers as floats and blanks as ``None``."""
+    """Read a ``metrics.csv`` (or a gzipped ``metrics.csv.gz`` record) back, numbers as floats
+    and blanks as ``None``."""
+    import gzip
+
     rows = []
-    with open(path, newline="") as f:
+    with gzip.open(path, "rt", newline="") if str(path).endswith(".gz") else open(path, newline="") as f:
         for raw in csv.DictReader(f):
             row: dict[str, Any] = {}
             for key, value in raw.items():

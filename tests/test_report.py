@@ -1,0 +1,92 @@
+"""Table I's readings and the probability of improvement, on small hand-made metrics (issue 4/7)."""
+
+import csv
+import gzip
+import shutil
+
+import pytest
+
+from sb3_erp.common.metrics import MetricRows, read_metrics
+from sb3_erp.report import find_runs, probability_of_improvement, report, value_at
+
+
+def _record(iteration, episodes, phase, task, returns, distances, deviations):
+    return {
+        "iteration": iteration,
+        "episodes": episodes,
+        "timesteps": episodes * 50,
+        "phase": phase,
+        "task": task,
+        "return": returns,
+        "distance": distances,
+        "path_deviation": deviations,
+        "erp": [None, None],
+    }
+
+
+RECORDS = [
+    _record(1, 10, "jumpstart", 0, [-10.0, None], [0.10, None], [0.20, None]),
+    _record(2, 20, "jumpstart", 1, [None, -8.0], [None, 0.30], [None, 0.40]),
+    _record(3, 30, "main", 0, [-6.0, -9.0], [0.05, 0.20], [0.10, 0.30]),
+    _record(4, 40, "main", 1, [-7.0, -5.0], [0.08, 0.04], [0.25, 0.05]),
+]
+
+
+@pytest.fixture
+def rows(tmp_path):
+    maker = MetricRows(["A", "B"])
+    path = tmp_path / "metrics.csv"
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=maker.columns)
+        writer.writeheader()
+        writer.writerows(maker.row(r) for r in RECORDS)
+    return read_metrics(path)
+
+
+def test_mean_of_task_bests(rows):
+    assert value_at(rows, 40, "return", "mean-of-task-bests") == pytest.approx((-6.0 - 5.0) / 2)
+    assert value_at(rows, 40, "distance", "mean-of-task-bests") == pytest.approx((0.05 + 0.04) / 2)
+    assert value_at(rows, 40, "path_deviation", "mean-of-task-bests") == pytest.approx((0.10 + 0.05) / 2)
+    assert value_at(rows, 35, "return") == value_at(rows, 40, "return")  # the first row reaching 35 is row 4
+    assert value_at(rows, 50, "return") is None
+
+
+def test_best_task(rows):
+    assert value_at(rows, 40, "return", "best-task") == pytest.approx(-5.0)
+    assert value_at(rows, 40, "distance", "best-task") == pytest.approx(0.04)
+    assert value_at(rows, 30, "distance", "best-task") == pytest.approx(0.05)  # B's best by then: 0.20
+
+
+def test_best_of_task_mean(rows):
+    # Only main-loop rows have every task: (-6 - 9) / 2 = -7.5, then (-7 - 5) / 2 = -6.
+    assert value_at(rows, 30, "return", "best-of-task-mean") == pytest.approx(-7.5)
+    assert value_at(rows, 40, "return", "best-of-task-mean") == pytest.approx(-6.0)
+    assert value_at(rows, 40, "distance", "best-of-task-mean") == pytest.approx((0.08 + 0.04) / 2)
+    assert value_at(rows, 40, "path_deviation", "best-of-task-mean") == pytest.approx((0.25 + 0.05) / 2)
+    assert value_at(rows, 20, "return", "best-of-task-mean") is None
+    with pytest.raises(ValueError, match="reading"):
+        value_at(rows, 40, "return", "median")
+
+
+def test_probability_of_improvement():
+    assert probability_of_improvement([1.0, 3.0, 4.0], [2.0]) == pytest.approx(2 / 3)
+    assert probability_of_improvement([1.0, 3.0, 4.0], [2.0], higher_is_better=False) == pytest.approx(1 / 3)
+    assert probability_of_improvement([1.0, 2.0, 3.0], [2.0, 2.0]) == pytest.approx(0.5)  # ties count one half
+
+
+def test_report_reads_records_from_several_folders(tmp_path):
+    # Two committed records (gzipped metrics), in two folders, as the ablations are reported.
+    for method, root in (("erp-bpnn", "a"), ("random-bpnn", "b")):
+        dest = tmp_path / root / method / "seed0"
+        dest.mkdir(parents=True)
+        shutil.copy(f"docs/results/runs/{method}/seed0/metrics.csv.gz", dest)
+        (dest / "STATUS").write_text("finished\n")
+    assert list(find_runs(tmp_path / "a", finished_only=True)) == ["erp-bpnn"]
+    out = report([tmp_path / "a", tmp_path / "b"], tmp_path / "out", readings=("best-task",), baseline="random-bpnn")
+    assert (out / "table1_best-task.md").read_text().startswith("Reading: best-task.")
+    improvement = (out / "improvement.md").read_text()
+    assert "| Episodic Return | 100,000 | " in improvement and "random-bpnn" in improvement
+    with gzip.open(tmp_path / "a" / "erp-bpnn" / "seed0" / "metrics.csv.gz", "rt") as f:
+        assert f.readline().startswith("iteration,episodes")
+    with pytest.raises(ValueError, match="more than one"):
+        report([tmp_path / "a", tmp_path / "a"], tmp_path / "out2")
