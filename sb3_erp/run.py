@@ -40,7 +40,7 @@ from sb3_erp.common.callbacks import (
 from sb3_erp.common.checkpoint import CheckpointEvery, StopOnSignal, atomic_save
 from sb3_erp.common.metrics import MetricsCallback
 from sb3_erp.config import TrainConfig, budget_dependent_keys, policy_kwargs, read_run_config, resolve_goal
-from sb3_erp.envs import EPISODE_INFO_KEYS, EPISODE_STEPS, REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, reacher_id
+from sb3_erp.envs import EPISODE_STEPS, REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, monitor_kwargs, reacher_id
 from sb3_erp.mt_ppo import MultiTaskPPO
 from sb3_erp.run_folder import (
     CHECKPOINT,
@@ -78,7 +78,7 @@ def make_envs(config: TrainConfig) -> list[VecEnv]:
             env_id,
             n_envs=config.n_envs,
             seed=config.seed + k * TASK_SEED_STRIDE,
-            monitor_kwargs={"info_keywords": EPISODE_INFO_KEYS},
+            monitor_kwargs=monitor_kwargs(env_id),
         )
         for k, env_id in enumerate(config.envs)
     ]

@@ -293,10 +293,11 @@ def test_constructor_validates():
     import gymnasium as gym
     from stable_baselines3.common.env_util import make_vec_env
 
-    with pytest.raises(ValueError, match="pad every task"):
-        MultiTaskPPO(
-            "BPNNPolicy", [envs[0], make_vec_env(gym.make, env_kwargs={"id": "Reacher-v5"})], n_steps=50, batch_size=50
-        )
+    # Observations of other sizes are padded onto one input (no longer an error).
+    model = MultiTaskPPO(
+        "BPNNPolicy", [envs[0], make_vec_env(gym.make, env_kwargs={"id": "Reacher-v5"})], n_steps=50, batch_size=50
+    )
+    assert model.observation_layout == {"Reacher2DoF-v0": (0, 16), "Reacher-v5": (0, 10)}
 
 
 def test_env_ids_make_differently_seeded_tasks():

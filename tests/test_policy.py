@@ -267,8 +267,9 @@ def test_save_load_predict_roundtrip(tmp_path, policy):
 
 
 def test_policy_rejects_bad_spaces():
-    with pytest.raises(TypeError, match="flat Box action space"):
-        BPNNPolicy(OBS, spaces.Discrete(3), lambda _: 1e-3, action_spaces=[spaces.Discrete(3)])
+    with pytest.raises(TypeError, match=r"task 0: action space Dict.* is not supported"):
+        space = spaces.Dict({"a": spaces.Discrete(3)})
+        BPNNPolicy(OBS, space, lambda _: 1e-3, action_spaces=[space])
     with pytest.raises(ValueError, match="not the space of task 0"):
         BPNNPolicy(OBS, ACTS[1], lambda _: 1e-3, action_spaces=ACTS)
     with pytest.raises(NotImplementedError, match="gSDE"):

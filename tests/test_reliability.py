@@ -360,7 +360,12 @@ def test_nan_or_inf_from_an_env_stops_at_that_step():
     assert model.num_timesteps == 100 + 2 * 6
 
 
-def test_non_box_spaces_are_rejected():
-    cartpole = make_vec_env("CartPole-v1", n_envs=2)
-    with pytest.raises(TypeError, match=r"task 1: (observations|actions) must be a flat Box"):
-        MultiTaskPPO("BPNNPolicy", [make_reacher_tasks(n_envs=2)[0], cartpole], n_steps=50, batch_size=50)
+def test_unsupported_spaces_are_rejected_naming_the_task():
+    from tests.test_task_sets import ImageEnv, ToyEnv
+
+    images = make_vec_env(ImageEnv, n_envs=2)
+    with pytest.raises(TypeError, match=r"task 1 \(ImageEnv\): image observations"):
+        MultiTaskPPO("BPNNPolicy", [make_reacher_tasks(n_envs=2)[0], images], task_names=["arm", "ImageEnv"], n_steps=50)
+    dict_actions = make_vec_env(ToyEnv, n_envs=2, env_kwargs={"action_space": "dict"})
+    with pytest.raises(TypeError, match=r"task 0 \(toy\): action space Dict"):
+        MultiTaskPPO("BPNNPolicy", [dict_actions], task_names=["toy"], n_steps=50)

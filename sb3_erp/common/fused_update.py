@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.utils import explained_variance
@@ -58,6 +59,9 @@ def unsupported_reason(model: MultiTaskPPO) -> str | None:
     policy = model.policy
     if not isinstance(policy, BPNNPolicy):
         return f"policy {type(policy).__name__} is not a BPNNPolicy"
+    others = [str(s) for s in policy.action_spaces if not isinstance(s, spaces.Box)]
+    if others:
+        return f"tasks with action spaces {others} (the fused path has Gaussian heads only)"
     for name in ("evaluate_actions", "_distribution", "forward", "extract_features", "_features"):
         if getattr(type(policy), name) is not getattr(BPNNPolicy, name):
             return f"{type(policy).__name__} overrides {name}"

@@ -25,19 +25,32 @@ from sb3_erp.common.callbacks import MultiTaskCallback
 from sb3_erp.common.checkpoint import atomic_save
 
 METRICS = ("return", "distance", "path_deviation")
+#: Success rate per iteration, where the tasks' envs report SB3's ``is_success`` at episode ends.
+SUCCESS = "success_rate"
 #: For each metric, whether larger is better.
-HIGHER_IS_BETTER = {"return": True, "distance": False, "path_deviation": False}
+HIGHER_IS_BETTER = {"return": True, "distance": False, "path_deviation": False, SUCCESS: True}
 RECORD_COLUMNS = ("iteration", "episodes", "timesteps", "phase", "task")
 
 
-def metric_columns(task_names: Sequence[str]) -> list[str]:
-    """The columns of ``metrics.csv`` for these tasks, in order."""
+def has_success(records: Sequence[dict[str, Any]]) -> bool:
+    """Whether any record holds a success rate (some task's env reports ``is_success``)."""
+    return any(v is not None for r in records for v in (r.get(SUCCESS) or ()))
+
+
+def metric_columns(task_names: Sequence[str], success: bool = False) -> list[str]:
+    """The columns of ``metrics.csv`` for these tasks, in order (success columns last, and only
+    with ``success``: runs whose envs never report ``is_success`` keep the columns they always had).
+    """
     columns = list(RECORD_COLUMNS)
     for name in task_names:
         columns += [f"{name}/{m}" for m in METRICS]
         columns += [f"{name}/best_{m}" for m in METRICS]
         columns.append(f"{name}/erp")
     columns += [f"mean/best_{m}" for m in METRICS]
+    if success:
+        for name in task_names:
+            columns += [f"{name}/{SUCCESS}", f"{name}/best_{SUCCESS}"]
+        columns.append(f"mean/best_{SUCCESS}")
     return columns
 
 
@@ -45,27 +58,30 @@ class MetricRows:
     """Turns iteration records into ``metrics.csv`` rows, tracking each task's best values so far.
 
     :param task_names: the tasks, in the model's order.
+    :param success: whether to write success rates (see :func:`metric_columns`).
     """
 
-    def __init__(self, task_names: Sequence[str]) -> None:
+    def __init__(self, task_names: Sequence[str], success: bool = False) -> None:
         self.task_names = list(task_names)
-        self.columns = metric_columns(self.task_names)
+        self.success = success
+        self.columns = metric_columns(self.task_names, success)
         self.best: dict[tuple[int, str], float] = {}
 
     def row(self, record: dict[str, Any]) -> dict[str, Any]:
         """The row of ``record``; updates the running bests."""
         row: dict[str, Any] = {key: record[key] for key in RECORD_COLUMNS}
         row["task"] = self.task_names[record["task"]]
+        metrics = (*METRICS, SUCCESS) if self.success else METRICS
         for k, name in enumerate(self.task_names):
-            for m in METRICS:
-                value = record[m][k]
+            for m in metrics:
+                value = (record.get(m) or [None] * len(self.task_names))[k]
                 row[f"{name}/{m}"] = value
                 old = self.best.get((k, m))
                 if value is not None and (old is None or (value > old if HIGHER_IS_BETTER[m] else value < old)):
                     self.best[(k, m)] = value
                 row[f"{name}/best_{m}"] = self.best.get((k, m))
             row[f"{name}/erp"] = record["erp"][k]
-        for m in METRICS:
+        for m in metrics:
             values = [self.best.get((k, m)) for k in range(len(self.task_names))]
             row[f"mean/best_{m}"] = float(np.mean(values)) if all(v is not None for v in values) else None
         return row
@@ -101,17 +117,27 @@ class MetricsCallback(MultiTaskCallback):
         self._rows: MetricRows | None = None
 
     def _on_training_start(self) -> None:
-        self._rows = MetricRows(self.model.task_names)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.best_model_dir is not None:
             self.best_model_dir.mkdir(parents=True, exist_ok=True)
+        self._rewrite(has_success(self.model.history), self.model.history)
+
+    def _rewrite(self, success: bool, records: Sequence[dict[str, Any]]) -> None:
+        """Write the file afresh: the header, then the rows of ``records``."""
+        if self._file is not None:
+            self._file.close()
+        self._rows = MetricRows(self.model.task_names, success)
         self._file = open(self.path, "w", newline="")
         self._writer = csv.DictWriter(self._file, fieldnames=self._rows.columns)
         self._writer.writeheader()
-        self._writer.writerows(self._rows.row(record) for record in self.model.history)
+        self._writer.writerows(self._rows.row(record) for record in records)
         self._file.flush()
 
     def _on_iteration_end(self, record: dict[str, Any]) -> bool:
+        assert self._writer is not None and self._rows is not None
+        if not self._rows.success and has_success([record]):
+            # The first success reported: the file gains its success columns (earlier rows rewritten once).
+            self._rewrite(True, self.model.history[:-1])
         assert self._writer is not None and self._rows is not None
         previous_best = {k: self._rows.best.get((k, "return")) for k in range(self.model.n_tasks)}
         self._writer.writerow(self._rows.row(record))

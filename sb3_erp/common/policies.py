@@ -9,13 +9,41 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution
+from stable_baselines3.common.distributions import DiagGaussianDistribution, Distribution, make_proba_distribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_erp.common.bpnn import BPNN
+
+#: The action spaces a task may have, each with SB3's distribution for it.
+ACTION_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
+
+
+def check_action_space(space: spaces.Space, task: str) -> None:
+    """Raise a ``TypeError`` naming ``task`` unless its actions have a head and distribution here:
+    a flat Box (diagonal Gaussian), Discrete (categorical), 1-D MultiDiscrete (one categorical per
+    dimension) or 1-D MultiBinary (Bernoulli).
+
+    :param space: the task's action space.
+    :param task: how to name the task in the error.
+    """
+    flat = isinstance(space, spaces.Discrete) or (isinstance(space, ACTION_SPACES) and len(space.shape) == 1)
+    if not flat:
+        raise TypeError(
+            f"task {task}: action space {space} is not supported; tasks may act in a flat Box, Discrete, "
+            "1-D MultiDiscrete or 1-D MultiBinary space (flatten it with a wrapper of your own)"
+        )
+
+
+def head_size(space: spaces.Space) -> int:
+    """Outputs of a task's actor head: the Gaussian's mean, or the logits of its distribution."""
+    if isinstance(space, spaces.Discrete):
+        return int(space.n)
+    if isinstance(space, spaces.MultiDiscrete):
+        return int(np.sum(space.nvec))
+    return int(space.shape[0])  # Box (means) and MultiBinary (one logit per bit)
 
 
 def _hidden_sizes(net_arch: list[int] | dict[str, list[int]]) -> tuple[list[int], list[int]]:
@@ -58,7 +86,8 @@ class BPNNPolicy(ActorCriticPolicy):
     :param normalize_images: normalise image observations.
     :param optimizer_class: optimizer class (default Adam).
     :param optimizer_kwargs: optimizer keyword arguments (default ``eps=1e-5`` as SB3).
-    :param action_spaces: one Box action space per task; default ``[action_space]`` (one task).
+    :param action_spaces: one action space per task (flat Box, Discrete, 1-D MultiDiscrete or
+        MultiBinary, each with SB3's distribution for it); default ``[action_space]`` (one task).
     :param lateral: lateral connections between modules; ``False`` gives independent actor-critic
         pairs (the RANDOM-MLP baseline).
     :param lateral_output: whether the output heads receive laterals too (as in progressive nets).
@@ -97,11 +126,8 @@ class BPNNPolicy(ActorCriticPolicy):
         if use_sde:
             raise NotImplementedError("BPNNPolicy does not support gSDE (use_sde=True); use a Gaussian policy")
         action_spaces = [action_space] if action_spaces is None else list(action_spaces)
-        bad = [i for i, s in enumerate(action_spaces) if not isinstance(s, spaces.Box) or len(s.shape) != 1]
-        if bad:
-            raise TypeError(
-                f"BPNNPolicy needs a flat Box action space per task; tasks {bad} have {[action_spaces[i] for i in bad]}"
-            )
+        for i, space in enumerate(action_spaces):
+            check_action_space(space, str(i))
         if not 0 <= task < len(action_spaces):
             raise ValueError(f"task {task} out of range for {len(action_spaces)} tasks")
         if action_space != action_spaces[task]:
@@ -155,12 +181,17 @@ class BPNNPolicy(ActorCriticPolicy):
             ortho_init=self.ortho_init,
             lateral_gain=self.lateral_init_gain,
         )
-        self.actor = BPNN(hidden=pi_hidden, out_dims=[s.shape[0] for s in self.action_spaces], head_gain=0.01, **common)
+        self.actor = BPNN(hidden=pi_hidden, out_dims=[head_size(s) for s in self.action_spaces], head_gain=0.01, **common)
         self.critic = BPNN(hidden=vf_hidden, out_dims=[1] * self.n_tasks, head_gain=1.0, **common)
+        # A log-std per Box task; tasks with categorical or Bernoulli heads hold an empty one, so
+        # that index k is always task k's.
         self.log_stds = nn.ParameterList(
-            [nn.Parameter(th.full((s.shape[0],), float(self.log_std_init))) for s in self.action_spaces]
+            [
+                nn.Parameter(th.full((s.shape[0],) if isinstance(s, spaces.Box) else (0,), float(self.log_std_init)))
+                for s in self.action_spaces
+            ]
         )
-        self.action_dists = [DiagGaussianDistribution(s.shape[0]) for s in self.action_spaces]
+        self.action_dists = [make_proba_distribution(s) for s in self.action_spaces]
         # Buffers, so the selection and freezing travel with the state dict and are re-applied on load.
         self.register_buffer("_active_task", th.tensor(0, dtype=th.long))
         self.register_buffer("_laterals_frozen", th.tensor(False))
@@ -276,11 +307,11 @@ class BPNNPolicy(ActorCriticPolicy):
         with th.no_grad():
             features = super(ActorCriticPolicy, self).extract_features(obs_tensor, self.pi_features_extractor)
             # A distribution object of its own: the task's shared one may be mid-rollout.
-            distribution = DiagGaussianDistribution(space.shape[0]).proba_distribution(
-                self.actor(features, task), self.log_stds[task]
-            )
+            distribution = self._task_distribution(make_proba_distribution(space), features, task)
             actions = distribution.get_actions(deterministic=deterministic)
-        actions = np.clip(actions.cpu().numpy().reshape((-1, *space.shape)), space.low, space.high)
+        actions = actions.cpu().numpy().reshape((-1, *space.shape))
+        if isinstance(space, spaces.Box):
+            actions = np.clip(actions, space.low, space.high)
         if not vectorized_env:
             actions = actions.squeeze(axis=0)
         return actions, state
@@ -289,9 +320,14 @@ class BPNNPolicy(ActorCriticPolicy):
     def log_std(self) -> nn.Parameter:  # type: ignore[override]
         return self.log_stds[self.active_task]
 
+    def _task_distribution(self, distribution: Distribution, pi_features: th.Tensor, task: int) -> Distribution:
+        head = self.actor(pi_features, task)
+        if isinstance(distribution, DiagGaussianDistribution):
+            return distribution.proba_distribution(head, self.log_stds[task])
+        return distribution.proba_distribution(action_logits=head)  # type: ignore[call-arg]
+
     def _distribution(self, pi_features: th.Tensor) -> Distribution:
-        mean_actions = self.actor(pi_features, self.active_task)
-        return self.action_dist.proba_distribution(mean_actions, self.log_std)
+        return self._task_distribution(self.action_dist, pi_features, self.active_task)
 
     def _features(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         features = self.extract_features(obs)

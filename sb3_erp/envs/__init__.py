@@ -35,6 +35,13 @@ EPISODE_INFO_KEYS = ("distance", "path_deviation")
 TASK_SEED_STRIDE = 10_000
 
 
+def monitor_kwargs(env_id: str) -> dict[str, Any] | None:
+    """SB3 Monitor's keyword arguments for ``env_id``: the reachers' episode metrics
+    (:data:`EPISODE_INFO_KEYS`) for our reachers, nothing for other envs (whose infos lack them)."""
+    reachers = {reacher_id(d) for d in REACHER_DOFS}
+    return {"info_keywords": EPISODE_INFO_KEYS} if env_id in reachers else None
+
+
 def reacher_id(dof: int) -> str:
     """Gymnasium id of the ``dof``-link reacher."""
     return f"sb3_erp/Reacher{dof}DoF-v0"
@@ -111,6 +118,7 @@ __all__ = [
     "NLinkReacherEnv",
     "PadObservation",
     "make_reacher_tasks",
+    "monitor_kwargs",
     "padding_index",
     "reacher_id",
     "reacher_mjcf",

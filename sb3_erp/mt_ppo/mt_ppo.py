@@ -43,6 +43,15 @@ from sb3_erp.common.checkpoint import (
 from sb3_erp.common.fused_rollout import FusedRollout
 from sb3_erp.common.fused_update import FusedPPOUpdate, unsupported_reason
 from sb3_erp.common.normalization import SETTINGS, NormalizationStatistics, TaskNormalizers
+from sb3_erp.common.observations import (
+    VecFlattenObservation,
+    VecPadObservation,
+    check_observation_space,
+    input_layout,
+    needs_flattening,
+    to_input,
+)
+from sb3_erp.common.policies import check_action_space
 from sb3_erp.common.vec_env import (
     FastVecNormalize,
     VecCheckFinite,
@@ -51,7 +60,7 @@ from sb3_erp.common.vec_env import (
     get_env_state,
     set_env_state,
 )
-from sb3_erp.envs import EPISODE_INFO_KEYS, TASK_SEED_STRIDE
+from sb3_erp.envs import EPISODE_INFO_KEYS, TASK_SEED_STRIDE, monitor_kwargs
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
 from sb3_erp.mt_ppo.task_policy import TaskPolicy
 
@@ -89,9 +98,24 @@ def _iter_callbacks(callback: Any) -> Iterable[BaseCallback]:
 
 def _below_model_wrappers(env: VecEnv) -> VecEnv:
     """The env under the wrappers the model adds (episode sums, normalisation, finite checks)."""
-    while isinstance(env, (VecEpisodeReturn, VecNormalize, VecCheckFinite)):
+    while isinstance(env, (VecEpisodeReturn, VecNormalize, VecCheckFinite, VecPadObservation, VecFlattenObservation)):
         env = env.venv
     return env
+
+
+def _as_vec_env(env: VecEnv | str, n_envs: int, seed: int | None) -> VecEnv:
+    """A task's env as a VecEnv: env ids become ``n_envs`` Monitor-wrapped copies."""
+    if isinstance(env, str):
+        return make_vec_env(env, n_envs=n_envs, seed=seed, monitor_kwargs=monitor_kwargs(env))
+    if not isinstance(env, VecEnv):
+        raise TypeError(f"each task must be a VecEnv or an env id, got {type(env).__name__}")
+    return env
+
+
+def layout_description(layout: dict[str, tuple[int, int]], size: int) -> str:
+    """The input layout, said once in the log."""
+    parts = ", ".join(f"{name} -> [{start}:{stop}]" for name, (start, stop) in layout.items())
+    return f"observations flattened and zero-padded onto one input of {size} values: {parts}"
 
 
 def _task_name(env: VecEnv, index: int) -> str:
@@ -216,21 +240,27 @@ class MultiTaskPPO(PPO):
         self._fused_rollout = FusedRollout(self._fused)
         self._fused_checked = False
         self._fused_reason: str | None = None
-        self._task_envs = [
-            self._make_task_env(env, n_envs, None if seed is None else seed + k * TASK_SEED_STRIDE, gamma)
-            for k, env in enumerate(envs)
+        user_envs = [
+            _as_vec_env(env, n_envs, None if seed is None else seed + k * TASK_SEED_STRIDE) for k, env in enumerate(envs)
         ]
-        self._raw_envs = [_below_model_wrappers(env) for env in self._task_envs]
+        #: The tasks' envs as given, below the model's wrappers (raw observations and rewards).
+        self._raw_envs = [_below_model_wrappers(env) for env in user_envs]
         #: Each task's normalisation statistics when the model has no envs (loaded for inference).
         self._detached_normalization: list[NormalizationStatistics | None] = []
-        self._check_task_spaces(self._task_envs)
-        self.task_names = (
-            list(task_names) if task_names is not None else [_task_name(e, k) for k, e in enumerate(self._task_envs)]
-        )
-        if len(self.task_names) != len(self._task_envs) or len(set(self.task_names)) != len(self.task_names):
-            raise ValueError(f"task_names must be {len(self._task_envs)} distinct names, got {self.task_names}")
+        self.task_names = list(task_names) if task_names is not None else [_task_name(e, k) for k, e in enumerate(user_envs)]
+        if len(self.task_names) != len(user_envs) or len(set(self.task_names)) != len(self.task_names):
+            raise ValueError(f"task_names must be {len(user_envs)} distinct names, got {self.task_names}")
+        #: Every task's own observation space (what ``predict`` takes for that task).
+        self.task_observation_spaces = [e.observation_space for e in user_envs]
+        self._check_task_spaces(user_envs, self.task_names)
+        #: Where each task's (flattened) observation sits in the shared input, ``None`` when the
+        #: tasks already share one layout (see :mod:`sb3_erp.common.observations`).
+        self.observation_layout = input_layout(self.task_names, self.task_observation_spaces)
+        size = None if self.observation_layout is None else max(stop for _, stop in self.observation_layout.values())
+        self._task_envs = [self._make_task_env(env, size, gamma) for env in user_envs]
         self.task_observation_space = self._task_envs[0].observation_space if self._task_envs else None
         self.task_action_spaces = [e.action_space for e in self._task_envs]
+
         for k, env in enumerate(self._task_envs):
             if batch_size > n_steps * env.num_envs:
                 raise ValueError(
@@ -243,6 +273,7 @@ class MultiTaskPPO(PPO):
         self._active_task = 0
         self._requested_task: int | None = None
         self._iteration_episodes: list[dict[str, Any]] = []
+        self._iteration_successes: list[float] = []
         self._slots: list[_TaskSlot] = []
         super().__init__(
             policy,
@@ -265,11 +296,11 @@ class MultiTaskPPO(PPO):
 
     # --- construction ----------------------------------------------------------------------
 
-    def _make_task_env(self, env: VecEnv | str, n_envs: int, seed: int | None, gamma: float) -> VecEnv:
-        if isinstance(env, str):
-            env = make_vec_env(env, n_envs=n_envs, seed=seed, monitor_kwargs={"info_keywords": EPISODE_INFO_KEYS})
-        elif not isinstance(env, VecEnv):
-            raise TypeError(f"each task must be a VecEnv or an env id, got {type(env).__name__}")
+    def _make_task_env(self, env: VecEnv, size: int | None, gamma: float) -> VecEnv:
+        if size is not None:  # onto the shared input layout
+            if needs_flattening(env.observation_space):
+                env = VecFlattenObservation(env)
+            env = VecPadObservation(env, size)
         # NaN or inf from an env is an error at the step it appears, never silent corruption.
         env = VecCheckFinite(env, raise_exception=True)
         if self.normalize and unwrap_vec_normalize(env) is None:
@@ -278,29 +309,11 @@ class MultiTaskPPO(PPO):
             fast_statistics(normalizer)
         return VecEpisodeReturn(env)
 
-    def wrap_eval_env(self, env: VecEnv) -> VecEnv:
-        """Wrap an evaluation env like the training envs (normalisation frozen, raw rewards), so
-        that SB3's ``sync_envs_normalization`` can copy a task's statistics into it.
-
-        :param env: a VecEnv with a task's spaces.
-        """
-        env = VecCheckFinite(env, raise_exception=True)
-        if self.normalize:
-            env = FastVecNormalize(env, training=False, norm_reward=False, **{"gamma": self.gamma, **self.normalize_kwargs})
-        return VecEpisodeReturn(env)
-
     @staticmethod
-    def _check_task_spaces(envs: Sequence[VecEnv]) -> None:
-        for k, env in enumerate(envs):
-            if not isinstance(env.observation_space, spaces.Box) or len(env.observation_space.shape) != 1:
-                raise TypeError(f"task {k}: observations must be a flat Box, got {env.observation_space}")
-            if not isinstance(env.action_space, spaces.Box) or len(env.action_space.shape) != 1:
-                raise TypeError(f"task {k}: actions must be a flat Box, got {env.action_space}")
-            if env.observation_space.shape != envs[0].observation_space.shape:
-                raise ValueError(
-                    f"task {k} observes shape {env.observation_space.shape} but task 0 observes "
-                    f"{envs[0].observation_space.shape}: pad every task onto one layout (sb3_erp.envs.PadObservation)"
-                )
+    def _check_task_spaces(envs: Sequence[VecEnv], names: Sequence[str]) -> None:
+        for k, (env, name) in enumerate(zip(envs, names)):
+            check_observation_space(env.observation_space, f"{k} ({name})")
+            check_action_space(env.action_space, f"{k} ({name})")
 
     def _setup_model(self) -> None:
         self.policy_kwargs = {**self.policy_kwargs, "action_spaces": self.task_action_spaces}
@@ -353,6 +366,7 @@ class MultiTaskPPO(PPO):
             "_detached_normalization",
             "_slots",
             "_iteration_episodes",
+            "_iteration_successes",
             "_iteration_callbacks",
             "history",
             "_fused",
@@ -368,8 +382,8 @@ class MultiTaskPPO(PPO):
             # Once per learn() call (the policy's structure does not change within one).
             self._fused_reason = unsupported_reason(self)
             self._fused_checked = True
-            if self._fused_reason is not None and self.verbose >= 1:
-                print(f"MultiTaskPPO: SB3's own rollouts and updates are used (not the fused ones): {self._fused_reason}")
+            if self._fused_reason is not None:
+                self.logger.log(f"MultiTaskPPO: SB3's own rollouts and updates, not the fused ones: {self._fused_reason}")
         return self._fused_reason is None
 
     def train(self) -> None:
@@ -485,12 +499,16 @@ class MultiTaskPPO(PPO):
         index = self.task_index(task)
         if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
             return self.policy.predict(observation, state, episode_start, deterministic, task=index)  # SB3's error
-        shape = self.task_observation_space.shape
-        observation = np.asarray(observation)
-        if observation.shape[-len(shape) :] != shape or observation.ndim not in (len(shape), len(shape) + 1):
-            raise ValueError(
-                f"task {self.task_names[index]!r} observes shape {shape} (or (n_envs, *{shape})), got {observation.shape}"
-            )
+        space = self.task_observation_spaces[index]
+        if isinstance(space, spaces.Box):
+            shape = space.shape
+            observation = np.asarray(observation)
+            if observation.shape[-len(shape) :] != shape or observation.ndim not in (len(shape), len(shape) + 1):
+                raise ValueError(
+                    f"task {self.task_names[index]!r} observes shape {shape} (or (n_envs, *{shape})), got {observation.shape}"
+                )
+        if self.observation_layout is not None:
+            observation = to_input(space, observation, self.task_observation_space.shape[0])
         normalization = self.task_normalization(index)
         if normalization is not None:
             observation = normalization.normalize_obs(observation)  # type: ignore[assignment]
@@ -578,6 +596,9 @@ class MultiTaskPPO(PPO):
         total_timesteps, callback = super()._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
+        if self.observation_layout is not None:
+            size = self.task_observation_space.shape[0]
+            self.logger.log(f"MultiTaskPPO: {layout_description(self.observation_layout, size)}")
         active = self._active_task
         for k, slot in enumerate(self._slots):
             if k == active:
@@ -634,6 +655,7 @@ class MultiTaskPPO(PPO):
             success = info.get("is_success")
             if success is not None and dones is not None:
                 self.ep_success_buffer.append(success)
+                self._iteration_successes.append(float(success))
 
     def _phase_and_task(self) -> tuple[str, int]:
         """Phase and task of the iteration about to run (Algorithm 1)."""
@@ -650,16 +672,19 @@ class MultiTaskPPO(PPO):
     def _rollout(self, task: int, callback: BaseCallback, rollouts: int = 1) -> dict[str, float | None] | None:
         """``rollouts`` rollouts of ``n_steps`` on ``task`` into its buffer; the mean of their finished episodes."""
         self.set_task(task)
-        self._iteration_episodes = []
+        self._iteration_episodes, self._iteration_successes = [], []
         for _ in range(rollouts):
             if not self.collect_rollouts(self.env, callback, self.rollout_buffer, n_rollout_steps=self.n_steps):
                 return None
         episodes = self._iteration_episodes
         keys = {"return": "r", "return_norm": "r_norm", **{k: k for k in EPISODE_INFO_KEYS}}
-        return {
+        stats: dict[str, float | None] = {
             name: float(np.mean([e[key] for e in episodes])) if episodes and all(key in e for e in episodes) else None
             for name, key in keys.items()
         }
+        # SB3's is_success, reported at an episode's end (Meta-World, goal envs, ...).
+        stats["success_rate"] = float(np.mean(self._iteration_successes)) if self._iteration_successes else None
+        return stats
 
     def _evaluate(self, task: int, callback: BaseCallback) -> dict[str, float | None] | None:
         """A rollout of ``task`` with the latest parameters and no update."""
@@ -699,7 +724,7 @@ class MultiTaskPPO(PPO):
             "phase": phase,
             "task": task,
         }
-        for key in ("return", "return_norm", *EPISODE_INFO_KEYS):
+        for key in ("return", "return_norm", *EPISODE_INFO_KEYS, "success_rate"):
             record[key] = [s[key] if s is not None else None for s in stats]
         record["erp"] = [None] * self.n_tasks
         return record
@@ -710,8 +735,8 @@ class MultiTaskPPO(PPO):
         self.logger.record("multitask/trained_task", record["task"])
         self.logger.record("multitask/jumpstart", int(record["phase"] == JUMPSTART))
         for k, name in enumerate(self.task_names):
-            for key in ("return", "return_norm", *EPISODE_INFO_KEYS, "erp"):
-                if record[key][k] is not None:
+            for key in ("return", "return_norm", *EPISODE_INFO_KEYS, "success_rate", "erp"):
+                if record.get(key) is not None and record[key][k] is not None:
                     self.logger.record(f"task/{name}/{key}", record[key][k])
 
     def learn(
@@ -954,8 +979,18 @@ class MultiTaskPPO(PPO):
         envs_state = run_state["task_envs_state"]
         if restore_envs and envs_state is None:
             raise ValueError(f"{path} holds no env state to restore")
+        for k, (saved, space) in enumerate(zip(data.get("task_observation_spaces", []), model.task_observation_spaces)):
+            if saved != space:
+                raise ValueError(f"task {k} ({model.task_names[k]}): saved observation space {saved}, env has {space}")
         data = dict(data)
-        for key in ("task_names", "observation_space", "action_space", "n_envs"):
+        for key in (
+            "task_names",
+            "observation_space",
+            "action_space",
+            "n_envs",
+            "task_observation_spaces",
+            "observation_layout",
+        ):
             data.pop(key, None)
         model.__dict__.update(data)
         model.history = run_state["history"]
@@ -984,6 +1019,10 @@ class MultiTaskPPO(PPO):
         """A model for inference from saved attributes: no envs, every task's statistics detached."""
         model = cls(policy=data["policy_class"], envs=None, device=device, _init_setup_model=False)
         model.__dict__.update(data)
+        # Files from before per-task observation spaces: every task observed the shared space.
+        model.task_observation_spaces = data.get("task_observation_spaces", [model.task_observation_space] * model.n_tasks)
+        layout = data.get("observation_layout")  # SB3's JSON made its pairs lists
+        model.observation_layout = None if layout is None else {name: tuple(span) for name, span in layout.items()}
         model.history = run_state["history"]
         model.__dict__.update(kwargs)
         # No training loop to continue: the policy is built on task 0 (predict names its task).
