@@ -375,7 +375,7 @@ def _best_models(run: Path, episodes: int | None, n_envs: int, seed: int) -> Ite
     Uses ``best_at_<N>/`` for the smallest saved N >= ``episodes`` when the run saved snapshots,
     else ``best/`` (the best up to the end of the run). Every method sees the same goals (same seed).
     """
-    from sb3_erp.config import read_run_config
+    from sb3_erp.config import read_run_config, resolve_goal
     from sb3_erp.mt_ppo import MultiTaskPPO
     from sb3_erp.run import make_envs
 
@@ -387,6 +387,8 @@ def _best_models(run: Path, episodes: int | None, n_envs: int, seed: int) -> Ite
     if not folder.is_dir():
         return
     config = read_run_config(run / "config.yml")
+    goal = resolve_goal(config)  # the run's own goal (goal: seed follows the run's seed, not this one)
+    config.goal = None if goal is None else list(goal)
     config.n_envs = n_envs
     config.seed = seed
     envs = make_envs(config)

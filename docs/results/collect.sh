@@ -1,12 +1,15 @@
 #!/usr/bin/env bash
-# Copy a protocol's run records (small) into docs/results and draw the report there.
+# Copy a protocol's run records (small) into docs/results (or $DEST) and draw the report there.
 #   bash docs/results/collect.sh RUNS_DIR [CODE_DIR]
+#   DEST=docs/results/single_goal REPORT_ARGS="--reading all" bash docs/results/collect.sh RUNS_DIR
 # CODE_DIR: a checkout of the commit that made the runs (their run_info.json names it), needed
 # when the saved models' parameter layout differs from this checkout's (Figure 5 loads them).
 set -euo pipefail
 runs=$(cd "$1" && pwd)
 code=${2:-}
 here=$(cd "$(dirname "$0")" && pwd)
+code_root=$(cd "$here/../.." && pwd)
+if [ -n "${DEST:-}" ]; then mkdir -p "$DEST"; here=$(cd "$DEST" && pwd); fi
 for run in "$runs"/*/seed*; do
   [ -f "$run/metrics.csv" ] || continue
   dest="$here/runs/$(basename "$(dirname "$run")")/$(basename "$run")"
@@ -16,9 +19,10 @@ for run in "$runs"/*/seed*; do
   if [ -f "$run/final_model.zip" ]; then echo finished > "$dest/STATUS"; else echo "unfinished: $(($(wc -l < "$run/metrics.csv") - 1)) iterations" > "$dest/STATUS"; fi
 done
 if [ -n "$code" ]; then
-  cp "$here/../../sb3_erp/report.py" "$code/sb3_erp/report_now.py"
+  cp "$code_root/sb3_erp/report.py" "$code/sb3_erp/report_now.py"
   # From inside $code, so that its sb3_erp (not this checkout's) is the one imported.
   cd "$code" && PYTHONPATH="$code" python -c "import sys; from sb3_erp.report_now import report; report(sys.argv[1], sys.argv[2], finished_only=True)" "$runs" "$here"
 else
-  python -m sb3_erp.cli report "$runs" --out "$here" --finished-only --evaluate-policies
+  # shellcheck disable=SC2086
+  python -m sb3_erp.cli report "$runs" --out "$here" --finished-only --evaluate-policies ${REPORT_ARGS:-}
 fi

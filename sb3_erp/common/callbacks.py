@@ -192,7 +192,8 @@ class TaskSelectionCallback(MultiTaskCallback):
 
     def _on_iteration_end(self, record: dict[str, Any]) -> bool:
         record["erp"] = self.erp()
-        self.model.request_task(self.select(record))
+        if record["task"] is not None:  # None: every task was trained (MTPPO), nothing to choose
+            self.model.request_task(self.select(record))
         return True
 
     def select(self, record: dict[str, Any]) -> int:

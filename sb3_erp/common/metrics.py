@@ -70,7 +70,7 @@ class MetricRows:
     def row(self, record: dict[str, Any]) -> dict[str, Any]:
         """The row of ``record``; updates the running bests."""
         row: dict[str, Any] = {key: record[key] for key in RECORD_COLUMNS}
-        row["task"] = self.task_names[record["task"]]
+        row["task"] = "all" if record["task"] is None else self.task_names[record["task"]]
         metrics = (*METRICS, SUCCESS) if self.success else METRICS
         for k, name in enumerate(self.task_names):
             for m in metrics:

@@ -199,3 +199,36 @@ def to_input(space: spaces.Space, obs: Any, size: int | None) -> np.ndarray:
     out = np.zeros((batch.shape[0], size), dtype=batch.dtype)
     out[:, : batch.shape[1]] = batch
     return out if is_batch(space, obs) else out[0]
+
+
+class VecTaskId(VecEnvWrapper):
+    """A one-hot task id appended to a VecEnv's flat observations (garage's ``add-onehot``,
+    Meta-World's ``use_one_hot``), for policies shared by every task.
+
+    The model puts it after the task's normalisation, so the id reaches the policy as exact
+    zeros and ones.
+
+    :param venv: an env with flat Box observations.
+    :param task: the task's index.
+    :param n_tasks: the number of tasks.
+    """
+
+    def __init__(self, venv: VecEnv, task: int, n_tasks: int) -> None:
+        self.task, self.n_tasks = task, n_tasks
+        size = venv.observation_space.shape[0] + n_tasks  # type: ignore[index]
+        super().__init__(venv, observation_space=spaces.Box(-np.inf, np.inf, (size,), dtype=venv.observation_space.dtype))
+
+    def _append(self, obs: np.ndarray) -> np.ndarray:
+        one_hot = np.zeros((obs.shape[0], self.n_tasks), dtype=obs.dtype)
+        one_hot[:, self.task] = 1
+        return np.concatenate([obs, one_hot], axis=1)
+
+    def reset(self) -> VecEnvObs:
+        return self._append(np.asarray(self.venv.reset()))
+
+    def step_wait(self) -> VecEnvStepReturn:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        for i in np.flatnonzero(dones):
+            if "terminal_observation" in infos[i]:
+                infos[i]["terminal_observation"] = self._append(np.asarray(infos[i]["terminal_observation"])[None])[0]
+        return self._append(np.asarray(obs)), rewards, dones, infos

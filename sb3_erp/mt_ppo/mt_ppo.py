@@ -19,6 +19,7 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback, EventCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
@@ -46,12 +47,13 @@ from sb3_erp.common.normalization import SETTINGS, NormalizationStatistics, Task
 from sb3_erp.common.observations import (
     VecFlattenObservation,
     VecPadObservation,
+    VecTaskId,
     check_observation_space,
     input_layout,
     needs_flattening,
     to_input,
 )
-from sb3_erp.common.policies import check_action_space
+from sb3_erp.common.policies import SharedMlpPolicy, check_action_space
 from sb3_erp.common.vec_env import (
     FastVecNormalize,
     VecCheckFinite,
@@ -98,7 +100,9 @@ def _iter_callbacks(callback: Any) -> Iterable[BaseCallback]:
 
 def _below_model_wrappers(env: VecEnv) -> VecEnv:
     """The env under the wrappers the model adds (episode sums, normalisation, finite checks)."""
-    while isinstance(env, (VecEpisodeReturn, VecNormalize, VecCheckFinite, VecPadObservation, VecFlattenObservation)):
+    while isinstance(
+        env, (VecEpisodeReturn, VecNormalize, VecCheckFinite, VecPadObservation, VecFlattenObservation, VecTaskId)
+    ):
         env = env.venv
     return env
 
@@ -153,7 +157,8 @@ class MultiTaskPPO(PPO):
         All share the observation shape (pad them, see :class:`sb3_erp.envs.PadObservation`);
         each keeps its own Box action space. Give them without ``VecNormalize``: ``normalize``
         adds one per task. ``None`` only when loading (see :meth:`load`).
-    :param jumpstart_iterations: iterations per task in the jumpstart (the paper's K_init = 20).
+    :param jumpstart_iterations: iterations per task in the jumpstart (the paper's K_init = 20);
+        default 20, and 0 for :class:`~sb3_erp.common.policies.SharedMlpPolicy` (MTPPO has none).
     :param normalize: wrap every task in its own ``VecNormalize`` (rl-zoo3's ``normalize: true``),
         unless it already has one; the stats of each task travel with ``save``.
     :param normalize_kwargs: keyword arguments of ``VecNormalize`` (``gamma`` defaults to ``gamma``).
@@ -191,6 +196,7 @@ class MultiTaskPPO(PPO):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "BPNNPolicy": BPNNPolicy,
         "IndependentMlpPolicy": IndependentMlpPolicy,
+        "SharedMlpPolicy": SharedMlpPolicy,
     }
     policy: BPNNPolicy
 
@@ -198,7 +204,7 @@ class MultiTaskPPO(PPO):
         self,
         policy: str | type[BPNNPolicy],
         envs: Sequence[VecEnv | str],
-        jumpstart_iterations: int = 20,
+        jumpstart_iterations: int | None = None,
         normalize: bool = True,
         normalize_kwargs: dict[str, Any] | None = None,
         eval_updates_normalization: bool = True,
@@ -226,8 +232,15 @@ class MultiTaskPPO(PPO):
         envs = [] if envs is None else envs
         if isinstance(envs, (str, VecEnv)) or (len(envs) == 0 and _init_setup_model):
             raise TypeError("envs must be a non-empty list with one VecEnv (or env id) per task")
+        policy_class = self.policy_aliases.get(policy, policy) if isinstance(policy, str) else policy
+        #: MTPPO: one network for every task, a one-hot task id in its input, one update on all tasks.
+        self.shared = bool(getattr(policy_class, "task_id_inputs", False))
+        if jumpstart_iterations is None:
+            jumpstart_iterations = 0 if self.shared else 20
         if jumpstart_iterations < 0:
             raise ValueError(f"jumpstart_iterations must be >= 0, got {jumpstart_iterations}")
+        if self.shared and jumpstart_iterations:
+            raise ValueError("SharedMlpPolicy trains every task every iteration: jumpstart_iterations must be 0")
         self.jumpstart_iterations = jumpstart_iterations
         self.normalize = normalize
         self.normalize_kwargs = dict(normalize_kwargs or {})
@@ -257,7 +270,7 @@ class MultiTaskPPO(PPO):
         #: tasks already share one layout (see :mod:`sb3_erp.common.observations`).
         self.observation_layout = input_layout(self.task_names, self.task_observation_spaces)
         size = None if self.observation_layout is None else max(stop for _, stop in self.observation_layout.values())
-        self._task_envs = [self._make_task_env(env, size, gamma) for env in user_envs]
+        self._task_envs = [self._make_task_env(env, size, gamma, k, len(user_envs)) for k, env in enumerate(user_envs)]
         self.task_observation_space = self._task_envs[0].observation_space if self._task_envs else None
         self.task_action_spaces = [e.action_space for e in self._task_envs]
 
@@ -296,7 +309,7 @@ class MultiTaskPPO(PPO):
 
     # --- construction ----------------------------------------------------------------------
 
-    def _make_task_env(self, env: VecEnv, size: int | None, gamma: float) -> VecEnv:
+    def _make_task_env(self, env: VecEnv, size: int | None, gamma: float, task: int, n_tasks: int) -> VecEnv:
         if size is not None:  # onto the shared input layout
             if needs_flattening(env.observation_space):
                 env = VecFlattenObservation(env)
@@ -307,6 +320,8 @@ class MultiTaskPPO(PPO):
             env = FastVecNormalize(env, **{"gamma": gamma, **self.normalize_kwargs})
         elif (normalizer := unwrap_vec_normalize(env)) is not None:
             fast_statistics(normalizer)
+        if self.shared:  # after normalisation, so the id stays exact zeros and ones
+            env = VecTaskId(env, task, n_tasks)
         return VecEpisodeReturn(env)
 
     @staticmethod
@@ -459,6 +474,10 @@ class MultiTaskPPO(PPO):
             return unwrap_vec_normalize(self._task_envs[index])
         return self._detached_normalization[index] if self._detached_normalization else None
 
+    def _input_size(self) -> int:
+        """Values of the shared observation layout (the policy's input, less the task id if any)."""
+        return self.task_observation_space.shape[0] - (self.n_tasks if self.shared else 0)
+
     def task_policy(self, task: int | str) -> TaskPolicy:
         """A view of ``task`` with SB3's ``predict`` signature, for ``evaluate_policy`` and
         ``EvalCallback`` (raw observations in, see :class:`~sb3_erp.mt_ppo.task_policy.TaskPolicy`).
@@ -508,7 +527,7 @@ class MultiTaskPPO(PPO):
                     f"task {self.task_names[index]!r} observes shape {shape} (or (n_envs, *{shape})), got {observation.shape}"
                 )
         if self.observation_layout is not None:
-            observation = to_input(space, observation, self.task_observation_space.shape[0])
+            observation = to_input(space, observation, self._input_size())
         normalization = self.task_normalization(index)
         if normalization is not None:
             observation = normalization.normalize_obs(observation)  # type: ignore[assignment]
@@ -597,7 +616,7 @@ class MultiTaskPPO(PPO):
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
         if self.observation_layout is not None:
-            size = self.task_observation_space.shape[0]
+            size = self._input_size()
             self.logger.log(f"MultiTaskPPO: {layout_description(self.observation_layout, size)}")
         active = self._active_task
         for k, slot in enumerate(self._slots):
@@ -698,8 +717,63 @@ class MultiTaskPPO(PPO):
             if normalizer is not None:
                 normalizer.training = training
 
+    def _run_shared_iteration(self, callback: BaseCallback) -> dict[str, Any] | None:
+        """MTPPO's iteration: a rollout of every task, then one PPO update on all of them."""
+        self._requested_task = None
+        stats: list[dict[str, float | None] | None] = [None] * self.n_tasks
+        for task in range(self.n_tasks):
+            stats[task] = self._rollout(task, callback)
+            if stats[task] is None:
+                return None
+        self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
+        self._train_on_every_task()
+        self.set_task(0)
+        self.iteration += 1
+        record: dict[str, Any] = {
+            "iteration": self.iteration,
+            "episodes": self.num_episodes,
+            "timesteps": self.num_timesteps,
+            "phase": MAIN,
+            "task": None,  # every task
+        }
+        for key in ("return", "return_norm", *EPISODE_INFO_KEYS, "success_rate"):
+            record[key] = [s[key] for s in stats]  # type: ignore[index]
+        record["erp"] = [None] * self.n_tasks
+        return record
+
+    def _train_on_every_task(self) -> None:
+        """One PPO update (SB3's ``PPO.train``) on the union of every task's rollout buffer.
+
+        The buffers are concatenated into one, actions padded to the widest task's (the policy
+        reads each sample's own columns, routed by its one-hot task id), so minibatches mix tasks.
+        """
+        buffers = [slot.rollout_buffer for slot in self._slots]
+        width = max(get_action_dim(space) for space in self.task_action_spaces)
+        rows = sum(b.buffer_size * b.n_envs for b in buffers)
+        padded = spaces.Box(-np.inf, np.inf, (width,), dtype=np.float32)
+        joint = RolloutBuffer(
+            rows, self.observation_space, padded, device=self.device, gamma=self.gamma, gae_lambda=self.gae_lambda
+        )
+        start = 0
+        for buffer in buffers:
+            n = buffer.buffer_size * buffer.n_envs
+            part = slice(start, start + n)
+            joint.observations[part, 0] = buffer.observations.reshape(n, -1)
+            joint.actions[part, 0, : buffer.action_dim] = buffer.actions.reshape(n, -1)
+            for name in ("rewards", "returns", "episode_starts", "values", "log_probs", "advantages"):
+                getattr(joint, name)[part, 0] = getattr(buffer, name).reshape(n)
+            start += n
+        joint.pos, joint.full = rows, True
+        self.rollout_buffer, self.action_space = joint, padded
+        try:
+            PPO.train(self)
+        finally:
+            self._load_slot(self._active_task)
+
     def _run_iteration(self, callback: BaseCallback) -> dict[str, Any] | None:
         """One multi-task iteration; its record, or ``None`` if a callback stopped it midway."""
+        if self.shared:
+            return self._run_shared_iteration(callback)
         phase, task = self._phase_and_task()
         self._requested_task = None
         self.policy.freeze_laterals(phase == JUMPSTART)
@@ -732,7 +806,7 @@ class MultiTaskPPO(PPO):
     def _log_record(self, record: dict[str, Any]) -> None:
         self.logger.record("multitask/iteration", record["iteration"])
         self.logger.record("multitask/episodes", record["episodes"])
-        self.logger.record("multitask/trained_task", record["task"])
+        self.logger.record("multitask/trained_task", -1 if record["task"] is None else record["task"])  # -1: all
         self.logger.record("multitask/jumpstart", int(record["phase"] == JUMPSTART))
         for k, name in enumerate(self.task_names):
             for key in ("return", "return_norm", *EPISODE_INFO_KEYS, "success_rate", "erp"):

@@ -1,0 +1,96 @@
+"""MTPPO: SharedMlpPolicy, one network for every task, one update on every task's rollouts (issue 2/7)."""
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import PPO
+
+from sb3_erp import MultiTaskPPO, StopTrainingOnEpisodes
+from sb3_erp.common.policies import SharedMlpPolicy
+from tests.test_mt_ppo import StopAfter
+from tests.test_task_sets import _toy
+
+
+def _model(seed=0, **kwargs):
+    envs = [_toy("box", size=3, seed=seed), _toy("discrete", size=4, seed=seed + 1), _toy("box", size=2, seed=seed + 2)]
+    return MultiTaskPPO(
+        "SharedMlpPolicy", envs, task_names=["a", "b", "c"], n_steps=20, batch_size=20, seed=seed, **kwargs
+    )
+
+
+def test_one_network_heads_per_action_space_and_task_ids():
+    model = _model()
+    policy = model.policy
+    assert isinstance(policy, SharedMlpPolicy) and model.jumpstart_iterations == 0
+    assert policy.head_of_task == [0, 1, 0]  # a and c act in the same Box: one head
+    assert model.task_observation_space.shape == (4 + 3,)  # padded to 4, then the one-hot id
+    obs = model.task_envs[1].reset()
+    np.testing.assert_array_equal(obs[:, -3:], [[0, 1, 0]] * 2)
+
+
+def test_every_iteration_updates_once_on_every_tasks_rollout(monkeypatch):
+    model = _model()
+    seen = []
+    original = PPO.train
+
+    def spy(self):
+        ids = self.rollout_buffer.observations[:, 0, -3:]
+        seen.append((self.rollout_buffer.buffer_size, ids.sum(axis=0).tolist()))
+        original(self)
+
+    monkeypatch.setattr(PPO, "train", spy)
+    model.learn(10**9, callback=StopAfter(3))
+    assert seen == [(120, [40.0, 40.0, 40.0])] * 3  # 3 tasks x 20 steps x 2 envs, one update each
+    record = model.history[-1]
+    assert record["task"] is None and record["phase"] == "main"
+    assert all(v is not None for v in record["return"])
+    assert [r["episodes"] for r in model.history] == [12, 24, 36]  # 4 episodes per task per iteration
+
+
+def test_each_tasks_gradient_reaches_only_its_head():
+    model = _model()
+    model.learn(10**9, callback=StopAfter(1))
+    policy = model.policy
+    buffer = model._slots[1].rollout_buffer  # task b: the discrete head
+    obs = th.as_tensor(buffer.observations.reshape(-1, 7), dtype=th.float32)
+    actions = th.as_tensor(buffer.actions.reshape(-1, 1), dtype=th.float32)
+    policy.optimizer.zero_grad()
+    values, log_prob, entropy = policy.evaluate_actions(obs, actions)
+    (log_prob.sum() + values.sum() + entropy.sum()).backward()
+    assert policy.action_nets[0].weight.grad is None or not policy.action_nets[0].weight.grad.any()
+    assert policy.action_nets[1].weight.grad.abs().sum() > 0
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.mlp_extractor.parameters())
+
+
+def test_mixed_minibatches_are_routed_to_each_tasks_head():
+    model = _model()
+    model.learn(10**9, callback=StopAfter(1))
+    policy = model.policy
+    parts = []
+    for k in range(3):
+        buffer = model._slots[k].rollout_buffer
+        obs = th.as_tensor(buffer.observations.reshape(-1, 7)[:6], dtype=th.float32)
+        acts = th.as_tensor(buffer.actions.reshape(-1, buffer.action_dim)[:6], dtype=th.float32)
+        policy.set_task(k)
+        expected = policy.get_distribution(obs).log_prob(acts[:, 0].long() if k == 1 else acts)
+        padded = th.zeros(6, 2)  # the widest task's actions (Box(2))
+        padded[:, : acts.shape[1]] = acts
+        parts.append((obs, padded, expected))
+    obs = th.cat([p[0] for p in parts])
+    actions = th.cat([p[1] for p in parts])
+    _, log_prob, _ = policy.evaluate_actions(obs, actions)
+    th.testing.assert_close(log_prob, th.cat([p[2] for p in parts]))
+
+
+def test_predict_save_load_per_task(tmp_path):
+    model = _model()
+    model.learn(10**9, callback=StopTrainingOnEpisodes(30))
+    model.save(tmp_path / "mtppo.zip")
+    loaded = MultiTaskPPO.load(tmp_path / "mtppo.zip")
+    for task, space in enumerate(model.task_action_spaces):
+        obs = model.task_raw_env(task).reset()
+        actions = model.predict(obs, task=task, deterministic=True)[0]
+        assert all(space.contains(np.asarray(a, dtype=space.dtype)) for a in actions)
+        np.testing.assert_array_equal(loaded.predict(obs, task=task, deterministic=True)[0], actions)
+    with pytest.raises(ValueError, match="jumpstart_iterations must be 0"):
+        _model(jumpstart_iterations=5)
