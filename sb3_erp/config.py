@@ -20,7 +20,7 @@ import yaml
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 DEFAULT_CONFIG = HYPERPARAMS_DIR / "reacher.yml"
 
-POLICIES = ("BPNNPolicy", "IndependentMlpPolicy")
+POLICIES = ("BPNNPolicy", "IndependentMlpPolicy", "SharedMlpPolicy")
 TASK_SELECTIONS = ("erp", "random", "round-robin", "tscl-online", "tscl-window", "tscl-sampling")
 
 
@@ -39,7 +39,10 @@ class TrainConfig:
     normalize: bool = True
     policy: str = "BPNNPolicy"
     policy_kwargs: str = "dict(net_arch=[2, 2, 2], activation_fn=nn.Tanh)"
-    n_episodes: int = 100_000
+    #: Episode budget across tasks (training and evaluation); ``null`` for none.
+    n_episodes: int | None = 100_000
+    #: Step budget across tasks (rl-zoo3's key), checked at iteration ends; ``null`` for none.
+    n_timesteps: int | None = None
     n_steps: int = 100
     batch_size: int = 32
     n_epochs: int = 5
@@ -86,7 +89,8 @@ _TYPES: dict[str, tuple[type, ...]] = {
     "normalize": (bool,),
     "policy": (str,),
     "policy_kwargs": (str, dict),
-    "n_episodes": (int,),
+    "n_episodes": (int, type(None)),
+    "n_timesteps": (int, type(None)),
     "n_steps": (int,),
     "batch_size": (int,),
     "n_epochs": (int,),
@@ -171,8 +175,11 @@ def validate(raw: Any, where: str = "config") -> TrainConfig:
             hint = difflib.get_close_matches(env_id, list(gym.registry), n=1)
             raise ConfigError(f"{where}: envs: unknown env id {env_id!r}" + (f" (did you mean {hint[0]!r}?)" if hint else ""))
     require(0 < config.teacher_alpha <= 1, "teacher_alpha", "must be in (0, 1]")
-    for key in ("n_envs", "n_steps", "n_epochs", "n_episodes", "checkpoint_every", "eval_rollouts"):
+    for key in ("n_envs", "n_steps", "n_epochs", "checkpoint_every", "eval_rollouts"):
         require(getattr(config, key) >= 1, key, "must be >= 1")
+    for key in ("n_episodes", "n_timesteps"):
+        require(getattr(config, key) is None or getattr(config, key) >= 1, key, "must be >= 1 or null")
+    require(config.n_episodes is not None or config.n_timesteps is not None, "n_episodes", "or n_timesteps must be set")
     require(config.batch_size >= 2, "batch_size", "must be >= 2")
     require(
         config.batch_size <= config.n_steps * config.n_envs,
@@ -191,27 +198,35 @@ def validate(raw: Any, where: str = "config") -> TrainConfig:
     require(config.selection in ("argmax", "softmax", "epsilon"), "selection", "must be argmax, softmax or epsilon")
     require(config.erp_returns in ("normalized", "raw"), "erp_returns", "must be normalized or raw")
     require(config.window >= 2, "window", "must be >= 2 (a slope needs two points)")
+    shared = config.policy == "SharedMlpPolicy"
     require(
-        config.jumpstart_iterations >= config.window,
+        shared or config.jumpstart_iterations >= config.window,
         "jumpstart_iterations",
         f"must be at least the ERP window ({config.window}) so every task has an ERP when the main loop starts",
     )
+    require(not shared or config.jumpstart_iterations == 0, "jumpstart_iterations", "must be 0 with SharedMlpPolicy")
     require(config.temperature > 0, "temperature", "must be > 0")
     require(0 <= config.epsilon <= 1, "epsilon", "must be in [0, 1]")
     require(config.seed >= 0, "seed", "must be >= 0")
     policy_kwargs(config, where)
-    if config.goal is not None:
-        from sb3_erp.envs import REACHER_DOFS, reacher_id
-        from sb3_erp.envs.reacher import check_goal
-
-        reacher_ids = {reacher_id(d) for d in REACHER_DOFS}
-        require(all(e in reacher_ids for e in config.envs), "goal", "applies to the sb3_erp reachers only")
-        if config.goal != "seed":
-            try:
-                check_goal(config.goal)
-            except ValueError as exc:
-                raise ConfigError(f"{where}: goal must be null, 'seed' or [x, y]: {exc}") from None
+    _check_goal(config, where)
     return config
+
+
+def _check_goal(config: TrainConfig, where: str) -> None:
+    """``goal`` is null, ``seed`` or a reachable ``[x, y]``, and only for the reachers."""
+    if config.goal is None:
+        return
+    from sb3_erp.envs import REACHER_DOFS, reacher_id
+    from sb3_erp.envs.reacher import check_goal
+
+    if not all(e in {reacher_id(d) for d in REACHER_DOFS} for e in config.envs):
+        raise ConfigError(f"{where}: goal applies to the sb3_erp reachers only, got {config.goal!r}")
+    if config.goal != "seed":
+        try:
+            check_goal(config.goal)
+        except ValueError as exc:
+            raise ConfigError(f"{where}: goal must be null, 'seed' or [x, y]: {exc}") from None
 
 
 def resolve_goal(config: TrainConfig) -> tuple[float, float] | None:

@@ -288,10 +288,13 @@ def _train_locked(
         model = MultiTaskPPO(config.policy, envs, verbose=verbose, **model_kwargs(config))
     done = model.history[-1]["episodes"] if model.history else 0
     if resume and config.n_episodes != saved.n_episodes:
-        if config.n_episodes < done:
+        if config.n_episodes is None or config.n_episodes < done:
             raise RunFolderError(f"{out}: the run has already done {done} episodes, more than --episodes {config.n_episodes}")
         save_config(config, out / CONFIG)  # the run's budget is now this one
-    if done < config.n_episodes:
+    unfinished = (config.n_episodes is None or done < config.n_episodes) and (
+        config.n_timesteps is None or model.num_timesteps < config.n_timesteps
+    )
+    if unfinished:
         (out / FINAL_MODEL).unlink(missing_ok=True)  # an extended run is unfinished until its new end
     logger = configure(str(_logger_dir(out)), ["stdout", "csv", "log"] if verbose else ["csv", "log"])
     if config.tensorboard_log:
@@ -302,17 +305,18 @@ def _train_locked(
     stop = StopOnSignal()
     callbacks = [
         make_selector(config),
-        StopTrainingOnEpisodes(config.n_episodes),
+        *([StopTrainingOnEpisodes(config.n_episodes)] if config.n_episodes is not None else []),
         MetricsCallback(out / METRICS, best_model_dir=out / "best", snapshot_episodes=SNAPSHOT_EPISODES),
         CheckpointEvery(checkpoint, every=config.checkpoint_every),
         stop,
         *_user_callbacks(config),
     ]
     # Every reacher episode is 50 steps, so there the episode budget is also a step budget; other
-    # envs stop on episodes alone. The progress bar counts episodes either way.
+    # envs stop on episodes (or n_timesteps). With an episode budget the progress bar counts episodes.
     reachers = all(env_id in _REACHER_IDS for env_id in config.envs)
-    total_timesteps = config.n_episodes * EPISODE_STEPS if reachers else 2**62
-    if done < config.n_episodes:
+    budgets = [2**62 if config.n_episodes is None or not reachers else config.n_episodes * EPISODE_STEPS]
+    total_timesteps = min(budgets + ([config.n_timesteps] if config.n_timesteps is not None else []))
+    if unfinished:
         model.learn(
             total_timesteps - model.num_timesteps,
             callback=callbacks,

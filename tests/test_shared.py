@@ -13,9 +13,7 @@ from tests.test_task_sets import _toy
 
 def _model(seed=0, **kwargs):
     envs = [_toy("box", size=3, seed=seed), _toy("discrete", size=4, seed=seed + 1), _toy("box", size=2, seed=seed + 2)]
-    return MultiTaskPPO(
-        "SharedMlpPolicy", envs, task_names=["a", "b", "c"], n_steps=20, batch_size=20, seed=seed, **kwargs
-    )
+    return MultiTaskPPO("SharedMlpPolicy", envs, task_names=["a", "b", "c"], n_steps=20, batch_size=20, seed=seed, **kwargs)
 
 
 def test_one_network_heads_per_action_space_and_task_ids():

@@ -192,7 +192,7 @@ class TaskSelectionCallback(MultiTaskCallback):
 
     def _on_iteration_end(self, record: dict[str, Any]) -> bool:
         record["erp"] = self.erp()
-        if record["task"] is not None:  # None: every task was trained (MTPPO), nothing to choose
+        if "task" not in record or record["task"] is not None:  # None: every task trained (MTPPO), no choice
             self.model.request_task(self.select(record))
         return True
 
