@@ -208,6 +208,39 @@ def write_table(rows: list[dict[str, Any]], runs: dict[str, dict[int, Path]], ou
     return markdown
 
 
+def write_paper_gap(tables: dict[str, list[dict[str, Any]]], out: Path) -> str | None:
+    """``paper_gap.md``: per reading and metric, how far our Table I is from the paper's: the mean
+    absolute difference over the cells both have (methods x thresholds, paper units), and how many
+    of our means fall within the paper's mean ± its std."""
+    lines = [
+        "Distance of Table I from the paper's, per reading: mean |ours - paper| over the cells "
+        "(methods x thresholds, paper units: return, cm), and cells whose mean lies within the paper's mean ± std.",
+        "",
+        "| reading | " + " | ".join(f"{LABELS[m]}: mean abs. diff. | within paper ± std" for m in METRICS) + " |",
+        "|---" * (1 + 2 * len(METRICS)) + "|",
+    ]
+    found = False
+    for reading, rows in tables.items():
+        cells = []
+        for metric in METRICS:
+            gaps, inside = [], 0
+            for row in (r for r in rows if r["metric"] == metric):
+                for method, ref in PAPER_TABLE[metric].items():
+                    if row.get(method) is None:
+                        continue
+                    mean, std = ref[THRESHOLDS.index(row["episodes"])]
+                    gaps.append(abs(row[method][0] - mean))
+                    inside += abs(row[method][0] - mean) <= std
+            found = found or bool(gaps)
+            cells += [f"{np.mean(gaps):.2f}" if gaps else "n/a", f"{inside} of {len(gaps)}"]
+        lines.append(f"| {reading} | " + " | ".join(cells) + " |")
+    if not found:
+        return None
+    text = "\n".join(lines) + "\n"
+    (out / "paper_gap.md").write_text(text)
+    return text
+
+
 def write_iqm(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], list[dict[str, Any]]], out: Path) -> str:
     """IQM with 95% bootstrap CIs over seeds at each threshold (at the paper's scale)."""
     lines = ["| metric | episodes | " + " | ".join(runs) + " |", "|---" * (2 + len(runs)) + "|"]
@@ -551,8 +584,10 @@ def report(
     order = ["erp-bpnn", "random-bpnn", "random-mlp"]
     runs = dict(sorted(runs.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)))
     metrics = {(m, s): read_metrics(metrics_file(run)) for m, seeds in runs.items() for s, run in seeds.items()}  # type: ignore[arg-type]
-    for reading in readings:
-        write_table(table(runs, metrics, reading), runs, out, reading)
+    tables = {reading: table(runs, metrics, reading) for reading in readings}
+    for reading, rows in tables.items():
+        write_table(rows, runs, out, reading)
+    write_paper_gap(tables, out)
     write_iqm(runs, metrics, out)
     if baseline is not None:
         write_improvement(runs, metrics, out, baseline)

@@ -84,6 +84,8 @@ def test_report_reads_records_from_several_folders(tmp_path):
     assert list(find_runs(tmp_path / "a", finished_only=True)) == ["erp-bpnn"]
     out = report([tmp_path / "a", tmp_path / "b"], tmp_path / "out", readings=("best-task",), baseline="random-bpnn")
     assert (out / "table1_best-task.md").read_text().startswith("Reading: best-task.")
+    gap = (out / "paper_gap.md").read_text()
+    assert "| best-task | " in gap and " of 8 |" in gap  # 2 methods with a paper column x 4 thresholds
     improvement = (out / "improvement.md").read_text()
     assert "| Episodic Return | 100,000 | " in improvement and "random-bpnn" in improvement
     with gzip.open(tmp_path / "a" / "erp-bpnn" / "seed0" / "metrics.csv.gz", "rt") as f:
