@@ -1,4 +1,5 @@
-"""The naive way to build the paper's loop from stock SB3: one PPO per task on gymnasium envs.
+"""The naive way to build the paper's loop from stock SB3: one PPO per task on gymnasium envs,
+for the paper's reachers or any shipped task set.
 
 Each iteration trains the selected task's PPO for one rollout (``learn(n_steps * n_envs)``) and
 evaluates every other task with a ``predict`` loop of the same length. It is what a user would
@@ -8,43 +9,42 @@ write without sb3-erp, and the baseline that ``sb3-erp bench`` measures against.
 from __future__ import annotations
 
 import numpy as np
-import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_erp.envs import make_reacher_tasks
+from sb3_erp.config import DEFAULT_CONFIG, TrainConfig, load_config, policy_kwargs
+from sb3_erp.run import make_envs, model_kwargs
 
 
 class NaiveMultiTask:
-    """One stock PPO (``MlpPolicy`` [2, 2, 2], tanh) per reacher, with the paper's PPO settings.
+    """One stock PPO (``MlpPolicy``) per task with a config's settings: by default the paper's
+    (the reachers, [2, 2, 2] tanh, rl-zoo3's Reacher hyperparameters).
 
     :param seed: seed of the envs and models.
-    :param n_envs: copies per task.
+    :param n_envs: copies per task (the config's when a config is given).
+    :param config: a :class:`sb3_erp.config.TrainConfig` (any shipped task set); default the paper's.
     """
 
-    def __init__(self, seed: int = 0, n_envs: int = 8) -> None:
-        self.envs = [VecNormalize(e, gamma=0.9) for e in make_reacher_tasks(n_envs=n_envs, seed=seed, vectorized=False)]
+    def __init__(self, seed: int = 0, n_envs: int = 8, config: TrainConfig | None = None) -> None:
+        if config is None:
+            config = load_config(DEFAULT_CONFIG, "erp-bpnn", {"n_envs": n_envs, "seed": seed})
+        kwargs = model_kwargs(config)
+        envs = make_envs(config, vectorized=False)
+        self.envs = [VecNormalize(e, gamma=config.gamma) if config.normalize else e for e in envs]
+        ppo_keys = ("n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "learning_rate", "clip_range")
+        ppo_keys += ("ent_coef", "vf_coef", "max_grad_norm")
         self.models = [
             PPO(
                 "MlpPolicy",
                 env,
-                n_steps=100,
-                batch_size=32,
-                n_epochs=5,
-                gamma=0.9,
-                gae_lambda=1.0,
-                learning_rate=1.04019e-4,
-                clip_range=0.3,
-                ent_coef=7.52585e-08,
-                vf_coef=0.950368,
-                max_grad_norm=0.9,
-                policy_kwargs=dict(net_arch=[2, 2, 2], activation_fn=th.nn.Tanh),
-                seed=seed + k,
+                policy_kwargs=policy_kwargs(config),
+                seed=config.seed + k,
+                **{key: kwargs[key] for key in ppo_keys},
             )
             for k, env in enumerate(self.envs)
         ]
         self.obs = [env.reset() for env in self.envs]
-        self.rng = np.random.default_rng(seed)
+        self.rng = np.random.default_rng(config.seed)
         self.steps = 0
 
     def iteration(self) -> None:

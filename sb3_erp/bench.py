@@ -46,7 +46,7 @@ def _timed(obj: Any, name: str, bucket: dict[str, float], key: str) -> None:
 
 
 class _Ours:
-    """Our side: the paper's configuration in the main loop (no jumpstart: every iteration steps all tasks)."""
+    """Our side: a config's method in the main loop (no jumpstart: every iteration steps all tasks)."""
 
     def __init__(self, method: str, config_path: str | Path = DEFAULT_CONFIG, fused: bool = True, warmup: int = 3) -> None:
         self.config = load_config(config_path, method)
@@ -87,13 +87,13 @@ class _Ours:
 
 
 class _Naive:
-    """The naive stock-SB3 loop of ``benchmarks/naive.py``."""
+    """The naive stock-SB3 loop of ``benchmarks/naive.py`` for the same task set."""
 
-    def __init__(self, warmup: int = 3) -> None:
+    def __init__(self, method: str, config_path: str | Path = DEFAULT_CONFIG, warmup: int = 3) -> None:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
         from benchmarks.naive import NaiveMultiTask
 
-        self.naive = NaiveMultiTask()
+        self.naive = NaiveMultiTask(config=load_config(config_path, method))
         for _ in range(warmup):
             self.naive.iteration()
         self.elapsed, self.iterations = 0.0, 0
@@ -110,7 +110,12 @@ class _Naive:
 
 
 def bench(
-    method: str = "erp-bpnn", iterations: int = 50, naive: bool = True, unfused: bool = False, blocks: int = 5
+    method: str = "erp-bpnn",
+    iterations: int = 50,
+    naive: bool = True,
+    unfused: bool = False,
+    blocks: int = 5,
+    config: str | Path = DEFAULT_CONFIG,
 ) -> dict[str, Any]:
     """Run every side and return the figures (also printed as JSON by the CLI).
 
@@ -122,16 +127,17 @@ def bench(
     :param naive: also time the naive loop.
     :param unfused: also time our code with SB3's own ``collect_rollouts`` and ``train`` (``fused=False``).
     :param blocks: number of alternating blocks.
+    :param config: the hyperparameter file holding ``method`` (any shipped task set).
     """
     th.set_num_threads(1)
-    result: dict[str, Any] = {"method": method, "iterations": iterations}
-    ours = _Ours(method)
+    result: dict[str, Any] = {"method": method, "config": Path(config).name, "iterations": iterations}
+    ours = _Ours(method, config)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     sides: dict[str, Any] = {"": ours}
     if unfused:
-        sides["unfused_"] = _Ours(method, fused=False)
+        sides["unfused_"] = _Ours(method, config, fused=False)
     if naive:
-        sides["naive_"] = _Naive()
+        sides["naive_"] = _Naive(method, config)
     blocks = max(1, min(blocks, iterations))
     sizes = [iterations // blocks + (1 if b < iterations % blocks else 0) for b in range(blocks)]
     for size in sizes:
@@ -145,8 +151,8 @@ def bench(
     return result
 
 
-def main(method: str, iterations: int, naive: bool = True, unfused: bool = False) -> int:
-    result = bench(method, iterations, naive, unfused)
+def main(method: str, iterations: int, naive: bool = True, unfused: bool = False, config: str | Path = DEFAULT_CONFIG) -> int:
+    result = bench(method, iterations, naive, unfused, config=config)
     for key, value in result.items():
         print(f"{key:>40}: {value:.4f}" if isinstance(value, float) else f"{key:>40}: {value}")
     print(json.dumps(result))

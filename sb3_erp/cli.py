@@ -119,7 +119,7 @@ def _report(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from sb3_erp.bench import main
 
-    return main(args.method, args.iterations, naive=not args.no_naive, unfused=args.unfused)
+    return main(args.method, args.iterations, naive=not args.no_naive, unfused=args.unfused, config=args.config)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -179,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bn = commands.add_parser("bench", help="seconds per iteration against the naive stock-SB3 loop (JSON last line)")
     bn.add_argument("--method", default="erp-bpnn")
+    bn.add_argument("--config", default=str(DEFAULT_CONFIG), help="any shipped task set (default: the paper's reachers)")
     bn.add_argument("--iterations", type=int, default=50)
     bn.add_argument("--no-naive", action="store_true", help="skip the naive loop")
     bn.add_argument(

@@ -63,8 +63,13 @@ __all__ = ["CHECKPOINT", "FINAL_MODEL", "LEGACY_CHECKPOINT", "has_checkpoint", "
 _REACHER_IDS = {reacher_id(d): d for d in REACHER_DOFS}
 
 
-def make_envs(config: TrainConfig) -> list[VecEnv]:
-    """The tasks' VecEnvs: the padded reachers, or plain ``make_vec_env`` for other ids."""
+def make_envs(config: TrainConfig, vectorized: bool = True) -> list[VecEnv]:
+    """The tasks' VecEnvs: the padded reachers, or plain ``make_vec_env`` for other ids.
+
+    :param config: the run's config.
+    :param vectorized: the reachers as :class:`~sb3_erp.envs.vec_reacher.ReacherVecEnv` (else
+        SB3's stack of gymnasium envs, as a user without sb3-erp would build them).
+    """
     if all(env_id in _REACHER_IDS for env_id in config.envs):
         goal = resolve_goal(config)
         return make_reacher_tasks(
@@ -72,6 +77,7 @@ def make_envs(config: TrainConfig) -> list[VecEnv]:
             seed=config.seed,
             dofs=[_REACHER_IDS[e] for e in config.envs],
             env_kwargs=None if goal is None else {"goal": goal},
+            vectorized=vectorized,
         )
     return [
         make_vec_env(

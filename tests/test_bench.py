@@ -10,3 +10,10 @@ def test_bench_reports_every_figure():
     # Every main-loop iteration steps 3 tasks x 8 envs x 100 steps.
     assert result["env_steps_per_second"] * result["seconds_per_iteration"] == __import__("pytest").approx(2400)
     assert result["unfused_seconds_per_iteration"] > 0
+
+
+def test_bench_takes_any_shipped_task_set():
+    result = bench("mtppo", iterations=2, config="hyperparams/classic_control.yml")
+    assert result["config"] == "classic_control.yml" and result["speedup"] > 0
+    # Every iteration steps both tasks: 2 x 8 envs x 256 steps (MTPPO trains on both, naive on one).
+    assert result["env_steps_per_second"] * result["seconds_per_iteration"] == __import__("pytest").approx(4096)
