@@ -2,6 +2,7 @@
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.distributions import (
@@ -185,3 +186,37 @@ def test_different_observation_sizes_need_no_user_code():
     model.learn(10**9, callback=StopAfter(3))
     obs = gym.make("InvertedPendulum-v5").reset(seed=0)[0]
     assert model.predict(obs, task="InvertedPendulum-v5")[0].shape == (1,)
+
+
+@pytest.mark.slow
+def test_erp_bpnn_learns_cartpole_and_acrobot(tmp_path):
+    """The shipped discrete set: ERP-BPNN to an evaluation mean >= 450 on CartPole-v1 and >= -100
+    on Acrobot-v1 (mean actions, 10 episodes each) within 300K steps (docs/RESULTS.md)."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from sb3_erp.config import load_config
+    from sb3_erp.run import train
+
+    config = load_config("hyperparams/classic_control.yml", "erp-bpnn", {"n_timesteps": 300_000})
+    model, _ = train(config, tmp_path / "run")
+    for name, threshold in (("CartPole-v1", 450), ("Acrobot-v1", -100)):
+        env = make_vec_env(name, n_envs=2, seed=123)
+        mean, _ = evaluate_policy(model.task_policy(name), env, n_eval_episodes=10, deterministic=True)
+        assert mean >= threshold, (name, mean)
+
+
+@pytest.mark.slow
+def test_erp_bpnn_learns_both_inverted_pendulums(tmp_path):
+    """The shipped continuous set of two observation sizes: both tasks far beyond random (random
+    actions score about 4 on InvertedPendulum-v5 and about 50 on InvertedDoublePendulum-v5)."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from sb3_erp.config import load_config
+    from sb3_erp.run import train
+
+    config = load_config("hyperparams/inverted_pendulums.yml", "erp-bpnn", {"n_timesteps": 400_000})
+    model, _ = train(config, tmp_path / "run")
+    for name, threshold in (("InvertedPendulum-v5", 200), ("InvertedDoublePendulum-v5", 500)):
+        env = make_vec_env(name, n_envs=2, seed=123)
+        mean, _ = evaluate_policy(model.task_policy(name), env, n_eval_episodes=10, deterministic=True)
+        assert mean >= threshold, (name, mean)
