@@ -111,9 +111,10 @@ def test_mixed_action_spaces_train_save_load_and_predict(tmp_path):
     ):
         for task, (obs, actions) in expected.items():
             np.testing.assert_array_equal(loaded.predict(obs, task=task, deterministic=True)[0], actions)
-    # And a checkpoint continues training (envs without a saved state are reset).
+    # And a checkpoint continues training (envs that cannot save their state are reset).
     model.save_checkpoint(tmp_path / "mixed.ckpt")
-    resumed = MultiTaskPPO.load_checkpoint(tmp_path / "mixed.ckpt", envs=_mixed(0)._raw_envs, restore_envs=False)
+    resumed = MultiTaskPPO.load_checkpoint(tmp_path / "mixed.ckpt", envs=_mixed(0)._raw_envs)
+    assert all(slot.last_obs is None for slot in resumed._slots)
     resumed.learn(10**9, callback=[ScriptedTaskCallback([2]), StopAfter(10)], reset_num_timesteps=False)
     assert [r["task"] for r in resumed.history][-2:] == [1, 2]  # the request saved with it, then the new script
 

@@ -1133,9 +1133,12 @@ class MultiTaskPPO(PPO):
         if envs_state is None:
             self._last_obs = None  # type: ignore[assignment]
             return
-        if any(state is None for state in envs_state["envs"]):
-            raise ValueError(f"{path} holds no env state to restore (its envs could not save one)")
         for k, (env, slot) in enumerate(zip(self._task_envs, self._slots)):
+            if envs_state["envs"][k] is None:
+                # An env that cannot save its state (any but ReacherVecEnv) starts its episodes
+                # afresh: reset when training starts, so the run continues, though not bit for bit.
+                slot.last_obs = None
+                continue
             set_env_state(env, envs_state["envs"][k])
             if isinstance(env, VecEpisodeReturn) and envs_state["episode_sums"][k] is not None:
                 env._sums[:] = envs_state["episode_sums"][k]
