@@ -309,3 +309,44 @@ def test_info_buffer_matches_sb3():
             assert model.num_episodes == 3 and model._iteration_episodes == buffers[0]
     assert ours == buffers
     assert [e["r"] for e in ours[0]] == [1.0, 2.0, 1.0] and ours[1] == [True]
+
+
+def _discrete_model(fused=True, iterations=5, seed=3):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    envs = [make_vec_env(name, n_envs=2, seed=seed + 10 * k) for k, name in enumerate(("CartPole-v1", "Acrobot-v1"))]
+    model = MultiTaskPPO(
+        "BPNNPolicy",
+        envs,
+        jumpstart_iterations=1,
+        n_steps=50,
+        batch_size=25,
+        n_epochs=3,
+        ent_coef=0.01,
+        seed=seed,
+        fused=fused,
+        policy_kwargs=dict(net_arch=[16, 16]),
+    )
+    return model.learn(10**9, callback=[ScriptedTaskCallback([1, 0, 1]), StopAfter(iterations)])
+
+
+@pytest.mark.parametrize("task", [0, 1])
+def test_fused_equals_autograd_for_categorical_heads(task):
+    model = _discrete_model()
+    model.set_task(task)
+    moved = _compare(model, phase_laterals_frozen=False)
+    assert f"actor.task_modules.{task}.head_weight" in moved
+    assert "train/std" not in _update(model, True, _snapshot(model))[2]  # no Gaussian: SB3 logs no std
+
+
+def test_fused_categorical_training_equals_sb3():
+    fused, reference = _discrete_model(True, iterations=8), _discrete_model(False, iterations=8)
+    assert [r["task"] for r in fused.history] == [r["task"] for r in reference.history]
+    for a, b in zip(fused.history, reference.history):
+        np.testing.assert_allclose(np.array(a["return"], dtype=float), np.array(b["return"], dtype=float), rtol=1e-6)
+    for (name, a), b in zip(fused.policy.state_dict().items(), reference.policy.state_dict().values()):
+        np.testing.assert_allclose(a.float().numpy(), b.float().numpy(), rtol=0, atol=1e-5, err_msg=name)
+    for name in ("actions", "log_probs", "values", "advantages"):
+        np.testing.assert_allclose(
+            getattr(fused.rollout_buffer, name), getattr(reference.rollout_buffer, name), rtol=1e-5, atol=1e-5, err_msg=name
+        )

@@ -4,7 +4,8 @@ On the paper's modules a rollout step of SB3 spends most of its time outside phy
 forward of actor and critic with ``torch.distributions`` objects, tensor conversions, per-env
 critic calls for truncated episodes and ``RolloutBuffer.add``'s copies. :class:`FusedRollout`
 does the same steps in the same order, with the same callbacks and the same random draws
-(Gaussian noise from torch's generator, as ``Normal.rsample``), computing the actor and critic
+(Gaussian noise from torch's generator, as ``Normal.rsample``; categorical draws by torch's
+``Categorical`` for Discrete tasks), computing the actor and critic
 in one stacked numpy forward and the truncation values of all finished envs in one call. Results
 agree with SB3's path to float32 rounding (``tests/test_fused_update.py``).
 """
@@ -16,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
@@ -66,17 +68,18 @@ class FusedRollout:
         policy = model.policy
         policy.set_training_mode(False)
         weights, biases = self._network(model)
-        with th.no_grad():
-            scale_t = policy.log_std.exp()
-            log_scale = scale_t.log().numpy()
-        scale = scale_t.numpy()
-        two_var = 2 * (scale * scale)
-        low, high = model.action_space.low, model.action_space.high  # type: ignore[union-attr]
-        n_envs, action_dim = env.num_envs, scale.shape[0]
-        gamma = model.gamma
-        # Drawn in place at every step: the same draws as Normal.rsample's fresh tensor of this shape.
-        noise_tensor = th.empty((n_envs, action_dim))
-        noise = noise_tensor.numpy()
+        n_envs, gamma = env.num_envs, model.gamma
+        discrete = isinstance(model.action_space, spaces.Discrete)
+        if not discrete:
+            with th.no_grad():
+                scale_t = policy.log_std.exp()
+                log_scale = scale_t.log().numpy()
+            scale = scale_t.numpy()
+            two_var = 2 * (scale * scale)
+            low, high = model.action_space.low, model.action_space.high  # type: ignore[union-attr]
+            # Drawn in place at every step: the same draws as Normal.rsample's fresh tensor of this shape.
+            noise_tensor = th.empty((n_envs, scale.shape[0]))
+            noise = noise_tensor.numpy()
         n_steps = 0
         rollout_buffer.reset()
         callback.on_rollout_start()
@@ -94,13 +97,22 @@ class FusedRollout:
         while n_steps < n_rollout_steps:
             obs = np.asarray(model._last_obs, dtype=np.float32)
             out = dense_forward(weights, biases, obs)
-            mean = out[0]
-            noise_tensor.normal_()
-            actions = mean + noise * scale
-            diff = actions - mean
-            log_prob = np.add.reduce(-(diff * diff) / two_var - log_scale - _LOG_SQRT_2PI, axis=1)
+            if discrete:
+                # Categorical(logits).sample() and .log_prob() as torch computes them (normalised
+                # logits, their softmax, one multinomial draw per env), without building the object.
+                logits = th.from_numpy(out[0])
+                logits = logits - logits.logsumexp(dim=-1, keepdim=True)
+                sample = th.multinomial(th.softmax(logits, dim=-1), 1, True)[:, 0]
+                log_prob = logits.gather(-1, sample[:, None])[:, 0].numpy()
+                actions = clipped_actions = sample.numpy()
+            else:
+                mean = out[0]
+                noise_tensor.normal_()
+                actions = mean + noise * scale
+                diff = actions - mean
+                log_prob = np.add.reduce(-(diff * diff) / two_var - log_scale - _LOG_SQRT_2PI, axis=1)
+                clipped_actions = clip_ufunc(actions, low, high)
             value = out[1, :, :1]
-            clipped_actions = clip_ufunc(actions, low, high)
             new_obs, rewards, dones, infos = env.step(clipped_actions)
             model.num_timesteps += n_envs
             step_locals.update(
@@ -129,7 +141,8 @@ class FusedRollout:
                 # Bootstrap truncated episodes with the value of their last observation (SB3 #633).
                 terminal = np.stack([infos[i]["terminal_observation"] for i in truncated]).astype(np.float32)
                 rewards[truncated] += gamma * dense_forward(weights, biases, terminal)[1, :, 0]
-            self._add(rollout_buffer, model._last_obs, actions, rewards, model._last_episode_starts, value, log_prob)
+            stored = actions.reshape(-1, 1) if discrete else actions  # as SB3 stores Discrete actions
+            self._add(rollout_buffer, model._last_obs, stored, rewards, model._last_episode_starts, value, log_prob)
             model._last_obs = new_obs  # type: ignore[assignment]
             model._last_episode_starts = dones
         last = dense_forward(weights, biases, np.asarray(new_obs, dtype=np.float32))[1, :, :1]

@@ -59,9 +59,9 @@ def unsupported_reason(model: MultiTaskPPO) -> str | None:
     policy = model.policy
     if not isinstance(policy, BPNNPolicy):
         return f"policy {type(policy).__name__} is not a BPNNPolicy"
-    others = [str(s) for s in policy.action_spaces if not isinstance(s, spaces.Box)]
+    others = [str(s) for s in policy.action_spaces if not isinstance(s, (spaces.Box, spaces.Discrete))]
     if others:
-        return f"tasks with action spaces {others} (the fused path has Gaussian heads only)"
+        return f"tasks with action spaces {others} (the fused path has Gaussian and categorical heads)"
     for name in ("evaluate_actions", "_distribution", "forward", "extract_features", "_features"):
         if getattr(type(policy), name) is not getattr(BPNNPolicy, name):
             return f"{type(policy).__name__} overrides {name}"
@@ -147,7 +147,10 @@ class _Layout:
         hidden = nets[0].hidden
         in_dim = nets[0].task_modules[0].weights[0].shape[1]
         self.task = task
-        self.action_dim = nets[0].out_dims[task]
+        self.action_dim = nets[0].out_dims[task]  # the head's width: means, or logits
+        #: A categorical head (Discrete actions, stored as one column) rather than a Gaussian one.
+        self.discrete = isinstance(policy.action_spaces[task], spaces.Discrete)
+        self.action_columns = 1 if self.discrete else self.action_dim
         self.in_dim = in_dim
         lateral = np.zeros(self.zero + 1, dtype=bool)
         for net in nets:
@@ -384,7 +387,7 @@ class FusedPPOUpdate:
         net = _FlatNet(layout, optimizer, policy.laterals_frozen)
         data = _rollout_data(model)
         n = data.shape[0]
-        d, a = layout.in_dim, layout.action_dim
+        d, a, ac = layout.in_dim, layout.action_dim, layout.action_columns
         ent_coef, vf_coef, max_norm = float(model.ent_coef), float(model.vf_coef), float(model.max_grad_norm)
         entropy_const = a * (0.5 + _LOG_SQRT_2PI)
         records: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]] = []
@@ -396,27 +399,38 @@ class FusedPPOUpdate:
             approx_kl_divs, last_epoch = [], len(records)
             # As RolloutBuffer.get: one permutation per epoch, minibatches in its order.
             epoch_rows = data[np.random.permutation(n)]
-            epoch_advantages = epoch_rows[:, d + a + 1]
+            epoch_advantages = epoch_rows[:, d + ac + 1]
             if model.normalize_advantage:
                 epoch_advantages = _normalized_per_minibatch(epoch_advantages, model.batch_size)
             for start in range(0, n, model.batch_size):
                 rows = epoch_rows[start : start + model.batch_size]
-                x, actions = rows[:, :d], rows[:, d : d + a]
-                old_log_prob, returns = rows[:, d + a], rows[:, d + a + 2]
+                x, actions = rows[:, :d], rows[:, d : d + ac]
+                old_log_prob, returns = rows[:, d + ac], rows[:, d + ac + 2]
                 advantages = epoch_advantages[start : start + model.batch_size]
                 size = rows.shape[0]
                 hs, out = net.forward(x)
-                log_std = net.log_std
-                inv_var = np.exp(-2.0 * log_std)
-                diff = actions - out[0]
-                z2 = diff * diff * inv_var
-                log_std_sum = np.add.reduce(log_std)
-                log_ratio = -0.5 * np.add.reduce(z2, axis=1) - (log_std_sum + a * _LOG_SQRT_2PI) - old_log_prob
+                if layout.discrete:
+                    # Categorical(logits): log p = logits - logsumexp(logits), as torch computes it.
+                    shifted = out[0] - out[0].max(axis=1, keepdims=True)
+                    log_p = shifted - np.log(np.add.reduce(np.exp(shifted), axis=1, keepdims=True))
+                    p = np.exp(log_p)
+                    chosen = actions[:, 0].astype(np.int64)
+                    log_ratio = log_p[np.arange(size), chosen] - old_log_prob
+                    entropy = -np.add.reduce(p * log_p, axis=1)
+                    entropy_loss = -float(np.mean(entropy))
+                else:
+                    log_std = net.log_std
+                    inv_var = np.exp(-2.0 * log_std)
+                    diff = actions - out[0]
+                    z2 = diff * diff * inv_var
+                    log_std_sum = np.add.reduce(log_std)
+                    log_ratio = -0.5 * np.add.reduce(z2, axis=1) - (log_std_sum + a * _LOG_SQRT_2PI) - old_log_prob
+                    entropy_loss = -(entropy_const + float(log_std_sum))
                 ratio = np.exp(log_ratio)
                 pg1 = advantages * ratio
                 pg2 = advantages * clip_ufunc(ratio, 1 - clip_range, 1 + clip_range)
                 error = out[1, :, 0] - returns
-                records.append((np.minimum(pg1, pg2), ratio, error, log_ratio, -(entropy_const + float(log_std_sum))))
+                records.append((np.minimum(pg1, pg2), ratio, error, log_ratio, entropy_loss))
                 if model.target_kl is not None:
                     approx_kl_divs.append(float(np.mean((ratio - 1) - log_ratio)))
                     if approx_kl_divs[-1] > 1.5 * model.target_kl:
@@ -429,9 +443,17 @@ class FusedPPOUpdate:
                 d_log_prob = (-1.0 / size) * advantages * (pg1 <= pg2) * ratio
                 if d_out.shape[1:] != out.shape[1:]:
                     d_out = np.zeros(out.shape, dtype=np.float32)
-                d_out[0] = d_log_prob[:, None] * diff * inv_var
+                if layout.discrete:
+                    # d log p_a / d logits = onehot(a) - p; the entropy term -ent_coef * mean(H)
+                    # has d/d logits_j = ent_coef / size * p_j (log p_j + H).
+                    d_logits = -d_log_prob[:, None] * p
+                    d_logits[np.arange(size), chosen] += d_log_prob
+                    d_out[0] = d_logits + (ent_coef / size) * p * (log_p + entropy[:, None])
+                    d_log_std = np.zeros(0, dtype=np.float32)
+                else:
+                    d_out[0] = d_log_prob[:, None] * diff * inv_var
+                    d_log_std = np.add.reduce(d_log_prob[:, None] * (z2 - 1.0), axis=0) - ent_coef
                 d_out[1, :, 0] = (2.0 * vf_coef / size) * error
-                d_log_std = np.add.reduce(d_log_prob[:, None] * (z2 - 1.0), axis=0) - ent_coef
                 net.adam_step(net.gradient(hs, d_out, d_log_std), lr, betas, eps, max_norm)
             model._n_updates += 1
             if stop:
@@ -476,6 +498,7 @@ class FusedPPOUpdate:
         model.logger.record("train/clip_fraction", np.mean(clip_fractions))
         model.logger.record("train/loss", loss)
         model.logger.record("train/explained_variance", explained_var)
-        model.logger.record("train/std", th.exp(model.policy.log_std).mean().item())
+        if hasattr(model.policy, "log_std"):  # Gaussian heads, as SB3 logs it
+            model.logger.record("train/std", th.exp(model.policy.log_std).mean().item())
         model.logger.record("train/n_updates", model._n_updates, exclude="tensorboard")
         model.logger.record("train/clip_range", clip_range)

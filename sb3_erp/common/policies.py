@@ -247,7 +247,8 @@ class BPNNPolicy(ActorCriticPolicy):
         task = self.active_task if task is None else task
         yield from self.actor.task_parameters(task)
         yield from self.critic.task_parameters(task)
-        yield self.log_stds[task]
+        if self.log_stds[task].numel():  # categorical and Bernoulli heads have none
+            yield self.log_stds[task]
         yield from self.features_extractor.parameters()
 
     def _apply_freezing(self) -> None:
@@ -319,6 +320,8 @@ class BPNNPolicy(ActorCriticPolicy):
 
     @property
     def log_std(self) -> nn.Parameter:  # type: ignore[override]
+        if not isinstance(self.action_space, spaces.Box):
+            raise AttributeError("the active task's head is not Gaussian")  # so SB3 logs no train/std
         return self.log_stds[self.active_task]
 
     def _task_distribution(self, distribution: Distribution, pi_features: th.Tensor, task: int) -> Distribution:
