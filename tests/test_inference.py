@@ -78,18 +78,18 @@ def test_one_task_model_predicts_without_a_task():
 
 
 @pytest.mark.parametrize("task", [0, 2])
-def test_evaluate_policy_on_a_task_view_equals_task_eval_callback(trained, task):
+def test_evaluate_policy_on_a_task_view_equals_task_eval_callback(trained, task, tmp_path):
     def env():
         return make_reacher_tasks(n_envs=2, seed=42, dofs=(task + 2,))[0]
 
-    callback = TaskEvalCallback(env(), task=NAMES[task], eval_freq=1, n_eval_episodes=4)
+    callback = TaskEvalCallback(env(), task=NAMES[task], eval_freq=1, n_eval_episodes=4, log_path=str(tmp_path / "log"))
     callback.init_callback(trained)
     callback.on_step()
     returns, lengths = evaluate_policy(
         trained.task_policy(task), env(), n_eval_episodes=4, deterministic=True, return_episode_rewards=True
     )
     assert lengths == [50] * 4
-    assert callback.last_mean_reward == pytest.approx(float(np.mean(returns)), abs=1e-12)
+    assert callback.evaluations_results == [returns]  # the same episodes, return for return
     # The raw returns: the same episodes stepped by hand with predict give the same numbers.
     manual = env()
     obs, totals, finished = manual.reset(), np.zeros(2), []
