@@ -116,6 +116,14 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _record(args: argparse.Namespace) -> int:
+    from sb3_erp.record import record
+
+    for path in record(args.run, args.task, args.model, args.episodes, args.format, args.out, args.seed):
+        print(f"wrote {path}")
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from sb3_erp.bench import main
 
@@ -176,6 +184,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rpt.add_argument("--baseline", default=None, help="a method to compare every other with (improvement.md)")
     rpt.set_defaults(func=_report)
+
+    rec = commands.add_parser("record", help="videos of a run's saved policies, one file per task (offscreen MuJoCo)")
+    rec.add_argument("run", help="a run folder")
+    rec.add_argument("--task", default="all", help="a task name, or all (default)")
+    rec.add_argument("--model", default="final", choices=["final", "best"], help="final_model.zip, or each task's best")
+    rec.add_argument("--episodes", type=int, default=2, help="episodes per task (default 2)")
+    rec.add_argument("--format", default="mp4", choices=["mp4", "gif"])
+    rec.add_argument("--out", default=None, help="folder of the files (default: <run>/videos)")
+    rec.add_argument("--seed", type=int, default=12345, help="seed of the envs (goals and starts)")
+    rec.set_defaults(func=_record)
 
     bn = commands.add_parser("bench", help="seconds per iteration against the naive stock-SB3 loop (JSON last line)")
     bn.add_argument("--method", default="erp-bpnn")

@@ -252,11 +252,25 @@ class ReacherVecEnv(VecEnv):
         self._template.close()
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        if attr_name == "render_mode":
-            value = None  # no rendering: use the gymnasium env (vectorized=False) for pictures
-        else:
-            value = getattr(self, attr_name) if attr_name in ("spec", "n_links") else getattr(self._template, attr_name)
+        value = getattr(self, attr_name) if attr_name in ("spec", "n_links") else getattr(self._template, attr_name)
         return [value for _ in self._get_indices(indices)]
+
+    def get_images(self) -> list[np.ndarray | None]:
+        """Each copy's ``rgb_array`` frame, drawn by the template env's renderer from that copy's
+        state (the goal is the red sphere). Needs ``env_kwargs={"render_mode": "rgb_array"}``."""
+        if self._template.render_mode != "rgb_array":
+            raise ValueError(
+                "this ReacherVecEnv was made without a render mode: make it with "
+                'make_reacher_tasks(..., env_kwargs={"render_mode": "rgb_array"}) to render frames'
+            )
+        frames = []
+        template = self._template
+        for data in self.datas:
+            template.data.qpos[:] = data.qpos
+            template.data.qvel[:] = data.qvel
+            mujoco.mj_forward(self.model, template.data)
+            frames.append(template.render())
+        return frames
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         raise AttributeError(f"ReacherVecEnv copies share one model: cannot set {attr_name!r} per env")
