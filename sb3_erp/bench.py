@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import torch as th
+from threadpoolctl import threadpool_limits
 
 from sb3_erp.common import fused_rollout
 from sb3_erp.common.callbacks import MultiTaskCallback
@@ -130,6 +131,7 @@ def bench(
     :param config: the hyperparameter file holding ``method`` (any shipped task set).
     """
     th.set_num_threads(1)
+    threadpool_limits(1)  # numpy's BLAS as torch: one thread, as runs train (sb3_erp.run.train)
     result: dict[str, Any] = {"method": method, "config": Path(config).name, "iterations": iterations}
     ours = _Ours(method, config)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

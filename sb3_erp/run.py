@@ -26,6 +26,7 @@ import yaml
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecEnv
+from threadpoolctl import threadpool_limits
 
 from sb3_erp.common.callbacks import (
     ERPCallback,
@@ -265,7 +266,10 @@ def train(
 def _train_locked(
     config: TrainConfig, out: Path, progress_bar: bool, verbose: int, resume: bool, overwrite: bool
 ) -> tuple[MultiTaskPPO, int | None]:
-    th.set_num_threads(1)  # tiny networks: threads only add overhead, and runs go one per core
+    # Small networks, and runs go one per core: threads only add overhead (numpy's BLAS too: with
+    # two runs on two cores its threads contend, matmuls of width-64 modules ran 1.8x slower).
+    th.set_num_threads(1)
+    threadpool_limits(1)
     checkpoint, legacy = out / CHECKPOINT, out / LEGACY_CHECKPOINT
     if resume:
         if not has_checkpoint(out):
