@@ -124,6 +124,34 @@ def _record(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tune(args: argparse.Namespace) -> int:
+    from sb3_erp.tune import tune
+
+    out = Path(args.out) if args.out else Path("runs") / "tune" / (args.study_name or args.method)
+    study = tune(
+        args.method,
+        args.config,
+        args.trials,
+        out,
+        episodes=args.episodes,
+        jobs=args.jobs,
+        storage=args.storage,
+        study_name=args.study_name,
+        sampler=args.sampler,
+        pruner=args.pruner,
+        seed=args.seed,
+        report_every=args.report_every,
+    )
+    states = [t.state.name for t in study.trials]
+    print(
+        f"tune: {len(states)} trials in study {study.study_name!r}: "
+        + ", ".join(f"{states.count(s)} {s.lower()}" for s in sorted(set(states)))
+    )
+    if (out / "best.yml").is_file():
+        print(f"best: {study.best_value:.4f} (trial {study.best_trial.number}); config entry in {out / 'best.yml'}")
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from sb3_erp.bench import main
 
@@ -194,6 +222,21 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--out", default=None, help="folder of the files (default: <run>/videos)")
     rec.add_argument("--seed", type=int, default=12345, help="seed of the envs (goals and starts)")
     rec.set_defaults(func=_record)
+
+    tn = commands.add_parser("tune", help="Optuna over MultiTaskPPO's hyperparameters (rl-zoo3's --optimize)")
+    tn.add_argument("--method", default=DEFAULT_METHOD)
+    tn.add_argument("--config", default=str(DEFAULT_CONFIG))
+    tn.add_argument("--trials", type=int, default=20, help="trials this call runs, shared by --jobs processes")
+    tn.add_argument("--episodes", type=int, default=None, help="each trial's episode budget (default: the config's)")
+    tn.add_argument("--jobs", type=int, default=1, help="processes running trials at once")
+    tn.add_argument("--storage", default=None, help="Optuna storage URL or journal file (default: <out>/study.journal)")
+    tn.add_argument("--study-name", default=None, help="default: the method")
+    tn.add_argument("--sampler", default="tpe", choices=["tpe", "random"])
+    tn.add_argument("--pruner", default="median", choices=["median", "none"])
+    tn.add_argument("--seed", type=int, default=0)
+    tn.add_argument("--report-every", type=int, default=20, help="iterations between intermediate values")
+    tn.add_argument("--out", default=None, help="the study's folder (default: runs/tune/<study name>)")
+    tn.set_defaults(func=_tune)
 
     bn = commands.add_parser("bench", help="seconds per iteration against the naive stock-SB3 loop (JSON last line)")
     bn.add_argument("--method", default="erp-bpnn")

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -240,6 +241,7 @@ def train(
     verbose: int = 0,
     resume: bool = False,
     overwrite: bool = False,
+    callbacks: Sequence[Any] = (),
 ) -> tuple[MultiTaskPPO, int | None]:
     """Train one run into ``out`` (see the module docstring for what it writes).
 
@@ -255,16 +257,17 @@ def train(
     :param verbose: 1 to print SB3's logs every iteration.
     :param resume: continue the run in ``out`` (an error if it has no checkpoint).
     :param overwrite: replace a run found in ``out`` (a new run only).
+    :param callbacks: more callbacks for ``learn`` (after the run's own).
     :return: the model, and the signal that stopped training early (``None`` if it finished).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with RunLock(out):
-        return _train_locked(config, out, progress_bar, verbose, resume, overwrite)
+        return _train_locked(config, out, progress_bar, verbose, resume, overwrite, list(callbacks))
 
 
 def _train_locked(
-    config: TrainConfig, out: Path, progress_bar: bool, verbose: int, resume: bool, overwrite: bool
+    config: TrainConfig, out: Path, progress_bar: bool, verbose: int, resume: bool, overwrite: bool, extra: list[Any]
 ) -> tuple[MultiTaskPPO, int | None]:
     # Small networks, and runs go one per core: threads only add overhead (numpy's BLAS too: with
     # two runs on two cores its threads contend, matmuls of width-64 modules ran 1.8x slower).
@@ -320,6 +323,7 @@ def _train_locked(
         CheckpointEvery(checkpoint, every=config.checkpoint_every),
         stop,
         *_user_callbacks(config),
+        *extra,
     ]
     # Every reacher episode is 50 steps, so there the episode budget is also a step budget; other
     # envs stop on episodes (or n_timesteps). With an episode budget the progress bar counts episodes.
