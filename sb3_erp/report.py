@@ -431,6 +431,74 @@ def _best_models(run: Path, episodes: int | None, n_envs: int, seed: int) -> Ite
         yield task_file.stem, view, envs[view.task]
 
 
+def final_paths(run: Path, episodes: int = 3, seed: int = 12345) -> dict[str, list[dict[str, np.ndarray]]] | None:
+    """Fingertip paths of ``episodes`` deterministic episodes per arm with the run's final policies
+    (``final_model.zip``), each with its goal; ``None`` without a final model or for envs that
+    report no fingertip (non-reacher task sets).
+
+    :param run: a run folder.
+    :param episodes: episodes per arm.
+    :param seed: seed of the envs (the same goals for every method).
+    """
+    from sb3_erp.config import read_run_config, resolve_goal
+    from sb3_erp.mt_ppo import MultiTaskPPO
+    from sb3_erp.run import make_envs
+
+    if not (run / "final_model.zip").is_file():
+        return None
+    config = read_run_config(run / "config.yml")
+    goal = resolve_goal(config)
+    config.goal = None if goal is None else list(goal)
+    config.n_envs, config.seed = 1, seed
+    model = MultiTaskPPO.load(run / "final_model.zip")
+    paths: dict[str, list[dict[str, np.ndarray]]] = {}
+    for name, env in zip(model.task_names, make_envs(config)):
+        view = model.task_policy(name)
+        obs = env.reset()
+        for _ in range(episodes):
+            tips, target = [], None
+            for _ in range(10_000):
+                action, _ = view.predict(obs, deterministic=True)
+                obs, _, done, infos = env.step(action)
+                if "fingertip" not in infos[0]:
+                    return None
+                tips.append(infos[0]["fingertip"])
+                target = infos[0]["target"]
+                if done[0]:
+                    break
+            paths.setdefault(name, []).append({"path": np.array(tips), "target": np.array(target)})
+    return paths
+
+
+def plot_final_paths(runs: dict[str, dict[int, Path]], out: Path, episodes: int = 3) -> Path | None:
+    """Figure 5b: fingertip paths of a few episodes of the final policies, seed 0 of each method
+    (rows) and arm (columns), each path ending in a dot, its goal a star of the same colour."""
+    plt = _pyplot()
+    per_method = {m: final_paths(seeds[min(seeds)], episodes) for m, seeds in runs.items()}
+    per_method = {m: p for m, p in per_method.items() if p}
+    if not per_method:
+        return None
+    tasks = sorted({t for p in per_method.values() for t in p})
+    fig, axes = plt.subplots(len(per_method), len(tasks), figsize=(4 * len(tasks), 4 * len(per_method)), squeeze=False)
+    for row, (method, paths) in zip(axes, per_method.items()):
+        for ax, task in zip(row, tasks):
+            for episode in paths.get(task, []):
+                path, target = episode["path"] * 100, episode["target"] * 100
+                line = ax.plot(path[:, 0], path[:, 1])[0]
+                ax.plot(*path[-1], "o", color=line.get_color())
+                ax.plot(*target, "*", color=line.get_color(), markersize=13, markeredgecolor="black")
+            ax.add_patch(plt.Circle((0, 0), 21, fill=False, ls=":", color="grey"))
+            ax.set_aspect("equal")
+            ax.set_xlim(-23, 23)
+            ax.set_ylim(-23, 23)
+            ax.set_title(f"{method}: {task}", fontsize=10)
+    for ax in axes[-1]:
+        ax.set_xlabel("x (cm)")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("y (cm)")
+    return _save(fig, out / "fig5_final_paths.png")
+
+
 def rollout_paths(run: Path, episodes: int | None, seed: int = 12345) -> dict[str, dict[str, np.ndarray]] | None:
     """Fingertip paths of one deterministic episode per arm with the run's best policies (see :func:`_best_models`)."""
     paths = {}
@@ -594,6 +662,7 @@ def report(
     plot_curves(runs, metrics, out)
     plot_selection(runs, metrics, out)
     plot_paths(runs, out, path_episodes)
+    plot_final_paths(runs, out)
     if evaluate_policies:
         write_policy_eval(runs, out)
     return out

@@ -77,7 +77,8 @@ def test_reproduce_resumes_unfinished_runs(protocol, tmp_path):
 def test_report_writes_table_and_figures(protocol, tmp_path):
     out = tmp_path / "report"
     result = run([sys.executable, "-m", "sb3_erp.cli", "report", str(protocol), "--out", str(out), "--path-episodes", "60"])
-    for name in ("table1.md", "table1.csv", "iqm.md", "fig4_metrics.png", "fig5_paths.png", "fig6_selection.png"):
+    names = ("table1.md", "table1.csv", "iqm.md", "fig4_metrics.png", "fig5_paths.png", "fig5_final_paths.png")
+    for name in (*names, "fig6_selection.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     table = (out / "table1.md").read_text()
     assert "Episodic Return" in table and "Distance to Goal (cm)" in table and "-7.95 ± 0.48" in table
