@@ -143,7 +143,9 @@ class _Layout:
 
         nets = (policy.actor, policy.critic)
         n_tasks = policy.n_tasks
-        order = [task] + [m for m in range(n_tasks) if m != task]
+        # Without laterals only the task's own module reaches its outputs: the other modules are
+        # left out of the stacked network instead of sitting in it as blocks of zeros.
+        order = [task] + [m for m in range(n_tasks) if m != task] if nets[0].lateral else [task]
         hidden = nets[0].hidden
         in_dim = nets[0].task_modules[0].weights[0].shape[1]
         self.task = task
@@ -169,8 +171,8 @@ class _Layout:
             head = layer == len(hidden)
             fused = nets[0].task_modules[task].fused[layer]
             previous = in_dim if layer == 0 else hidden[layer - 1]
-            n_in = in_dim if layer == 0 else n_tasks * previous
-            n_out = self.action_dim if head else n_tasks * hidden[layer]
+            n_in = in_dim if layer == 0 else len(order) * previous
+            n_out = self.action_dim if head else len(order) * hidden[layer]
             w_idx = np.full((2, n_in, n_out), self.zero, dtype=np.int64)
             b_idx = np.full((2, n_out, n_tasks if fused else 1), self.zero, dtype=np.int64)
             for n, net in enumerate(nets):
