@@ -23,13 +23,14 @@ class NaiveMultiTask:
     :param seed: seed of the envs and models.
     :param n_envs: copies per task (the config's when a config is given).
     :param config: a :class:`sb3_erp.config.TrainConfig` (any shipped task set); default the paper's.
+    :param envs: the tasks' envs, if not the config's (gymnasium stacks, as a user would make them).
     """
 
-    def __init__(self, seed: int = 0, n_envs: int = 8, config: TrainConfig | None = None) -> None:
+    def __init__(self, seed: int = 0, n_envs: int = 8, config: TrainConfig | None = None, envs: list | None = None) -> None:
         if config is None:
             config = load_config(DEFAULT_CONFIG, "erp-bpnn", {"n_envs": n_envs, "seed": seed})
         kwargs = model_kwargs(config)
-        envs = make_envs(config, vectorized=False)
+        envs = make_envs(config, vectorized=False) if envs is None else envs
         self.envs = [VecNormalize(e, gamma=config.gamma) if config.normalize else e for e in envs]
         ppo_keys = ("n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "learning_rate", "clip_range")
         ppo_keys += ("ent_coef", "vf_coef", "max_grad_norm")

@@ -46,15 +46,49 @@ def _timed(obj: Any, name: str, bucket: dict[str, float], key: str) -> None:
     setattr(obj, name, wrapper)
 
 
+def scaled_config(method: str, config_path: str | Path, tasks: int | None, width: int | None) -> Any:
+    """``method``'s config, with ``width`` x 2 tanh modules if given, and (with ``tasks``) the
+    reacher arms cycled 2/3/4-DoF to that many tasks (``--tasks``, ``--width``)."""
+    overrides: dict[str, Any] = {}
+    if width is not None:
+        overrides["policy_kwargs"] = f"dict(net_arch=[{width}, {width}], activation_fn=nn.Tanh)"
+    config = load_config(config_path, method, overrides)
+    if tasks is not None:
+        if not all(e.startswith("sb3_erp/Reacher") for e in config.envs):
+            raise ValueError("--tasks cycles the reacher arms: use it with a reacher config")
+        config.envs = [f"sb3_erp/Reacher{2 + k % 3}DoF-v0" for k in range(tasks)]  # repeats: see scaled_envs
+    return config
+
+
+def scaled_envs(config: Any, vectorized: bool = True) -> tuple[list[Any], list[str] | None]:
+    """The config's envs (with repeated arms for ``--tasks``) and distinct task names if needed."""
+    from sb3_erp.envs import make_reacher_tasks
+
+    if len(set(config.envs)) == len(config.envs):
+        return make_envs(config, vectorized=vectorized), None
+    dofs = [int(e.split("Reacher")[1][0]) for e in config.envs]
+    envs = make_reacher_tasks(n_envs=config.n_envs, seed=config.seed, dofs=dofs, vectorized=vectorized)
+    return envs, [f"task{k}_{d}dof" for k, d in enumerate(dofs)]
+
+
 class _Ours:
     """Our side: a config's method in the main loop (no jumpstart: every iteration steps all tasks)."""
 
-    def __init__(self, method: str, config_path: str | Path = DEFAULT_CONFIG, fused: bool = True, warmup: int = 3) -> None:
-        self.config = load_config(config_path, method)
+    def __init__(
+        self,
+        method: str,
+        config_path: str | Path = DEFAULT_CONFIG,
+        fused: bool = True,
+        warmup: int = 3,
+        tasks: int | None = None,
+        width: int | None = None,
+    ) -> None:
+        self.config = scaled_config(method, config_path, tasks, width)
         kwargs = model_kwargs(self.config)
         kwargs["jumpstart_iterations"] = 0
         kwargs["fused"] = fused
-        self.model = MultiTaskPPO(self.config.policy, make_envs(self.config), **kwargs)
+        envs, names = scaled_envs(self.config)
+        self.model = MultiTaskPPO(self.config.policy, envs, task_names=names, **kwargs)
         self.done = 0
         self.elapsed, self.iterations, self.steps = 0.0, 0, 0
         self.run(warmup)
@@ -90,11 +124,19 @@ class _Ours:
 class _Naive:
     """The naive stock-SB3 loop of ``benchmarks/naive.py`` for the same task set."""
 
-    def __init__(self, method: str, config_path: str | Path = DEFAULT_CONFIG, warmup: int = 3) -> None:
+    def __init__(
+        self,
+        method: str,
+        config_path: str | Path = DEFAULT_CONFIG,
+        warmup: int = 3,
+        tasks: int | None = None,
+        width: int | None = None,
+    ) -> None:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
         from benchmarks.naive import NaiveMultiTask
 
-        self.naive = NaiveMultiTask(config=load_config(config_path, method))
+        config = scaled_config(method, config_path, tasks, width)
+        self.naive = NaiveMultiTask(config=config, envs=scaled_envs(config, vectorized=False)[0])
         for _ in range(warmup):
             self.naive.iteration()
         self.elapsed, self.iterations = 0.0, 0
@@ -117,6 +159,8 @@ def bench(
     unfused: bool = False,
     blocks: int = 5,
     config: str | Path = DEFAULT_CONFIG,
+    tasks: int | None = None,
+    width: int | None = None,
 ) -> dict[str, Any]:
     """Run every side and return the figures (also printed as JSON by the CLI).
 
@@ -129,17 +173,21 @@ def bench(
     :param unfused: also time our code with SB3's own ``collect_rollouts`` and ``train`` (``fused=False``).
     :param blocks: number of alternating blocks.
     :param config: the hyperparameter file holding ``method`` (any shipped task set).
+    :param tasks: that many tasks, the reacher arms cycled (a reacher config only).
+    :param width: modules of ``width`` x 2 units (tanh) instead of the config's.
     """
     th.set_num_threads(1)
     threadpool_limits(1)  # numpy's BLAS as torch: one thread, as runs train (sb3_erp.run.train)
     result: dict[str, Any] = {"method": method, "config": Path(config).name, "iterations": iterations}
-    ours = _Ours(method, config)
+    if tasks is not None or width is not None:
+        result.update(tasks=tasks, width=width)
+    ours = _Ours(method, config, tasks=tasks, width=width)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     sides: dict[str, Any] = {"": ours}
     if unfused:
-        sides["unfused_"] = _Ours(method, config, fused=False)
+        sides["unfused_"] = _Ours(method, config, fused=False, tasks=tasks, width=width)
     if naive:
-        sides["naive_"] = _Naive(method, config)
+        sides["naive_"] = _Naive(method, config, tasks=tasks, width=width)
     blocks = max(1, min(blocks, iterations))
     sizes = [iterations // blocks + (1 if b < iterations % blocks else 0) for b in range(blocks)]
     for size in sizes:
@@ -153,8 +201,16 @@ def bench(
     return result
 
 
-def main(method: str, iterations: int, naive: bool = True, unfused: bool = False, config: str | Path = DEFAULT_CONFIG) -> int:
-    result = bench(method, iterations, naive, unfused, config=config)
+def main(
+    method: str,
+    iterations: int,
+    naive: bool = True,
+    unfused: bool = False,
+    config: str | Path = DEFAULT_CONFIG,
+    tasks: int | None = None,
+    width: int | None = None,
+) -> int:
+    result = bench(method, iterations, naive, unfused, config=config, tasks=tasks, width=width)
     for key, value in result.items():
         print(f"{key:>40}: {value:.4f}" if isinstance(value, float) else f"{key:>40}: {value}")
     print(json.dumps(result))

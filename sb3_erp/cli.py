@@ -155,7 +155,15 @@ def _tune(args: argparse.Namespace) -> int:
 def _bench(args: argparse.Namespace) -> int:
     from sb3_erp.bench import main
 
-    return main(args.method, args.iterations, naive=not args.no_naive, unfused=args.unfused, config=args.config)
+    return main(
+        args.method,
+        args.iterations,
+        naive=not args.no_naive,
+        unfused=args.unfused,
+        config=args.config,
+        tasks=args.tasks,
+        width=args.width,
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -242,6 +250,8 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--method", default="erp-bpnn")
     bn.add_argument("--config", default=str(DEFAULT_CONFIG), help="any shipped task set (default: the paper's reachers)")
     bn.add_argument("--iterations", type=int, default=50)
+    bn.add_argument("--tasks", type=int, default=None, help="that many tasks, the reacher arms cycled 2/3/4-DoF")
+    bn.add_argument("--width", type=int, default=None, help="modules of WIDTH x 2 tanh units")
     bn.add_argument("--no-naive", action="store_true", help="skip the naive loop")
     bn.add_argument(
         "--unfused", action="store_true", help="also time our code with SB3's own rollouts and updates (fused=False)"
