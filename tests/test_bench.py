@@ -17,3 +17,10 @@ def test_bench_takes_any_shipped_task_set():
     assert result["config"] == "classic_control.yml" and result["speedup"] > 0
     # Every iteration steps both tasks: 2 x 8 envs x 256 steps (MTPPO trains on both, naive on one).
     assert result["env_steps_per_second"] * result["seconds_per_iteration"] == __import__("pytest").approx(4096)
+
+
+def test_bench_scales_tasks_and_widths():
+    result = bench("random-mlp", iterations=1, naive=False, tasks=4, width=8)
+    assert (result["tasks"], result["width"]) == (4, 8)
+    # 4 arms (2/3/4/2-DoF) x 8 envs x 100 steps an iteration.
+    assert result["env_steps_per_second"] * result["seconds_per_iteration"] == __import__("pytest").approx(3200)
