@@ -119,7 +119,9 @@ def _report(args: argparse.Namespace) -> int:
 def _record(args: argparse.Namespace) -> int:
     from sb3_erp.record import record
 
-    for path in record(args.run, args.task, args.model, args.episodes, args.format, args.out, args.seed):
+    for path in record(
+        args.run, args.task, args.model, args.episodes, args.format, args.out, args.seed, args.together, args.size
+    ):
         print(f"wrote {path}")
     return 0
 
@@ -229,6 +231,8 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--format", default="mp4", choices=["mp4", "gif"])
     rec.add_argument("--out", default=None, help="folder of the files (default: <run>/videos)")
     rec.add_argument("--seed", type=int, default=12345, help="seed of the envs (goals and starts)")
+    rec.add_argument("--together", action="store_true", help="one file, the tasks side by side")
+    rec.add_argument("--size", type=int, default=320, help="frame size of the reachers in pixels (default 320)")
     rec.set_defaults(func=_record)
 
     tn = commands.add_parser("tune", help="Optuna over MultiTaskPPO's hyperparameters (rl-zoo3's --optimize)")

@@ -102,6 +102,8 @@ def record(
     fmt: str = "mp4",
     out: str | Path | None = None,
     seed: int = 12345,
+    together: bool = False,
+    size: int = 320,
 ) -> list[Path]:
     """Record ``episodes`` episodes of each task of the run in ``run`` (see the module docstring).
 
@@ -112,7 +114,10 @@ def record(
     :param fmt: ``"mp4"`` or ``"gif"``.
     :param out: folder of the files (default ``<run>/videos``).
     :param seed: seed of the envs (their goals and starts).
-    :return: the files written, one per task.
+    :param together: one file with the tasks side by side (``<model>_all.<fmt>``; a task whose
+        episodes end first holds its last frame), instead of one file per task.
+    :param size: frame size of the reachers, in pixels.
+    :return: the files written.
     """
     os.environ.setdefault("MUJOCO_GL", "egl")
     from sb3_erp.config import ConfigError, read_run_config
@@ -126,7 +131,7 @@ def record(
     if not (run / "config.yml").is_file():
         raise ConfigError(f"{run}: no config.yml, so not a run folder")
     config = read_run_config(run / "config.yml")
-    envs = render_envs(config, seed)
+    envs = render_envs(config, seed, size)
     final = run / "final_model.zip"
     if model == "final" and not final.is_file():
         raise ConfigError(f"{run}: no final_model.zip (the run has not finished); record --model best instead")
@@ -138,11 +143,21 @@ def record(
         names = [task]
     out = Path(out) if out is not None else run / "videos"
     out.mkdir(parents=True, exist_ok=True)
-    written = []
+    clips, fps = {}, 30
     for name in names:
         policy = loaded if loaded is not None else MultiTaskPPO.load(run / "best" / f"{name}.zip")
         view = policy.task_policy(name)
         env = envs[view.task]
         fps = int(env.get_attr("metadata")[0].get("render_fps", 30))
-        written.append(write(play(view, env, episodes), out / f"{name}_{model}.{fmt}", fps))
-    return written
+        clips[name] = play(view, env, episodes)
+    if not together:
+        return [write(frames, out / f"{name}_{model}.{fmt}", fps) for name, frames in clips.items()]
+    length = max(len(frames) for frames in clips.values())
+    height = max(frames[0].shape[0] for frames in clips.values())
+
+    def frame(frames: list[np.ndarray], t: int) -> np.ndarray:
+        image = frames[min(t, len(frames) - 1)]
+        return np.pad(image, ((0, height - image.shape[0]), (0, 0), (0, 0)))
+
+    joined = [np.concatenate([frame(frames, t) for frames in clips.values()], axis=1) for t in range(length)]
+    return [write(joined, out / f"{model}_all.{fmt}", fps)]

@@ -34,6 +34,9 @@ def test_record_the_reachers(reacher_run, tmp_path):
 
     paths = record(reacher_run, episodes=1, fmt="gif", out=tmp_path)
     _check(paths, ["Reacher2DoF-v0", "Reacher3DoF-v0", "Reacher4DoF-v0"])
+    together = record(reacher_run, episodes=1, fmt="gif", out=tmp_path, together=True, size=64)
+    frames = _frames(together[0])
+    assert together[0].name == "final_all.gif" and frames[0].shape == (64, 3 * 64, 3)
     mp4 = record(reacher_run, task="Reacher3DoF-v0", model="best", episodes=1, fmt="mp4", out=tmp_path)
     assert [p.name for p in mp4] == ["Reacher3DoF-v0_best.mp4"] and mp4[0].stat().st_size > 1000
 
