@@ -109,6 +109,7 @@ def _report(args: argparse.Namespace) -> int:
         evaluate_policies=args.evaluate_policies,
         readings=readings,
         baseline=args.baseline,
+        evaluate_final_episodes=args.evaluate_final,
     )
     stem = "table1" if readings[0] == READINGS[0] else f"table1_{readings[0]}"
     print((out / f"{stem}.md").read_text())
@@ -221,6 +222,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="how Table I aggregates the tasks (default: each task's best so far, mean over tasks)",
     )
     rpt.add_argument("--baseline", default=None, help="a method to compare every other with (improvement.md)")
+    rpt.add_argument(
+        "--evaluate-final",
+        type=int,
+        default=0,
+        metavar="N",
+        help="evaluate the final policies, N episodes a task (final_eval.md)",
+    )
     rpt.set_defaults(func=_report)
 
     rec = commands.add_parser("record", help="videos of a run's saved policies, one file per task (offscreen MuJoCo)")

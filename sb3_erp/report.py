@@ -548,6 +548,64 @@ def evaluate_best(
     return results
 
 
+def evaluate_final(run: Path, episodes: int = 10, seed: int = 12345) -> dict[str, float] | None:
+    """Each task's final policy (``final_model.zip``) with its mean action: the mean return of
+    ``episodes`` episodes, by SB3's ``evaluate_policy`` on the task's view; ``None`` if unfinished.
+
+    :param run: a run folder.
+    :param episodes: episodes per task.
+    :param seed: seed of the evaluation envs (the same for every method).
+    """
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    from sb3_erp.config import read_run_config, resolve_goal
+    from sb3_erp.mt_ppo import MultiTaskPPO
+    from sb3_erp.run import make_envs
+
+    if not (run / "final_model.zip").is_file():
+        return None
+    config = read_run_config(run / "config.yml")
+    goal = resolve_goal(config)
+    config.goal = None if goal is None else list(goal)
+    config.n_envs, config.seed = 1, seed
+    model = MultiTaskPPO.load(run / "final_model.zip")
+    return {
+        name: float(evaluate_policy(model.task_policy(name), env, n_eval_episodes=episodes, deterministic=True)[0])
+        for name, env in zip(model.task_names, make_envs(config))
+    }
+
+
+def write_final_eval(runs: dict[str, dict[int, Path]], out: Path, episodes: int = 10) -> str | None:
+    """``final_eval.md``: every method's final policies per task, mean return of ``episodes``
+    mean-action episodes, mean ± std and IQM [95% bootstrap interval] over seeds."""
+    results = {
+        m: [r for run in seeds.values() if (r := evaluate_final(run, episodes)) is not None] for m, seeds in runs.items()
+    }
+    results = {m: r for m, r in results.items() if r}
+    if not results:
+        return None
+    tasks = sorted({t for r in results.values() for run in r for t in run})
+    lines = [
+        f"Final policies, mean action, {episodes} episodes per task and seed (SB3's evaluate_policy on each task's view): "
+        "mean ± std over seeds, IQM [95% bootstrap interval], n seeds.",
+        "",
+        "| task | " + " | ".join(results) + " |",
+        "|---" * (1 + len(results)) + "|",
+    ]
+    for task in tasks:
+        cells = []
+        for per_seed in results.values():
+            values = np.array([run[task] for run in per_seed if task in run])
+            lo, hi = bootstrap_ci(values)
+            cells.append(
+                f"{values.mean():.1f} ± {values.std():.1f}, IQM {iqm(values):.1f} [{lo:.1f}, {hi:.1f}] (n={len(values)})"
+            )
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    (out / "final_eval.md").write_text(text)
+    return text
+
+
 def write_policy_eval(runs: dict[str, dict[int, Path]], out: Path, episodes: int | None = 100_000) -> str | None:
     """The best policies at ``episodes`` re-run with sampled and with mean actions (``policy_eval.md``).
 
@@ -620,6 +678,7 @@ def report(
     evaluate_policies: bool = False,
     readings: Sequence[str] = (READINGS[0],),
     baseline: str | None = None,
+    evaluate_final_episodes: int = 0,
 ) -> Path:
     """Write Table I (Markdown, CSV), the IQM table and Figures 4-6 for the runs under ``root``.
 
@@ -634,6 +693,8 @@ def report(
     :param readings: the readings Table I is written under (:data:`READINGS`; the first of them
         is ``table1.md`` when it is the default one, the others ``table1_<reading>.md``).
     :param baseline: a method to compare every other with (``improvement.md``).
+    :param evaluate_final_episodes: if > 0, evaluate the final policies with that many
+        mean-action episodes per task and seed (``final_eval.md``, any task set).
     """
     roots = [Path(root)] if isinstance(root, (str, Path)) else [Path(r) for r in root]
     out = Path(out) if out is not None else roots[0] / "report"
@@ -649,7 +710,7 @@ def report(
     for reading in readings:
         if reading not in READINGS:
             raise ValueError(f"reading must be one of {READINGS}, got {reading!r}")
-    order = ["erp-bpnn", "random-bpnn", "random-mlp"]
+    order = ["erp-bpnn", "random-bpnn", "random-mlp", "mtppo"]
     runs = dict(sorted(runs.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)))
     metrics = {(m, s): read_metrics(metrics_file(run)) for m, seeds in runs.items() for s, run in seeds.items()}  # type: ignore[arg-type]
     tables = {reading: table(runs, metrics, reading) for reading in readings}
@@ -665,4 +726,6 @@ def report(
     plot_final_paths(runs, out)
     if evaluate_policies:
         write_policy_eval(runs, out)
+    if evaluate_final_episodes > 0:
+        write_final_eval(runs, out, evaluate_final_episodes)
     return out

@@ -145,3 +145,16 @@ def test_report_evaluates_best_policies(protocol, tmp_path):
     text = write_policy_eval({"erp-bpnn": {0: run_dir}}, tmp_path)
     assert "mean (deterministic)" in text and "sampled (as in training)" in text
     assert (tmp_path / "policy_eval.md").read_text() == text
+
+
+def test_report_evaluates_final_policies(protocol, tmp_path):
+    from sb3_erp.report import evaluate_final, find_runs, write_final_eval
+
+    runs = find_runs(protocol)
+    text = write_final_eval(runs, tmp_path, episodes=2)
+    assert text is not None and (tmp_path / "final_eval.md").is_file()
+    for name in ("Reacher2DoF-v0", "Reacher3DoF-v0", "Reacher4DoF-v0"):
+        assert f"| {name} | " in text
+    assert "(n=2)" in text  # two seeds a method
+    # The same evaluation twice gives the same returns (mean actions, seeded envs).
+    assert evaluate_final(runs["erp-bpnn"][0], 2) == evaluate_final(runs["erp-bpnn"][0], 2)
