@@ -128,3 +128,25 @@ def test_fast_rollout_buffer_gae_is_sb3s_bit_for_bit(gamma, gae_lambda):
     np.testing.assert_array_equal(buffers[0].advantages, buffers[1].advantages)
     np.testing.assert_array_equal(buffers[0].returns, buffers[1].returns)
     assert buffers[1].advantages.dtype == np.float32 and np.abs(buffers[1].advantages).sum() > 0
+
+
+def test_fast_dummy_vec_env_is_sb3s_but_for_the_info_copy():
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_erp.common.vec_env import FastDummyVecEnv
+
+    ours, ref = (make_vec_env("CartPole-v1", n_envs=3, seed=4, vec_env_cls=c) for c in (FastDummyVecEnv, DummyVecEnv))
+    np.testing.assert_array_equal(ours.reset(), ref.reset())
+    rng = np.random.default_rng(0)
+    for _ in range(120):  # several episode ends
+        actions = rng.integers(2, size=3)
+        a, b = ours.step(actions), ref.step(actions)
+        for x, y in zip(a[:3], b[:3]):
+            np.testing.assert_array_equal(x, y)
+        assert [i.keys() for i in a[3]] == [i.keys() for i in b[3]]
+        for i, j in zip(a[3], b[3]):
+            if "terminal_observation" in i:
+                np.testing.assert_array_equal(i["terminal_observation"], j["terminal_observation"])
+        a[3][0]["mine"] = 1  # the returned dicts are the caller's
+        assert "mine" not in ours.buf_infos[0]

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.running_mean_std import RunningMeanStd
-from stable_baselines3.common.vec_env import VecCheckNan, VecEnv, VecEnvWrapper, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, VecCheckNan, VecEnv, VecEnvWrapper, VecNormalize
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
 try:  # the clip ufunc itself, which np.clip reaches through three Python layers
@@ -175,3 +175,25 @@ def set_env_state(venv: VecEnv, state: Any) -> None:
     if not hasattr(inner, "set_state"):
         raise TypeError(f"{type(inner).__name__} cannot restore a saved env state")
     inner.set_state(state)
+
+
+class FastDummyVecEnv(DummyVecEnv):
+    """SB3's ``DummyVecEnv`` returning a shallow copy of each info dict instead of a ``deepcopy``
+    of the whole list (10% of a CartPole + Acrobot iteration). Safe for envs that return a fresh
+    info dict and fresh observation arrays at every step, as gymnasium's do; ``MultiTaskPPO`` and
+    ``sb3-erp train`` use it only for the envs they make from ids.
+    """
+
+    def step_wait(self) -> VecEnvStepReturn:
+        # SB3's loop, unchanged but for the copy of the infos at the end.
+        for env_idx in range(self.num_envs):
+            obs, self.buf_rews[env_idx], terminated, truncated, self.buf_infos[env_idx] = self.envs[env_idx].step(  # type: ignore[assignment]
+                self.actions[env_idx]
+            )
+            self.buf_dones[env_idx] = terminated or truncated
+            self.buf_infos[env_idx]["TimeLimit.truncated"] = truncated and not terminated
+            if self.buf_dones[env_idx]:
+                self.buf_infos[env_idx]["terminal_observation"] = obs
+                obs, self.reset_infos[env_idx] = self.envs[env_idx].reset()
+            self._save_obs(env_idx, obs)
+        return self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones), [dict(i) for i in self.buf_infos]

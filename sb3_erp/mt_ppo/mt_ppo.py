@@ -55,6 +55,7 @@ from sb3_erp.common.observations import (
 )
 from sb3_erp.common.policies import SharedMlpPolicy, check_action_space
 from sb3_erp.common.vec_env import (
+    FastDummyVecEnv,
     FastVecNormalize,
     VecCheckFinite,
     VecEpisodeReturn,
@@ -110,7 +111,7 @@ def _below_model_wrappers(env: VecEnv) -> VecEnv:
 def _as_vec_env(env: VecEnv | str, n_envs: int, seed: int | None) -> VecEnv:
     """A task's env as a VecEnv: env ids become ``n_envs`` Monitor-wrapped copies."""
     if isinstance(env, str):
-        return make_vec_env(env, n_envs=n_envs, seed=seed, monitor_kwargs=monitor_kwargs(env))
+        return make_vec_env(env, n_envs=n_envs, seed=seed, monitor_kwargs=monitor_kwargs(env), vec_env_cls=FastDummyVecEnv)
     if not isinstance(env, VecEnv):
         raise TypeError(f"each task must be a VecEnv or an env id, got {type(env).__name__}")
     return env
