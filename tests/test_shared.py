@@ -92,3 +92,13 @@ def test_predict_save_load_per_task(tmp_path):
         np.testing.assert_array_equal(loaded.predict(obs, task=task, deterministic=True)[0], actions)
     with pytest.raises(ValueError, match="jumpstart_iterations must be 0"):
         _model(jumpstart_iterations=5)
+
+
+def test_checkpoint_with_env_ids_continues_with_as_many_copies(tmp_path):
+    model = MultiTaskPPO("SharedMlpPolicy", ["CartPole-v1", "Acrobot-v1"], n_envs=2, n_steps=32, batch_size=32, seed=0)
+    model.learn(10**9, callback=StopAfter(2))
+    model.save_checkpoint(tmp_path / "c.ckpt")
+    resumed = MultiTaskPPO.load_checkpoint(tmp_path / "c.ckpt", envs=["CartPole-v1", "Acrobot-v1"])
+    assert [env.num_envs for env in resumed.task_envs] == [2, 2]
+    resumed.learn(10**9, callback=StopAfter(4), reset_num_timesteps=False)
+    assert [r["iteration"] for r in resumed.history] == [1, 2, 3, 4] and resumed.shared

@@ -1028,9 +1028,12 @@ class MultiTaskPPO(PPO):
         if envs is None:
             return cls._restore_without_envs(path, data, params, run_state, device, kwargs)
         saved_spaces = data["task_action_spaces"]
+        kwargs = dict(kwargs)
         model = cls(
             policy=data["policy_class"],
             envs=envs,
+            # Env ids become as many copies as at training (the active task's count was saved).
+            n_envs=kwargs.pop("n_envs", data.get("n_envs", 8)),
             normalize=data["normalize"],
             normalize_kwargs=data["normalize_kwargs"],
             gamma=data["gamma"],
