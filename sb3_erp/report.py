@@ -508,6 +508,8 @@ def rollout_paths(run: Path, episodes: int | None, seed: int = 12345) -> dict[st
         for _ in range(50):
             action, _ = model.predict(obs, deterministic=True)
             obs, _, done, infos = env.step(action)
+            if "fingertip" not in infos[0]:
+                return None  # not a reacher: no paths to draw
             tips.append(infos[0]["fingertip"])
             target = infos[0]["target"]
             if done[0]:
