@@ -98,13 +98,14 @@ class FusedRollout:
             obs = np.asarray(model._last_obs, dtype=np.float32)
             out = dense_forward(weights, biases, obs)
             if discrete:
-                # Categorical(logits).sample() and .log_prob() as torch computes them (normalised
-                # logits, their softmax, one multinomial draw per env), without building the object.
-                logits = th.from_numpy(out[0])
-                logits = logits - logits.logsumexp(dim=-1, keepdim=True)
-                sample = th.multinomial(th.softmax(logits, dim=-1), 1, True)[:, 0]
-                log_prob = logits.gather(-1, sample[:, None])[:, 0].numpy()
-                actions = clipped_actions = sample.numpy()
+                # Categorical(logits).sample() and .log_prob(): normalised logits and their softmax
+                # (here in numpy, equal to torch's to float32 rounding), then torch's multinomial
+                # draw per env from the same generator, as SB3's CategoricalDistribution makes it.
+                shifted = out[0] - out[0].max(axis=1, keepdims=True)
+                log_p = shifted - np.log(np.add.reduce(np.exp(shifted), axis=1, keepdims=True))
+                sample = th.multinomial(th.from_numpy(np.exp(log_p)), 1, True)[:, 0].numpy()
+                log_prob = log_p[np.arange(n_envs), sample]
+                actions = clipped_actions = sample
             else:
                 mean = out[0]
                 noise_tensor.normal_()
