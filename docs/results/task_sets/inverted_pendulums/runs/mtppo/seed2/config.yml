@@ -1,0 +1,36 @@
+envs:
+- InvertedPendulum-v5
+- InvertedDoublePendulum-v5
+n_envs: 8
+normalize: true
+policy: SharedMlpPolicy
+policy_kwargs: dict(net_arch=[64, 64], activation_fn=nn.Tanh)
+n_episodes: null
+n_timesteps: 1000000
+n_steps: 128
+batch_size: 256
+n_epochs: 10
+gamma: 0.99
+gae_lambda: 0.9
+learning_rate: 0.0002
+clip_range: 0.2
+ent_coef: 0.0
+vf_coef: 0.7
+max_grad_norm: 0.5
+jumpstart_iterations: 0
+task_selection: erp
+window: 5
+selection: argmax
+temperature: 1.0
+epsilon: 0.1
+erp_returns: normalized
+erp_absolute: false
+eval_updates_normalization: true
+eval_rollouts: 1
+teacher_alpha: 0.1
+fused: true
+seed: 2
+checkpoint_every: 1
+callback: null
+goal: null
+tensorboard_log: null
