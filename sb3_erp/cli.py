@@ -92,7 +92,13 @@ def _reproduce(args: argparse.Namespace) -> int:
     from sb3_erp.reproduce import reproduce
 
     failed = reproduce(
-        args.methods, range(args.seeds), out=Path(args.out), jobs=args.jobs, config=args.config, episodes=args.episodes
+        args.methods,
+        range(args.seeds),
+        out=Path(args.out),
+        jobs=args.jobs,
+        config=args.config,
+        episodes=args.episodes,
+        records=Path(args.records) if args.records else None,
     )
     return 1 if failed else 0
 
@@ -201,6 +207,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", default="runs/protocol", help="root folder: <out>/<method>/seed<k>")
     rep.add_argument("--config", default=str(DEFAULT_CONFIG))
     rep.add_argument("--episodes", type=int, default=None, help="episode budget of new runs (default: the config's)")
+    rep.add_argument(
+        "--records", default=None, help="committed run records (<method>/seed<k>/STATUS): finished ones are skipped too"
+    )
     rep.set_defaults(func=_reproduce)
 
     rpt = commands.add_parser("report", help="Table I, IQM table and Figures 4-6 from a folder of runs")

@@ -38,8 +38,23 @@ def run_command(method: str, seed: int, run_dir: Path, config: str, episodes: in
     return cmd + (["--episodes", str(episodes)] if episodes is not None else [])
 
 
+def recorded_finished(records: Path | None, method: str, seed: int) -> bool:
+    """Whether ``records`` (a folder of committed run records, ``<method>/seed<k>/STATUS``, as
+    ``docs/results/collect.sh`` writes them) holds a finished run of ``method`` and ``seed``."""
+    if records is None:
+        return False
+    status = records / method / f"seed{seed}" / "STATUS"
+    return status.is_file() and status.read_text().strip() == "finished"
+
+
 def reproduce(
-    methods: Sequence[str], seeds: Iterable[int], out: Path, jobs: int = 2, config: str = "", episodes: int | None = None
+    methods: Sequence[str],
+    seeds: Iterable[int],
+    out: Path,
+    jobs: int = 2,
+    config: str = "",
+    episodes: int | None = None,
+    records: Path | None = None,
 ) -> list[str]:
     """Run every method x seed, ``jobs`` at a time; return the runs that failed.
 
@@ -49,12 +64,14 @@ def reproduce(
     :param jobs: concurrent processes.
     :param config: the hyperparameter file.
     :param episodes: episode budget of runs that start now.
+    :param records: committed records of finished runs to skip too (a sweep resumed on another
+        machine, where only the records are).
     """
     for method in methods:  # fail fast on a typo, before starting anything
         load_config(config, method)
     # Seed-major, so that a partial protocol has the same seeds for every method.
     runs = [(m, s, out / m / f"seed{s}") for s in seeds for m in methods]
-    todo = [r for r in runs if not is_finished(r[2])]
+    todo = [r for r in runs if not is_finished(r[2]) and not recorded_finished(records, r[0], r[1])]
     print(f"reproduce: {len(runs) - len(todo)} of {len(runs)} runs already finished, {len(todo)} to run, {jobs} at a time")
 
     def run(item: tuple[str, int, Path]) -> tuple[str, int]:

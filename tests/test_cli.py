@@ -158,3 +158,18 @@ def test_report_evaluates_final_policies(protocol, tmp_path):
     assert "(n=2)" in text  # two seeds a method
     # The same evaluation twice gives the same returns (mean actions, seeded envs).
     assert evaluate_final(runs["erp-bpnn"][0], 2) == evaluate_final(runs["erp-bpnn"][0], 2)
+
+
+def test_reproduce_skips_runs_finished_in_committed_records(tmp_path):
+    from sb3_erp.reproduce import recorded_finished
+
+    (tmp_path / "erp-bpnn" / "seed0").mkdir(parents=True)
+    (tmp_path / "erp-bpnn" / "seed0" / "STATUS").write_text("finished\n")
+    (tmp_path / "erp-bpnn" / "seed1").mkdir(parents=True)
+    (tmp_path / "erp-bpnn" / "seed1" / "STATUS").write_text("unfinished: 12 iterations\n")
+    assert recorded_finished(tmp_path, "erp-bpnn", 0)
+    assert not recorded_finished(tmp_path, "erp-bpnn", 1) and not recorded_finished(tmp_path, "random-mlp", 0)
+    config = tiny_config(tmp_path)
+    cmd = [sys.executable, "-m", "sb3_erp.cli", "reproduce", "--seeds", "1", "--methods", "erp-bpnn", "--config", str(config)]
+    result = run([*cmd, "--out", str(tmp_path / "runs"), "--records", str(tmp_path)])
+    assert "1 of 1 runs already finished, 0 to run" in result.stdout
