@@ -118,7 +118,10 @@ def _report(args: argparse.Namespace) -> int:
         evaluate_final_episodes=args.evaluate_final,
     )
     stem = "table1" if readings[0] == READINGS[0] else f"table1_{readings[0]}"
-    print((out / f"{stem}.md").read_text())
+    if (out / f"{stem}.md").is_file():
+        print((out / f"{stem}.md").read_text())
+    else:
+        print("these runs have no reacher metrics (final distances): no Table I")
     print(f"report written to {out}")
     return 0
 

@@ -716,12 +716,16 @@ def report(
     runs = dict(sorted(runs.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)))
     metrics = {(m, s): read_metrics(metrics_file(run)) for m, seeds in runs.items() for s, run in seeds.items()}  # type: ignore[arg-type]
     tables = {reading: table(runs, metrics, reading) for reading in readings}
-    for reading, rows in tables.items():
-        write_table(rows, runs, out, reading)
-    write_paper_gap(tables, out)
-    write_iqm(runs, metrics, out)
-    if baseline is not None:
-        write_improvement(runs, metrics, out, baseline)
+    # Table I is the paper's reacher metrics; task sets without them (no final distances) get
+    # no Table I, IQM or improvement table, rather than tables of n/a.
+    reached = any(r.get("mean/best_distance") is not None for rows in metrics.values() for r in rows)
+    if reached:
+        for reading, rows in tables.items():
+            write_table(rows, runs, out, reading)
+        write_paper_gap(tables, out)
+        write_iqm(runs, metrics, out)
+        if baseline is not None:
+            write_improvement(runs, metrics, out, baseline)
     plot_curves(runs, metrics, out)
     plot_selection(runs, metrics, out)
     plot_paths(runs, out, path_episodes)
