@@ -401,6 +401,25 @@ def plot_selection(
     return _save(fig, out / "fig6_selection.png")
 
 
+def evaluation_envs(run: Path, n_envs: int, seed: int) -> list[Any]:
+    """Fresh envs of a run's task set for re-running its policies: ``n_envs`` copies a task, the
+    envs seeded with ``seed`` (the same goals for every method), a fixed goal kept as the run's
+    (``goal: seed`` follows the run's seed, not this one).
+
+    :param run: a run folder.
+    :param n_envs: copies per task.
+    :param seed: the envs' seed.
+    """
+    from sb3_erp.config import read_run_config, resolve_goal
+    from sb3_erp.run import make_envs
+
+    config = read_run_config(run / "config.yml")
+    goal = resolve_goal(config)
+    config.goal = None if goal is None else list(goal)
+    config.n_envs, config.seed = n_envs, seed
+    return make_envs(config)
+
+
 def _best_models(run: Path, episodes: int | None, n_envs: int, seed: int) -> Iterator[tuple[str, Any, Any]]:
     """``(task name, task view, raw env)`` for each task's saved best policy (the view
     normalises the env's raw observations with the task's saved statistics).
@@ -408,9 +427,7 @@ def _best_models(run: Path, episodes: int | None, n_envs: int, seed: int) -> Ite
     Uses ``best_at_<N>/`` for the smallest saved N >= ``episodes`` when the run saved snapshots,
     else ``best/`` (the best up to the end of the run). Every method sees the same goals (same seed).
     """
-    from sb3_erp.config import read_run_config, resolve_goal
     from sb3_erp.mt_ppo import MultiTaskPPO
-    from sb3_erp.run import make_envs
 
     folder = run / "best"
     if episodes is not None:
@@ -419,12 +436,7 @@ def _best_models(run: Path, episodes: int | None, n_envs: int, seed: int) -> Ite
         folder = later[0] if later else folder
     if not folder.is_dir():
         return
-    config = read_run_config(run / "config.yml")
-    goal = resolve_goal(config)  # the run's own goal (goal: seed follows the run's seed, not this one)
-    config.goal = None if goal is None else list(goal)
-    config.n_envs = n_envs
-    config.seed = seed
-    envs = make_envs(config)
+    envs = evaluation_envs(run, n_envs, seed)
     for task_file in sorted(folder.glob("*.zip")):
         model = MultiTaskPPO.load(task_file)
         view = model.task_policy(task_file.stem)
@@ -440,19 +452,13 @@ def final_paths(run: Path, episodes: int = 3, seed: int = 12345) -> dict[str, li
     :param episodes: episodes per arm.
     :param seed: seed of the envs (the same goals for every method).
     """
-    from sb3_erp.config import read_run_config, resolve_goal
     from sb3_erp.mt_ppo import MultiTaskPPO
-    from sb3_erp.run import make_envs
 
     if not (run / "final_model.zip").is_file():
         return None
-    config = read_run_config(run / "config.yml")
-    goal = resolve_goal(config)
-    config.goal = None if goal is None else list(goal)
-    config.n_envs, config.seed = 1, seed
     model = MultiTaskPPO.load(run / "final_model.zip")
     paths: dict[str, list[dict[str, np.ndarray]]] = {}
-    for name, env in zip(model.task_names, make_envs(config)):
+    for name, env in zip(model.task_names, evaluation_envs(run, 1, seed)):
         view = model.task_policy(name)
         obs = env.reset()
         for _ in range(episodes):
@@ -560,20 +566,14 @@ def evaluate_final(run: Path, episodes: int = 10, seed: int = 12345) -> dict[str
     """
     from stable_baselines3.common.evaluation import evaluate_policy
 
-    from sb3_erp.config import read_run_config, resolve_goal
     from sb3_erp.mt_ppo import MultiTaskPPO
-    from sb3_erp.run import make_envs
 
     if not (run / "final_model.zip").is_file():
         return None
-    config = read_run_config(run / "config.yml")
-    goal = resolve_goal(config)
-    config.goal = None if goal is None else list(goal)
-    config.n_envs, config.seed = 1, seed
     model = MultiTaskPPO.load(run / "final_model.zip")
     return {
         name: float(evaluate_policy(model.task_policy(name), env, n_eval_episodes=episodes, deterministic=True)[0])
-        for name, env in zip(model.task_names, make_envs(config))
+        for name, env in zip(model.task_names, evaluation_envs(run, 1, seed))
     }
 
 
