@@ -130,7 +130,7 @@ def test_fast_rollout_buffer_gae_is_sb3s_bit_for_bit(gamma, gae_lambda):
     assert buffers[1].advantages.dtype == np.float32 and np.abs(buffers[1].advantages).sum() > 0
 
 
-def test_fast_dummy_vec_env_is_sb3s_but_for_the_info_copy():
+def test_fast_dummy_vec_env_is_sb3s_but_for_the_copies():
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -150,3 +150,4 @@ def test_fast_dummy_vec_env_is_sb3s_but_for_the_info_copy():
                 np.testing.assert_array_equal(i["terminal_observation"], j["terminal_observation"])
         a[3][0]["mine"] = 1  # the returned dicts are the caller's
         assert "mine" not in ours.buf_infos[0]
+        assert not np.shares_memory(a[0], ours.buf_obs[None])  # and so are the observations

@@ -281,13 +281,17 @@ class _FlatNet:
         for layer in range(n_layers - 1, -1, -1):
             seg = segments[layer]
             if layer < n_layers - 1:
-                grad = grad * (1.0 - hs[layer + 1] * hs[layer + 1])
+                h = hs[layer + 1][:, :, : grad.shape[2]]
+                grad = grad * (1.0 - h * h)
             g_cols = grad[:, :, seg.cols]
             if layer == 0:
                 grads[0] = np.matmul(hs[0].T, g_cols)
             else:
                 grads[2 * layer] = np.matmul(hs[layer][:, :, seg.rows].transpose(0, 2, 1), g_cols)
-                grad = np.matmul(grad, self.weights[layer].transpose(0, 2, 1))
+                # The first layer has no laterals: below it only the trained module's block of
+                # the gradient is read, so the other modules' columns are not computed.
+                w = self.weights[layer] if layer > 1 else self.weights[layer][:, segments[0].cols, :]
+                grad = np.matmul(grad, w.transpose(0, 2, 1))
             # Every bias row of a unit (own and per-lateral) gets the unit's gradient.
             grads[2 * layer + 1] = np.add.reduce(g_cols, axis=1)[:, :, None].repeat(seg.bias_shape[2], axis=2)
         return np.concatenate([part.reshape(-1) for part in grads]) * self.mask

@@ -8,7 +8,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import DummyVecEnv, VecCheckNan, VecEnv, VecEnvWrapper, VecNormalize
-from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
+from stable_baselines3.common.vec_env.util import dict_to_obs
 
 try:  # the clip ufunc itself, which np.clip reaches through three Python layers
     from numpy._core.umath import clip as clip_ufunc
@@ -179,10 +180,16 @@ def set_env_state(venv: VecEnv, state: Any) -> None:
 
 class FastDummyVecEnv(DummyVecEnv):
     """SB3's ``DummyVecEnv`` returning a shallow copy of each info dict instead of a ``deepcopy``
-    of the whole list (10% of a CartPole + Acrobot iteration). Safe for envs that return a fresh
+    of the whole list (10% of a CartPole + Acrobot iteration), and copies of the observation
+    buffers without ``deepcopy``. Safe for envs that return a fresh
     info dict and fresh observation arrays at every step, as gymnasium's do; ``MultiTaskPPO`` and
     ``sb3-erp train`` use it only for the envs they make from ids.
     """
+
+    def _obs_from_buf(self) -> VecEnvObs:
+        # A copy of each buffer array, as SB3's deepcopy of the dict of arrays makes, without
+        # deepcopy's generic machinery (4 us a step).
+        return dict_to_obs(self.observation_space, type(self.buf_obs)((k, v.copy()) for k, v in self.buf_obs.items()))
 
     def step_wait(self) -> VecEnvStepReturn:
         # SB3's loop, unchanged but for the copy of the infos at the end.
