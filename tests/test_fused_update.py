@@ -153,6 +153,22 @@ def test_fused_equals_autograd_settings(settings):
     _compare(model, False)
 
 
+def test_fused_equals_autograd_through_torchs_blas(monkeypatch):
+    """Wide modules multiply through torch's BLAS (every product here, with the threshold at 0)."""
+    from sb3_erp.common import fused_update
+
+    calls = []
+    original = th.matmul
+    monkeypatch.setattr(fused_update, "TORCH_MATMUL_MIN", 0)
+    monkeypatch.setattr(fused_update.th, "matmul", lambda a, b: calls.append(1) or original(a, b))
+    model = _model("BPNNPolicy")
+    model.set_task(2)
+    _compare(model, False)
+    calls.clear()
+    _update(model, True, _snapshot(model))
+    assert calls  # the fused update went through torch
+
+
 def test_unsupported_falls_back():
     model = _model("BPNNPolicy", iterations=1, clip_range_vf=0.2)
     assert "clip_range_vf" in unsupported_reason(model)

@@ -48,6 +48,25 @@ if TYPE_CHECKING:
 
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
+#: Right-hand matrices of at least this many entries are multiplied through torch's BLAS. torch's
+#: CPU wheels link MKL, whose float32 GEMM beats numpy's OpenBLAS when the weights are large
+#: (640 x 640 at batch 8: 291 against 489 us; ``docs/PERFORMANCE.md``) and loses to numpy's lower
+#: call overhead when they are small (128 x 128 at batch 8: 11 against 6 us). The paper's modules
+#: stay far below it, so their results are numpy's, bit for bit.
+TORCH_MATMUL_MIN = 256 * 256
+
+
+def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.matmul(a, b)`` of float32 arrays, through torch when ``b`` is large
+    (:data:`TORCH_MATMUL_MIN`); the two agree to float32 rounding.
+
+    :param a: ``(..., m, k)``.
+    :param b: ``(..., k, n)``.
+    """
+    if b.shape[-2] * b.shape[-1] < TORCH_MATMUL_MIN:
+        return np.matmul(a, b)
+    return th.matmul(th.from_numpy(a), th.from_numpy(b)).numpy()
+
 
 def unsupported_reason(model: MultiTaskPPO) -> str | None:
     """Why the fused update cannot run ``model``'s update exactly, or ``None`` if it can.
@@ -101,10 +120,10 @@ def dense_forward(
     """
     h = x
     for w, b in zip(weights[:-1], biases[:-1]):
-        h = np.tanh(np.matmul(h, w) + b[:, None, :])
+        h = np.tanh(matmul(h, w) + b[:, None, :])
         if activations is not None:
             activations.append(h)
-    return np.matmul(h, weights[-1]) + biases[-1][:, None, :]
+    return matmul(h, weights[-1]) + biases[-1][:, None, :]
 
 
 @dataclass
@@ -285,13 +304,13 @@ class _FlatNet:
                 grad = grad * (1.0 - h * h)
             g_cols = grad[:, :, seg.cols]
             if layer == 0:
-                grads[0] = np.matmul(hs[0].T, g_cols)
+                grads[0] = matmul(hs[0].T, g_cols)
             else:
-                grads[2 * layer] = np.matmul(hs[layer][:, :, seg.rows].transpose(0, 2, 1), g_cols)
+                grads[2 * layer] = matmul(hs[layer][:, :, seg.rows].transpose(0, 2, 1), g_cols)
                 # The first layer has no laterals: below it only the trained module's block of
                 # the gradient is read, so the other modules' columns are not computed.
                 w = self.weights[layer] if layer > 1 else self.weights[layer][:, segments[0].cols, :]
-                grad = np.matmul(grad, w.transpose(0, 2, 1))
+                grad = matmul(grad, w.transpose(0, 2, 1))
             # Every bias row of a unit (own and per-lateral) gets the unit's gradient.
             grads[2 * layer + 1] = np.add.reduce(g_cols, axis=1)[:, :, None].repeat(seg.bias_shape[2], axis=2)
         return np.concatenate([part.reshape(-1) for part in grads]) * self.mask
