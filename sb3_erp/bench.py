@@ -2,22 +2,28 @@
 
 Every side runs in the same process, in alternating blocks of iterations, with torch on one
 thread; the last line printed is one JSON object. Our side is timed by part (env stepping, policy forwards during
-rollouts, PPO updates, the rest) by wrapping those calls.
+rollouts, PPO updates, the rest) by wrapping those calls. On the fused path one more, untimed
+iteration counts its matrix products (:func:`matmul_shapes`); :func:`arithmetic_floor` times
+those products alone, with numpy's ``matmul`` and with the fused path's own dispatch, so the
+forward and update time can be read against the floor of the arithmetic they do.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import resource
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch as th
 from threadpoolctl import threadpool_limits
 
-from sb3_erp.common import fused_rollout
+from sb3_erp.common import fused_rollout, fused_update
 from sb3_erp.common.callbacks import MultiTaskCallback
 from sb3_erp.config import DEFAULT_CONFIG, load_config
 from sb3_erp.mt_ppo import MultiTaskPPO
@@ -46,10 +52,13 @@ def _timed(obj: Any, name: str, bucket: dict[str, float], key: str) -> None:
     setattr(obj, name, wrapper)
 
 
-def scaled_config(method: str, config_path: str | Path, tasks: int | None, width: int | None) -> Any:
+def scaled_config(
+    method: str, config_path: str | Path, tasks: int | None, width: int | None, batched_evaluation: bool = False
+) -> Any:
     """``method``'s config, with ``width`` x 2 tanh modules if given, and (with ``tasks``) the
-    reacher arms cycled 2/3/4-DoF to that many tasks (``--tasks``, ``--width``)."""
-    overrides: dict[str, Any] = {}
+    reacher arms cycled 2/3/4-DoF to that many tasks (``--tasks``, ``--width``); with
+    ``batched_evaluation``, that option on (``--batched-evaluation``)."""
+    overrides: dict[str, Any] = {"batched_evaluation": True} if batched_evaluation else {}
     if width is not None:
         overrides["policy_kwargs"] = f"dict(net_arch=[{width}, {width}], activation_fn=nn.Tanh)"
     config = load_config(config_path, method, overrides)
@@ -82,8 +91,9 @@ class _Ours:
         warmup: int = 3,
         tasks: int | None = None,
         width: int | None = None,
+        batched_evaluation: bool = False,
     ) -> None:
-        self.config = scaled_config(method, config_path, tasks, width)
+        self.config = scaled_config(method, config_path, tasks, width, batched_evaluation)
         kwargs = model_kwargs(self.config)
         kwargs["jumpstart_iterations"] = 0
         kwargs["fused"] = fused
@@ -119,6 +129,54 @@ class _Ours:
             "env_steps_per_second": self.steps / self.elapsed,
             **{f"{k}_seconds_per_iteration": v for k, v in per.items()},
         }
+
+
+def matmul_shapes(ours: _Ours, iterations: int = 1) -> Counter[tuple[tuple[int, ...], tuple[int, ...]]]:
+    """The fused path's matrix products over ``iterations`` more (untimed) iterations of ``ours``:
+    ``{(a.shape, b.shape): calls per iteration}``, counted at :func:`fused_update.matmul`."""
+    shapes: Counter[tuple[tuple[int, ...], tuple[int, ...]]] = Counter()
+    original = fused_update.matmul
+
+    def counting(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        shapes[(a.shape, b.shape)] += 1
+        return original(a, b)
+
+    fused_update.matmul = counting  # type: ignore[assignment]
+    try:
+        ours.run(iterations)
+    finally:
+        fused_update.matmul = original  # type: ignore[assignment]
+    return Counter({k: v / iterations for k, v in shapes.items()})  # type: ignore[misc]
+
+
+def matmul_flops(a: tuple[int, ...], b: tuple[int, ...]) -> int:
+    """Floating-point operations of ``np.matmul`` of arrays of shapes ``a`` and ``b`` (2 per multiply-add)."""
+    batch = np.broadcast_shapes(a[:-2], b[:-2])
+    return 2 * math.prod(batch) * a[-2] * a[-1] * b[-1]
+
+
+def arithmetic_floor(shapes: Counter[tuple[tuple[int, ...], tuple[int, ...]]], repeats: int = 20) -> dict[str, float]:
+    """An iteration's matrix arithmetic and the time numpy's float32 ``matmul`` takes for it alone:
+    each shape timed on contiguous random arrays, ``repeats`` times, times its calls per iteration."""
+    rng = np.random.default_rng(0)
+    flops = 0.0
+    seconds = {"numpy": 0.0, "dispatch": 0.0}
+    for (a_shape, b_shape), calls in shapes.items():
+        a = rng.standard_normal(a_shape, dtype=np.float32)
+        b = rng.standard_normal(b_shape, dtype=np.float32)
+        for name, product in (("numpy", np.matmul), ("dispatch", fused_update.matmul)):
+            product(a, b)
+            start = time.perf_counter()
+            for _ in range(repeats):
+                product(a, b)
+            seconds[name] += calls * (time.perf_counter() - start) / repeats
+        flops += calls * matmul_flops(a_shape, b_shape)
+    return {
+        "matmul_gflop_per_iteration": flops / 1e9,
+        "numpy_matmul_seconds_per_iteration": seconds["numpy"],
+        # The same products through fused_update.matmul (torch's GEMM for the large ones), alone.
+        "dispatch_matmul_seconds_per_iteration": seconds["dispatch"],
+    }
 
 
 class _Naive:
@@ -161,6 +219,7 @@ def bench(
     config: str | Path = DEFAULT_CONFIG,
     tasks: int | None = None,
     width: int | None = None,
+    batched_evaluation: bool = False,
 ) -> dict[str, Any]:
     """Run every side and return the figures (also printed as JSON by the CLI).
 
@@ -175,17 +234,20 @@ def bench(
     :param config: the hyperparameter file holding ``method`` (any shipped task set).
     :param tasks: that many tasks, the reacher arms cycled (a reacher config only).
     :param width: modules of ``width`` x 2 units (tanh) instead of the config's.
+    :param batched_evaluation: our side with ``batched_evaluation`` on.
     """
     th.set_num_threads(1)
     threadpool_limits(1)  # numpy's BLAS as torch: one thread, as runs train (sb3_erp.run.train)
     result: dict[str, Any] = {"method": method, "config": Path(config).name, "iterations": iterations}
     if tasks is not None or width is not None:
         result.update(tasks=tasks, width=width)
-    ours = _Ours(method, config, tasks=tasks, width=width)
+    if batched_evaluation:
+        result["batched_evaluation"] = True
+    ours = _Ours(method, config, tasks=tasks, width=width, batched_evaluation=batched_evaluation)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     sides: dict[str, Any] = {"": ours}
     if unfused:
-        sides["unfused_"] = _Ours(method, config, fused=False, tasks=tasks, width=width)
+        sides["unfused_"] = _Ours(method, config, fused=False, tasks=tasks, width=width, batched_evaluation=batched_evaluation)
     if naive:
         sides["naive_"] = _Naive(method, config, tasks=tasks, width=width)
     blocks = max(1, min(blocks, iterations))
@@ -195,6 +257,16 @@ def bench(
             side.run(size)
     for prefix, side in sides.items():
         result.update({f"{prefix}{k}": v for k, v in side.result().items()})
+    if ours.model._use_fused():
+        # The forward and update time against the arithmetic they do, and against numpy's float32
+        # matmul doing that arithmetic alone: how close the fused path is to its floor.
+        floor = arithmetic_floor(matmul_shapes(ours))
+        compute = result["forward_seconds_per_iteration"] + result["update_seconds_per_iteration"]
+        result.update(floor)
+        result["achieved_gflops"] = floor["matmul_gflop_per_iteration"] / compute
+        result["numpy_matmul_gflops"] = floor["matmul_gflop_per_iteration"] / floor["numpy_matmul_seconds_per_iteration"]
+        result["fraction_of_numpy_matmul"] = floor["numpy_matmul_seconds_per_iteration"] / compute
+        result["fraction_of_dispatch_matmul"] = floor["dispatch_matmul_seconds_per_iteration"] / compute
     result["peak_rss_mb"] = rss
     if naive:
         result["speedup"] = result["naive_seconds_per_iteration"] / result["seconds_per_iteration"]
@@ -209,8 +281,11 @@ def main(
     config: str | Path = DEFAULT_CONFIG,
     tasks: int | None = None,
     width: int | None = None,
+    batched_evaluation: bool = False,
 ) -> int:
-    result = bench(method, iterations, naive, unfused, config=config, tasks=tasks, width=width)
+    result = bench(
+        method, iterations, naive, unfused, config=config, tasks=tasks, width=width, batched_evaluation=batched_evaluation
+    )
     for key, value in result.items():
         print(f"{key:>40}: {value:.4f}" if isinstance(value, float) else f"{key:>40}: {value}")
     print(json.dumps(result))

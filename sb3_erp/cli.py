@@ -175,6 +175,7 @@ def _bench(args: argparse.Namespace) -> int:
         config=args.config,
         tasks=args.tasks,
         width=args.width,
+        batched_evaluation=args.batched_evaluation,
     )
 
 
@@ -277,6 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--tasks", type=int, default=None, help="that many tasks, the reacher arms cycled 2/3/4-DoF")
     bn.add_argument("--width", type=int, default=None, help="modules of WIDTH x 2 tanh units")
     bn.add_argument("--no-naive", action="store_true", help="skip the naive loop")
+    bn.add_argument(
+        "--batched-evaluation", action="store_true", help="our side with batched_evaluation on (the other tasks side by side)"
+    )
     bn.add_argument(
         "--unfused", action="store_true", help="also time our code with SB3's own rollouts and updates (fused=False)"
     )

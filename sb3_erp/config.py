@@ -64,6 +64,9 @@ class TrainConfig:
     eval_updates_normalization: bool = True
     #: Rollouts of n_steps per evaluated task and main-loop iteration (1: the paper).
     eval_rollouts: int = 1
+    #: Evaluate the other tasks side by side, one forward per step (``MultiTaskPPO``'s
+    #: ``batched_evaluation``: faster with many tasks or wide modules, equal to float32 rounding).
+    batched_evaluation: bool = False
     #: Step of TSCL's Online teacher (task_selection: tscl-online).
     teacher_alpha: float = 0.1
     fused: bool = True
@@ -111,6 +114,7 @@ _TYPES: dict[str, tuple[type, ...]] = {
     "erp_absolute": (bool,),
     "eval_updates_normalization": (bool,),
     "eval_rollouts": (int,),
+    "batched_evaluation": (bool,),
     "teacher_alpha": (float, int),
     "fused": (bool,),
     "seed": (int,),

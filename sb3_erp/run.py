@@ -138,6 +138,7 @@ def model_kwargs(config: TrainConfig) -> dict[str, Any]:
         normalize=config.normalize,
         eval_updates_normalization=config.eval_updates_normalization,
         eval_rollouts=config.eval_rollouts,
+        batched_evaluation=config.batched_evaluation,
         fused=config.fused,
         n_steps=config.n_steps,
         batch_size=config.batch_size,

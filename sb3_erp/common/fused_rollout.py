@@ -8,6 +8,12 @@ does the same steps in the same order, with the same callbacks and the same rand
 ``Categorical`` for Discrete tasks), computing the actor and critic
 in one stacked numpy forward and the truncation values of all finished envs in one call. Results
 agree with SB3's path to float32 rounding (``tests/test_fused_update.py``).
+
+:meth:`FusedRollout.collect_lockstep` runs the evaluation rollouts of several tasks side by side:
+one forward of the shared hidden layers per step for all their envs, then each task's head, its
+draws, its env step and the callbacks. The hidden layers of every task are the same function (all
+modules see the task's observation; only the heads differ), so this is the sequential evaluation
+with one large product per layer instead of one small product per task.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_erp.common.callbacks import locals_updater
-from sb3_erp.common.fused_update import FusedPPOUpdate, dense_forward
+from sb3_erp.common.fused_update import FusedPPOUpdate, dense_forward, hidden_forward, matmul
 from sb3_erp.common.vec_env import clip_ufunc
 
 if TYPE_CHECKING:
@@ -40,17 +46,35 @@ class FusedRollout:
 
     def __init__(self, layouts: FusedPPOUpdate) -> None:
         self.layouts = layouts
-        self._cache: dict[int, tuple[tuple[int, ...], list[np.ndarray], list[np.ndarray]]] = {}
+        self._key: tuple[int, ...] | None = None
+        self._values: np.ndarray | None = None
+        # Hidden layers by task (task-first layouts, one kept) or under None (canonical: shared).
+        self._hidden: dict[int | None, tuple[list[np.ndarray], list[np.ndarray]]] = {}
+        self._heads: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def _network(self, model: MultiTaskPPO) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """The active task's stacked weights, rebuilt whenever a parameter has changed."""
+    def _network(self, model: MultiTaskPPO, task: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """``task``'s stacked weights and biases (hidden layers, then its head), rebuilt whenever a
+        parameter has changed; the hidden layers are shared by every task with canonical layouts."""
         policy = model.policy
-        layout = self.layouts.layout(policy, policy.active_task)
+        layout = self.layouts.layout(policy, task, model.batched_evaluation)
         key = tuple(p._version for p in layout.params)
-        cached = self._cache.get(layout.task)
-        if cached is None or cached[0] != key:
-            cached = self._cache[layout.task] = (key, *layout.dense(layout.gather(list(layout.params))))
-        return cached[1], cached[2]
+        if key != self._key or self._values is None:
+            self._key, self._hidden, self._heads = key, {}, {}
+            self._values = layout.gather(list(layout.params))
+        values = self._values
+        which = None if layout.canonical else task
+        hidden = self._hidden.get(which)
+        if hidden is None:
+            if which is not None:
+                self._hidden.clear()  # rebuilt at the next parameter change anyway: keep one
+            hidden = self._hidden[which] = (
+                [values[w] for w in layout.weights[:-1]],
+                [values[b].sum(axis=2) for b in layout.biases[:-1]],
+            )
+        head = self._heads.get(task)
+        if head is None:
+            head = self._heads[task] = (values[layout.weights[-1]], values[layout.biases[-1]].sum(axis=2))
+        return [*hidden[0], head[0]], [*hidden[1], head[1]]
 
     def collect(
         self, model: MultiTaskPPO, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
@@ -67,7 +91,7 @@ class FusedRollout:
         assert model._last_obs is not None, "No previous observation was provided"
         policy = model.policy
         policy.set_training_mode(False)
-        weights, biases = self._network(model)
+        weights, biases = self._network(model, policy.active_task)
         n_envs, gamma = env.num_envs, model.gamma
         discrete = isinstance(model.action_space, spaces.Discrete)
         if not discrete:
@@ -153,6 +177,131 @@ class FusedRollout:
         update_locals(step_locals)
         callback.on_rollout_end()
         return True
+
+    def collect_lockstep(
+        self, model: MultiTaskPPO, tasks: list[int], callback: BaseCallback, n_rollout_steps: int, rollouts: int = 1
+    ) -> list[tuple[list[dict[str, Any]], list[float]]] | None:
+        """``rollouts`` rollouts of ``n_rollout_steps`` of each of ``tasks`` (not the active one), in
+        lockstep: each step one forward of the hidden layers over every task's envs, then per task
+        (in order) its head, its draws, its env step, the callbacks' ``on_step`` with that task's
+        locals (``env``, ``rollout_buffer``, ...) and its buffer, as :meth:`collect` would.
+
+        Each task's Gaussian noise is drawn up front, task after task, with the calls
+        :meth:`collect` makes, so the draws are those of evaluating the tasks one after the other
+        (categorical draws depend on the step's probabilities and are made at the step).
+        ``on_rollout_start`` and ``on_rollout_end`` are called once per round, for all tasks.
+
+        :param model: the algorithm, with canonical layouts (``batched_evaluation``).
+        :param tasks: the tasks to run (their slots' envs, buffers and last observations).
+        :param callback: the callbacks.
+        :param n_rollout_steps: steps per env and rollout.
+        :param rollouts: rounds of ``n_rollout_steps``.
+        :return: per task, its finished episodes' infos and its successes; ``None`` if a callback stopped.
+        """
+        policy = model.policy
+        policy.set_training_mode(False)
+        slots = [model._slots[t] for t in tasks]
+        networks = [self._network(model, t) for t in tasks]
+        hidden_w, hidden_b = networks[0][0][:-1], networks[0][1][:-1]
+        gamma = model.gamma
+        heads: list[dict[str, Any]] = []
+        for task, slot in zip(tasks, slots):
+            space = slot.env.action_space
+            head: dict[str, Any] = {"discrete": isinstance(space, spaces.Discrete), "n_envs": slot.env.num_envs}
+            if not head["discrete"]:
+                with th.no_grad():
+                    scale_t = policy.log_stds[task].exp()
+                    head["log_scale"] = scale_t.log().numpy()
+                head["scale"] = scale = scale_t.numpy()
+                head["two_var"] = 2 * (scale * scale)
+                head["low"], head["high"] = space.low, space.high  # type: ignore[union-attr]
+                noise_tensor = th.empty((slot.env.num_envs, scale.shape[0]))
+                draws = []
+                for _ in range(rollouts * n_rollout_steps):
+                    noise_tensor.normal_()
+                    draws.append(noise_tensor.numpy().copy())
+                head["noise"] = draws
+            heads.append(head)
+        rows = np.cumsum([0] + [h["n_envs"] for h in heads])
+        results: list[tuple[list[dict[str, Any]], list[float]]] = [([], []) for _ in tasks]
+        update_locals = locals_updater(callback)
+        active = (model.ep_info_buffer, model.ep_success_buffer, model._iteration_episodes, model._iteration_successes)
+        try:
+            for round_ in range(rollouts):
+                for slot in slots:
+                    slot.rollout_buffer.reset()
+                callback.on_rollout_start()
+                step_locals: dict[str, Any] = {"self": model, "callback": callback, "n_rollout_steps": n_rollout_steps}
+                for n_steps in range(n_rollout_steps):
+                    obs = np.concatenate([np.asarray(slot.last_obs, dtype=np.float32) for slot in slots])
+                    features = hidden_forward(hidden_w, hidden_b, obs)
+                    for i, (slot, head, (weights, biases)) in enumerate(zip(slots, heads, networks)):
+                        out = matmul(features[:, rows[i] : rows[i + 1]], weights[-1]) + biases[-1][:, None, :]
+                        n_envs = head["n_envs"]
+                        if head["discrete"]:
+                            shifted = out[0] - out[0].max(axis=1, keepdims=True)
+                            log_p = shifted - np.log(np.add.reduce(np.exp(shifted), axis=1, keepdims=True))
+                            sample = th.multinomial(th.from_numpy(np.exp(log_p)), 1, True)[:, 0].numpy()
+                            log_prob = log_p[np.arange(n_envs), sample]
+                            actions = clipped_actions = sample
+                        else:
+                            mean = out[0]
+                            actions = mean + head["noise"][round_ * n_rollout_steps + n_steps] * head["scale"]
+                            diff = actions - mean
+                            log_prob = np.add.reduce(
+                                -(diff * diff) / head["two_var"] - head["log_scale"] - _LOG_SQRT_2PI, axis=1
+                            )
+                            clipped_actions = clip_ufunc(actions, head["low"], head["high"])
+                        value = out[1, :, :1]
+                        env = slot.env
+                        new_obs, rewards, dones, infos = env.step(clipped_actions)
+                        model.num_timesteps += n_envs
+                        task_obs = obs[rows[i] : rows[i + 1]]
+                        step_locals.update(
+                            env=env,
+                            rollout_buffer=slot.rollout_buffer,
+                            n_steps=n_steps,
+                            obs_tensor=th.from_numpy(task_obs),
+                            actions=actions,
+                            values=th.from_numpy(value),
+                            log_probs=th.from_numpy(log_prob),
+                            clipped_actions=clipped_actions,
+                            new_obs=new_obs,
+                            rewards=rewards,
+                            dones=dones,
+                            infos=infos,
+                        )
+                        update_locals(step_locals)
+                        if not callback.on_step():
+                            return None
+                        model.ep_info_buffer, model.ep_success_buffer = slot.ep_info_buffer, slot.ep_success_buffer
+                        model._iteration_episodes, model._iteration_successes = results[i]
+                        model._update_info_buffer(infos, dones)
+                        truncated = [
+                            j
+                            for j in dones.nonzero()[0]
+                            if infos[j].get("terminal_observation") is not None and infos[j].get("TimeLimit.truncated", False)
+                        ]
+                        if truncated:
+                            terminal = np.stack([infos[j]["terminal_observation"] for j in truncated]).astype(np.float32)
+                            rewards[truncated] += gamma * dense_forward(weights, biases, terminal)[1, :, 0]
+                        stored = actions.reshape(-1, 1) if head["discrete"] else actions
+                        buffer = slot.rollout_buffer
+                        self._add(buffer, slot.last_obs, stored, rewards, slot.last_episode_starts, value, log_prob)
+                        slot.last_obs, slot.last_episode_starts = new_obs, dones
+                        model.ep_info_buffer, model.ep_success_buffer = active[0], active[1]
+                        model._iteration_episodes, model._iteration_successes = active[2], active[3]
+                last = np.concatenate([np.asarray(slot.last_obs, dtype=np.float32) for slot in slots])
+                features = hidden_forward(hidden_w, hidden_b, last)
+                for i, (slot, (weights, biases)) in enumerate(zip(slots, networks)):
+                    out = matmul(features[:, rows[i] : rows[i + 1]], weights[-1]) + biases[-1][:, None, :]
+                    values = th.from_numpy(out[1, :, :1])
+                    slot.rollout_buffer.compute_returns_and_advantage(last_values=values, dones=slot.last_episode_starts)  # type: ignore[arg-type]
+                callback.on_rollout_end()
+        finally:
+            model.ep_info_buffer, model.ep_success_buffer = active[0], active[1]
+            model._iteration_episodes, model._iteration_successes = active[2], active[3]
+        return results
 
     @staticmethod
     def _add(buffer: RolloutBuffer, obs: Any, action: Any, reward: Any, start: Any, value: Any, log_prob: Any) -> None:

@@ -28,8 +28,10 @@ path does not cover (other activations, value clipping, gSDE, ...): then SB3's `
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch as th
@@ -118,12 +120,26 @@ def dense_forward(
     :param x: float32 inputs ``(batch, in_dim)``.
     :param activations: if given, every hidden layer's activations are appended to it.
     """
+    h = hidden_forward(weights[:-1], biases[:-1], x, activations)
+    return matmul(h, weights[-1]) + biases[-1][:, None, :]
+
+
+def hidden_forward(
+    weights: list[np.ndarray], biases: list[np.ndarray], x: np.ndarray, activations: list[np.ndarray] | None = None
+) -> np.ndarray:
+    """The last hidden layer ``(2, batch, width)`` of the stacked network's hidden ``weights``.
+
+    :param weights: the hidden layers' ``(2, in, out)`` weights.
+    :param biases: their ``(2, out)`` biases.
+    :param x: float32 inputs ``(batch, in_dim)``, or ``(2, batch, in_dim)``.
+    :param activations: if given, every hidden layer's activations are appended to it.
+    """
     h = x
-    for w, b in zip(weights[:-1], biases[:-1]):
+    for w, b in zip(weights, biases):
         h = np.tanh(matmul(h, w) + b[:, None, :])
         if activations is not None:
             activations.append(h)
-    return matmul(h, weights[-1]) + biases[-1][:, None, :]
+    return h
 
 
 @dataclass
@@ -145,26 +161,54 @@ class _Layout:
     Every policy parameter element has a label (its position in the concatenation of all
     parameters); label ``n`` (one past the end) is a structural zero. Dense weights and biases
     are label arrays, gathered from the concatenation once per update.
+
+    Modules are stacked in one of two orders. *Task first* (the default): the task's module is
+    column block 0, the others follow. *Canonical*: modules in task order whatever the task, so
+    the hidden layers are the same arrays for every task (``shared`` passes them between the
+    tasks' layouts) and only the heads differ: what batched evaluation needs to run every task in
+    one forward, and what keeps many tasks' layouts small. The two orders compute the same network;
+    their sums run in different orders, so results agree to float32 rounding.
+
+    :param policy: the policy.
+    :param task: the task whose head, trainable entries and segments the layout holds.
+    :param canonical: stack modules in task order rather than the task's first.
+    :param shared: canonical hidden-layer label arrays built by another task's layout, reused.
     """
 
-    def __init__(self, policy: BPNNPolicy, task: int) -> None:
+    def __init__(
+        self,
+        policy: BPNNPolicy,
+        task: int,
+        canonical: bool = False,
+        shared: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    ) -> None:
         params = list(policy.parameters())
         self.params = params
         offsets = np.cumsum([0] + [p.numel() for p in params])
         self.offsets = offsets
         self.zero = int(offsets[-1])
+        # Labels index the concatenation; int32 halves the index maps of many wide modules.
+        index_type = np.int32 if self.zero < 2**31 - 1 else np.int64
         where = {id(p): i for i, p in enumerate(params)}
         self._where = where
 
         def label(p: th.Tensor) -> np.ndarray:
             i = where[id(p)]
-            return np.arange(offsets[i], offsets[i + 1]).reshape(tuple(p.shape))
+            return np.arange(offsets[i], offsets[i + 1], dtype=index_type).reshape(tuple(p.shape))
 
         nets = (policy.actor, policy.critic)
         n_tasks = policy.n_tasks
         # Without laterals only the task's own module reaches its outputs: the other modules are
         # left out of the stacked network instead of sitting in it as blocks of zeros.
-        order = [task] + [m for m in range(n_tasks) if m != task] if nets[0].lateral else [task]
+        if not nets[0].lateral:
+            order = [task]
+        elif canonical:
+            order = list(range(n_tasks))
+        else:
+            order = [task] + [m for m in range(n_tasks) if m != task]
+        #: The task's column block in the stacked hidden layers.
+        position = order.index(task)
+        self.canonical = canonical and nets[0].lateral
         hidden = nets[0].hidden
         in_dim = nets[0].task_modules[0].weights[0].shape[1]
         self.task = task
@@ -188,29 +232,14 @@ class _Layout:
         self.biases: list[np.ndarray] = []
         for layer in range(len(hidden) + 1):
             head = layer == len(hidden)
-            fused = nets[0].task_modules[task].fused[layer]
-            previous = in_dim if layer == 0 else hidden[layer - 1]
-            n_in = in_dim if layer == 0 else len(order) * previous
-            n_out = self.action_dim if head else len(order) * hidden[layer]
-            w_idx = np.full((2, n_in, n_out), self.zero, dtype=np.int64)
-            b_idx = np.full((2, n_out, n_tasks if fused else 1), self.zero, dtype=np.int64)
-            for n, net in enumerate(nets):
-                for i, m in enumerate([task] if head else order):
-                    module = net.task_modules[m]
-                    w, b = label(module.weights[layer]), label(module.biases[layer])
-                    width = w.shape[0]
-                    cols = slice(0, width) if head else slice(i * width, (i + 1) * width)
-                    if layer == 0:
-                        w_idx[n, :, cols] = w.T
-                    elif fused:
-                        for j, s in enumerate(order):
-                            w_idx[n, j * previous : (j + 1) * previous, cols] = w[:, s * previous : (s + 1) * previous].T
-                    else:
-                        w_idx[n, i * previous : (i + 1) * previous, cols] = w.T
-                    b_idx[n, cols, :] = b.T if fused else b[:, None]
+            if not head and shared is not None and self.canonical:
+                self.weights.append(shared[layer][0])
+                self.biases.append(shared[layer][1])
+                continue
+            w_idx, b_idx = self._layer_labels(nets, order, task, layer, label, index_type)
             self.weights.append(w_idx)
             self.biases.append(b_idx)
-        # The trained module is column block 0; its inputs are every row where it has laterals.
+        # The trained module is column block ``position``; its inputs are every row where it has laterals.
         labels: list[np.ndarray] = []
         self.segments: list[_Segment] = []
         start = 0
@@ -218,8 +247,8 @@ class _Layout:
             head = layer == len(hidden)
             fused = b_idx.shape[2] > 1
             previous = in_dim if layer == 0 else hidden[layer - 1]
-            rows = slice(None) if layer == 0 or fused else slice(0, previous)
-            cols = slice(None) if head else slice(0, hidden[layer])
+            rows = slice(None) if layer == 0 or fused else slice(position * previous, (position + 1) * previous)
+            cols = slice(None) if head else slice(position * hidden[layer], (position + 1) * hidden[layer])
             w_part, b_part = w_idx[:, rows, cols], b_idx[:, cols, :]
             labels += [w_part.ravel(), b_part.ravel()]
             weight = slice(start, start + w_part.size)
@@ -239,6 +268,42 @@ class _Layout:
         self.real = real
         self.mask_main = real.astype(np.float32)
         self.mask_jumpstart = (real & ~lateral[self.labels]).astype(np.float32)
+
+    def _layer_labels(
+        self,
+        nets: tuple[Any, Any],
+        order: list[int],
+        task: int,
+        layer: int,
+        label: Callable[[th.Tensor], np.ndarray],
+        index_type: type[np.integer],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Label arrays of one stacked layer (the head: ``task``'s), modules in ``order``."""
+        hidden, in_dim = nets[0].hidden, self.in_dim
+        head = layer == len(hidden)
+        fused = nets[0].task_modules[task].fused[layer]
+        previous = in_dim if layer == 0 else hidden[layer - 1]
+        n_in = in_dim if layer == 0 else len(order) * previous
+        n_out = self.action_dim if head else len(order) * hidden[layer]
+        w_idx = np.full((2, n_in, n_out), self.zero, dtype=index_type)
+        b_idx = np.full((2, n_out, nets[0].n_tasks if fused else 1), self.zero, dtype=index_type)
+        for n, net in enumerate(nets):
+            for i, m in enumerate(order):
+                if head and m != task:
+                    continue
+                module = net.task_modules[m]
+                w, b = label(module.weights[layer]), label(module.biases[layer])
+                width = w.shape[0]
+                cols = slice(0, width) if head else slice(i * width, (i + 1) * width)
+                if layer == 0:
+                    w_idx[n, :, cols] = w.T
+                elif fused:
+                    for j, s in enumerate(order):
+                        w_idx[n, j * previous : (j + 1) * previous, cols] = w[:, s * previous : (s + 1) * previous].T
+                else:
+                    w_idx[n, i * previous : (i + 1) * previous, cols] = w.T
+                b_idx[n, cols, :] = b.T if fused else b[:, None]
+        return w_idx, b_idx
 
     def dense(self, values: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """The stacked network's weights and biases from :meth:`gather`'s concatenation of the parameters."""
@@ -297,19 +362,21 @@ class _FlatNet:
         n_layers = len(self.weights)
         grads: list[np.ndarray] = [d_log_std] * (2 * n_layers + 1)
         grad = d_out
+        # The first layer has no laterals: below it only the trained module's block of the
+        # gradient is read, so the second layer's backward computes that block alone.
+        first = segments[0].cols
         for layer in range(n_layers - 1, -1, -1):
             seg = segments[layer]
-            if layer < n_layers - 1:
-                h = hs[layer + 1][:, :, : grad.shape[2]]
-                grad = grad * (1.0 - h * h)
-            g_cols = grad[:, :, seg.cols]
             if layer == 0:
+                h = hs[1][:, :, first]
+                g_cols = grad * (1.0 - h * h)
                 grads[0] = matmul(hs[0].T, g_cols)
             else:
+                if layer < n_layers - 1:
+                    grad = grad * (1.0 - hs[layer + 1] * hs[layer + 1])
+                g_cols = grad[:, :, seg.cols]
                 grads[2 * layer] = matmul(hs[layer][:, :, seg.rows].transpose(0, 2, 1), g_cols)
-                # The first layer has no laterals: below it only the trained module's block of
-                # the gradient is read, so the other modules' columns are not computed.
-                w = self.weights[layer] if layer > 1 else self.weights[layer][:, segments[0].cols, :]
+                w = self.weights[layer] if layer > 1 else self.weights[layer][:, first, :]
                 grad = matmul(grad, w.transpose(0, 2, 1))
             # Every bias row of a unit (own and per-lateral) gets the unit's gradient.
             grads[2 * layer + 1] = np.add.reduce(g_cols, axis=1)[:, :, None].repeat(seg.bias_shape[2], axis=2)
@@ -379,22 +446,56 @@ def _normalized_per_minibatch(advantages: np.ndarray, batch_size: int) -> np.nda
     return out
 
 
+def _same_tensors(a: list[th.Tensor], b: list[th.Tensor]) -> bool:
+    return len(a) == len(b) and all(x is y for x, y in zip(a, b))
+
+
 class FusedPPOUpdate:
     """Runs ``model.train()``'s PPO update on the active task with the fused network and Adam.
 
     Layouts are built once per task and reused (the module structure never changes).
     """
 
-    def __init__(self) -> None:
-        self._layouts: dict[int, _Layout] = {}
+    #: Index maps kept at most (bytes): past it the least recently used layouts are rebuilt when
+    #: needed. Task-first layouts of many wide modules hold one stacked network each (50 tasks x 64
+    #: units: 82 MB a task); canonical ones share their hidden layers and stay far below it.
+    max_layout_bytes = 512 * 2**20
 
-    def layout(self, policy: BPNNPolicy, task: int) -> _Layout:
-        """The index maps of ``task`` in ``policy`` (rebuilt if its parameters are other tensors)."""
-        layout = self._layouts.get(task)
+    def __init__(self) -> None:
+        self._layouts: OrderedDict[tuple[int, bool], _Layout] = OrderedDict()
+
+    def layout(self, policy: BPNNPolicy, task: int, canonical: bool = False) -> _Layout:
+        """The index maps of ``task`` in ``policy`` (rebuilt if its parameters are other tensors).
+
+        :param policy: the policy.
+        :param task: the task.
+        :param canonical: modules in task order (see :class:`_Layout`) rather than ``task``'s first.
+        """
+        key = (task, canonical)
+        layout = self._layouts.get(key)
         params = list(policy.parameters())
-        if layout is None or len(params) != len(layout.params) or any(a is not b for a, b in zip(params, layout.params)):
-            layout = self._layouts[task] = _Layout(policy, task)
+        if layout is None or not _same_tensors(params, layout.params):
+            shared = None
+            if canonical:
+                for (_, other_canonical), other in self._layouts.items():
+                    if other_canonical and _same_tensors(other.params, params):
+                        shared = list(zip(other.weights[:-1], other.biases[:-1]))
+                        break
+            layout = self._layouts[key] = _Layout(policy, task, canonical, shared)
+        self._layouts.move_to_end(key)
+        while len(self._layouts) > 1 and self._layout_bytes() > self.max_layout_bytes:
+            self._layouts.popitem(last=False)
         return layout
+
+    def _layout_bytes(self) -> int:
+        seen: set[int] = set()
+        total = 0
+        for layout in self._layouts.values():
+            for array in (*layout.weights, *layout.biases):
+                if id(array) not in seen:
+                    seen.add(id(array))
+                    total += array.nbytes
+        return total
 
     def train(self, model: MultiTaskPPO) -> None:
         """One PPO update of ``model`` on its rollout buffer, as ``PPO.train`` does it.
@@ -405,7 +506,7 @@ class FusedPPOUpdate:
         policy.set_training_mode(True)
         model._update_learning_rate(policy.optimizer)
         clip_range = float(model.clip_range(model._current_progress_remaining))  # type: ignore[operator]
-        layout = self.layout(policy, policy.active_task)
+        layout = self.layout(policy, policy.active_task, model.batched_evaluation)
         optimizer = policy.optimizer
         group = optimizer.param_groups[0]
         lr, betas, eps = float(group["lr"]), tuple(group["betas"]), float(group["eps"])

@@ -170,6 +170,16 @@ class MultiTaskPPO(PPO):
         iteration; its recorded return is the mean over all of their episodes. Default 1 (the
         paper: as many episodes as the trained task's). More gives ERP a less noisy signal at the
         cost of budget (evaluation episodes count, as always).
+    :param batched_evaluation: evaluate the other tasks of a main-loop iteration side by side,
+        one forward of the shared hidden layers per step for all their envs
+        (:meth:`~sb3_erp.common.fused_rollout.FusedRollout.collect_lockstep`), instead of one task
+        after the other. The same evaluation (same envs, policy, Gaussian draws and budget, each
+        task's callbacks' ``on_step`` with its own locals), faster with many tasks or wide modules
+        (``docs/PERFORMANCE.md``); results agree with the sequential evaluation to float32
+        rounding, not bit for bit (modules stack in task order for every task). Needs the fused
+        path and a BPNN with laterals (independent modules share nothing to batch); otherwise
+        the evaluation is sequential. Default ``False``: the paper's configuration and every
+        committed result were made sequentially.
     :param fused: run rollouts and PPO updates with the fused numpy implementations of SB3's
         ``collect_rollouts`` and ``PPO.train`` (:mod:`sb3_erp.common.fused_rollout`,
         :mod:`sb3_erp.common.fused_update`: same steps, callbacks and random draws, the policy's
@@ -210,6 +220,7 @@ class MultiTaskPPO(PPO):
         normalize_kwargs: dict[str, Any] | None = None,
         eval_updates_normalization: bool = True,
         eval_rollouts: int = 1,
+        batched_evaluation: bool = False,
         fused: bool = True,
         task_names: Sequence[str] | None = None,
         n_envs: int = 8,
@@ -249,6 +260,7 @@ class MultiTaskPPO(PPO):
         if eval_rollouts < 1:
             raise ValueError(f"eval_rollouts must be >= 1, got {eval_rollouts}")
         self.eval_rollouts = eval_rollouts
+        self.batched_evaluation = batched_evaluation
         self.fused = fused
         self._fused = FusedPPOUpdate()
         self._fused_rollout = FusedRollout(self._fused)
@@ -696,27 +708,48 @@ class MultiTaskPPO(PPO):
         for _ in range(rollouts):
             if not self.collect_rollouts(self.env, callback, self.rollout_buffer, n_rollout_steps=self.n_steps):
                 return None
-        episodes = self._iteration_episodes
+        return self._episode_stats(self._iteration_episodes, self._iteration_successes)
+
+    @staticmethod
+    def _episode_stats(episodes: list[dict[str, Any]], successes: list[float]) -> dict[str, float | None]:
+        """A rollout's record entries: the means over its finished episodes (``None``: none, or not reported)."""
         keys = {"return": "r", "return_norm": "r_norm", **{k: k for k in EPISODE_INFO_KEYS}}
         stats: dict[str, float | None] = {
             name: float(np.mean([e[key] for e in episodes])) if episodes and all(key in e for e in episodes) else None
             for name, key in keys.items()
         }
         # SB3's is_success, reported at an episode's end (Meta-World, goal envs, ...).
-        stats["success_rate"] = float(np.mean(self._iteration_successes)) if self._iteration_successes else None
+        stats["success_rate"] = float(np.mean(successes)) if successes else None
         return stats
 
-    def _evaluate(self, task: int, callback: BaseCallback) -> dict[str, float | None] | None:
-        """A rollout of ``task`` with the latest parameters and no update."""
-        normalizer = unwrap_vec_normalize(self._slots[task].env)
-        training = normalizer.training if normalizer is not None else False
-        if normalizer is not None and not self.eval_updates_normalization:
-            normalizer.training = False
+    def _evaluate(self, tasks: list[int], callback: BaseCallback) -> list[dict[str, float | None]] | None:
+        """Rollouts of ``tasks`` with the latest parameters and no update: side by side when
+        ``batched_evaluation`` can (:meth:`_batches_evaluation`), else one task after the other."""
+        normalizers = [unwrap_vec_normalize(self._slots[task].env) for task in tasks]
+        training = [n.training if n is not None else False for n in normalizers]
+        for normalizer in normalizers:
+            if normalizer is not None and not self.eval_updates_normalization:
+                normalizer.training = False
         try:
-            return self._rollout(task, callback, self.eval_rollouts)
+            if len(tasks) > 1 and self._batches_evaluation():
+                results = self._fused_rollout.collect_lockstep(self, tasks, callback, self.n_steps, self.eval_rollouts)
+                return None if results is None else [self._episode_stats(*r) for r in results]
+            stats = []
+            for task in tasks:
+                record = self._rollout(task, callback, self.eval_rollouts)
+                if record is None:
+                    return None
+                stats.append(record)
+            return stats
         finally:
-            if normalizer is not None:
-                normalizer.training = training
+            for normalizer, was_training in zip(normalizers, training):
+                if normalizer is not None:
+                    normalizer.training = was_training
+
+    def _batches_evaluation(self) -> bool:
+        """Whether evaluations run side by side: asked for, on the fused path, and a BPNN whose
+        tasks share their hidden layers (laterals)."""
+        return self.batched_evaluation and self._use_fused() and bool(getattr(self.policy.actor, "lateral", False))
 
     def _run_shared_iteration(self, callback: BaseCallback) -> dict[str, Any] | None:
         """MTPPO's iteration: a rollout of every task, then one PPO update on all of them."""
@@ -785,11 +818,12 @@ class MultiTaskPPO(PPO):
         self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
         self.train()
         if phase == MAIN:
-            for other in range(self.n_tasks):
-                if other != task:
-                    stats[other] = self._evaluate(other, callback)
-                    if stats[other] is None:
-                        return None
+            others = [other for other in range(self.n_tasks) if other != task]
+            evaluated = self._evaluate(others, callback)
+            if evaluated is None:
+                return None
+            for other, record in zip(others, evaluated):
+                stats[other] = record
             self.set_task(task)
         self.iteration += 1
         record: dict[str, Any] = {
