@@ -37,3 +37,10 @@ random-mlp:
   <<: *paper
   policy: 'IndependentMlpPolicy'
   task_selection: random
+
+# MTPPO (garage's and Meta-World's multi-task baseline): one network for every task, a one-hot
+# task id in its input, every task's rollout and one PPO update on all of them each iteration.
+mtppo:
+  <<: *paper
+  policy: 'SharedMlpPolicy'
+  jumpstart_iterations: 0

@@ -107,6 +107,9 @@ class _Ours:
             _timed(env, "step", self.parts, "env")
         _timed(self.model.policy, "forward", self.parts, "forward")  # SB3's rollouts (fused=False)
         _timed(fused_rollout, "dense_forward", self.parts, "forward")  # fused rollouts
+        # Batched evaluation: the shared hidden layers, then each task's head.
+        _timed(fused_rollout, "hidden_forward", self.parts, "forward")
+        _timed(fused_rollout, "matmul", self.parts, "forward")
         _timed(self.model, "train", self.parts, "update")
         self.elapsed, self.iterations, self.steps = 0.0, 0, 0  # the warm-up does not count
 
@@ -220,6 +223,7 @@ def bench(
     tasks: int | None = None,
     width: int | None = None,
     batched_evaluation: bool = False,
+    warmup: int = 3,
 ) -> dict[str, Any]:
     """Run every side and return the figures (also printed as JSON by the CLI).
 
@@ -235,6 +239,7 @@ def bench(
     :param tasks: that many tasks, the reacher arms cycled (a reacher config only).
     :param width: modules of ``width`` x 2 units (tanh) instead of the config's.
     :param batched_evaluation: our side with ``batched_evaluation`` on.
+    :param warmup: untimed iterations of each side first.
     """
     th.set_num_threads(1)
     threadpool_limits(1)  # numpy's BLAS as torch: one thread, as runs train (sb3_erp.run.train)
@@ -243,13 +248,15 @@ def bench(
         result.update(tasks=tasks, width=width)
     if batched_evaluation:
         result["batched_evaluation"] = True
-    ours = _Ours(method, config, tasks=tasks, width=width, batched_evaluation=batched_evaluation)
+    ours = _Ours(method, config, warmup=warmup, tasks=tasks, width=width, batched_evaluation=batched_evaluation)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     sides: dict[str, Any] = {"": ours}
     if unfused:
-        sides["unfused_"] = _Ours(method, config, fused=False, tasks=tasks, width=width, batched_evaluation=batched_evaluation)
+        sides["unfused_"] = _Ours(
+            method, config, fused=False, warmup=warmup, tasks=tasks, width=width, batched_evaluation=batched_evaluation
+        )
     if naive:
-        sides["naive_"] = _Naive(method, config, tasks=tasks, width=width)
+        sides["naive_"] = _Naive(method, config, warmup=warmup, tasks=tasks, width=width)
     blocks = max(1, min(blocks, iterations))
     sizes = [iterations // blocks + (1 if b < iterations % blocks else 0) for b in range(blocks)]
     for size in sizes:
@@ -282,9 +289,18 @@ def main(
     tasks: int | None = None,
     width: int | None = None,
     batched_evaluation: bool = False,
+    warmup: int = 3,
 ) -> int:
     result = bench(
-        method, iterations, naive, unfused, config=config, tasks=tasks, width=width, batched_evaluation=batched_evaluation
+        method,
+        iterations,
+        naive,
+        unfused,
+        config=config,
+        tasks=tasks,
+        width=width,
+        batched_evaluation=batched_evaluation,
+        warmup=warmup,
     )
     for key, value in result.items():
         print(f"{key:>40}: {value:.4f}" if isinstance(value, float) else f"{key:>40}: {value}")

@@ -176,7 +176,23 @@ def _bench(args: argparse.Namespace) -> int:
         tasks=args.tasks,
         width=args.width,
         batched_evaluation=args.batched_evaluation,
+        warmup=args.warmup,
     )
+
+
+def _scaling(args: argparse.Namespace) -> int:
+    from sb3_erp.scaling import sweep
+
+    sweep(
+        Path(args.out),
+        iterations=args.iterations,
+        warmup=args.warmup,
+        tasks=args.tasks,
+        widths=args.widths,
+        methods=args.methods,
+        document=Path(args.doc) if args.doc else None,
+    )
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -275,6 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--method", default="erp-bpnn")
     bn.add_argument("--config", default=str(DEFAULT_CONFIG), help="any shipped task set (default: the paper's reachers)")
     bn.add_argument("--iterations", type=int, default=50)
+    bn.add_argument("--warmup", type=int, default=3, help="untimed iterations of each side first (default 3)")
     bn.add_argument("--tasks", type=int, default=None, help="that many tasks, the reacher arms cycled 2/3/4-DoF")
     bn.add_argument("--width", type=int, default=None, help="modules of WIDTH x 2 tanh units")
     bn.add_argument("--no-naive", action="store_true", help="skip the naive loop")
@@ -285,6 +302,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--unfused", action="store_true", help="also time our code with SB3's own rollouts and updates (fused=False)"
     )
     bn.set_defaults(func=_bench)
+
+    sc = commands.add_parser("scaling", help="bench over tasks x widths x methods: a table and a plot (resumable)")
+    sc.add_argument("--out", default="docs/results/scaling", help="folder of scaling.jsonl/.md/.png")
+    sc.add_argument("--tasks", type=int, nargs="+", default=[3, 10, 30, 50])
+    sc.add_argument("--widths", type=int, nargs="+", default=[2, 64, 256])
+    sc.add_argument("--methods", nargs="+", default=["erp-bpnn", "random-mlp", "mtppo"])
+    sc.add_argument("--iterations", type=int, default=2, help="timed iterations per cell (default 2)")
+    sc.add_argument("--warmup", type=int, default=1, help="untimed iterations per cell first (default 1)")
+    sc.add_argument("--doc", default="docs/PERFORMANCE.md", help="Markdown file with scaling markers ('' for none)")
+    sc.set_defaults(func=_scaling)
     return parser
 
 

@@ -24,3 +24,42 @@ def test_bench_scales_tasks_and_widths():
     assert (result["tasks"], result["width"]) == (4, 8)
     # 4 arms (2/3/4/2-DoF) x 8 envs x 100 steps an iteration.
     assert result["env_steps_per_second"] * result["seconds_per_iteration"] == __import__("pytest").approx(3200)
+
+
+def test_bench_counts_the_fused_arithmetic():
+    result = bench("erp-bpnn", iterations=1, naive=False, tasks=3, width=16)
+    # 3 tasks x 16 units: the stacked layers are 48 wide; the main loop's rollouts alone hold
+    # 3 x 100 steps of (2, 8, 16) @ (2, 16, 48) products.
+    assert result["matmul_gflop_per_iteration"] > 3 * 100 * 2 * 2 * 8 * 16 * 48 / 1e9
+    assert result["numpy_matmul_seconds_per_iteration"] > 0
+    assert (
+        0
+        < result["fraction_of_numpy_matmul"]
+        == __import__("pytest").approx(
+            result["numpy_matmul_seconds_per_iteration"]
+            / (result["forward_seconds_per_iteration"] + result["update_seconds_per_iteration"])
+        )
+    )
+
+
+def test_scaling_sweep_writes_table_plot_and_document_and_resumes(tmp_path, monkeypatch):
+    from sb3_erp import scaling
+
+    doc = tmp_path / "PERF.md"
+    doc.write_text(f"before\n{scaling.START}\nold table\n{scaling.END}\nafter\n")
+    results = scaling.sweep(
+        tmp_path / "out", iterations=1, warmup=0, tasks=[3], widths=[2], methods=["random-mlp"], document=doc
+    )
+    assert len(results) == 1 and results[0]["seconds_per_iteration"] > 0 and results[0]["naive_seconds_per_iteration"] > 0
+    assert (tmp_path / "out" / "scaling.png").stat().st_size > 0
+    text = doc.read_text()
+    assert text.startswith("before\n") and text.endswith("after\n") and "old table" not in text
+    assert "| random-mlp | 3 | 2 |" in text
+    # Resumed: a finished cell is not run again.
+    monkeypatch.setattr(scaling, "run_cell", lambda *a, **k: (_ for _ in ()).throw(AssertionError("rerun")))
+    assert len(scaling.sweep(tmp_path / "out", tasks=[3], widths=[2], methods=["random-mlp"])) == 1
+
+
+def test_scaling_leaves_out_bpnn_cells_too_large_to_run():
+    cells = __import__("sb3_erp.scaling", fromlist=["cells"]).cells()
+    assert ("erp-bpnn", 50, 64) in cells and ("erp-bpnn", 30, 256) not in cells and ("random-mlp", 50, 256) in cells
