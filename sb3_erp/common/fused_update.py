@@ -136,7 +136,9 @@ def hidden_forward(
     """
     h = x
     for w, b in zip(weights, biases):
-        h = np.tanh(matmul(h, w) + b[:, None, :])
+        h = matmul(h, w)
+        np.add(h, b[:, None, :], out=h)  # in place: the same sums and tanh as np.tanh(h @ w + b)
+        np.tanh(h, out=h)
         if activations is not None:
             activations.append(h)
     return h
@@ -327,6 +329,12 @@ class _Layout:
                 tensor.copy_(th.from_numpy(full[self.offsets[i] : self.offsets[i + 1]]).view_as(tensor))
 
 
+def _tanh_slope(h: np.ndarray) -> np.ndarray:
+    """``1 - h * h``, tanh's derivative at the activations ``h``, in one new array."""
+    slope = np.multiply(h, h)
+    return np.subtract(1.0, slope, out=slope)
+
+
 class _FlatNet:
     """The stacked dense actor-critic of one update, its flat trainable vector and Adam's moments."""
 
@@ -346,6 +354,14 @@ class _FlatNet:
             for key in ("exp_avg", "exp_avg_sq")
         )
         self.mask = layout.mask_jumpstart if laterals_frozen else layout.mask_main
+        # The backward multiplies by every layer's transposed weights (the second layer's rows of
+        # the trained module only): kept contiguous, updated with the weights at every step.
+        first = layout.segments[0].cols
+        self.transposed = [np.empty(0, dtype=np.float32)] + [
+            np.ascontiguousarray((w if layer > 1 else w[:, first, :]).transpose(0, 2, 1))
+            for layer, w in enumerate(self.weights)
+            if layer > 0
+        ]
 
     @property
     def log_std(self) -> np.ndarray:
@@ -368,16 +384,14 @@ class _FlatNet:
         for layer in range(n_layers - 1, -1, -1):
             seg = segments[layer]
             if layer == 0:
-                h = hs[1][:, :, first]
-                g_cols = grad * (1.0 - h * h)
+                g_cols = grad * _tanh_slope(hs[1][:, :, first])
                 grads[0] = matmul(hs[0].T, g_cols)
             else:
                 if layer < n_layers - 1:
-                    grad = grad * (1.0 - hs[layer + 1] * hs[layer + 1])
+                    grad *= _tanh_slope(hs[layer + 1])
                 g_cols = grad[:, :, seg.cols]
                 grads[2 * layer] = matmul(hs[layer][:, :, seg.rows].transpose(0, 2, 1), g_cols)
-                w = self.weights[layer] if layer > 1 else self.weights[layer][:, first, :]
-                grad = matmul(grad, w.transpose(0, 2, 1))
+                grad = matmul(grad, self.transposed[layer])
             # Every bias row of a unit (own and per-lateral) gets the unit's gradient.
             grads[2 * layer + 1] = np.add.reduce(g_cols, axis=1)[:, :, None].repeat(seg.bias_shape[2], axis=2)
         return np.concatenate([part.reshape(-1) for part in grads]) * self.mask
@@ -395,9 +409,15 @@ class _FlatNet:
         denom = np.sqrt(self.exp_avg_sq) / math.sqrt(1.0 - beta2**self.step) + eps
         self.theta -= step_size * self.exp_avg / denom
         theta = self.theta
+        first = self.layout.segments[0].cols
         for seg in self.layout.segments:
-            self.weights[seg.layer][:, seg.rows, seg.cols] = theta[seg.weight].reshape(seg.weight_shape)
+            weights = self.weights[seg.layer]
+            weights[:, seg.rows, seg.cols] = theta[seg.weight].reshape(seg.weight_shape)
             self.biases[seg.layer][:, seg.cols] = np.add.reduce(theta[seg.bias].reshape(seg.bias_shape), axis=2)
+            if seg.layer > 1:
+                self.transposed[seg.layer][:, seg.cols, seg.rows] = weights[:, seg.rows, seg.cols].transpose(0, 2, 1)
+            elif seg.layer == 1:
+                self.transposed[1][:, seg.cols, :] = weights[:, first, seg.cols].transpose(0, 2, 1)
 
     def write_back(self, optimizer: th.optim.Optimizer) -> None:
         """The flat vector into the policy's tensors, the moments and step into the optimizer's state."""
