@@ -10,6 +10,7 @@ from typing import Any
 
 from sb3_erp.common.checkpoint import CheckpointError
 from sb3_erp.config import DEFAULT_CONFIG, ConfigError, load_config
+from sb3_erp.ray_backend import MissingExtraError
 from sb3_erp.run_folder import RunFolderError
 
 DEFAULT_METHOD = "erp-bpnn"
@@ -99,6 +100,9 @@ def _reproduce(args: argparse.Namespace) -> int:
         config=args.config,
         episodes=args.episodes,
         records=Path(args.records) if args.records else None,
+        backend=args.backend,
+        address=args.address,
+        cpus_per_run=args.cpus_per_run,
     )
     return 1 if failed else 0
 
@@ -230,6 +234,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument(
         "--records", default=None, help="committed run records (<method>/seed<k>/STATUS): finished ones are skipped too"
     )
+    rep.add_argument("--backend", default="local", choices=["local", "ray"], help="local processes, or a Ray task per run")
+    rep.add_argument("--address", default=None, help="with --backend ray: the cluster's address (default: a local instance)")
+    rep.add_argument("--cpus-per-run", type=float, default=1.0, help="with --backend ray: CPUs reserved per run (default 1)")
     rep.set_defaults(func=_reproduce)
 
     rpt = commands.add_parser("report", help="Table I, IQM table and Figures 4-6 from a folder of runs")
@@ -322,7 +329,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"sb3-erp: config error: {exc}", file=sys.stderr)
         return 2
-    except (CheckpointError, RunFolderError) as exc:
+    except (CheckpointError, RunFolderError, MissingExtraError) as exc:
         print(f"sb3-erp: {exc}", file=sys.stderr)
         return 2
 

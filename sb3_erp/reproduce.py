@@ -55,8 +55,11 @@ def reproduce(
     config: str = "",
     episodes: int | None = None,
     records: Path | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    cpus_per_run: float = 1.0,
 ) -> list[str]:
-    """Run every method x seed, ``jobs`` at a time; return the runs that failed.
+    """Run every method x seed, ``jobs`` at a time (or as Ray tasks); return the runs that failed.
 
     :param methods: entries of the config.
     :param seeds: seeds.
@@ -66,12 +69,28 @@ def reproduce(
     :param episodes: episode budget of runs that start now.
     :param records: committed records of finished runs to skip too (a sweep resumed on another
         machine, where only the records are).
+    :param backend: ``local`` (``jobs`` processes here) or ``ray`` (a Ray task per run, see
+        :mod:`sb3_erp.ray_backend`; ``jobs`` then sizes the local Ray instance).
+    :param address: with ``ray``, a running cluster's address (default: start a local instance).
+    :param cpus_per_run: with ``ray``, CPUs reserved per run.
     """
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if backend == "ray":
+        from sb3_erp.ray_backend import require_ray
+
+        require_ray()  # before anything runs: say what to install
     for method in methods:  # fail fast on a typo, before starting anything
         load_config(config, method)
     # Seed-major, so that a partial protocol has the same seeds for every method.
     runs = [(m, s, out / m / f"seed{s}") for s in seeds for m in methods]
     todo = [r for r in runs if not is_finished(r[2]) and not recorded_finished(records, r[0], r[1])]
+    if backend == "ray":
+        from sb3_erp.ray_backend import reproduce_on_ray
+
+        print(f"reproduce: {len(runs) - len(todo)} of {len(runs)} runs already finished, {len(todo)} to run")
+        # Without an address the local instance gets ``jobs`` CPUs, as many runs at a time as --jobs.
+        return reproduce_on_ray(todo, config, episodes, address, cpus_per_run, None if address else jobs)
     print(f"reproduce: {len(runs) - len(todo)} of {len(runs)} runs already finished, {len(todo)} to run, {jobs} at a time")
 
     def run(item: tuple[str, int, Path]) -> tuple[str, int]:
