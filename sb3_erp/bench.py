@@ -274,7 +274,10 @@ def bench(
         result["numpy_matmul_gflops"] = floor["matmul_gflop_per_iteration"] / floor["numpy_matmul_seconds_per_iteration"]
         result["fraction_of_numpy_matmul"] = floor["numpy_matmul_seconds_per_iteration"] / compute
         result["fraction_of_dispatch_matmul"] = floor["dispatch_matmul_seconds_per_iteration"] / compute
-    result["peak_rss_mb"] = rss
+    # Our side alone: its peak over the whole bench when nothing else ran in the process, else
+    # the peak once it was built and warmed up (before the other sides were made).
+    alone = len(sides) == 1
+    result["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 if alone else rss
     if naive:
         result["speedup"] = result["naive_seconds_per_iteration"] / result["seconds_per_iteration"]
     return result
