@@ -38,6 +38,71 @@ if TYPE_CHECKING:
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # as torch's Normal.log_prob computes it
 
 
+def _categorical(logits: np.ndarray, n_envs: int) -> tuple[np.ndarray, np.ndarray]:
+    """Categorical(logits).sample() and .log_prob(): normalised logits and their softmax (in
+    numpy, equal to torch's to float32 rounding), then torch's multinomial draw per env from the
+    same generator, as SB3's CategoricalDistribution makes it."""
+    shifted = logits - logits.max(axis=1, keepdims=True)
+    log_p = shifted - np.log(np.add.reduce(np.exp(shifted), axis=1, keepdims=True))
+    sample = th.multinomial(th.from_numpy(np.exp(log_p)), 1, True)[:, 0].numpy()
+    return sample, log_p[np.arange(n_envs), sample]
+
+
+def _gaussian(
+    mean: np.ndarray,
+    noise: np.ndarray,
+    scale: np.ndarray,
+    two_var: np.ndarray,
+    log_scale: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Normal(mean, scale).rsample() from the step's standard noise, its log-prob (as torch's
+    Normal.log_prob sums it) and the actions clipped to the space."""
+    actions = mean + noise * scale
+    diff = actions - mean
+    log_prob = np.add.reduce(-(diff * diff) / two_var - log_scale - _LOG_SQRT_2PI, axis=1)
+    return actions, log_prob, clip_ufunc(actions, low, high)
+
+
+def _step_locals(locals_: dict[str, Any], n_steps: int, obs: np.ndarray, actions: Any, value: np.ndarray,
+                 log_prob: np.ndarray, clipped_actions: Any, new_obs: Any, rewards: np.ndarray, dones: np.ndarray,
+                 infos: list[dict[str, Any]]) -> None:  # fmt: skip
+    """A step's variables by SB3's ``collect_rollouts`` names, into what callbacks see as ``locals``."""
+    locals_.update(
+        n_steps=n_steps,
+        obs_tensor=th.from_numpy(obs),
+        actions=actions,
+        values=th.from_numpy(value),
+        log_probs=th.from_numpy(log_prob),
+        clipped_actions=clipped_actions,
+        new_obs=new_obs,
+        rewards=rewards,
+        dones=dones,
+        infos=infos,
+    )
+
+
+def _bootstrap_truncated(
+    rewards: np.ndarray,
+    dones: np.ndarray,
+    infos: list[dict[str, Any]],
+    weights: list[np.ndarray],
+    biases: list[np.ndarray],
+    gamma: float,
+) -> None:
+    """Add to truncated episodes' last rewards the discounted value of their last observation
+    (SB3 #633), all of a step's truncated envs in one forward."""
+    truncated = [
+        i
+        for i in dones.nonzero()[0]
+        if infos[i].get("terminal_observation") is not None and infos[i].get("TimeLimit.truncated", False)
+    ]
+    if truncated:
+        terminal = np.stack([infos[i]["terminal_observation"] for i in truncated]).astype(np.float32)
+        rewards[truncated] += gamma * dense_forward(weights, biases, terminal)[1, :, 0]
+
+
 class FusedRollout:
     """Fills a rollout buffer as ``OnPolicyAlgorithm.collect_rollouts`` does, with a numpy forward.
 
@@ -122,50 +187,21 @@ class FusedRollout:
             obs = np.asarray(model._last_obs, dtype=np.float32)
             out = dense_forward(weights, biases, obs)
             if discrete:
-                # Categorical(logits).sample() and .log_prob(): normalised logits and their softmax
-                # (here in numpy, equal to torch's to float32 rounding), then torch's multinomial
-                # draw per env from the same generator, as SB3's CategoricalDistribution makes it.
-                shifted = out[0] - out[0].max(axis=1, keepdims=True)
-                log_p = shifted - np.log(np.add.reduce(np.exp(shifted), axis=1, keepdims=True))
-                sample = th.multinomial(th.from_numpy(np.exp(log_p)), 1, True)[:, 0].numpy()
-                log_prob = log_p[np.arange(n_envs), sample]
-                actions = clipped_actions = sample
+                actions, log_prob = _categorical(out[0], n_envs)
+                clipped_actions = actions
             else:
-                mean = out[0]
                 noise_tensor.normal_()
-                actions = mean + noise * scale
-                diff = actions - mean
-                log_prob = np.add.reduce(-(diff * diff) / two_var - log_scale - _LOG_SQRT_2PI, axis=1)
-                clipped_actions = clip_ufunc(actions, low, high)
+                actions, log_prob, clipped_actions = _gaussian(out[0], noise, scale, two_var, log_scale, low, high)
             value = out[1, :, :1]
             new_obs, rewards, dones, infos = env.step(clipped_actions)
             model.num_timesteps += n_envs
-            step_locals.update(
-                n_steps=n_steps,
-                obs_tensor=th.from_numpy(obs),
-                actions=actions,
-                values=th.from_numpy(value),
-                log_probs=th.from_numpy(log_prob),
-                clipped_actions=clipped_actions,
-                new_obs=new_obs,
-                rewards=rewards,
-                dones=dones,
-                infos=infos,
-            )
+            _step_locals(step_locals, n_steps, obs, actions, value, log_prob, clipped_actions, new_obs, rewards, dones, infos)
             update_locals(step_locals)
             if not callback.on_step():
                 return False
             model._update_info_buffer(infos, dones)
             n_steps += 1
-            truncated = [
-                i
-                for i in dones.nonzero()[0]
-                if infos[i].get("terminal_observation") is not None and infos[i].get("TimeLimit.truncated", False)
-            ]
-            if truncated:
-                # Bootstrap truncated episodes with the value of their last observation (SB3 #633).
-                terminal = np.stack([infos[i]["terminal_observation"] for i in truncated]).astype(np.float32)
-                rewards[truncated] += gamma * dense_forward(weights, biases, terminal)[1, :, 0]
+            _bootstrap_truncated(rewards, dones, infos, weights, biases, gamma)
             stored = actions.reshape(-1, 1) if discrete else actions  # as SB3 stores Discrete actions
             self._add(rollout_buffer, model._last_obs, stored, rewards, model._last_episode_starts, value, log_prob)
             model._last_obs = new_obs  # type: ignore[assignment]
@@ -239,37 +275,31 @@ class FusedRollout:
                         out = matmul(features[:, rows[i] : rows[i + 1]], weights[-1]) + biases[-1][:, None, :]
                         n_envs = head["n_envs"]
                         if head["discrete"]:
-                            shifted = out[0] - out[0].max(axis=1, keepdims=True)
-                            log_p = shifted - np.log(np.add.reduce(np.exp(shifted), axis=1, keepdims=True))
-                            sample = th.multinomial(th.from_numpy(np.exp(log_p)), 1, True)[:, 0].numpy()
-                            log_prob = log_p[np.arange(n_envs), sample]
-                            actions = clipped_actions = sample
+                            actions, log_prob = _categorical(out[0], n_envs)
+                            clipped_actions = actions
                         else:
-                            mean = out[0]
-                            actions = mean + head["noise"][round_ * n_rollout_steps + n_steps] * head["scale"]
-                            diff = actions - mean
-                            log_prob = np.add.reduce(
-                                -(diff * diff) / head["two_var"] - head["log_scale"] - _LOG_SQRT_2PI, axis=1
+                            noise = head["noise"][round_ * n_rollout_steps + n_steps]
+                            actions, log_prob, clipped_actions = _gaussian(
+                                out[0], noise, head["scale"], head["two_var"], head["log_scale"], head["low"], head["high"]
                             )
-                            clipped_actions = clip_ufunc(actions, head["low"], head["high"])
                         value = out[1, :, :1]
                         env = slot.env
                         new_obs, rewards, dones, infos = env.step(clipped_actions)
                         model.num_timesteps += n_envs
+                        step_locals.update(env=env, rollout_buffer=slot.rollout_buffer)
                         task_obs = obs[rows[i] : rows[i + 1]]
-                        step_locals.update(
-                            env=env,
-                            rollout_buffer=slot.rollout_buffer,
-                            n_steps=n_steps,
-                            obs_tensor=th.from_numpy(task_obs),
-                            actions=actions,
-                            values=th.from_numpy(value),
-                            log_probs=th.from_numpy(log_prob),
-                            clipped_actions=clipped_actions,
-                            new_obs=new_obs,
-                            rewards=rewards,
-                            dones=dones,
-                            infos=infos,
+                        _step_locals(
+                            step_locals,
+                            n_steps,
+                            task_obs,
+                            actions,
+                            value,
+                            log_prob,
+                            clipped_actions,
+                            new_obs,
+                            rewards,
+                            dones,
+                            infos,
                         )
                         update_locals(step_locals)
                         if not callback.on_step():
@@ -277,14 +307,7 @@ class FusedRollout:
                         model.ep_info_buffer, model.ep_success_buffer = slot.ep_info_buffer, slot.ep_success_buffer
                         model._iteration_episodes, model._iteration_successes = results[i]
                         model._update_info_buffer(infos, dones)
-                        truncated = [
-                            j
-                            for j in dones.nonzero()[0]
-                            if infos[j].get("terminal_observation") is not None and infos[j].get("TimeLimit.truncated", False)
-                        ]
-                        if truncated:
-                            terminal = np.stack([infos[j]["terminal_observation"] for j in truncated]).astype(np.float32)
-                            rewards[truncated] += gamma * dense_forward(weights, biases, terminal)[1, :, 0]
+                        _bootstrap_truncated(rewards, dones, infos, weights, biases, gamma)
                         stored = actions.reshape(-1, 1) if head["discrete"] else actions
                         buffer = slot.rollout_buffer
                         self._add(buffer, slot.last_obs, stored, rewards, slot.last_episode_starts, value, log_prob)
