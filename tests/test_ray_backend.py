@@ -2,6 +2,7 @@
 finished runs skipped, a killed training retried and resumed. Needs ``pip install "sb3-erp[ray]"``
 (``.ci/run`` installs it and runs these)."""
 
+import importlib.util
 import os
 import signal
 import subprocess
@@ -37,9 +38,12 @@ def test_without_ray_backend_ray_says_what_to_install(monkeypatch):
         reproduce(["erp-bpnn"], [0], Path("unused"), backend="ray")
 
 
-pytest.importorskip("ray", reason='the Ray backend\'s tests need pip install "sb3-erp[ray]"')
+needs_ray = pytest.mark.skipif(
+    importlib.util.find_spec("ray") is None, reason='the Ray backend\'s tests need pip install "sb3-erp[ray]"'
+)
 
 
+@needs_ray
 def test_ray_protocol_equals_local_jobs_and_skips_finished_runs(tmp_path):
     config = tiny_config(tmp_path)
     _ok(_reproduce(config, tmp_path / "local"))
@@ -78,6 +82,7 @@ def _parent(pid: int) -> int:
     return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
 
 
+@needs_ray
 @pytest.mark.parametrize("victim", ["training", "ray worker"])
 def test_a_killed_training_is_retried_and_resumes_byte_identical(tmp_path, victim):
     """kill -9 of the training process, or of the Ray worker running it (the training dies with it)."""
