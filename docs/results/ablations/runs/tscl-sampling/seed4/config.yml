@@ -1,0 +1,37 @@
+envs:
+- sb3_erp/Reacher2DoF-v0
+- sb3_erp/Reacher3DoF-v0
+- sb3_erp/Reacher4DoF-v0
+n_envs: 8
+normalize: true
+policy: BPNNPolicy
+policy_kwargs: dict(net_arch=[2, 2, 2], activation_fn=nn.Tanh)
+n_episodes: 100000
+n_timesteps: null
+n_steps: 100
+batch_size: 32
+n_epochs: 5
+gamma: 0.9
+gae_lambda: 1.0
+learning_rate: 0.000104019
+clip_range: 0.3
+ent_coef: 7.52585e-08
+vf_coef: 0.950368
+max_grad_norm: 0.9
+jumpstart_iterations: 20
+task_selection: tscl-sampling
+window: 10
+selection: argmax
+temperature: 1.0
+epsilon: 0.1
+erp_returns: normalized
+erp_absolute: false
+eval_updates_normalization: true
+eval_rollouts: 1
+teacher_alpha: 0.1
+fused: true
+seed: 4
+checkpoint_every: 1
+callback: null
+goal: null
+tensorboard_log: null
