@@ -501,10 +501,12 @@ class FusedPPOUpdate:
                     if other_canonical and _same_tensors(other.params, params):
                         shared = list(zip(other.weights[:-1], other.biases[:-1]))
                         break
-            layout = self._layouts[key] = _Layout(policy, task, canonical, shared)
-        self._layouts.move_to_end(key)
-        while len(self._layouts) > 1 and self._layout_bytes() > self.max_layout_bytes:
-            self._layouts.popitem(last=False)
+            layout = self._layouts[key] = _Layout(policy, task, canonical, shared)  # inserted last
+            # Only a new layout can take the maps over the budget: evict here, not at every call.
+            while len(self._layouts) > 1 and self._layout_bytes() > self.max_layout_bytes:
+                self._layouts.popitem(last=False)
+        else:
+            self._layouts.move_to_end(key)
         return layout
 
     def _layout_bytes(self) -> int:
