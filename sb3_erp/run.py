@@ -24,9 +24,8 @@ from typing import Any
 
 import torch as th
 import yaml
-from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env import VecEnv
 from threadpoolctl import threadpool_limits
 
 from sb3_erp.common.callbacks import (
@@ -41,9 +40,8 @@ from sb3_erp.common.callbacks import (
 )
 from sb3_erp.common.checkpoint import CheckpointEvery, StopOnSignal, atomic_save
 from sb3_erp.common.metrics import MetricsCallback
-from sb3_erp.common.vec_env import FastDummyVecEnv
 from sb3_erp.config import TrainConfig, budget_dependent_keys, policy_kwargs, read_run_config, resolve_goal
-from sb3_erp.envs import EPISODE_STEPS, REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, monitor_kwargs, reacher_id
+from sb3_erp.envs import EPISODE_STEPS, REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, make_task_vec_env, reacher_id
 from sb3_erp.mt_ppo import MultiTaskPPO
 from sb3_erp.run_folder import (
     CHECKPOINT,
@@ -67,11 +65,11 @@ _REACHER_IDS = {reacher_id(d): d for d in REACHER_DOFS}
 
 
 def make_envs(config: TrainConfig, vectorized: bool = True) -> list[VecEnv]:
-    """The tasks' VecEnvs: the padded reachers, or plain ``make_vec_env`` for other ids.
+    """The tasks' VecEnvs: the padded reachers, or :func:`~sb3_erp.envs.make_task_vec_env` for other ids.
 
     :param config: the run's config.
     :param vectorized: the reachers as :class:`~sb3_erp.envs.vec_reacher.ReacherVecEnv`, other
-        ids in a :class:`~sb3_erp.common.vec_env.FastDummyVecEnv` (else SB3's stack of gymnasium
+        ids as :func:`~sb3_erp.envs.make_task_vec_env` builds them (else SB3's stack of gymnasium
         envs in its ``DummyVecEnv``, as a user without sb3-erp would build them).
     """
     if all(env_id in _REACHER_IDS for env_id in config.envs):
@@ -84,14 +82,7 @@ def make_envs(config: TrainConfig, vectorized: bool = True) -> list[VecEnv]:
             vectorized=vectorized,
         )
     return [
-        make_vec_env(
-            env_id,
-            n_envs=config.n_envs,
-            seed=config.seed + k * TASK_SEED_STRIDE,
-            monitor_kwargs=monitor_kwargs(env_id),
-            # SB3's own when the envs are built as a user would build them (the naive baseline).
-            vec_env_cls=FastDummyVecEnv if vectorized else DummyVecEnv,
-        )
+        make_task_vec_env(env_id, config.n_envs, seed=config.seed + k * TASK_SEED_STRIDE, vectorized=vectorized)
         for k, env_id in enumerate(config.envs)
     ]
 

@@ -21,6 +21,7 @@ import gymnasium as gym
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
+from sb3_erp.common.vec_env import FastDummyVecEnv
 from sb3_erp.envs.reacher import NLinkReacherEnv, reacher_mjcf, reacher_observation_layout
 from sb3_erp.envs.wrappers import PadObservation, padding_index
 
@@ -109,6 +110,42 @@ def make_reacher_tasks(
     ]
 
 
+def make_task_vec_env(
+    env_id: str,
+    n_envs: int,
+    seed: int | None = None,
+    vectorized: bool = True,
+    env_kwargs: dict[str, Any] | None = None,
+) -> VecEnv:
+    """One task's VecEnv from a gymnasium id, its copies seeded ``seed, seed + 1, ...``.
+
+    With ``vectorized``, the ids of :data:`~sb3_erp.envs.vec_pendulums.VECTORIZED_ENVS` (the
+    MuJoCo pendulums) are batched VecEnvs that give the gymnasium stack's results exactly and
+    save their state in checkpoints, and any other id is SB3's ``make_vec_env`` in a
+    :class:`~sb3_erp.common.vec_env.FastDummyVecEnv`; without it, SB3's ``make_vec_env`` stack in
+    its own ``DummyVecEnv``, as a user without sb3-erp would build it (the naive baseline).
+
+    :param env_id: a registered gymnasium id.
+    :param n_envs: copies.
+    :param seed: base seed (``None``: random).
+    :param vectorized: batched or fast VecEnvs rather than SB3's plain stack.
+    :param env_kwargs: keyword arguments of ``gym.make``.
+    """
+    if vectorized:
+        from sb3_erp.envs.vec_pendulums import VECTORIZED_ENVS, make_vectorized
+
+        if env_id in VECTORIZED_ENVS:
+            return make_vectorized(env_id, n_envs, seed=seed, env_kwargs=env_kwargs)
+    return make_vec_env(
+        env_id,
+        n_envs=n_envs,
+        seed=seed,
+        env_kwargs=env_kwargs,
+        monitor_kwargs=monitor_kwargs(env_id),
+        vec_env_cls=FastDummyVecEnv if vectorized else DummyVecEnv,
+    )
+
+
 __all__ = [
     "EPISODE_INFO_KEYS",
     "EPISODE_STEPS",
@@ -118,6 +155,7 @@ __all__ = [
     "NLinkReacherEnv",
     "PadObservation",
     "make_reacher_tasks",
+    "make_task_vec_env",
     "monitor_kwargs",
     "padding_index",
     "reacher_id",

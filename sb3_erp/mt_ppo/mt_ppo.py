@@ -17,7 +17,6 @@ from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback, EventCallback
-from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.save_util import load_from_zip_file
@@ -55,7 +54,6 @@ from sb3_erp.common.observations import (
 )
 from sb3_erp.common.policies import SharedMlpPolicy, check_action_space
 from sb3_erp.common.vec_env import (
-    FastDummyVecEnv,
     FastVecNormalize,
     VecCheckFinite,
     VecEpisodeReturn,
@@ -63,7 +61,7 @@ from sb3_erp.common.vec_env import (
     get_env_state,
     set_env_state,
 )
-from sb3_erp.envs import EPISODE_INFO_KEYS, TASK_SEED_STRIDE, monitor_kwargs
+from sb3_erp.envs import EPISODE_INFO_KEYS, TASK_SEED_STRIDE, make_task_vec_env
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
 from sb3_erp.mt_ppo.task_policy import TaskPolicy
 
@@ -111,7 +109,7 @@ def _below_model_wrappers(env: VecEnv) -> VecEnv:
 def _as_vec_env(env: VecEnv | str, n_envs: int, seed: int | None) -> VecEnv:
     """A task's env as a VecEnv: env ids become ``n_envs`` Monitor-wrapped copies."""
     if isinstance(env, str):
-        return make_vec_env(env, n_envs=n_envs, seed=seed, monitor_kwargs=monitor_kwargs(env), vec_env_cls=FastDummyVecEnv)
+        return make_task_vec_env(env, n_envs, seed=seed)
     if not isinstance(env, VecEnv):
         raise TypeError(f"each task must be a VecEnv or an env id, got {type(env).__name__}")
     return env
@@ -673,7 +671,7 @@ class MultiTaskPPO(PPO):
         """SB3's episode and success buffers, and this iteration's finished episodes.
 
         Given ``dones``, only the finished envs' infos are read: SB3 records a success only at
-        an episode's end (never without ``dones``), and Monitor (and ``ReacherVecEnv``) report
+        an episode's end (never without ``dones``), and Monitor (and ``MujocoVecEnv``) report
         ``episode`` only there, so the result is SB3's without two dict lookups per env and step.
         """
         assert self.ep_info_buffer is not None and self.ep_success_buffer is not None
@@ -997,7 +995,8 @@ class MultiTaskPPO(PPO):
         :param restore_rng: restore the random states saved with the model, to continue training.
         :param restore_envs: put ``envs`` back where the saved ones stood (physics, random
             generators, last observations), to continue a run exactly; needs envs that can save
-            their state (``ReacherVecEnv``). Otherwise every env is reset before training.
+            their state (the ``MujocoVecEnv`` subclasses: reachers, pendulums). Otherwise every
+            env is reset before training.
         :param kwargs: attributes to change on the loaded model.
         """
         if not isinstance(path, io.BufferedIOBase):
@@ -1173,7 +1172,7 @@ class MultiTaskPPO(PPO):
             return
         for k, (env, slot) in enumerate(zip(self._task_envs, self._slots)):
             if envs_state["envs"][k] is None:
-                # An env that cannot save its state (any but ReacherVecEnv) starts its episodes
+                # An env that cannot save its state (any but a MujocoVecEnv) starts its episodes
                 # afresh: reset when training starts, so the run continues, though not bit for bit.
                 slot.last_obs = None
                 continue

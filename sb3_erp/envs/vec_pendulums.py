@@ -1,0 +1,147 @@
+"""gymnasium's ``InvertedPendulum-v5`` and ``InvertedDoublePendulum-v5`` as batched VecEnvs.
+
+Each gives, seed for seed and action for action, the observations, rewards, dones and infos of
+SB3's ``make_vec_env(env_id, n_envs, seed)`` (``tests/test_vec_pendulums.py`` checks it), with the
+env's reset noise, termination and reward computed for all copies at once. The template env is
+built with ``gym.make(env_id, **env_kwargs)``, so its keyword arguments (``reset_noise_scale``,
+``healthy_reward``, ``frame_skip``, ``xml_file``) and its registered time limit apply.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_erp.envs.vec_mujoco import MujocoVecEnv
+
+
+def _template(env_id: str, env_kwargs: dict[str, Any] | None) -> tuple[Any, int]:
+    env = gym.make(env_id, **(env_kwargs or {}))
+    limit = env.spec.max_episode_steps if env.spec is not None else None
+    if limit is None:
+        raise ValueError(f"{env_id} has no registered time limit: pass one as max_episode_steps")
+    return env.unwrapped, limit
+
+
+def _squares(values: np.ndarray) -> np.ndarray:
+    """``v ** 2`` of each element as the env's scalar code rounds it: a numpy float64 scalar's
+    power calls C's ``pow``, which differs from the array power's ``v * v`` in the last bit for
+    about one value in a thousand (the equality tests with gymnasium's env would catch it)."""
+    return np.array([math.pow(v, 2.0) for v in values.tolist()])
+
+
+class InvertedPendulumVecEnv(MujocoVecEnv):
+    """``n_envs`` copies of ``InvertedPendulum-v5`` (4 observations, 1 action, +1 per upright step).
+
+    :param n_envs: copies.
+    :param env_kwargs: keyword arguments of ``gym.make("InvertedPendulum-v5", ...)``.
+    :param max_episode_steps: truncation length (default: the registered 1000).
+    """
+
+    env_id = "InvertedPendulum-v5"
+
+    def __init__(self, n_envs: int, env_kwargs: dict[str, Any] | None = None, max_episode_steps: int | None = None) -> None:
+        template, limit = _template(self.env_id, env_kwargs)
+        super().__init__(template, n_envs, max_episode_steps or limit, env_id=self.env_id)
+        self._noise = template._reset_noise_scale
+
+    def _reset_model(self, i: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        model, noise = self.model, self._noise
+        qpos = self.init_qpos + rng.uniform(size=model.nq, low=-noise, high=noise)
+        qvel = self.init_qvel + rng.uniform(size=model.nv, low=-noise, high=noise)
+        return qpos, qvel
+
+    def _observations(self) -> np.ndarray:
+        return np.concatenate([np.array(self._qpos), np.array(self._qvel)], axis=1)
+
+    def _step_results(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        obs = self._observations()
+        terminated = ~np.isfinite(obs).all(axis=1) | (np.abs(obs[:, 1]) > 0.2)
+        alive = (~terminated).astype(np.int64)
+        infos = [{"reward_survive": r} for r in alive.tolist()]
+        return obs, alive.astype(np.float64), terminated, infos
+
+
+class InvertedDoublePendulumVecEnv(MujocoVecEnv):
+    """``n_envs`` copies of ``InvertedDoublePendulum-v5`` (9 observations, 1 action).
+
+    :param n_envs: copies.
+    :param env_kwargs: keyword arguments of ``gym.make("InvertedDoublePendulum-v5", ...)``.
+    :param max_episode_steps: truncation length (default: the registered 1000).
+    """
+
+    env_id = "InvertedDoublePendulum-v5"
+
+    def __init__(self, n_envs: int, env_kwargs: dict[str, Any] | None = None, max_episode_steps: int | None = None) -> None:
+        template, limit = _template(self.env_id, env_kwargs)
+        super().__init__(template, n_envs, max_episode_steps or limit, env_id=self.env_id)
+        self._noise = template._reset_noise_scale
+        self._healthy_reward = template._healthy_reward
+        self._site_xpos = [d.site_xpos for d in self.datas]
+        self._qfrc_constraint = [d.qfrc_constraint for d in self.datas]
+
+    def _reset_model(self, i: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        model, noise = self.model, self._noise
+        qpos = self.init_qpos + rng.uniform(low=-noise, high=noise, size=model.nq)
+        qvel = self.init_qvel + rng.standard_normal(model.nv) * noise
+        return qpos, qvel
+
+    def _observations(self, qvel: np.ndarray | None = None) -> np.ndarray:
+        qpos = np.array(self._qpos)
+        if qvel is None:
+            qvel = np.array(self._qvel)
+        return np.concatenate(
+            [
+                qpos[:, :1],
+                np.sin(qpos[:, 1:]),
+                np.cos(qpos[:, 1:]),
+                np.clip(qvel, -10, 10),
+                np.clip(np.array(self._qfrc_constraint)[:, :1], -10, 10),
+            ],
+            axis=1,
+        )
+
+    def _step_results(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        qvel = np.array(self._qvel)
+        obs = self._observations(qvel)
+        site = np.array(self._site_xpos)[:, 0]
+        x, y = site[:, 0], site[:, 2]
+        terminated = y <= 1
+        v1, v2 = qvel[:, 1], qvel[:, 2]
+        dist_penalty = 0.01 * _squares(x) + _squares(y - 2)
+        vel_penalty = 1e-3 * _squares(v1) + 5e-3 * _squares(v2)
+        alive_bonus = self._healthy_reward * (~terminated).astype(np.int64)
+        rewards = alive_bonus - dist_penalty - vel_penalty
+        infos = [
+            {"reward_survive": a, "distance_penalty": -d, "velocity_penalty": -v}
+            for a, d, v in zip(alive_bonus.tolist(), dist_penalty.tolist(), vel_penalty.tolist())
+        ]
+        return obs, rewards, terminated, infos
+
+
+#: The gymnasium ids :func:`make_vectorized` builds, and their classes.
+VECTORIZED_ENVS: dict[str, type[MujocoVecEnv]] = {
+    InvertedPendulumVecEnv.env_id: InvertedPendulumVecEnv,
+    InvertedDoublePendulumVecEnv.env_id: InvertedDoublePendulumVecEnv,
+}
+
+
+def make_vectorized(
+    env_id: str, n_envs: int, seed: int | None = None, env_kwargs: dict[str, Any] | None = None
+) -> MujocoVecEnv:
+    """The batched VecEnv of ``env_id`` (one of :data:`VECTORIZED_ENVS`), seeded as
+    ``make_vec_env(env_id, n_envs, seed)`` seeds its copies (copy ``i`` with ``seed + i``).
+
+    :param env_id: a gymnasium id among :data:`VECTORIZED_ENVS`.
+    :param n_envs: copies.
+    :param seed: base seed (``None``: random, as SB3's).
+    :param env_kwargs: keyword arguments of ``gym.make``.
+    """
+    if env_id not in VECTORIZED_ENVS:
+        raise KeyError(f"no batched VecEnv for {env_id!r}; batched: {sorted(VECTORIZED_ENVS)}")
+    venv = VECTORIZED_ENVS[env_id](n_envs, env_kwargs=env_kwargs)
+    venv.seed(seed)
+    return venv
