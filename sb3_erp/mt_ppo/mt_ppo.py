@@ -23,6 +23,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
 
+from sb3_erp.common import fused_shared
 from sb3_erp.common.buffers import FastRolloutBuffer
 from sb3_erp.common.callbacks import (
     EpisodeProgressBarCallback,
@@ -264,6 +265,8 @@ class MultiTaskPPO(PPO):
         self._fused_rollout = FusedRollout(self._fused)
         self._fused_checked = False
         self._fused_reason: str | None = None
+        self._fused_shared = fused_shared.FusedSharedUpdate()
+        self._shared_fused_reason: str | None = None
         user_envs = [
             _as_vec_env(env, n_envs, None if seed is None else seed + k * TASK_SEED_STRIDE) for k, env in enumerate(envs)
         ]
@@ -399,18 +402,34 @@ class MultiTaskPPO(PPO):
             "_fused_rollout",
             "_fused_checked",
             "_fused_reason",
+            "_fused_shared",
+            "_shared_fused_reason",
         ]
 
     def _use_fused(self) -> bool:
+        """Whether rollouts and updates take the fused path of the BPNN and independent modules."""
         if not self.fused:
             return False
         if not self._fused_checked:
             # Once per learn() call (the policy's structure does not change within one).
-            self._fused_reason = unsupported_reason(self)
             self._fused_checked = True
-            if self._fused_reason is not None:
-                self.logger.log(f"MultiTaskPPO: SB3's own rollouts and updates, not the fused ones: {self._fused_reason}")
+            if self.shared:
+                self._fused_reason = "a SharedMlpPolicy (its rollouts run on SB3's path)"
+                self._shared_fused_reason = fused_shared.unsupported_reason(self)
+                if self._shared_fused_reason is None:
+                    self.logger.log("MultiTaskPPO: SharedMlpPolicy: SB3's rollouts, the fused numpy update")
+                else:
+                    self.logger.log(f"MultiTaskPPO: SB3's own rollouts and updates: {self._shared_fused_reason}")
+            else:
+                self._fused_reason = unsupported_reason(self)
+                if self._fused_reason is not None:
+                    self.logger.log(f"MultiTaskPPO: SB3's own rollouts and updates, not the fused ones: {self._fused_reason}")
         return self._fused_reason is None
+
+    def _use_fused_shared(self) -> bool:
+        """Whether MTPPO's joint update takes :class:`~sb3_erp.common.fused_shared.FusedSharedUpdate`."""
+        self._use_fused()
+        return self.fused and self.shared and self._shared_fused_reason is None
 
     def train(self) -> None:
         """One PPO update on the active task's rollout buffer (fused when possible, see ``fused``)."""
@@ -798,7 +817,10 @@ class MultiTaskPPO(PPO):
         joint.pos, joint.full = rows, True
         self.rollout_buffer, self.action_space = joint, padded
         try:
-            PPO.train(self)
+            if self._use_fused_shared():
+                self._fused_shared.train(self)
+            else:
+                PPO.train(self)
         finally:
             self._load_slot(self._active_task)
 
