@@ -111,6 +111,7 @@ class _Ours:
         _timed(fused_rollout, "hidden_forward", self.parts, "forward")
         _timed(fused_rollout, "matmul", self.parts, "forward")
         _timed(self.model, "train", self.parts, "update")
+        _timed(self.model, "_train_on_every_task", self.parts, "update")  # MTPPO's joint update
         self.elapsed, self.iterations, self.steps = 0.0, 0, 0  # the warm-up does not count
 
     def run(self, iterations: int) -> None:
@@ -183,7 +184,8 @@ def arithmetic_floor(shapes: Counter[tuple[tuple[int, ...], tuple[int, ...]]], r
 
 
 class _Naive:
-    """The naive stock-SB3 loop of ``benchmarks/naive.py`` for the same task set."""
+    """The naive stock-SB3 loop of ``benchmarks/naive.py`` for the same task set: one PPO per
+    task, or for MTPPO (``SharedMlpPolicy``) one PPO over every task's envs."""
 
     def __init__(
         self,
@@ -194,10 +196,12 @@ class _Naive:
         width: int | None = None,
     ) -> None:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-        from benchmarks.naive import NaiveMultiTask
+        from benchmarks.naive import NaiveMTPPO, NaiveMultiTask
 
         config = scaled_config(method, config_path, tasks, width)
-        self.naive = NaiveMultiTask(config=config, envs=scaled_envs(config, vectorized=False)[0])
+        envs = scaled_envs(config, vectorized=False)[0]
+        shared = config.policy == "SharedMlpPolicy"
+        self.naive = NaiveMTPPO(config, envs=envs) if shared else NaiveMultiTask(config=config, envs=envs)
         for _ in range(warmup):
             self.naive.iteration()
         self.elapsed, self.iterations = 0.0, 0

@@ -63,3 +63,35 @@ def test_scaling_sweep_writes_table_plot_and_document_and_resumes(tmp_path, monk
 def test_scaling_leaves_out_bpnn_cells_too_large_to_run():
     cells = __import__("sb3_erp.scaling", fromlist=["cells"]).cells()
     assert ("erp-bpnn", 50, 64) in cells and ("erp-bpnn", 30, 256) not in cells and ("random-mlp", 50, 256) in cells
+
+
+def test_naive_mtppo_is_one_stock_ppo_over_every_task():
+    """The stock composition MTPPO is measured against: padded observations with a one-hot id,
+    each task reading its own action columns, terminal observations in the same layout."""
+    import numpy as np
+    from stable_baselines3 import PPO
+
+    from benchmarks.naive import NaiveMTPPO, TaskConcatVecEnv
+    from sb3_erp.config import load_config
+    from sb3_erp.envs import make_reacher_tasks
+
+    arms = make_reacher_tasks(n_envs=2, seed=0, dofs=(2, 4), vectorized=False)
+    joint = TaskConcatVecEnv(arms)
+    assert joint.num_envs == 4 and joint.observation_space.shape == (16 + 2,) and joint.action_space.shape == (4,)
+    obs = joint.reset()
+    np.testing.assert_array_equal(obs[:, 16:], [[1, 0], [1, 0], [0, 1], [0, 1]])
+    for _ in range(50):  # to the end of the 50-step episodes
+        obs, _, dones, infos = joint.step(np.full((4, 4), 0.5, dtype=np.float32))
+    assert dones.all()
+    assert all(
+        info["terminal_observation"].shape == (18,) and info["terminal_observation"][16 + (i >= 2)] == 1
+        for i, info in enumerate(infos)
+    )
+    # Each arm's control cost (sum of a^2) counts its own columns only: 2 or 4 of 0.25.
+    assert infos[0]["reward_ctrl"] == -0.5 and infos[2]["reward_ctrl"] == -1.0
+
+    config = load_config("hyperparams/classic_control.yml", "mtppo", {"n_envs": 2, "n_steps": 16, "batch_size": 32})
+    naive = NaiveMTPPO(config)
+    assert isinstance(naive.model, PPO) and naive.env.num_envs == 4
+    naive.iteration()
+    assert naive.model.num_timesteps == 2 * 2 * 16  # both tasks' envs, one rollout each

@@ -28,6 +28,7 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_erp.common import fused_shared
 from sb3_erp.common.callbacks import locals_updater
 from sb3_erp.common.fused_update import FusedPPOUpdate, dense_forward, hidden_forward, matmul
 from sb3_erp.common.vec_env import clip_ufunc
@@ -121,6 +122,8 @@ class FusedRollout:
         """``task``'s stacked weights and biases (hidden layers, then its head), rebuilt whenever a
         parameter has changed; the hidden layers are shared by every task with canonical layouts."""
         policy = model.policy
+        if getattr(model, "shared", False):
+            return self._shared_network(model, task)
         layout = self.layouts.layout(policy, task, model.batched_evaluation)
         key = tuple(p._version for p in layout.params)
         if key != self._key or self._values is None:
@@ -139,6 +142,20 @@ class FusedRollout:
         head = self._heads.get(task)
         if head is None:
             head = self._heads[task] = (values[layout.weights[-1]], values[layout.biases[-1]].sum(axis=2))
+        return [*hidden[0], head[0]], [*hidden[1], head[1]]
+
+    def _shared_network(self, model: MultiTaskPPO, task: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """A ``SharedMlpPolicy``'s network for ``task``: the shared hidden layers, its head."""
+        policy = model.policy
+        key = tuple(p._version for p in policy.parameters())
+        if key != self._key:
+            self._key, self._hidden, self._heads, self._values = key, {}, {}, None
+        hidden = self._hidden.get(None)
+        if hidden is None:
+            hidden = self._hidden[None] = fused_shared.stacked_hidden(policy)  # type: ignore[arg-type]
+        head = self._heads.get(task)
+        if head is None:
+            head = self._heads[task] = fused_shared.stacked_head(policy, task)  # type: ignore[arg-type]
         return [*hidden[0], head[0]], [*hidden[1], head[1]]
 
     def collect(

@@ -39,7 +39,7 @@ if TYPE_CHECKING:
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # as torch's Normal computes it
 
-__all__ = ["FusedSharedUpdate", "unsupported_reason"]
+__all__ = ["FusedSharedUpdate", "stacked_head", "stacked_hidden", "unsupported_reason"]
 
 
 def unsupported_reason(model: MultiTaskPPO) -> str | None:
@@ -83,6 +83,32 @@ def unsupported_reason(model: MultiTaskPPO) -> str | None:
     if any(p.dtype != th.float32 or p.device.type != "cpu" for p in policy.parameters()):
         return "parameters that are not float32 on the CPU"
     return None
+
+
+def stacked_hidden(policy: SharedMlpPolicy) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The hidden layers as the fused forward takes them: actor and critic stacked on axis 0,
+    weights ``(2, in, out)``, biases ``(2, out)`` (copies of the policy's tensors)."""
+    extractor = policy.mlp_extractor
+    pi = [m for m in extractor.policy_net if isinstance(m, nn.Linear)]
+    vf = [m for m in extractor.value_net if isinstance(m, nn.Linear)]
+    with th.no_grad():
+        weights = [np.stack([a.weight.numpy().T, c.weight.numpy().T]) for a, c in zip(pi, vf)]
+        biases = [np.stack([a.bias.numpy(), c.bias.numpy()]) for a, c in zip(pi, vf)]
+    return weights, biases
+
+
+def stacked_head(policy: SharedMlpPolicy, task: int) -> tuple[np.ndarray, np.ndarray]:
+    """``task``'s output layer for the fused forward: its head's weights ``[0]`` and the value
+    head ``[1]`` (in its first column, zeros beside it), ``(2, width, head size)`` and ``(2, head size)``."""
+    net = policy.action_nets[policy.head_of_task[task]]
+    with th.no_grad():
+        head_w, head_b = net.weight.numpy().T, net.bias.numpy()
+        weight = np.zeros((2, *head_w.shape), dtype=np.float32)
+        bias = np.zeros((2, head_b.shape[0]), dtype=np.float32)
+        weight[0], bias[0] = head_w, head_b
+        weight[1, :, 0] = policy.value_net.weight.numpy()[0]
+        bias[1, 0] = policy.value_net.bias.numpy()[0]
+    return weight, bias
 
 
 class _SharedNet:

@@ -266,7 +266,6 @@ class MultiTaskPPO(PPO):
         self._fused_checked = False
         self._fused_reason: str | None = None
         self._fused_shared = fused_shared.FusedSharedUpdate()
-        self._shared_fused_reason: str | None = None
         user_envs = [
             _as_vec_env(env, n_envs, None if seed is None else seed + k * TASK_SEED_STRIDE) for k, env in enumerate(envs)
         ]
@@ -403,37 +402,24 @@ class MultiTaskPPO(PPO):
             "_fused_checked",
             "_fused_reason",
             "_fused_shared",
-            "_shared_fused_reason",
         ]
 
     def _use_fused(self) -> bool:
-        """Whether rollouts and updates take the fused path of the BPNN and independent modules."""
+        """Whether rollouts and updates take the fused numpy path (for ``SharedMlpPolicy``:
+        :mod:`~sb3_erp.common.fused_shared`'s update and the same fused rollouts)."""
         if not self.fused:
             return False
         if not self._fused_checked:
             # Once per learn() call (the policy's structure does not change within one).
             self._fused_checked = True
-            if self.shared:
-                self._fused_reason = "a SharedMlpPolicy (its rollouts run on SB3's path)"
-                self._shared_fused_reason = fused_shared.unsupported_reason(self)
-                if self._shared_fused_reason is None:
-                    self.logger.log("MultiTaskPPO: SharedMlpPolicy: SB3's rollouts, the fused numpy update")
-                else:
-                    self.logger.log(f"MultiTaskPPO: SB3's own rollouts and updates: {self._shared_fused_reason}")
-            else:
-                self._fused_reason = unsupported_reason(self)
-                if self._fused_reason is not None:
-                    self.logger.log(f"MultiTaskPPO: SB3's own rollouts and updates, not the fused ones: {self._fused_reason}")
+            self._fused_reason = fused_shared.unsupported_reason(self) if self.shared else unsupported_reason(self)
+            if self._fused_reason is not None:
+                self.logger.log(f"MultiTaskPPO: SB3's own rollouts and updates, not the fused ones: {self._fused_reason}")
         return self._fused_reason is None
-
-    def _use_fused_shared(self) -> bool:
-        """Whether MTPPO's joint update takes :class:`~sb3_erp.common.fused_shared.FusedSharedUpdate`."""
-        self._use_fused()
-        return self.fused and self.shared and self._shared_fused_reason is None
 
     def train(self) -> None:
         """One PPO update on the active task's rollout buffer (fused when possible, see ``fused``)."""
-        if self._use_fused():
+        if self._use_fused() and not self.shared:
             self._fused.train(self)
         else:
             super().train()
@@ -766,7 +752,8 @@ class MultiTaskPPO(PPO):
     def _batches_evaluation(self) -> bool:
         """Whether evaluations run side by side: asked for, on the fused path, and a BPNN whose
         tasks share their hidden layers (laterals)."""
-        return self.batched_evaluation and self._use_fused() and bool(getattr(self.policy.actor, "lateral", False))
+        actor = getattr(self.policy, "actor", None)  # a SharedMlpPolicy has none
+        return self.batched_evaluation and self._use_fused() and bool(getattr(actor, "lateral", False))
 
     def _run_shared_iteration(self, callback: BaseCallback) -> dict[str, Any] | None:
         """MTPPO's iteration: a rollout of every task, then one PPO update on all of them."""
@@ -817,7 +804,7 @@ class MultiTaskPPO(PPO):
         joint.pos, joint.full = rows, True
         self.rollout_buffer, self.action_space = joint, padded
         try:
-            if self._use_fused_shared():
+            if self._use_fused():
                 self._fused_shared.train(self)
             else:
                 PPO.train(self)
