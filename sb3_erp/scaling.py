@@ -24,8 +24,10 @@ METHODS = ("erp-bpnn", "random-mlp", "mtppo")
 #: other, so 30 x 256 holds 470 MB per stacked layer and needs minutes an iteration.
 MAX_BPNN_UNITS = 3200
 #: The naive stock-SB3 loop is timed in the RANDOM-MLP cell of each size (its iteration does not
-#: depend on the method: one stock PPO per task of the same widths).
+#: depend on the method: one stock PPO per task of the same widths) and, for MTPPO, in its own
+#: cells (its stock composition, one PPO over every task's envs, does other work).
 NAIVE_METHOD = "random-mlp"
+OWN_NAIVE = ("mtppo",)
 START, END = "<!-- scaling:start -->", "<!-- scaling:end -->"
 
 
@@ -45,7 +47,7 @@ def run_cell(method: str, tasks: int, width: int, iterations: int, warmup: int, 
     ]  # fmt: skip
     if method.endswith("bpnn"):
         command.append("--batched-evaluation")  # the setting recommended at scale
-    if method != NAIVE_METHOD:
+    if method != NAIVE_METHOD and method not in OWN_NAIVE:
         command.append("--no-naive")
     cell: dict[str, Any] = {"method": method, "tasks": tasks, "width": width}
     try:
@@ -66,7 +68,8 @@ def load(path: Path) -> list[dict[str, Any]]:
 
 
 def table(results: list[dict[str, Any]]) -> str:
-    """The scaling table in Markdown: seconds an iteration and per task, speedup, peak RSS."""
+    """The scaling table in Markdown: seconds an iteration and per task, speedup, peak RSS (MTPPO
+    against its own stock composition, the others against one stock PPO per task)."""
     naive = {(r["tasks"], r["width"]): r.get("naive_seconds_per_iteration") for r in results if r["method"] == NAIVE_METHOD}
     lines = [
         "| method | tasks | width | s/iter | ms per task | naive s/iter | speedup | fraction of numpy matmul | peak RSS MB |",
@@ -79,7 +82,7 @@ def table(results: list[dict[str, Any]]) -> str:
             lines.append(f"| {r['method']} | {r['tasks']} | {r['width']} | {r['error']} | | | | | |")
             continue
         seconds = r["seconds_per_iteration"]
-        base = naive.get((r["tasks"], r["width"]))
+        base = r.get("naive_seconds_per_iteration") if r["method"] in OWN_NAIVE else naive.get((r["tasks"], r["width"]))
         fraction = r.get("fraction_of_numpy_matmul")
         lines.append(
             f"| {r['method']} | {r['tasks']} | {r['width']} | {seconds:.3f} | {1000 * seconds / r['tasks']:.1f} "
@@ -103,12 +106,13 @@ def plot(results: list[dict[str, Any]], path: Path) -> None:
             if rows:
                 ax.plot(*zip(*rows), marker="o", label=f"{method} x{width}",
                         linestyle={"erp-bpnn": "-", "random-mlp": "--", "mtppo": ":"}.get(method, "-"))  # fmt: skip
-    naive = sorted((r["tasks"], r["width"], 1000 * r["naive_seconds_per_iteration"] / r["tasks"]) for r in done
-                   if r.get("naive_seconds_per_iteration"))  # fmt: skip
-    for width in WIDTHS:
-        rows = [(n, ms) for n, w, ms in naive if w == width]
-        if rows:
-            ax.plot(*zip(*rows), marker="x", color="grey", alpha=0.6, label=f"naive SB3 x{width}")
+    for method, marker, name in ((NAIVE_METHOD, "x", "naive SB3"), *((m, "+", f"naive {m}") for m in OWN_NAIVE)):
+        naive = sorted((r["tasks"], r["width"], 1000 * r["naive_seconds_per_iteration"] / r["tasks"]) for r in done
+                       if r["method"] == method and r.get("naive_seconds_per_iteration"))  # fmt: skip
+        for width in WIDTHS:
+            rows = [(n, ms) for n, w, ms in naive if w == width]
+            if rows:
+                ax.plot(*zip(*rows), marker=marker, color="grey", alpha=0.6, label=f"{name} x{width}")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xticks(TASKS, [str(n) for n in TASKS])
