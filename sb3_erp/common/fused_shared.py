@@ -24,13 +24,18 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
 from sb3_erp.common import fused_update
-from sb3_erp.common.buffers import FastRolloutBuffer
-from sb3_erp.common.fused_update import FusedPPOUpdate, _normalized_per_minibatch, _rollout_data, _tanh_slope, hidden_forward
+from sb3_erp.common.fused_update import (
+    FusedPPOUpdate,
+    _normalized_per_minibatch,
+    _rollout_data,
+    _tanh_slope,
+    hidden_forward,
+    training_unsupported_reason,
+)
 from sb3_erp.common.vec_env import clip_ufunc
 
 if TYPE_CHECKING:
@@ -67,22 +72,7 @@ def unsupported_reason(model: MultiTaskPPO) -> str | None:
         return "actor and critic of different sizes"
     if not pi:
         return "no hidden layers"
-    if model.clip_range_vf is not None:
-        return "value function clipping (clip_range_vf)"
-    optimizer = policy.optimizer
-    if type(optimizer) is not th.optim.Adam or len(optimizer.param_groups) != 1:
-        return f"optimizer {type(optimizer).__name__} (the fused update has Adam with one parameter group)"
-    group = optimizer.param_groups[0]
-    for key, plain in (("weight_decay", 0), ("amsgrad", False), ("maximize", False)):
-        if group.get(key, plain) != plain:
-            return f"Adam with {key}={group[key]}"
-    if policy.squash_output:
-        return "squashed actions"
-    if type(model.rollout_buffer) not in (RolloutBuffer, FastRolloutBuffer):
-        return f"rollout buffer {type(model.rollout_buffer).__name__}"
-    if any(p.dtype != th.float32 or p.device.type != "cpu" for p in policy.parameters()):
-        return "parameters that are not float32 on the CPU"
-    return None
+    return training_unsupported_reason(model)
 
 
 def stacked_hidden(policy: SharedMlpPolicy) -> tuple[list[np.ndarray], list[np.ndarray]]:

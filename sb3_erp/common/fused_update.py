@@ -92,6 +92,17 @@ def unsupported_reason(model: MultiTaskPPO) -> str | None:
         return "a features extractor other than a shared FlattenExtractor"
     if policy.actor.hidden != policy.critic.hidden:
         return f"actor and critic of different sizes ({policy.actor.hidden} and {policy.critic.hidden})"
+    return training_unsupported_reason(model)
+
+
+def training_unsupported_reason(model: MultiTaskPPO) -> str | None:
+    """What of ``model``'s training, whatever its policy, the fused updates do not reproduce
+    (value clipping, an optimizer other than plain single-group Adam, squashed actions, another
+    rollout buffer, parameters off float32 CPU), or ``None``.
+
+    :param model: the algorithm.
+    """
+    policy = model.policy
     if model.clip_range_vf is not None:
         return "value function clipping (clip_range_vf)"
     optimizer = policy.optimizer
