@@ -23,6 +23,14 @@ row ``m`` the own bias (:meth:`BPNNModule.own_weight` and friends give the block
 * freezing only the laterals (the paper's jumpstart) masks their blocks' gradients to zero. Adam's
   moments of those entries then stay exactly zero, so they cannot move; :meth:`BPNN.freeze_laterals`
   refuses when they are not zero (laterals trained before), where masking would not be enough.
+
+Subset laterals (``lateral_sources=k``, off by default): module ``m`` receives laterals from the
+``k`` modules before it in task order, cyclically (``m-1, ..., m-k`` mod ``n_tasks``), instead of
+from every other module. The other blocks stay in the tensors as exact zeros whose gradients are
+masked for good, so the storage and the SB3 (torch) path are unchanged; what shrinks is what a
+task's output depends on, which the fused path exploits (:mod:`sb3_erp.common.fused_update`
+stacks only those modules): with ``L`` layers that have laterals, task ``m`` reads at most
+``1 + L k`` modules whatever ``n_tasks`` is.
 """
 
 from __future__ import annotations
@@ -44,14 +52,30 @@ class BPNNModule(nn.Module):
     :param out_dim: size of this task's output head.
     :param lateral: whether the module has incoming laterals (with ``n_tasks > 1``).
     :param lateral_output: whether the head has incoming laterals too (only with ``lateral``).
+    :param sources: the modules its laterals come from (default: every other module).
     """
 
     def __init__(
-        self, index: int, n_tasks: int, in_dim: int, hidden: Sequence[int], out_dim: int, lateral: bool, lateral_output: bool
+        self,
+        index: int,
+        n_tasks: int,
+        in_dim: int,
+        hidden: Sequence[int],
+        out_dim: int,
+        lateral: bool,
+        lateral_output: bool,
+        sources: Sequence[int] | None = None,
     ) -> None:
         super().__init__()
         self.index = index
         self.n_tasks = n_tasks
+        everyone = [t for t in range(n_tasks) if t != index]
+        #: The modules this module's laterals come from.
+        self.sources = everyone if sources is None else sorted(int(t) for t in sources)
+        if not set(self.sources) <= set(everyone):
+            raise ValueError(f"module {index}: lateral sources {self.sources} must be other modules in 0..{n_tasks - 1}")
+        #: Whether some modules send no laterals here (their blocks are masked zeros).
+        self.subset = len(self.sources) < len(everyone)
         sizes = [in_dim, *hidden]
         outs = [*hidden, out_dim]
         # Layer l (0-based) has laterals for l >= 1; the last "layer" is the head.
@@ -72,8 +96,9 @@ class BPNNModule(nn.Module):
         self._mask_laterals = False
         for layer, (weight, bias) in enumerate(zip(self.weights, self.biases)):
             if self.fused[layer]:
-                weight.register_hook(self._masker(self._own_mask(weight, layer, along_columns=True)))
-                bias.register_hook(self._masker(self._own_mask(bias, layer, along_columns=False)))
+                for p, columns in ((weight, True), (bias, False)):
+                    present = self.present_mask(layer, along_columns=columns) if self.subset else None
+                    p.register_hook(self._masker(self._own_mask(p, layer, along_columns=columns), present))
 
     # --- blocks ----------------------------------------------------------------------------
 
@@ -89,9 +114,23 @@ class BPNNModule(nn.Module):
             mask[self.index] = 1.0
         return mask
 
-    def _masker(self, mask: th.Tensor) -> Callable[[th.Tensor], th.Tensor]:
+    def present_mask(self, layer: int, along_columns: bool) -> th.Tensor:
+        """Ones where ``layer``'s weight (``along_columns``) or bias holds its own or a source's
+        block, zeros on the blocks of modules that send it no laterals."""
+        tensor = self.weights[layer] if along_columns else self.biases[layer]
+        mask = th.zeros_like(tensor)
+        for source in [self.index, *self.sources]:
+            if along_columns:
+                mask[:, self._block(layer, source)] = 1.0
+            else:
+                mask[source] = 1.0
+        return mask
+
+    def _masker(self, mask: th.Tensor, present: th.Tensor | None = None) -> Callable[[th.Tensor], th.Tensor]:
         def hook(grad: th.Tensor) -> th.Tensor:
-            return grad * mask if self._mask_laterals else grad
+            if self._mask_laterals:
+                return grad * mask
+            return grad if present is None else grad * present
 
         return hook
 
@@ -106,7 +145,8 @@ class BPNNModule(nn.Module):
         return b[self.index] if self.fused[layer] else b
 
     def lateral_weight(self, layer: int, source: int) -> th.Tensor:
-        """``U^(m:source)`` of ``layer``, a view; only where the layer has laterals."""
+        """``U^(m:source)`` of ``layer``, a view; only where the layer has laterals (a masked
+        zero block for a module outside :attr:`sources`)."""
         if not self.fused[layer] or source == self.index:
             raise ValueError(f"layer {layer} of module {self.index} has no lateral from module {source}")
         return self.weights[layer][:, self._block(layer, source)]
@@ -143,6 +183,8 @@ class BPNN(nn.Module):
     :param ortho_init: orthogonal initialisation as SB3's (hidden gain ``sqrt(2)``, biases zero).
     :param head_gain: orthogonal gain of the heads (SB3: 0.01 for the actor, 1 for the critic).
     :param lateral_gain: orthogonal gain of every lateral map; 0 starts the laterals at zero.
+    :param lateral_sources: each module's laterals from the ``k`` modules before it (cyclically)
+        rather than from every other module; ``None``: every other (the paper's BPNN).
     """
 
     def __init__(
@@ -157,10 +199,13 @@ class BPNN(nn.Module):
         ortho_init: bool = True,
         head_gain: float = 1.0,
         lateral_gain: float = math.sqrt(2),
+        lateral_sources: int | None = None,
     ) -> None:
         super().__init__()
         if n_tasks < 1:
             raise ValueError(f"n_tasks must be >= 1, got {n_tasks}")
+        if lateral_sources is not None and not 1 <= lateral_sources <= max(n_tasks - 1, 1):
+            raise ValueError(f"lateral_sources must be in 1..{max(n_tasks - 1, 1)} for {n_tasks} tasks, got {lateral_sources}")
         if len(out_dims) != n_tasks:
             raise ValueError(f"got {len(out_dims)} output sizes for {n_tasks} tasks")
         if len(hidden) < 1:
@@ -171,8 +216,18 @@ class BPNN(nn.Module):
         self.lateral = lateral and n_tasks > 1
         self.lateral_output = lateral_output and self.lateral
         self.activation = activation_fn()
+        self.lateral_sources = lateral_sources
         self.task_modules = nn.ModuleList(
-            BPNNModule(m, n_tasks, in_dim, hidden, out_dim, self.lateral, self.lateral_output)
+            BPNNModule(
+                m,
+                n_tasks,
+                in_dim,
+                hidden,
+                out_dim,
+                self.lateral,
+                self.lateral_output,
+                None if lateral_sources is None else [(m - j) % n_tasks for j in range(1, lateral_sources + 1)],
+            )
             for m, out_dim in enumerate(out_dims)
         )
         self._init_weights(ortho_init, head_gain, lateral_gain)
@@ -196,7 +251,23 @@ class BPNN(nn.Module):
                     for source in range(self.n_tasks):
                         if source != module.index:
                             block = module.lateral_weight(layer, source)
-                            nn.init.orthogonal_(block, gain=gain) if gain > 0 else nn.init.zeros_(block)
+                            present = source in module.sources
+                            nn.init.orthogonal_(block, gain=gain) if gain > 0 and present else nn.init.zeros_(block)
+
+    def reads(self, task: int) -> list[int]:
+        """The modules ``task``'s outputs depend on, ``task`` first, then in task order: every
+        module with subset laterals of none, else those its laterals reach through the layers."""
+        if not self.lateral:
+            return [task]
+        module = self.task_modules[task]
+        # Layer l (0-based) of the modules in `needed` is read; laterals at l reach layer l - 1.
+        needed = {task}
+        reached = {task}
+        for layer in range(len(self.hidden), 0, -1):
+            if module.fused[layer]:
+                needed = needed | {s for m in needed for s in self.task_modules[m].sources}
+            reached |= needed
+        return [task] + [m for m in range(self.n_tasks) if m != task and m in reached]
 
     def task_parameters(self, task: int) -> Iterator[nn.Parameter]:
         """The tensors that train with ``task``: its module, its head and the laterals into it.

@@ -218,7 +218,8 @@ class _Layout:
         elif canonical:
             order = list(range(n_tasks))
         else:
-            order = [task] + [m for m in range(n_tasks) if m != task]
+            # Every other module, or with subset laterals those the task's outputs read (BPNN.reads).
+            order = nets[0].reads(task)
         #: The task's column block in the stacked hidden layers.
         position = order.index(task)
         self.canonical = canonical and nets[0].lateral
@@ -231,6 +232,9 @@ class _Layout:
         self.action_columns = 1 if self.discrete else self.action_dim
         self.in_dim = in_dim
         lateral = np.zeros(self.zero + 1, dtype=bool)
+        #: Entries of lateral blocks from modules outside a module's sources (subset laterals):
+        #: masked zeros that are neither stacked nor trained.
+        absent = np.zeros(self.zero + 1, dtype=bool)
         for net in nets:
             for module in net.task_modules:
                 for layer, fused in enumerate(module.fused):
@@ -241,6 +245,10 @@ class _Layout:
                     lateral[b.ravel()] = True
                     lateral[w[:, module._block(layer, module.index)].ravel()] = False
                     lateral[b[module.index].ravel()] = False
+                    for source in range(n_tasks):
+                        if source != module.index and source not in module.sources:
+                            absent[w[:, module._block(layer, source)].ravel()] = True
+                            absent[b[source].ravel()] = True
         self.weights: list[np.ndarray] = []
         self.biases: list[np.ndarray] = []
         for layer in range(len(hidden) + 1):
@@ -275,6 +283,7 @@ class _Layout:
         real = self.labels != self.zero
         trainable = list(policy.trainable_parameters(task))
         expected = np.concatenate([label(p).ravel() for p in trainable])
+        expected = expected[~absent[expected]]
         if sorted(self.labels[real].tolist()) != sorted(expected.tolist()):
             raise AssertionError("fused update layout does not cover the trainable parameters exactly once")
         self.trainable = trainable
@@ -312,10 +321,16 @@ class _Layout:
                     w_idx[n, :, cols] = w.T
                 elif fused:
                     for j, s in enumerate(order):
-                        w_idx[n, j * previous : (j + 1) * previous, cols] = w[:, s * previous : (s + 1) * previous].T
+                        if s == m or s in module.sources:  # other blocks stay structural zeros
+                            w_idx[n, j * previous : (j + 1) * previous, cols] = w[:, s * previous : (s + 1) * previous].T
                 else:
                     w_idx[n, i * previous : (i + 1) * previous, cols] = w.T
-                b_idx[n, cols, :] = b.T if fused else b[:, None]
+                if fused and module.subset:
+                    rows = b.T.copy()
+                    rows[:, [t for t in range(nets[0].n_tasks) if t != m and t not in module.sources]] = self.zero
+                    b_idx[n, cols, :] = rows
+                else:
+                    b_idx[n, cols, :] = b.T if fused else b[:, None]
         return w_idx, b_idx
 
     def dense(self, values: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:

@@ -93,6 +93,9 @@ class BPNNPolicy(ActorCriticPolicy):
         pairs (the RANDOM-MLP baseline).
     :param lateral_output: whether the output heads receive laterals too (as in progressive nets).
     :param lateral_init_gain: orthogonal gain of the lateral maps at initialisation; 0 starts them at zero.
+    :param lateral_sources: subset laterals (off by default): each module receives laterals from
+        the ``k`` modules before it in task order, cyclically, not from every other module
+        (:mod:`sb3_erp.common.bpnn`); the fused path then stacks only the modules a task reads.
     :param task: the task active at construction.
     """
 
@@ -119,6 +122,7 @@ class BPNNPolicy(ActorCriticPolicy):
         lateral: bool = True,
         lateral_output: bool = True,
         lateral_init_gain: float = math.sqrt(2),
+        lateral_sources: int | None = None,
         task: int = 0,
     ) -> None:
         if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
@@ -139,6 +143,7 @@ class BPNNPolicy(ActorCriticPolicy):
         self.lateral = lateral
         self.lateral_output = lateral_output
         self.lateral_init_gain = lateral_init_gain
+        self.lateral_sources = lateral_sources
         super().__init__(
             observation_space,
             action_space,
@@ -181,6 +186,7 @@ class BPNNPolicy(ActorCriticPolicy):
             lateral_output=self.lateral_output,
             ortho_init=self.ortho_init,
             lateral_gain=self.lateral_init_gain,
+            lateral_sources=self.lateral_sources,
         )
         self.actor = BPNN(hidden=pi_hidden, out_dims=[head_size(s) for s in self.action_spaces], head_gain=0.01, **common)
         self.critic = BPNN(hidden=vf_hidden, out_dims=[1] * self.n_tasks, head_gain=1.0, **common)
@@ -205,6 +211,7 @@ class BPNNPolicy(ActorCriticPolicy):
             lateral=self.lateral,
             lateral_output=self.lateral_output,
             lateral_init_gain=self.lateral_init_gain,
+            lateral_sources=self.lateral_sources,
             task=self.active_task,
         )
         return data
