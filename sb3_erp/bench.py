@@ -25,7 +25,7 @@ from threadpoolctl import threadpool_limits
 
 from sb3_erp.common import fused_rollout, fused_update
 from sb3_erp.common.callbacks import MultiTaskCallback
-from sb3_erp.config import DEFAULT_CONFIG, load_config
+from sb3_erp.config import DEFAULT_CONFIG, load_config, policy_kwargs
 from sb3_erp.mt_ppo import MultiTaskPPO
 from sb3_erp.run import make_envs, make_selector, model_kwargs
 
@@ -53,11 +53,17 @@ def _timed(obj: Any, name: str, bucket: dict[str, float], key: str) -> None:
 
 
 def scaled_config(
-    method: str, config_path: str | Path, tasks: int | None, width: int | None, batched_evaluation: bool = False
+    method: str,
+    config_path: str | Path,
+    tasks: int | None,
+    width: int | None,
+    batched_evaluation: bool = False,
+    lateral_sources: int | None = None,
 ) -> Any:
     """``method``'s config, with ``width`` x 2 tanh modules if given, and (with ``tasks``) the
     reacher arms cycled 2/3/4-DoF to that many tasks (``--tasks``, ``--width``); with
-    ``batched_evaluation``, that option on (``--batched-evaluation``)."""
+    ``batched_evaluation``, that option on (``--batched-evaluation``); with ``lateral_sources``,
+    BPNN's subset laterals (``--lateral-sources``)."""
     overrides: dict[str, Any] = {"batched_evaluation": True} if batched_evaluation else {}
     if width is not None:
         overrides["policy_kwargs"] = f"dict(net_arch=[{width}, {width}], activation_fn=nn.Tanh)"
@@ -66,6 +72,8 @@ def scaled_config(
         if not all(e.startswith("sb3_erp/Reacher") for e in config.envs):
             raise ValueError("--tasks cycles the reacher arms: use it with a reacher config")
         config.envs = [f"sb3_erp/Reacher{2 + k % 3}DoF-v0" for k in range(tasks)]  # repeats: see scaled_envs
+    if lateral_sources is not None:
+        config.policy_kwargs = {**policy_kwargs(config), "lateral_sources": lateral_sources}
     return config
 
 
@@ -92,8 +100,9 @@ class _Ours:
         tasks: int | None = None,
         width: int | None = None,
         batched_evaluation: bool = False,
+        lateral_sources: int | None = None,
     ) -> None:
-        self.config = scaled_config(method, config_path, tasks, width, batched_evaluation)
+        self.config = scaled_config(method, config_path, tasks, width, batched_evaluation, lateral_sources)
         kwargs = model_kwargs(self.config)
         kwargs["jumpstart_iterations"] = 0
         kwargs["fused"] = fused
@@ -228,6 +237,7 @@ def bench(
     width: int | None = None,
     batched_evaluation: bool = False,
     warmup: int = 3,
+    lateral_sources: int | None = None,
 ) -> dict[str, Any]:
     """Run every side and return the figures (also printed as JSON by the CLI).
 
@@ -244,6 +254,7 @@ def bench(
     :param width: modules of ``width`` x 2 units (tanh) instead of the config's.
     :param batched_evaluation: our side with ``batched_evaluation`` on.
     :param warmup: untimed iterations of each side first.
+    :param lateral_sources: our side's BPNN with subset laterals (``lateral_sources=k``).
     """
     th.set_num_threads(1)
     threadpool_limits(1)  # numpy's BLAS as torch: one thread, as runs train (sb3_erp.run.train)
@@ -252,12 +263,29 @@ def bench(
         result.update(tasks=tasks, width=width)
     if batched_evaluation:
         result["batched_evaluation"] = True
-    ours = _Ours(method, config, warmup=warmup, tasks=tasks, width=width, batched_evaluation=batched_evaluation)
+    if lateral_sources is not None:
+        result["lateral_sources"] = lateral_sources
+    ours = _Ours(
+        method,
+        config,
+        warmup=warmup,
+        tasks=tasks,
+        width=width,
+        batched_evaluation=batched_evaluation,
+        lateral_sources=lateral_sources,
+    )
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     sides: dict[str, Any] = {"": ours}
     if unfused:
         sides["unfused_"] = _Ours(
-            method, config, fused=False, warmup=warmup, tasks=tasks, width=width, batched_evaluation=batched_evaluation
+            method,
+            config,
+            fused=False,
+            warmup=warmup,
+            tasks=tasks,
+            width=width,
+            batched_evaluation=batched_evaluation,
+            lateral_sources=lateral_sources,
         )
     if naive:
         sides["naive_"] = _Naive(method, config, warmup=warmup, tasks=tasks, width=width)
@@ -297,6 +325,7 @@ def main(
     width: int | None = None,
     batched_evaluation: bool = False,
     warmup: int = 3,
+    lateral_sources: int | None = None,
 ) -> int:
     result = bench(
         method,
@@ -308,6 +337,7 @@ def main(
         width=width,
         batched_evaluation=batched_evaluation,
         warmup=warmup,
+        lateral_sources=lateral_sources,
     )
     for key, value in result.items():
         print(f"{key:>40}: {value:.4f}" if isinstance(value, float) else f"{key:>40}: {value}")

@@ -73,3 +73,14 @@ def test_subset_laterals_round_trip(tmp_path):
         a, _ = model.policy.predict(obs, deterministic=True, task=task)
         b, _ = loaded.policy.predict(obs, deterministic=True, task=task)
         np.testing.assert_array_equal(a, b)
+
+
+def test_subset_laterals_cut_the_fused_arithmetic():
+    """At 8 tasks, one source each: a task stacks 3 modules ([16, 16]) instead of 8, so an
+    iteration's matrix products shrink by well over half (counted from the shapes, not timed)."""
+    from sb3_erp.bench import bench
+
+    full = bench("erp-bpnn", iterations=1, naive=False, tasks=8, width=16, warmup=1)
+    subset = bench("erp-bpnn", iterations=1, naive=False, tasks=8, width=16, warmup=1, lateral_sources=1)
+    assert subset["lateral_sources"] == 1
+    assert subset["matmul_gflop_per_iteration"] < 0.5 * full["matmul_gflop_per_iteration"]
