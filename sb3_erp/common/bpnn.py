@@ -226,13 +226,20 @@ class BPNN(nn.Module):
                 out_dim,
                 self.lateral,
                 self.lateral_output,
-                None if lateral_sources is None else [(m - j) % n_tasks for j in range(1, lateral_sources + 1)],
+                self._sources(m, n_tasks, lateral_sources),
             )
             for m, out_dim in enumerate(out_dims)
         )
         self._init_weights(ortho_init, head_gain, lateral_gain)
         self._params = list(self.parameters())
         self._cache: tuple[tuple, list[tuple[th.Tensor, th.Tensor]]] | None = None
+
+    @staticmethod
+    def _sources(task: int, n_tasks: int, k: int | None) -> list[int] | None:
+        """The ``k`` modules before ``task``, cyclically; ``None`` (every other) without ``k``."""
+        if k is None or n_tasks == 1:
+            return None
+        return [(task - j) % n_tasks for j in range(1, k + 1)]
 
     def _init_weights(self, ortho_init: bool, head_gain: float, lateral_gain: float) -> None:
         heads = len(self.hidden)

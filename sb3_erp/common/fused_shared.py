@@ -113,7 +113,8 @@ class _SharedNet:
         extractor = policy.mlp_extractor
         pi = [m for m in extractor.policy_net if isinstance(m, nn.Linear)]
         vf = [m for m in extractor.value_net if isinstance(m, nn.Linear)]
-        # (torch parameter, or a pair stacked on a new axis 0; whether stored transposed)
+        # One entry per array of the flat vector: its tensors (one, or the actor's and critic's
+        # stacked on a new axis 0) and whether they are stored transposed.
         entries: list[tuple[list[th.Tensor], bool]] = []
         for a, c in zip(pi, vf):
             entries += [([a.weight, c.weight], True), ([a.bias, c.bias], False)]
