@@ -40,7 +40,8 @@ def test_fused_shared_update_matches_sb3(batch_size):
         assert len(set(steps)) > 1  # some head sat out some minibatches
     else:
         assert len(set(steps)) == 1
-    assert [r["return"] for r in fused.history] == [r["return"] for r in sb3.history]  # the same episodes
+    for a, b in zip(fused.history, sb3.history):  # the same episodes, to float32 rounding of the actions
+        np.testing.assert_allclose(np.array(a["return"], dtype=float), np.array(b["return"], dtype=float), rtol=1e-5)
     for key in ("train/value_loss", "train/policy_gradient_loss", "train/entropy_loss", "train/approx_kl"):
         assert fused.logger.name_to_value.get(key, 0.0) == pytest.approx(sb3.logger.name_to_value.get(key, 0.0), rel=1e-3)
 
