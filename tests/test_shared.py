@@ -27,16 +27,27 @@ def test_one_network_heads_per_action_space_and_task_ids():
 
 
 def test_every_iteration_updates_once_on_every_tasks_rollout(monkeypatch):
+    from sb3_erp.common.fused_shared import FusedSharedUpdate
+
     model = _model()
     seen = []
-    original = PPO.train
+    original, original_fused = PPO.train, FusedSharedUpdate.train
+
+    def note(algorithm):
+        ids = algorithm.rollout_buffer.observations[:, 0, -3:]
+        seen.append((algorithm.rollout_buffer.buffer_size, ids.sum(axis=0).tolist()))
 
     def spy(self):
-        ids = self.rollout_buffer.observations[:, 0, -3:]
-        seen.append((self.rollout_buffer.buffer_size, ids.sum(axis=0).tolist()))
+        note(self)
         original(self)
 
+    def spy_fused(self, algorithm):
+        note(algorithm)
+        original_fused(self, algorithm)
+
+    # SB3's update, or the fused one (the default) that computes the same.
     monkeypatch.setattr(PPO, "train", spy)
+    monkeypatch.setattr(FusedSharedUpdate, "train", spy_fused)
     model.learn(10**9, callback=StopAfter(3))
     assert seen == [(120, [40.0, 40.0, 40.0])] * 3  # 3 tasks x 20 steps x 2 envs, one update each
     record = model.history[-1]
