@@ -267,14 +267,13 @@ class BPNN(nn.Module):
         if not self.lateral:
             return [task]
         module = self.task_modules[task]
-        # Layer l (0-based) of the modules in `needed` is read; laterals at l reach layer l - 1.
+        # Going down from the head: the modules whose layer l is read also read their sources'
+        # layer l - 1 where layer l has laterals (the set only grows, so it ends as the union).
         needed = {task}
-        reached = {task}
         for layer in range(len(self.hidden), 0, -1):
             if module.fused[layer]:
-                needed = needed | {s for m in needed for s in self.task_modules[m].sources}
-            reached |= needed
-        return [task] + [m for m in range(self.n_tasks) if m != task and m in reached]
+                needed |= {s for m in needed for s in self.task_modules[m].sources}
+        return [task] + [m for m in range(self.n_tasks) if m != task and m in needed]
 
     def task_parameters(self, task: int) -> Iterator[nn.Parameter]:
         """The tensors that train with ``task``: its module, its head and the laterals into it.

@@ -18,14 +18,6 @@ import numpy as np
 from sb3_erp.envs.vec_mujoco import MujocoVecEnv
 
 
-def _template(env_id: str, env_kwargs: dict[str, Any] | None) -> tuple[Any, int]:
-    env = gym.make(env_id, **(env_kwargs or {}))
-    limit = env.spec.max_episode_steps if env.spec is not None else None
-    if limit is None:
-        raise ValueError(f"{env_id} has no registered time limit: pass one as max_episode_steps")
-    return env.unwrapped, limit
-
-
 def _squares(values: np.ndarray) -> np.ndarray:
     """``v ** 2`` of each element as the env's scalar code rounds it: a numpy float64 scalar's
     power calls C's ``pow``, which differs from the array power's ``v * v`` in the last bit for
@@ -33,20 +25,32 @@ def _squares(values: np.ndarray) -> np.ndarray:
     return np.array([math.pow(v, 2.0) for v in values.tolist()])
 
 
-class InvertedPendulumVecEnv(MujocoVecEnv):
-    """``n_envs`` copies of ``InvertedPendulum-v5`` (4 observations, 1 action, +1 per upright step).
+class _RegisteredMujocoVecEnv(MujocoVecEnv):
+    """A :class:`MujocoVecEnv` of the registered gymnasium env :attr:`env_id`, its template made
+    by ``gym.make`` (so its keyword arguments and registered time limit apply).
 
     :param n_envs: copies.
-    :param env_kwargs: keyword arguments of ``gym.make("InvertedPendulum-v5", ...)``.
-    :param max_episode_steps: truncation length (default: the registered 1000).
+    :param env_kwargs: keyword arguments of ``gym.make(env_id, ...)``.
+    :param max_episode_steps: truncation length (default: the registered one).
     """
 
-    env_id = "InvertedPendulum-v5"
+    env_id: str
 
     def __init__(self, n_envs: int, env_kwargs: dict[str, Any] | None = None, max_episode_steps: int | None = None) -> None:
-        template, limit = _template(self.env_id, env_kwargs)
-        super().__init__(template, n_envs, max_episode_steps or limit, env_id=self.env_id)
+        env = gym.make(self.env_id, **(env_kwargs or {}))
+        limit = max_episode_steps or (env.spec.max_episode_steps if env.spec is not None else None)
+        if limit is None:
+            raise ValueError(f"{self.env_id} has no registered time limit: pass one as max_episode_steps")
+        template = env.unwrapped
+        super().__init__(template, n_envs, limit, env_id=self.env_id)
         self._noise = template._reset_noise_scale
+
+
+class InvertedPendulumVecEnv(_RegisteredMujocoVecEnv):
+    """``n_envs`` copies of ``InvertedPendulum-v5`` (4 observations, 1 action, +1 per upright step);
+    parameters as :class:`_RegisteredMujocoVecEnv`'s."""
+
+    env_id = "InvertedPendulum-v5"
 
     def _reset_model(self, i: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         model, noise = self.model, self._noise
@@ -65,21 +69,15 @@ class InvertedPendulumVecEnv(MujocoVecEnv):
         return obs, alive.astype(np.float64), terminated, infos
 
 
-class InvertedDoublePendulumVecEnv(MujocoVecEnv):
-    """``n_envs`` copies of ``InvertedDoublePendulum-v5`` (9 observations, 1 action).
-
-    :param n_envs: copies.
-    :param env_kwargs: keyword arguments of ``gym.make("InvertedDoublePendulum-v5", ...)``.
-    :param max_episode_steps: truncation length (default: the registered 1000).
-    """
+class InvertedDoublePendulumVecEnv(_RegisteredMujocoVecEnv):
+    """``n_envs`` copies of ``InvertedDoublePendulum-v5`` (9 observations, 1 action); parameters
+    as :class:`_RegisteredMujocoVecEnv`'s."""
 
     env_id = "InvertedDoublePendulum-v5"
 
     def __init__(self, n_envs: int, env_kwargs: dict[str, Any] | None = None, max_episode_steps: int | None = None) -> None:
-        template, limit = _template(self.env_id, env_kwargs)
-        super().__init__(template, n_envs, max_episode_steps or limit, env_id=self.env_id)
-        self._noise = template._reset_noise_scale
-        self._healthy_reward = template._healthy_reward
+        super().__init__(n_envs, env_kwargs, max_episode_steps)
+        self._healthy_reward = self._template._healthy_reward
         self._site_xpos = [d.site_xpos for d in self.datas]
         self._qfrc_constraint = [d.qfrc_constraint for d in self.datas]
 
