@@ -64,6 +64,8 @@ class TrainConfig:
     eval_updates_normalization: bool = True
     #: Rollouts of n_steps per evaluated task and main-loop iteration (1: the paper).
     eval_rollouts: int = 1
+    #: Evaluate the other tasks every ``eval_every`` main-loop iterations (1: the paper).
+    eval_every: int = 1
     #: Evaluate the other tasks side by side, one forward per step (``MultiTaskPPO``'s
     #: ``batched_evaluation``: faster with many tasks or wide modules, equal to float32 rounding).
     batched_evaluation: bool = False
@@ -114,6 +116,7 @@ _TYPES: dict[str, tuple[type, ...]] = {
     "erp_absolute": (bool,),
     "eval_updates_normalization": (bool,),
     "eval_rollouts": (int,),
+    "eval_every": (int,),
     "batched_evaluation": (bool,),
     "teacher_alpha": (float, int),
     "fused": (bool,),
@@ -173,13 +176,15 @@ def validate(raw: Any, where: str = "config") -> TrainConfig:
     import gymnasium as gym
 
     import sb3_erp.envs  # noqa: F401  (registers the reachers)
+    from sb3_erp.envs import metaworld
 
+    _expand_metaworld(config, where)
     for env_id in config.envs:
-        if env_id not in gym.registry:
+        if env_id not in gym.registry and not metaworld.is_metaworld_id(env_id):
             hint = difflib.get_close_matches(env_id, list(gym.registry), n=1)
             raise ConfigError(f"{where}: envs: unknown env id {env_id!r}" + (f" (did you mean {hint[0]!r}?)" if hint else ""))
     require(0 < config.teacher_alpha <= 1, "teacher_alpha", "must be in (0, 1]")
-    for key in ("n_envs", "n_steps", "n_epochs", "checkpoint_every", "eval_rollouts"):
+    for key in ("n_envs", "n_steps", "n_epochs", "checkpoint_every", "eval_rollouts", "eval_every"):
         require(getattr(config, key) >= 1, key, "must be >= 1")
     for key in ("n_episodes", "n_timesteps"):
         require(getattr(config, key) is None or getattr(config, key) >= 1, key, "must be >= 1 or null")
@@ -215,6 +220,27 @@ def validate(raw: Any, where: str = "config") -> TrainConfig:
     policy_kwargs(config, where)
     _check_goal(config, where)
     return config
+
+
+def _expand_metaworld(config: TrainConfig, where: str) -> None:
+    """``Meta-World/<task>`` ids checked against metaworld, ``Meta-World/MT10`` (MT25, MT50)
+    replaced by its tasks' ids; a clear error without metaworld."""
+    from sb3_erp.envs import metaworld
+
+    if not any(metaworld.is_metaworld_id(e) for e in config.envs):
+        return
+    expanded: list[str] = []
+    for env_id in config.envs:
+        if not metaworld.is_metaworld_id(env_id):
+            expanded.append(env_id)
+            continue
+        try:
+            expanded.extend(metaworld.PREFIX + name for name in metaworld.task_names([env_id]))
+        except (ImportError, ValueError) as exc:
+            raise ConfigError(f"{where}: envs: {exc}") from None
+    if len(set(expanded)) != len(expanded):
+        raise ConfigError(f"{where}: envs must not repeat a task, got {expanded}")
+    config.envs = expanded
 
 
 def _check_goal(config: TrainConfig, where: str) -> None:

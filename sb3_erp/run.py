@@ -129,6 +129,7 @@ def model_kwargs(config: TrainConfig) -> dict[str, Any]:
         normalize=config.normalize,
         eval_updates_normalization=config.eval_updates_normalization,
         eval_rollouts=config.eval_rollouts,
+        eval_every=config.eval_every,
         batched_evaluation=config.batched_evaluation,
         fused=config.fused,
         n_steps=config.n_steps,

@@ -124,6 +124,7 @@ def make_task_vec_env(
     save their state in checkpoints, and any other id is SB3's ``make_vec_env`` in a
     :class:`~sb3_erp.common.vec_env.FastDummyVecEnv`; without it, SB3's ``make_vec_env`` stack in
     its own ``DummyVecEnv``, as a user without sb3-erp would build it (the naive baseline).
+    ``Meta-World/<task>`` ids are :func:`~sb3_erp.envs.metaworld.make_metaworld_tasks`'s envs.
 
     :param env_id: a registered gymnasium id.
     :param n_envs: copies.
@@ -131,6 +132,12 @@ def make_task_vec_env(
     :param vectorized: batched or fast VecEnvs rather than SB3's plain stack.
     :param env_kwargs: keyword arguments of ``gym.make``.
     """
+    from sb3_erp.envs import metaworld
+
+    if metaworld.is_metaworld_id(env_id):
+        return metaworld.make_metaworld_tasks(
+            [env_id], n_envs, seed=seed, vec_env_cls=FastDummyVecEnv if vectorized else DummyVecEnv, **(env_kwargs or {})
+        )[0]
     if vectorized:
         from sb3_erp.envs.vec_pendulums import VECTORIZED_ENVS, make_vectorized
 

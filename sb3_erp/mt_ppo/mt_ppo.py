@@ -127,7 +127,10 @@ def _task_name(env: VecEnv, index: int) -> str:
         spec = env.get_attr("spec", indices=[0])[0]
     except (AttributeError, IndexError):
         spec = None
-    return spec.id.split("/")[-1] if spec is not None else f"task{index}"
+    if spec is None:
+        return f"task{index}"
+    # One registration for many tasks (Meta-World's "Meta-World/MT1"): the task is its env_name.
+    return str(spec.kwargs.get("env_name") or spec.id.split("/")[-1])
 
 
 class MultiTaskPPO(PPO):
@@ -169,6 +172,12 @@ class MultiTaskPPO(PPO):
         iteration; its recorded return is the mean over all of their episodes. Default 1 (the
         paper: as many episodes as the trained task's). More gives ERP a less noisy signal at the
         cost of budget (evaluation episodes count, as always).
+    :param eval_every: evaluate the other tasks at every ``eval_every``-th main-loop iteration
+        only (the first included); the others record nothing (``None``) in between, and ERP is
+        fitted to the returns that were recorded, against the iterations they were recorded at.
+        Default 1 (the paper: every iteration). With many tasks the evaluation is most of the
+        budget (9 of 10 episodes with 10 tasks); ``eval_every=k`` cuts it k-fold
+        (``docs/METAWORLD.md`` measures what it changes).
     :param batched_evaluation: evaluate the other tasks of a main-loop iteration side by side,
         one forward of the shared hidden layers per step for all their envs
         (:meth:`~sb3_erp.common.fused_rollout.FusedRollout.collect_lockstep`), instead of one task
@@ -219,6 +228,7 @@ class MultiTaskPPO(PPO):
         normalize_kwargs: dict[str, Any] | None = None,
         eval_updates_normalization: bool = True,
         eval_rollouts: int = 1,
+        eval_every: int = 1,
         batched_evaluation: bool = False,
         fused: bool = True,
         task_names: Sequence[str] | None = None,
@@ -259,6 +269,9 @@ class MultiTaskPPO(PPO):
         if eval_rollouts < 1:
             raise ValueError(f"eval_rollouts must be >= 1, got {eval_rollouts}")
         self.eval_rollouts = eval_rollouts
+        if eval_every < 1:
+            raise ValueError(f"eval_every must be >= 1, got {eval_every}")
+        self.eval_every = eval_every
         self.batched_evaluation = batched_evaluation
         self.fused = fused
         self._fused = FusedPPOUpdate()
@@ -824,7 +837,8 @@ class MultiTaskPPO(PPO):
             return None
         self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
         self.train()
-        if phase == MAIN:
+        main_iteration = self.iteration - self.jumpstart_iterations * self.n_tasks
+        if phase == MAIN and main_iteration % self.eval_every == 0:
             others = [other for other in range(self.n_tasks) if other != task]
             evaluated = self._evaluate(others, callback)
             if evaluated is None:

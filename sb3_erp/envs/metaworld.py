@@ -1,0 +1,216 @@
+"""Meta-World's multi-task benchmarks (MT10, MT50 or any list of its tasks) as SB3 VecEnvs.
+
+An optional extra: ``pip install "sb3-erp[metaworld]"`` (metaworld 3.x pins its own MuJoCo, so it
+may change the MuJoCo the rest of sb3-erp runs on; both work). Each task is built with
+metaworld's own gymnasium registration, ``gym.make("Meta-World/MT1", env_name=..., seed=...)``:
+its 50 goal variations are drawn with the benchmark seed, a new one is picked at every reset (as
+in the MT benchmarks), episodes are truncated at 500 steps, nothing terminates on success.
+
+On top of it, :class:`MetaWorldTask` gives what SB3 expects: ``reset(seed=...)`` seeds the task
+(metaworld ignores reset seeds; the goal choice and the env's draws come from ``env.seed``), and
+the last step of every episode carries SB3's ``is_success``: whether ``info["success"]`` was 1 at
+*any* step of the episode, Meta-World's definition of a successful episode.
+
+Meta-World's evaluation protocol (:func:`evaluate_success`): per task 50 episodes with the
+policy's mean action; success rate per task and their mean.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+from sb3_erp.common.vec_env import FastDummyVecEnv
+
+#: Config and ``MultiTaskPPO`` env ids of Meta-World tasks: ``Meta-World/<task>``, e.g.
+#: ``Meta-World/reach-v3``; ``Meta-World/MT10`` (or MT25, MT50) stands for its tasks.
+PREFIX = "Meta-World/"
+BENCHMARKS = ("MT10", "MT25", "MT50")
+INSTALL_HINT = 'install it with `pip install "sb3-erp[metaworld]"`'
+
+
+def _metaworld() -> Any:
+    try:
+        import metaworld
+    except ImportError as exc:
+        raise ImportError(f"Meta-World tasks need the metaworld package ({exc}): {INSTALL_HINT}") from None
+    return metaworld
+
+
+def available() -> bool:
+    """Whether metaworld can be imported."""
+    try:
+        _metaworld()
+    except ImportError:
+        return False
+    return True
+
+
+def task_names(tasks: str | Sequence[str] = "MT10") -> list[str]:
+    """The Meta-World task names of ``tasks``: a benchmark (``"MT10"``, ``"MT25"``, ``"MT50"``),
+    or a list of task names (``"reach-v3"``) or ids (``"Meta-World/reach-v3"``), benchmarks allowed
+    among them; in benchmark order, each once. Unknown names raise ``ValueError`` naming them.
+
+    :param tasks: a benchmark name or a list of tasks.
+    """
+    env_dict = _metaworld().env_dict
+    items = [tasks] if isinstance(tasks, str) else list(tasks)
+    names: list[str] = []
+    for item in items:
+        name = item[len(PREFIX) :] if item.startswith(PREFIX) else item
+        if name in BENCHMARKS:
+            names.extend(getattr(env_dict, f"{name}_V3").keys())
+        elif name in env_dict.ALL_V3_ENVIRONMENTS:
+            names.append(name)
+        else:
+            import difflib
+
+            hint = difflib.get_close_matches(name, list(env_dict.ALL_V3_ENVIRONMENTS), n=1)
+            raise ValueError(
+                f"{item!r} is not a Meta-World v3 task or benchmark ({', '.join(BENCHMARKS)})"
+                + (f" (did you mean {hint[0]!r}?)" if hint else "")
+            )
+    return list(dict.fromkeys(names))
+
+
+def is_metaworld_id(env_id: str) -> bool:
+    """Whether ``env_id`` names a Meta-World task or benchmark (``Meta-World/...``)."""
+    return env_id.startswith(PREFIX)
+
+
+class MetaWorldTask(gym.Wrapper):
+    """One Meta-World task env with SB3's seeding and ``is_success``.
+
+    ``reset(seed=s)`` seeds the task with ``s`` (``env.seed``: the goal choice and the env's own
+    draws). Every step's info has ``is_success`` set on the episode's last step (terminated or
+    truncated): 1.0 if ``info["success"]`` was 1 at any step of the episode, else 0.0.
+
+    :param env: a Meta-World env from ``gym.make("Meta-World/MT1", ...)``.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self._succeeded = False
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        if seed is not None:
+            self.env.unwrapped.seed(seed)
+        self._succeeded = False
+        return self.env.reset(options=options)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._succeeded = self._succeeded or info.get("success", 0.0) == 1.0
+        if terminated or truncated:
+            info["is_success"] = float(self._succeeded)
+        return obs, reward, terminated, truncated, info
+
+
+#: Seed of every task's 50 goal variations unless told otherwise: one fixed set per task, as a
+#: benchmark's, whatever the run's seed (which varies the goal choices and the env's draws).
+BENCHMARK_SEED = 0
+
+
+def make_metaworld_env(name: str, seed: int | None = None, benchmark_seed: int = BENCHMARK_SEED, **kwargs: Any) -> gym.Env:
+    """One copy of Meta-World task ``name``, wrapped in :class:`MetaWorldTask` and SB3's ``Monitor``.
+
+    :param name: task name (``"reach-v3"``).
+    :param seed: the copy's seed (goal choices and draws); ``None``: the benchmark seed's.
+    :param benchmark_seed: seed of the task's 50 goal variations (``gym.make``'s ``seed``).
+    :param kwargs: more keyword arguments of ``gym.make("Meta-World/MT1", ...)`` (e.g.
+        ``reward_function_version``, ``max_episode_steps``, ``render_mode``).
+    """
+    _metaworld()
+    env = gym.make("Meta-World/MT1", env_name=name, seed=benchmark_seed, disable_env_checker=True, **kwargs)
+    env = MetaWorldTask(env)
+    if seed is not None:
+        env.unwrapped.seed(seed)
+    return Monitor(env)
+
+
+def make_metaworld_tasks(
+    tasks: str | Sequence[str] = "MT10",
+    n_envs: int = 8,
+    seed: int | None = 0,
+    benchmark_seed: int = BENCHMARK_SEED,
+    vec_env_cls: type[DummyVecEnv] = FastDummyVecEnv,
+    **kwargs: Any,
+) -> list[VecEnv]:
+    """One SB3 VecEnv per Meta-World task, ready for ``MultiTaskPPO`` (observations 39 values,
+    actions ``Box(-1, 1, (4,))``, 500-step episodes, ``is_success`` at every episode's end).
+
+    Copy ``j`` of task ``k`` is seeded ``seed + k * TASK_SEED_STRIDE + j`` (``VecEnv.seed``
+    re-seeds them as SB3 does); the goal variations of every task come from ``benchmark_seed``.
+
+    :param tasks: ``"MT10"``, ``"MT25"``, ``"MT50"`` or a list of task names (see :func:`task_names`).
+    :param n_envs: copies per task.
+    :param seed: base seed of the copies (``None``: random).
+    :param benchmark_seed: seed of each task's goal variations (default :data:`BENCHMARK_SEED`).
+    :param vec_env_cls: SB3 VecEnv class (default sb3-erp's ``FastDummyVecEnv``).
+    :param kwargs: keyword arguments of :func:`make_metaworld_env`.
+    :return: the VecEnvs, in the order of :func:`task_names`.
+    """
+    from sb3_erp.envs import TASK_SEED_STRIDE
+
+    names = task_names(tasks)
+    if seed is None:
+        seed = int(np.random.default_rng().integers(2**31))
+    envs: list[VecEnv] = []
+    for k, name in enumerate(names):
+        fns = [
+            (lambda name=name, j=j: make_metaworld_env(name, seed + k * TASK_SEED_STRIDE + j, benchmark_seed, **kwargs))
+            for j in range(n_envs)
+        ]
+        venv = vec_env_cls(fns)
+        venv.seed(seed + k * TASK_SEED_STRIDE)
+        envs.append(venv)
+    return envs
+
+
+def evaluate_success(
+    model: Any,
+    tasks: Sequence[str] | None = None,
+    n_episodes: int = 50,
+    n_envs: int = 10,
+    seed: int = 10**6,
+    benchmark_seed: int = BENCHMARK_SEED,
+    deterministic: bool = True,
+) -> dict[str, Any]:
+    """Meta-World's evaluation: ``n_episodes`` episodes per task with the policy's mean action;
+    an episode succeeds if ``info["success"]`` is 1 at any step.
+
+    :param model: a trained :class:`~sb3_erp.MultiTaskPPO` (``predict(obs, task=...)``).
+    :param tasks: the tasks to evaluate, by name (default: the model's ``task_names``).
+    :param n_episodes: episodes per task (Meta-World: 50).
+    :param n_envs: copies stepped together per task (``n_episodes`` must be a multiple).
+    :param seed: base seed of the evaluation copies (away from the training seeds).
+    :param benchmark_seed: seed of the goal variations (the training envs').
+    :param deterministic: the mean action (Meta-World's ``eval_action``).
+    :return: ``{"success": {task: rate}, "return": {task: mean return}, "mean_success": mean over tasks}``.
+    """
+    if n_episodes % n_envs:
+        raise ValueError(f"n_episodes ({n_episodes}) must be a multiple of n_envs ({n_envs}): each copy runs the same number")
+    names = list(tasks) if tasks is not None else list(model.task_names)
+    success: dict[str, float] = {}
+    returns: dict[str, float] = {}
+    for k, name in enumerate(names):
+        venv = make_metaworld_tasks([name], n_envs=n_envs, seed=seed + k * n_envs, benchmark_seed=benchmark_seed)[0]
+        obs = venv.reset()
+        outcomes: list[list[tuple[float, float]]] = [[] for _ in range(n_envs)]
+        per_env = n_episodes // n_envs
+        while min(len(o) for o in outcomes) < per_env:
+            actions, _ = model.predict(obs, task=name, deterministic=deterministic)
+            obs, _, dones, infos = venv.step(actions)
+            for i in np.flatnonzero(dones):
+                if len(outcomes[i]) < per_env:
+                    outcomes[i].append((infos[i]["is_success"], infos[i]["episode"]["r"]))
+        venv.close()
+        flat = [o for env_outcomes in outcomes for o in env_outcomes]
+        success[name] = float(np.mean([s for s, _ in flat]))
+        returns[name] = float(np.mean([r for _, r in flat]))
+    return {"success": success, "return": returns, "mean_success": float(np.mean(list(success.values())))}
