@@ -163,7 +163,11 @@ def make_metaworld_tasks(
     envs: list[VecEnv] = []
     for k, name in enumerate(names):
         fns = [
-            (lambda name=name, j=j: make_metaworld_env(name, seed + k * TASK_SEED_STRIDE + j, benchmark_seed, **kwargs))
+            (
+                lambda name=name, copy_seed=seed + k * TASK_SEED_STRIDE + j: make_metaworld_env(
+                    name, copy_seed, benchmark_seed, **kwargs
+                )
+            )
             for j in range(n_envs)
         ]
         venv = vec_env_cls(fns)
