@@ -380,3 +380,23 @@ def test_more_evaluation_rollouts_average_more_episodes_and_count_in_the_budget(
     assert model.history[-1]["timesteps"] == 50 * episodes[-1]
     with pytest.raises(ValueError, match="eval_rollouts"):
         small_model(eval_rollouts=0)
+
+
+def test_eval_every_evaluates_the_others_every_kth_main_iteration_and_erp_uses_what_was_recorded():
+    model = small_model(jumpstart=2, eval_every=3)
+    erp = ERPCallback(window=2)
+    model.learn(10**9, callback=[erp, StopAfter(6 + 7)])
+    main = [r for r in model.history if r["phase"] == "main"]
+    assert len(main) == 7
+    for m, record in enumerate(main):
+        recorded = [v is not None for v in record["return"]]
+        assert recorded == [True] * 3 if m % 3 == 0 else recorded.count(True) == 1 and recorded[record["task"]]
+    # Budget: 2 episodes for the trained task, 2 x 2 more when the others are evaluated.
+    assert np.diff([r["episodes"] for r in model.history[5:]]).tolist() == [6, 2, 2, 6, 2, 2, 6]
+    # ERP of each task: the slope of its last 2 recorded returns, against the iterations they were recorded at.
+    for task in range(3):
+        points = [(r["iteration"], r["return_norm"][task]) for r in model.history if r["return_norm"][task] is not None]
+        (x0, y0), (x1, y1) = points[-2:]
+        assert model.history[-1]["erp"][task] == pytest.approx((y1 - y0) / (x1 - x0))
+    with pytest.raises(ValueError, match="eval_every"):
+        small_model(eval_every=0)

@@ -1,0 +1,166 @@
+"""Meta-World adapter (issue 6/7): spaces, episodes, is_success, seeding, a short run, the protocol.
+
+Most tests need metaworld (``pip install "sb3-erp[metaworld]"``; CI installs it in its own
+environment, as it pins MuJoCo) and skip without it; the config checks run either way.
+"""
+
+import builtins
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from sb3_erp import MultiTaskPPO, ScriptedTaskCallback
+from sb3_erp.config import ConfigError, validate
+from sb3_erp.envs import make_task_vec_env
+from sb3_erp.envs import metaworld as mw
+
+needs_metaworld = pytest.mark.skipif(not mw.available(), reason='needs metaworld: pip install "sb3-erp[metaworld]"')
+TWO = ["reach-v3", "drawer-close-v3"]
+
+
+def _run(venv, steps, policy=None):
+    obs = venv.reset()
+    history = []
+    for _ in range(steps):
+        actions = policy(obs) if policy is not None else np.zeros((venv.num_envs, 4), dtype=np.float32) + 0.3
+        obs, rewards, dones, infos = venv.step(actions)
+        history.append((obs.copy(), rewards.copy(), dones.copy(), infos))
+    return history
+
+
+@needs_metaworld
+def test_spaces_names_and_episode_length():
+    envs = mw.make_metaworld_tasks(TWO, n_envs=2, seed=0)
+    assert len(envs) == 2
+    for env in envs:
+        assert env.observation_space.shape == (39,)
+        assert env.action_space == spaces.Box(-1, 1, (4,), dtype=np.float32)
+    model = MultiTaskPPO("IndependentMlpPolicy", envs, n_steps=500, batch_size=250, seed=0)
+    assert model.task_names == TWO  # one registration, many tasks: named by env_name
+    history = _run(envs[0], 1000)
+    done_steps = [t for t, (_, _, dones, _) in enumerate(history) if dones.any()]
+    assert done_steps == [499, 999]  # 500-step episodes, nothing terminates on success
+    for t, (_, _, dones, infos) in enumerate(history):
+        for info in infos:
+            assert ("is_success" in info) == (t in done_steps)
+            if t in done_steps:
+                assert info["TimeLimit.truncated"] and info["episode"]["l"] == 500
+
+
+@needs_metaworld
+def test_is_success_is_success_at_any_step():
+    """The scripted reach policy reaches the goal early; the episode counts as a success even if
+    a later step is not (is_success is 1), and random-ish actions fail (0)."""
+    from metaworld.policies import ENV_POLICY_MAP
+
+    venv = mw.make_metaworld_tasks(["reach-v3"], n_envs=2, seed=3)[0]
+    expert = ENV_POLICY_MAP["reach-v3"]()
+    history = _run(venv, 500, lambda obs: np.stack([expert.get_action(o) for o in obs]))
+    per_step = np.array([[info["success"] for info in infos] for _, _, _, infos in history])
+    final = [info["is_success"] for info in history[-1][3]]
+    assert final == [1.0, 1.0] and per_step.any(axis=0).all()
+    still = _run(venv, 500)  # a constant push: never reaches
+    assert [info["is_success"] for info in still[-1][3]] == [0.0, 0.0]
+
+    class Flicker(gym.Env):
+        """success 1 at step 3 only."""
+
+        observation_space = spaces.Box(-1, 1, (1,))
+        action_space = spaces.Box(-1, 1, (1,))
+
+        def seed(self, seed):
+            self.seeded = seed
+
+        def reset(self, seed=None, options=None):
+            self.t = 0
+            return np.zeros(1, dtype=np.float32), {}
+
+        def step(self, action):
+            self.t += 1
+            return np.zeros(1, dtype=np.float32), 0.0, False, self.t == 6, {"success": float(self.t == 3)}
+
+    env = mw.MetaWorldTask(Flicker())
+    env.reset(seed=7)
+    assert env.unwrapped.seeded == 7  # reset seeds reach the task (metaworld itself ignores them)
+    infos = [env.step(np.zeros(1))[4] for _ in range(6)]
+    assert [("is_success" in i) for i in infos] == [False] * 5 + [True] and infos[-1]["is_success"] == 1.0
+
+
+@needs_metaworld
+def test_same_seed_same_goals_other_seed_other_goals():
+    def goals(seed, reseed=None):
+        venv = mw.make_metaworld_tasks(["reach-v3"], n_envs=2, seed=seed)[0]
+        if reseed is not None:
+            venv.seed(reseed)
+        history = _run(venv, 1500)
+        return np.array([obs[:, -3:] for obs, *_ in history])  # the goal, in the observation
+
+    a, b, c = goals(0), goals(0), goals(1)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+    assert not np.allclose(a[:, 0], a[:, 1])  # the copies choose goals of their own
+    assert len({tuple(np.round(g, 6)) for g in a[:-1, 0]}) == 3  # a new goal every episode (the last step shows the next)
+    np.testing.assert_array_equal(goals(5, reseed=0), a)  # VecEnv.seed re-seeds, as SB3 does
+
+
+@needs_metaworld
+def test_short_run_saves_loads_and_evaluates(tmp_path):
+    envs = mw.make_metaworld_tasks(TWO, n_envs=2, seed=0)
+    model = MultiTaskPPO(
+        "BPNNPolicy",
+        envs,
+        jumpstart_iterations=2,
+        eval_every=2,
+        n_steps=500,
+        batch_size=250,
+        n_epochs=1,
+        policy_kwargs=dict(net_arch=[16, 16]),
+        seed=0,
+    )
+    model.learn(9_000, callback=[ScriptedTaskCallback([0, 1, 0])])
+    assert [h["phase"] for h in model.history].count("main") == 3
+    assert model.history[-1]["success_rate"][0] is not None
+    model.save(tmp_path / "mw.zip")
+    loaded = MultiTaskPPO.load(tmp_path / "mw.zip")
+    obs = envs[1].reset()
+    np.testing.assert_allclose(
+        loaded.predict(obs, task="drawer-close-v3", deterministic=True)[0],
+        model.predict(obs, task="drawer-close-v3", deterministic=True)[0],
+    )
+    result = mw.evaluate_success(loaded, n_episodes=50, n_envs=10)
+    assert set(result["success"]) == set(TWO)
+    assert all(0.0 <= v <= 1.0 for v in result["success"].values())
+    assert result["mean_success"] == pytest.approx(np.mean(list(result["success"].values())))
+    with pytest.raises(ValueError, match="multiple of n_envs"):
+        mw.evaluate_success(loaded, n_episodes=50, n_envs=8)
+
+
+@needs_metaworld
+def test_ids_everywhere():
+    venv = make_task_vec_env("Meta-World/window-open-v3", 2, seed=0)
+    assert venv.observation_space.shape == (39,)
+    assert mw.task_names("MT10")[:2] == ["reach-v3", "push-v3"] and len(mw.task_names("MT50")) == 50
+    config = validate({"envs": ["Meta-World/MT10"], "policy": "SharedMlpPolicy", "jumpstart_iterations": 0})
+    assert config.envs == ["Meta-World/" + n for n in mw.task_names("MT10")]
+    with pytest.raises(ConfigError, match="reach-v2.*did you mean 'reach-v3'"):
+        validate({"envs": ["Meta-World/reach-v2"]})
+    with pytest.raises(ValueError, match="not a Meta-World v3 task"):
+        mw.make_metaworld_tasks(["pusher"], n_envs=1)
+
+
+def test_without_metaworld_the_error_says_how_to_install(monkeypatch):
+    real_import = builtins.__import__
+
+    def no_metaworld(name, *args, **kwargs):
+        if name == "metaworld" or name.startswith("metaworld."):
+            raise ImportError("No module named 'metaworld'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_metaworld)
+    assert not mw.available()
+    with pytest.raises(ConfigError, match=r'envs: .*pip install "sb3-erp\[metaworld\]"'):
+        validate({"envs": ["Meta-World/reach-v3"]})
+    with pytest.raises(ImportError, match="sb3-erp"):
+        mw.make_metaworld_tasks(["reach-v3"])
