@@ -42,7 +42,7 @@ def test_spaces_names_and_episode_length():
     history = _run(envs[0], 1000)
     done_steps = [t for t, (_, _, dones, _) in enumerate(history) if dones.any()]
     assert done_steps == [499, 999]  # 500-step episodes, nothing terminates on success
-    for t, (_, _, dones, infos) in enumerate(history):
+    for t, (_, _, _, infos) in enumerate(history):
         for info in infos:
             assert ("is_success" in info) == (t in done_steps)
             if t in done_steps:
@@ -144,7 +144,7 @@ def test_ids_everywhere():
     assert mw.task_names("MT10")[:2] == ["reach-v3", "push-v3"] and len(mw.task_names("MT50")) == 50
     config = validate({"envs": ["Meta-World/MT10"], "policy": "SharedMlpPolicy", "jumpstart_iterations": 0})
     assert config.envs == ["Meta-World/" + n for n in mw.task_names("MT10")]
-    with pytest.raises(ConfigError, match="reach-v2.*did you mean 'reach-v3'"):
+    with pytest.raises(ConfigError, match=r"reach-v2.*did you mean 'reach-v3'"):
         validate({"envs": ["Meta-World/reach-v2"]})
     with pytest.raises(ValueError, match="not a Meta-World v3 task"):
         mw.make_metaworld_tasks(["pusher"], n_envs=1)
