@@ -200,6 +200,13 @@ def _scaling(args: argparse.Namespace) -> int:
     return 0
 
 
+def _metaworld(args: argparse.Namespace) -> int:
+    from sb3_erp.metaworld_report import write_metaworld_report
+
+    print(write_metaworld_report(args.dir, args.out, evaluate=not args.no_evaluate, episodes=args.episodes), end="")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-erp", description="ERP-BPNN multi-task reinforcement learning on SB3")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -311,6 +318,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--unfused", action="store_true", help="also time our code with SB3's own rollouts and updates (fused=False)"
     )
     bn.set_defaults(func=_bench)
+
+    mw = commands.add_parser("metaworld", help="Meta-World's 50-episode evaluation of finished runs, tables and curves")
+    mw.add_argument("dir", help="folder with <method>/seed<k>/ runs (or records with metaworld_eval.json)")
+    mw.add_argument("--out", default=None, help="where metaworld.md and its figure go (default: DIR)")
+    mw.add_argument("--episodes", type=int, default=50, help="evaluation episodes per task (default 50, Meta-World's)")
+    mw.add_argument("--no-evaluate", action="store_true", help="only read the runs' metaworld_eval.json")
+    mw.set_defaults(func=_metaworld)
 
     sc = commands.add_parser("scaling", help="bench over tasks x widths x methods: a table and a plot (resumable)")
     sc.add_argument("--out", default="docs/results/scaling", help="folder of scaling.jsonl/.md/.png")

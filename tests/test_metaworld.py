@@ -164,3 +164,38 @@ def test_without_metaworld_the_error_says_how_to_install(monkeypatch):
         validate({"envs": ["Meta-World/reach-v3"]})
     with pytest.raises(ImportError, match="sb3-erp"):
         mw.make_metaworld_tasks(["reach-v3"])
+
+
+def test_report_reads_evaluations_and_aggregates_over_seeds(tmp_path):
+    """The report from committed records (no metaworld needed): per-task means, mean ± std and
+    IQM over seeds, and the success curves recorded during training."""
+    import json
+
+    from sb3_erp.metaworld_report import success_curves, write_metaworld_report
+
+    rates = {"erp-bpnn": [(0.5, 1.0), (0.0, 1.0), (1.0, 1.0)], "mtppo": [(0.0, 0.5)]}
+    for method, seeds in rates.items():
+        for seed, (a, b) in enumerate(seeds):
+            run = tmp_path / method / f"seed{seed}"
+            run.mkdir(parents=True)
+            (run / "STATUS").write_text("finished\n")
+            (run / "metrics.csv").write_text(
+                "iteration,episodes,timesteps,phase,task,a/best_return,a/success_rate,b/best_return,b/success_rate\n"
+                "1,4,2000,main,a,1,0.0,,\n2,8,4000,main,b,1,,1,0.5\n3,12,6000,main,a,1,1.0,1,\n"
+            )
+            (run / "metaworld_eval.json").write_text(
+                json.dumps({"success": {"a": a, "b": b}, "mean_success": (a + b) / 2, "wall_time_s": 60.0, "timesteps": 6000})
+            )
+    text = write_metaworld_report(tmp_path, evaluate=False)
+    erp = next(line for line in text.splitlines() if line.startswith("| erp-bpnn |"))
+    # a: 50%, b: 100% over seeds; mean over tasks per seed 75, 50, 100 -> mean 75.0, std 20.4, IQM 75.0.
+    assert erp.startswith("| erp-bpnn | 3 | 50 | 100 | 75.0 ± 20.4 | 75.0 [")
+    assert "| mtppo | 1 | 0 | 50 | 25.0 ± 0.0 | 25.0 [25.0, 25.0] | 1.0 |" in text
+    assert (tmp_path / "fig_metaworld_success.png").is_file()
+    rows = [
+        {"timesteps": 2000.0, "a/success_rate": 0.0, "b/success_rate": None},
+        {"timesteps": 4000.0, "a/success_rate": None, "b/success_rate": 0.5},
+        {"timesteps": 6000.0, "a/success_rate": 1.0, "b/success_rate": None},
+    ]
+    x, y = success_curves(rows, ["a", "b"])
+    assert x.tolist() == [4000.0, 6000.0] and y.tolist() == [0.25, 0.75]

@@ -1,0 +1,159 @@
+"""``sb3-erp metaworld DIR``: Meta-World's evaluation of finished runs, and their tables and curves.
+
+Each finished run of ``<DIR>/<method>/seed<k>/`` is evaluated once with Meta-World's protocol
+(:func:`sb3_erp.envs.metaworld.evaluate_success`: 50 mean-action episodes per task); the result
+goes to the run's ``metaworld_eval.json`` (with the run's wall time and steps), which later calls
+read instead of evaluating again (and which a committed record keeps). The report
+(``metaworld.md``, ``fig_metaworld_success.png``): success rate per task and mean over tasks,
+mean ± std and IQM over seeds with 95% bootstrap intervals (as Meta-World+ reports), wall time,
+and the learning curves of the success rates recorded during training.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_erp.common.metrics import read_metrics
+from sb3_erp.report import _pyplot, _save, bootstrap_ci, find_runs, iqm, metrics_file
+
+EVAL_FILE = "metaworld_eval.json"
+ORDER = ("erp-bpnn", "random-bpnn", "random-mlp", "mtppo")
+
+
+def wall_time(run: Path) -> float | None:
+    """Seconds a run trained: the last ``time/time_elapsed`` of each (re)start's SB3 log, summed."""
+    total, found = 0.0, False
+    for progress in sorted((run / "sb3_logs").glob("*/progress.csv")):
+        with progress.open() as f:
+            rows = list(csv.DictReader(f))
+        if rows and rows[-1].get("time/time_elapsed"):
+            total += float(rows[-1]["time/time_elapsed"])
+            found = True
+    return total if found else None
+
+
+def evaluate_run(run: Path, episodes: int = 50, n_envs: int = 10, overwrite: bool = False) -> dict[str, Any]:
+    """The Meta-World evaluation of a finished run's final model, written to its ``metaworld_eval.json``.
+
+    :param run: a run folder with ``final_model.zip``.
+    :param episodes: episodes per task (Meta-World: 50).
+    :param n_envs: copies stepped together per task.
+    :param overwrite: evaluate again even if the file exists.
+    """
+    from sb3_erp.envs.metaworld import evaluate_success
+    from sb3_erp.mt_ppo import MultiTaskPPO
+
+    path = run / EVAL_FILE
+    if path.is_file() and not overwrite:
+        return json.loads(path.read_text())
+    model = MultiTaskPPO.load(run / "final_model.zip")
+    result = evaluate_success(model, n_episodes=episodes, n_envs=n_envs)
+    rows = read_metrics(metrics_file(run))  # type: ignore[arg-type]
+    result.update(
+        episodes_per_task=episodes,
+        wall_time_s=wall_time(run),
+        timesteps=model.num_timesteps,
+        iterations=len(rows),
+        episodes=int(rows[-1]["episodes"]) if rows else 0,
+    )
+    path.write_text(json.dumps(result, indent=2))
+    return result
+
+
+def _cell(values: Sequence[float], percent: bool = True) -> str:
+    scale = 100.0 if percent else 1.0
+    v = np.asarray(values, dtype=np.float64) * scale
+    lo, hi = bootstrap_ci(v)
+    return f"{v.mean():.1f} ± {v.std():.1f} | {iqm(v):.1f} [{lo:.1f}, {hi:.1f}]"
+
+
+def success_curves(rows: list[dict[str, Any]], names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Timesteps and the mean over tasks of each task's latest recorded success rate (training
+    rollouts and evaluations, sampled actions), from the first row where every task has one."""
+    latest: dict[str, float] = {}
+    xs, ys = [], []
+    for row in rows:
+        for name in names:
+            value = row.get(f"{name}/success_rate")
+            if value is not None:
+                latest[name] = value
+        if len(latest) == len(names):
+            xs.append(row["timesteps"])
+            ys.append(float(np.mean(list(latest.values()))))
+    return np.array(xs), np.array(ys)
+
+
+def write_metaworld_report(root: str | Path, out: str | Path | None = None, evaluate: bool = True, episodes: int = 50) -> str:
+    """Evaluate the finished runs under ``root`` (unless done) and write ``metaworld.md`` and
+    ``fig_metaworld_success.png`` into ``out``; return the Markdown.
+
+    :param root: folder of ``<method>/seed<k>/`` runs (or records holding ``metaworld_eval.json``).
+    :param out: where to write (default ``root``).
+    :param evaluate: evaluate finished runs that have no ``metaworld_eval.json`` yet.
+    :param episodes: evaluation episodes per task.
+    """
+    root = Path(root)
+    out = Path(out) if out is not None else root
+    out.mkdir(parents=True, exist_ok=True)
+    runs = find_runs(root, finished_only=True)
+    runs = dict(sorted(runs.items(), key=lambda kv: ORDER.index(kv[0]) if kv[0] in ORDER else len(ORDER)))
+    results: dict[str, dict[int, dict[str, Any]]] = {}
+    for method, seeds in runs.items():
+        for seed, run in seeds.items():
+            if (run / EVAL_FILE).is_file() or (evaluate and (run / "final_model.zip").is_file()):
+                results.setdefault(method, {})[seed] = evaluate_run(run, episodes)
+    if not results:
+        raise FileNotFoundError(f"no finished, evaluated runs under {root}")
+    names = list(next(iter(next(iter(results.values())).values()))["success"])
+    lines = [
+        f"Success rate (%) of the final policies, Meta-World's protocol ({episodes} mean-action episodes per task), "
+        "per method: mean ± std over seeds | IQM [95% bootstrap interval].",
+        "",
+        "| method | seeds | " + " | ".join(names) + " | mean over tasks | mean over tasks, IQM [95% CI] | wall time (min) |",
+        "|---|---|" + "---|" * len(names) + "---|---|---|",
+    ]
+    for method, by_seed in results.items():
+        per_task = [f"{100 * np.mean([r['success'][n] for r in by_seed.values()]):.0f}" for n in names]
+        means = [r["mean_success"] for r in by_seed.values()]
+        mean_cell, iqm_cell = _cell(means).split(" | ")
+        walls = [r["wall_time_s"] / 60 for r in by_seed.values() if r.get("wall_time_s") is not None]
+        wall = f"{np.mean(walls):.1f}" if walls else "n/a"
+        lines.append(f"| {method} | {len(by_seed)} | " + " | ".join(per_task) + f" | {mean_cell} | {iqm_cell} | {wall} |")
+    lines += ["", "Per seed (mean success over tasks, %; steps, all tasks):", ""]
+    for method, by_seed in results.items():
+        cells = ", ".join(f"seed {s}: {100 * r['mean_success']:.0f} ({r['timesteps']:,})" for s, r in sorted(by_seed.items()))
+        lines.append(f"- {method}: {cells}")
+    text = "\n".join(lines) + "\n"
+    (out / "metaworld.md").write_text(text)
+    _plot(runs, names, out)
+    return text
+
+
+def _plot(runs: dict[str, dict[int, Path]], names: Sequence[str], out: Path) -> Path:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for method, seeds in runs.items():
+        curves = [success_curves(read_metrics(metrics_file(run)), names) for run in seeds.values()]  # type: ignore[arg-type]
+        curves = [(x, y) for x, y in curves if len(x)]
+        if not curves:
+            continue
+        grid = np.linspace(0, max(x[-1] for x, _ in curves), 200)
+        ys = np.array([np.interp(grid, x, y, left=np.nan, right=np.nan) for x, y in curves]) * 100
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean, std = np.nanmean(ys, axis=0), np.nanstd(ys, axis=0)
+        ax.plot(grid, mean, label=f"{method} (n={len(curves)})")
+        ax.fill_between(grid, mean - std, mean + std, alpha=0.2)
+    ax.set_xlabel("environment steps (all tasks, training and evaluation)")
+    ax.set_ylabel("success rate (%), mean over tasks")
+    ax.set_title("Success rate recorded during training (sampled actions)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, out / "fig_metaworld_success.png")
