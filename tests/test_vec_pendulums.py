@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_erp.envs.vec_pendulums import VECTORIZED_ENVS, make_vectorized
+from sb3_erp.envs.vectorized import make_vectorized
 from tests.test_vec_reacher import _assert_infos_equal
 
-PENDULUMS = sorted(VECTORIZED_ENVS)
+PENDULUMS = ["InvertedDoublePendulum-v5", "InvertedPendulum-v5"]
 
 
 def _compare(fast, slow, steps, rng, scale=1.0):
@@ -71,8 +71,8 @@ def test_batched_pendulum_state_round_trip(env_id):
 
 
 def test_batched_pendulum_errors():
-    with pytest.raises(KeyError, match="no batched VecEnv for 'CartPole-v1'"):
-        make_vectorized("CartPole-v1", n_envs=2)
+    with pytest.raises(KeyError, match="no batched VecEnv for 'MountainCar-v0'"):
+        make_vectorized("MountainCar-v0", n_envs=2)
     env = make_vectorized("InvertedPendulum-v5", n_envs=2, seed=0)
     env.reset()
     with pytest.raises(ValueError, match="Action dimension mismatch"):

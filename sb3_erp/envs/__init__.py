@@ -119,8 +119,8 @@ def make_task_vec_env(
 ) -> VecEnv:
     """One task's VecEnv from a gymnasium id, its copies seeded ``seed, seed + 1, ...``.
 
-    With ``vectorized``, the ids of :data:`~sb3_erp.envs.vec_pendulums.VECTORIZED_ENVS` (the
-    MuJoCo pendulums) are batched VecEnvs that give the gymnasium stack's results exactly and
+    With ``vectorized``, the ids of :data:`~sb3_erp.envs.vectorized.VECTORIZED_ENVS` (the
+    MuJoCo pendulums, CartPole, Acrobot) are batched VecEnvs that give the gymnasium stack's results exactly and
     save their state in checkpoints, and any other id is SB3's ``make_vec_env`` in a
     :class:`~sb3_erp.common.vec_env.FastDummyVecEnv`; without it, SB3's ``make_vec_env`` stack in
     its own ``DummyVecEnv``, as a user without sb3-erp would build it (the naive baseline).
@@ -139,7 +139,7 @@ def make_task_vec_env(
             [env_id], n_envs, seed=seed, vec_env_cls=FastDummyVecEnv if vectorized else DummyVecEnv, **(env_kwargs or {})
         )[0]
     if vectorized:
-        from sb3_erp.envs.vec_pendulums import VECTORIZED_ENVS, make_vectorized
+        from sb3_erp.envs.vectorized import VECTORIZED_ENVS, make_vectorized
 
         if env_id in VECTORIZED_ENVS:
             return make_vectorized(env_id, n_envs, seed=seed, env_kwargs=env_kwargs)

@@ -9,20 +9,12 @@ built with ``gym.make(env_id, **env_kwargs)``, so its keyword arguments (``reset
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
+from sb3_erp.envs.vec_batched import registered_template, squares
 from sb3_erp.envs.vec_mujoco import MujocoVecEnv
-
-
-def _squares(values: np.ndarray) -> np.ndarray:
-    """``v ** 2`` of each element as the env's scalar code rounds it: a numpy float64 scalar's
-    power calls C's ``pow``, which differs from the array power's ``v * v`` in the last bit for
-    about one value in a thousand (the equality tests with gymnasium's env would catch it)."""
-    return np.array([math.pow(v, 2.0) for v in values.tolist()])
 
 
 class _RegisteredMujocoVecEnv(MujocoVecEnv):
@@ -37,11 +29,7 @@ class _RegisteredMujocoVecEnv(MujocoVecEnv):
     env_id: str
 
     def __init__(self, n_envs: int, env_kwargs: dict[str, Any] | None = None, max_episode_steps: int | None = None) -> None:
-        env = gym.make(self.env_id, **(env_kwargs or {}))
-        limit = max_episode_steps or (env.spec.max_episode_steps if env.spec is not None else None)
-        if limit is None:
-            raise ValueError(f"{self.env_id} has no registered time limit: pass one as max_episode_steps")
-        template = env.unwrapped
+        template, limit = registered_template(self.env_id, env_kwargs, max_episode_steps)
         super().__init__(template, n_envs, limit, env_id=self.env_id)
         self._noise = template._reset_noise_scale
 
@@ -109,8 +97,8 @@ class InvertedDoublePendulumVecEnv(_RegisteredMujocoVecEnv):
         x, y = site[:, 0], site[:, 2]
         terminated = y <= 1
         v1, v2 = qvel[:, 1], qvel[:, 2]
-        dist_penalty = 0.01 * _squares(x) + _squares(y - 2)
-        vel_penalty = 1e-3 * _squares(v1) + 5e-3 * _squares(v2)
+        dist_penalty = 0.01 * squares(x) + squares(y - 2)
+        vel_penalty = 1e-3 * squares(v1) + 5e-3 * squares(v2)
         alive_bonus = self._healthy_reward * (~terminated).astype(np.int64)
         rewards = alive_bonus - dist_penalty - vel_penalty
         infos = [
@@ -120,26 +108,8 @@ class InvertedDoublePendulumVecEnv(_RegisteredMujocoVecEnv):
         return obs, rewards, terminated, infos
 
 
-#: The gymnasium ids :func:`make_vectorized` builds, and their classes.
-VECTORIZED_ENVS: dict[str, type[MujocoVecEnv]] = {
+#: The pendulums' batched VecEnvs, by gymnasium id.
+PENDULUM_ENVS: dict[str, type[MujocoVecEnv]] = {
     InvertedPendulumVecEnv.env_id: InvertedPendulumVecEnv,
     InvertedDoublePendulumVecEnv.env_id: InvertedDoublePendulumVecEnv,
 }
-
-
-def make_vectorized(
-    env_id: str, n_envs: int, seed: int | None = None, env_kwargs: dict[str, Any] | None = None
-) -> MujocoVecEnv:
-    """The batched VecEnv of ``env_id`` (one of :data:`VECTORIZED_ENVS`), seeded as
-    ``make_vec_env(env_id, n_envs, seed)`` seeds its copies (copy ``i`` with ``seed + i``).
-
-    :param env_id: a gymnasium id among :data:`VECTORIZED_ENVS`.
-    :param n_envs: copies.
-    :param seed: base seed (``None``: random, as SB3's).
-    :param env_kwargs: keyword arguments of ``gym.make``.
-    """
-    if env_id not in VECTORIZED_ENVS:
-        raise KeyError(f"no batched VecEnv for {env_id!r}; batched: {sorted(VECTORIZED_ENVS)}")
-    venv = VECTORIZED_ENVS[env_id](n_envs, env_kwargs=env_kwargs)
-    venv.seed(seed)
-    return venv
