@@ -17,6 +17,7 @@ run continues its episodes exactly where the checkpoint left them.
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from typing import Any
@@ -32,7 +33,7 @@ def squares(values: np.ndarray) -> np.ndarray:
     """``v ** 2`` of each element as an env's scalar code rounds it: a numpy float64 scalar's
     power calls C's ``pow``, which differs from the array power's ``v * v`` in the last bit for
     about one value in a thousand (the equality tests with gymnasium's envs would catch it)."""
-    return np.array([math.pow(v, 2.0) for v in values.tolist()])
+    return np.array(list(map(math.pow, values.tolist(), itertools.repeat(2.0, len(values)))))
 
 
 def registered_template(

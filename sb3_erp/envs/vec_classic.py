@@ -42,7 +42,7 @@ class _DiscreteClassicVecEnv(BatchedVecEnv):
 
     def _check_actions(self, actions: np.ndarray) -> None:
         n = int(self.action_space.n)  # type: ignore[attr-defined]
-        if actions.shape != (self.num_envs,) or not np.isin(actions, np.arange(n)).all():
+        if actions.shape != (self.num_envs,) or actions.dtype.kind not in "iu" or actions.min() < 0 or actions.max() >= n:
             raise ValueError(f"{self.env_id} takes one action in 0..{n - 1} per env ({self.num_envs}), got {actions!r}")
 
     def _extra_state(self) -> dict[str, Any]:
@@ -128,7 +128,10 @@ class AcrobotVecEnv(_DiscreteClassicVecEnv):
         return np.stack([np.cos(s[:, 0]), np.sin(s[:, 0]), np.cos(s[:, 1]), np.sin(s[:, 1]), s[:, 2], s[:, 3]], axis=1)
 
     def _dsdt(self, y: np.ndarray) -> np.ndarray:
-        """The env's ``_dsdt`` for every copy: ``y`` holds (theta1, theta2, dtheta1, dtheta2, torque) per row."""
+        """The env's ``_dsdt`` for every copy: ``y`` holds (theta1, theta2, dtheta1, dtheta2, torque)
+        per row. The same operations in the same order; the products and sums of constants that
+        the env's expressions start with are folded (exactly: they are evaluated first there too),
+        and cos and sin of theta2 computed once."""
         env = self._template
         m1, m2 = env.LINK_MASS_1, env.LINK_MASS_2
         l1, lc1, lc2 = env.LINK_LENGTH_1, env.LINK_COM_POS_1, env.LINK_COM_POS_2
@@ -136,23 +139,28 @@ class AcrobotVecEnv(_DiscreteClassicVecEnv):
         g = 9.8
         pi = math.pi
         a, theta1, theta2, dtheta1, dtheta2 = y[:, 4], y[:, 0], y[:, 1], y[:, 2], y[:, 3]
-        d1 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * np.cos(theta2)) + I1 + I2
-        d2 = m2 * (lc2**2 + l1 * lc2 * np.cos(theta2)) + I2
+        cos2, sin2 = np.cos(theta2), np.sin(theta2)
+        d1 = m1 * lc1**2 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * cos2) + I1 + I2
+        d2 = m2 * (lc2**2 + l1 * lc2 * cos2) + I2
+        n = len(y)
+        # C pow's squares, as the env's scalar code rounds them, in one call for the three.
+        sq = squares(np.concatenate([dtheta2, dtheta1, d2]))
+        sq_dtheta2, sq_dtheta1, sq_d2 = sq[:n], sq[n : 2 * n], sq[2 * n :]
         phi2 = m2 * lc2 * g * np.cos(theta1 + theta2 - pi / 2.0)
         phi1 = (
-            -m2 * l1 * lc2 * squares(dtheta2) * np.sin(theta2)
-            - 2 * m2 * l1 * lc2 * dtheta2 * dtheta1 * np.sin(theta2)
+            -m2 * l1 * lc2 * sq_dtheta2 * sin2
+            - 2 * m2 * l1 * lc2 * dtheta2 * dtheta1 * sin2
             + (m1 * lc1 + m2 * l1) * g * np.cos(theta1 - pi / 2)
             + phi2
         )
         if env.book_or_nips == "nips":
-            ddtheta2 = (a + d2 / d1 * phi1 - phi2) / (m2 * lc2**2 + I2 - squares(d2) / d1)
+            ddtheta2 = (a + d2 / d1 * phi1 - phi2) / (m2 * lc2**2 + I2 - sq_d2 / d1)
         else:
-            ddtheta2 = (a + d2 / d1 * phi1 - m2 * l1 * lc2 * squares(dtheta1) * np.sin(theta2) - phi2) / (
-                m2 * lc2**2 + I2 - squares(d2) / d1
-            )
+            ddtheta2 = (a + d2 / d1 * phi1 - m2 * l1 * lc2 * sq_dtheta1 * sin2 - phi2) / (m2 * lc2**2 + I2 - sq_d2 / d1)
         ddtheta1 = -(d2 * ddtheta2 + phi1) / d1
-        return np.stack([dtheta1, dtheta2, ddtheta1, ddtheta2, np.zeros(len(y))], axis=1)
+        out = np.zeros((n, 5))
+        out[:, 0], out[:, 1], out[:, 2], out[:, 3] = dtheta1, dtheta2, ddtheta1, ddtheta2
+        return out
 
     def _advance(self, actions: np.ndarray) -> None:
         env = self._template
