@@ -8,7 +8,7 @@ from sb3_erp import MultiTaskPPO
 from sb3_erp.envs import make_task_vec_env
 from sb3_erp.envs.vec_classic import CLASSIC_ENVS, AcrobotVecEnv, CartPoleVecEnv
 from sb3_erp.envs.vectorized import make_vectorized
-from tests.test_vec_reacher import _assert_infos_equal
+from tests.test_vec_reacher import step_both
 
 CLASSIC = sorted(CLASSIC_ENVS)
 
@@ -20,13 +20,7 @@ def _compare(fast, slow, steps, rng):
     ends = {"terminated": 0, "truncated": 0}
     for _ in range(steps):
         actions = rng.integers(fast.action_space.n, size=fast.num_envs)
-        o1, r1, d1, i1 = fast.step(actions)
-        o2, r2, d2, i2 = slow.step(actions)
-        np.testing.assert_array_equal(o1, o2)
-        np.testing.assert_array_equal(r1, r2)
-        assert r1.dtype == r2.dtype and o1.dtype == o2.dtype
-        np.testing.assert_array_equal(d1, d2)
-        _assert_infos_equal(i1, i2)
+        _, d1, i1 = step_both(fast, slow, actions)
         for info, done in zip(i1, d1):
             if done:
                 ends["truncated" if info["TimeLimit.truncated"] else "terminated"] += 1
@@ -51,17 +45,12 @@ def test_batched_acrobot_terminations_and_registered_limit():
     fast = make_vectorized("Acrobot-v1", n_envs=3, seed=2)
     slow = make_vec_env("Acrobot-v1", n_envs=3, seed=2)
     assert fast.max_episode_steps == 500
-    o1, o2 = fast.reset(), slow.reset()
-    np.testing.assert_array_equal(o1, o2)
+    o1 = fast.reset()
+    np.testing.assert_array_equal(o1, slow.reset())
     terminated = 0
     for t in range(1500):
         actions = np.where(o1[:, 5] > 0, 2, 0) if t % 7 else np.ones(3, dtype=np.int64)
-        o1, r1, d1, i1 = fast.step(actions)
-        o2, r2, d2, i2 = slow.step(actions)
-        np.testing.assert_array_equal(o1, o2)
-        np.testing.assert_array_equal(r1, r2)
-        np.testing.assert_array_equal(d1, d2)
-        _assert_infos_equal(i1, i2)
+        o1, d1, i1 = step_both(fast, slow, actions)
         terminated += sum(d and not i["TimeLimit.truncated"] for d, i in zip(d1, i1))
     assert terminated > 5
 

@@ -3,7 +3,7 @@ import pytest
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_erp.envs.vectorized import make_vectorized
-from tests.test_vec_reacher import _assert_infos_equal
+from tests.test_vec_reacher import _assert_infos_equal, step_both
 
 PENDULUMS = ["InvertedDoublePendulum-v5", "InvertedPendulum-v5"]
 
@@ -15,13 +15,7 @@ def _compare(fast, slow, steps, rng, scale=1.0):
     terminated = truncated = 0
     for _ in range(steps):
         actions = (scale * rng.uniform(-1, 1, size=(fast.num_envs, 1))).astype(np.float32)
-        o1, r1, d1, i1 = fast.step(actions)
-        o2, r2, d2, i2 = slow.step(actions)
-        np.testing.assert_array_equal(o1, o2)
-        np.testing.assert_array_equal(r1, r2)
-        assert r1.dtype == r2.dtype and o1.dtype == o2.dtype
-        np.testing.assert_array_equal(d1, d2)
-        _assert_infos_equal(i1, i2)
+        _, d1, i1 = step_both(fast, slow, actions)
         for info, done in zip(i1, d1):
             if done:
                 truncated += info["TimeLimit.truncated"]

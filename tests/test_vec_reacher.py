@@ -25,6 +25,19 @@ def _assert_infos_equal(a, b):
                 np.testing.assert_array_equal(x[key], y[key], err_msg=key)
 
 
+def step_both(fast, slow, actions):
+    """Step a batched VecEnv and the gymnasium stack it replaces; assert the same observations,
+    rewards (and dtypes), dones and infos; return the observations, dones and infos."""
+    o1, r1, d1, i1 = fast.step(actions)
+    o2, r2, d2, i2 = slow.step(actions)
+    np.testing.assert_array_equal(o1, o2)
+    np.testing.assert_array_equal(r1, r2)
+    assert r1.dtype == r2.dtype and o1.dtype == o2.dtype
+    np.testing.assert_array_equal(d1, d2)
+    _assert_infos_equal(i1, i2)
+    return o1, d1, i1
+
+
 @pytest.mark.parametrize("dof", [2, 3, 4])
 def test_vectorized_reacher_equals_gymnasium_stack(dof):
     fast = make_reacher_tasks(n_envs=3, seed=11, dofs=(dof,), vectorized=True)[0]

@@ -33,10 +33,9 @@ class MujocoVecEnv(BatchedVecEnv):
         renderer serve every copy.
     :param n_envs: copies.
     :param max_episode_steps: truncation length (``TimeLimit``'s).
-    :param env_id: gymnasium id reported as the copies' ``spec`` (task names in the logs).
-    :param observation_space: the copies' observation space (default: the template's).
-    :param info_keywords: step-info keys copied into each episode's info at its end, as
-        ``Monitor(info_keywords=...)`` does.
+    :param env_id: as :class:`~sb3_erp.envs.vec_batched.BatchedVecEnv`'s.
+    :param observation_space: as :class:`~sb3_erp.envs.vec_batched.BatchedVecEnv`'s.
+    :param info_keywords: as :class:`~sb3_erp.envs.vec_batched.BatchedVecEnv`'s.
     """
 
     #: How to build an env that renders, said in :meth:`get_images`'s error.
