@@ -689,7 +689,7 @@ class MultiTaskPPO(PPO):
         """SB3's episode and success buffers, and this iteration's finished episodes.
 
         Given ``dones``, only the finished envs' infos are read: SB3 records a success only at
-        an episode's end (never without ``dones``), and Monitor (and ``MujocoVecEnv``) report
+        an episode's end (never without ``dones``), and Monitor (and ``BatchedVecEnv``) report
         ``episode`` only there, so the result is SB3's without two dict lookups per env and step.
         """
         assert self.ep_info_buffer is not None and self.ep_success_buffer is not None
@@ -1018,7 +1018,7 @@ class MultiTaskPPO(PPO):
         :param restore_rng: restore the random states saved with the model, to continue training.
         :param restore_envs: put ``envs`` back where the saved ones stood (physics, random
             generators, last observations), to continue a run exactly; needs envs that can save
-            their state (the ``MujocoVecEnv`` subclasses: reachers, pendulums). Otherwise every
+            their state (the ``BatchedVecEnv`` subclasses: reachers, pendulums, CartPole, Acrobot). Otherwise every
             env is reset before training.
         :param kwargs: attributes to change on the loaded model.
         """
@@ -1195,7 +1195,7 @@ class MultiTaskPPO(PPO):
             return
         for k, (env, slot) in enumerate(zip(self._task_envs, self._slots)):
             if envs_state["envs"][k] is None:
-                # An env that cannot save its state (any but a MujocoVecEnv) starts its episodes
+                # An env that cannot save its state (any but a BatchedVecEnv) starts its episodes
                 # afresh: reset when training starts, so the run continues, though not bit for bit.
                 slot.last_obs = None
                 continue
