@@ -67,6 +67,20 @@ def evaluate_run(run: Path, episodes: int = 50, n_envs: int = 10, overwrite: boo
     return result
 
 
+def training_share(run: Path) -> float | None:
+    """The share of a run's environment steps that were training rollouts (the rest: ERP's
+    evaluation of the other tasks), from its ``metrics.csv`` and ``config.yml``."""
+    from sb3_erp.config import read_run_config
+
+    rows = read_metrics(metrics_file(run))  # type: ignore[arg-type]
+    if not rows or not (run / "config.yml").is_file():
+        return None
+    config = read_run_config(run / "config.yml")
+    if config.policy == "SharedMlpPolicy":
+        return 1.0  # every rollout trains
+    return len(rows) * config.n_envs * config.n_steps / rows[-1]["timesteps"]
+
+
 def _cell(values: Sequence[float], percent: bool = True) -> str:
     scale = 100.0 if percent else 1.0
     v = np.asarray(values, dtype=np.float64) * scale
@@ -116,8 +130,9 @@ def write_metaworld_report(root: str | Path, out: str | Path | None = None, eval
         f"Success rate (%) of the final policies, Meta-World's protocol ({episodes} mean-action episodes per task), "
         "per method: mean ± std over seeds | IQM [95% bootstrap interval].",
         "",
-        "| method | seeds | " + " | ".join(names) + " | mean over tasks | mean over tasks, IQM [95% CI] | wall time (min) |",
-        "|---|---|" + "---|" * len(names) + "---|---|---|",
+        "| method | seeds | " + " | ".join(names) + " | mean over tasks | mean over tasks, IQM [95% CI] | wall time (min) "
+        "| steps training (%) |",
+        "|---|---|" + "---|" * len(names) + "---|---|---|---|",
     ]
     for method, by_seed in results.items():
         per_task = [f"{100 * np.mean([r['success'][n] for r in by_seed.values()]):.0f}" for n in names]
@@ -125,7 +140,11 @@ def write_metaworld_report(root: str | Path, out: str | Path | None = None, eval
         mean_cell, iqm_cell = _cell(means).split(" | ")
         walls = [r["wall_time_s"] / 60 for r in by_seed.values() if r.get("wall_time_s") is not None]
         wall = f"{np.mean(walls):.1f}" if walls else "n/a"
-        lines.append(f"| {method} | {len(by_seed)} | " + " | ".join(per_task) + f" | {mean_cell} | {iqm_cell} | {wall} |")
+        shares = [x for x in (training_share(runs[method][s]) for s in by_seed) if x is not None]
+        share = f"{100 * np.mean(shares):.0f}" if shares else "n/a"
+        lines.append(
+            f"| {method} | {len(by_seed)} | " + " | ".join(per_task) + f" | {mean_cell} | {iqm_cell} | {wall} | {share} |"
+        )
     lines += ["", "Per seed (mean success over tasks, %; steps, all tasks):", ""]
     for method, by_seed in results.items():
         cells = ", ".join(f"seed {s}: {100 * r['mean_success']:.0f} ({r['timesteps']:,})" for s, r in sorted(by_seed.items()))

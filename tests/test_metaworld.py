@@ -179,9 +179,14 @@ def test_report_reads_evaluations_and_aggregates_over_seeds(tmp_path):
             run = tmp_path / method / f"seed{seed}"
             run.mkdir(parents=True)
             (run / "STATUS").write_text("finished\n")
+            policy = "SharedMlpPolicy" if method == "mtppo" else "BPNNPolicy"
+            jump = 0 if method == "mtppo" else 20
+            (run / "config.yml").write_text(
+                f"envs: [CartPole-v1]\nn_envs: 4\nn_steps: 500\nbatch_size: 250\npolicy: {policy}\njumpstart_iterations: {jump}\n"
+            )
             (run / "metrics.csv").write_text(
                 "iteration,episodes,timesteps,phase,task,a/best_return,a/success_rate,b/best_return,b/success_rate\n"
-                "1,4,2000,main,a,1,0.0,,\n2,8,4000,main,b,1,,1,0.5\n3,12,6000,main,a,1,1.0,1,\n"
+                "1,4,2000,main,a,1,0.0,,\n2,8,4000,main,b,1,,1,0.5\n3,16,8000,main,a,1,1.0,1,\n"
             )
             (run / "metaworld_eval.json").write_text(
                 json.dumps({"success": {"a": a, "b": b}, "mean_success": (a + b) / 2, "wall_time_s": 60.0, "timesteps": 6000})
@@ -190,7 +195,9 @@ def test_report_reads_evaluations_and_aggregates_over_seeds(tmp_path):
     erp = next(line for line in text.splitlines() if line.startswith("| erp-bpnn |"))
     # a: 50%, b: 100% over seeds; mean over tasks per seed 75, 50, 100 -> mean 75.0, std 20.4, IQM 75.0.
     assert erp.startswith("| erp-bpnn | 3 | 50 | 100 | 75.0 ± 20.4 | 75.0 [")
-    assert "| mtppo | 1 | 0 | 50 | 25.0 ± 0.0 | 25.0 [25.0, 25.0] | 1.0 |" in text
+    # 3 iterations of a 4 x 500-step training rollout in 8,000 steps (the last evaluated b too): 75%.
+    assert erp.endswith("| 1.0 | 75 |")
+    assert "| mtppo | 1 | 0 | 50 | 25.0 ± 0.0 | 25.0 [25.0, 25.0] | 1.0 | 100 |" in text
     assert (tmp_path / "fig_metaworld_success.png").is_file()
     rows = [
         {"timesteps": 2000.0, "a/success_rate": 0.0, "b/success_rate": None},
