@@ -182,7 +182,8 @@ def test_report_reads_evaluations_and_aggregates_over_seeds(tmp_path):
             policy = "SharedMlpPolicy" if method == "mtppo" else "BPNNPolicy"
             jump = 0 if method == "mtppo" else 20
             (run / "config.yml").write_text(
-                f"envs: [CartPole-v1]\nn_envs: 4\nn_steps: 500\nbatch_size: 250\npolicy: {policy}\njumpstart_iterations: {jump}\n"
+                "envs: [CartPole-v1]\nn_envs: 4\nn_steps: 500\nbatch_size: 250\n"
+                f"policy: {policy}\njumpstart_iterations: {jump}\n"
             )
             (run / "metrics.csv").write_text(
                 "iteration,episodes,timesteps,phase,task,a/best_return,a/success_rate,b/best_return,b/success_rate\n"
