@@ -201,7 +201,14 @@ def _scaling(args: argparse.Namespace) -> int:
 
 
 def _metaworld(args: argparse.Namespace) -> int:
+    import torch as th
+    from threadpoolctl import threadpool_limits
+
     from sb3_erp.metaworld_report import write_metaworld_report
+
+    # One thread, as training: small networks, and evaluations share the machine with runs.
+    th.set_num_threads(1)
+    threadpool_limits(1)
 
     print(write_metaworld_report(args.dir, args.out, evaluate=not args.no_evaluate, episodes=args.episodes), end="")
     return 0

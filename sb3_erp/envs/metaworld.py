@@ -17,7 +17,9 @@ policy's mean action; success rate per task and their mean.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import functools
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -116,6 +118,30 @@ class MetaWorldTask(gym.Wrapper):
 BENCHMARK_SEED = 0
 
 
+@functools.cache
+def _benchmark(mt1: type, name: str, seed: int) -> Any:
+    return mt1(name, seed=seed)
+
+
+@contextlib.contextmanager
+def _shared_benchmarks() -> Iterator[None]:
+    """While ``gym.make("Meta-World/MT1", ...)`` runs, metaworld's ``MT1(name, seed)`` comes from a
+    cache: building it draws the task's 50 goals by resetting an env 50 times (1.7 s a copy here),
+    and for a given seed it is always the same (metaworld seeds and restores numpy's global
+    generator around the draws), so every copy of a task can share one."""
+    metaworld = _metaworld()
+    original = metaworld.MT1
+
+    def cached(env_name: str, seed: int | None = None) -> Any:
+        return original(env_name, seed=seed) if seed is None else _benchmark(original, env_name, seed)
+
+    metaworld.MT1 = cached
+    try:
+        yield
+    finally:
+        metaworld.MT1 = original
+
+
 def make_metaworld_env(name: str, seed: int | None = None, benchmark_seed: int = BENCHMARK_SEED, **kwargs: Any) -> gym.Env:
     """One copy of Meta-World task ``name``, wrapped in :class:`MetaWorldTask` and SB3's ``Monitor``.
 
@@ -125,8 +151,8 @@ def make_metaworld_env(name: str, seed: int | None = None, benchmark_seed: int =
     :param kwargs: more keyword arguments of ``gym.make("Meta-World/MT1", ...)`` (e.g.
         ``reward_function_version``, ``max_episode_steps``, ``render_mode``).
     """
-    _metaworld()
-    env = gym.make("Meta-World/MT1", env_name=name, seed=benchmark_seed, disable_env_checker=True, **kwargs)
+    with _shared_benchmarks():
+        env = gym.make("Meta-World/MT1", env_name=name, seed=benchmark_seed, disable_env_checker=True, **kwargs)
     env = MetaWorldTask(env)
     if seed is not None:
         env.unwrapped.seed(seed)
