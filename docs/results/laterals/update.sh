@@ -5,9 +5,4 @@
 #   bash docs/results/laterals/update.sh /work/lat
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
-DEST="$here" SKIP_REPORT=1 bash "$here/../collect.sh" "$1"
-mkdir -p "$here/baselines"
-for m in erp-bpnn random-bpnn; do
-  rm -rf "$here/baselines/$m"; ln -s "../../runs/$m" "$here/baselines/$m"
-done
-python -m sb3_erp.cli report "$here/baselines" "$here/runs" --out "$here" --finished-only --reading all --baseline random-bpnn
+bash "$here/../compare.sh" "$here" "$1"
