@@ -2,7 +2,8 @@
 for the paper's reachers or any shipped task set.
 
 Each iteration trains the selected task's PPO for one rollout (``learn(n_steps * n_envs)``) and
-evaluates every other task with a ``predict`` loop of the same length. It is what a user would
+evaluates every other task with a ``predict`` loop of the same length (at every ``eval_every``-th
+iteration, the config's, as ``MultiTaskPPO`` does). It is what a user would
 write without sb3-erp, and the baseline that ``sb3-erp bench`` measures against.
 
 For MTPPO (``SharedMlpPolicy``) the stock composition is :class:`NaiveMTPPO`: one PPO over all
@@ -51,14 +52,20 @@ class NaiveMultiTask:
         ]
         self.obs = [env.reset() for env in self.envs]
         self.rng = np.random.default_rng(config.seed)
+        self.eval_every = config.eval_every
         self.steps = 0
+        self.iterations = 0
 
     def iteration(self) -> None:
         task = int(self.rng.integers(len(self.models)))
         model = self.models[task]
         model.learn(model.n_steps * model.n_envs, reset_num_timesteps=False)
         self.steps += model.n_steps * model.n_envs
+        evaluate = self.iterations % self.eval_every == 0
+        self.iterations += 1
         for k, (other, env) in enumerate(zip(self.models, self.envs)):
+            if not evaluate:
+                break
             if k == task:
                 continue
             obs = self.obs[k]

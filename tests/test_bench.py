@@ -95,3 +95,20 @@ def test_naive_mtppo_is_one_stock_ppo_over_every_task():
     assert isinstance(naive.model, PPO) and naive.env.num_envs == 4
     naive.iteration()
     assert naive.model.num_timesteps == 2 * 2 * 16  # both tasks' envs, one rollout each
+
+
+def test_naive_composition_evaluates_as_often_as_the_config_says():
+    """With eval_every, the naive loop evaluates the other tasks as MultiTaskPPO does (every k-th
+    iteration, the first included), so bench compares the same work."""
+    from benchmarks.naive import NaiveMultiTask
+    from sb3_erp.config import DEFAULT_CONFIG, load_config
+
+    small = {"n_envs": 2, "n_steps": 50, "batch_size": 50, "n_epochs": 1, "eval_every": 3}
+    config = load_config(DEFAULT_CONFIG, "erp-bpnn", small)
+    naive = NaiveMultiTask(config=config)
+    steps = []
+    for _ in range(4):
+        before = naive.steps
+        naive.iteration()
+        steps.append(naive.steps - before)
+    assert steps == [300, 100, 100, 300]  # 2 envs x 50 steps trained, 2 more tasks x 100 evaluated
