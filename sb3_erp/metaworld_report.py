@@ -70,15 +70,16 @@ def evaluate_run(run: Path, episodes: int = 50, n_envs: int = 10, overwrite: boo
 def training_share(run: Path) -> float | None:
     """The share of a run's environment steps that were training rollouts (the rest: ERP's
     evaluation of the other tasks), from its ``metrics.csv`` and ``config.yml``."""
-    from sb3_erp.config import read_run_config
+    from sb3_erp.config import read_yaml
 
     rows = read_metrics(metrics_file(run))  # type: ignore[arg-type]
     if not rows or not (run / "config.yml").is_file():
         return None
-    config = read_run_config(run / "config.yml")
-    if config.policy == "SharedMlpPolicy":
+    # The saved config as written (validating it would need metaworld, which records do not).
+    config = read_yaml(run / "config.yml")
+    if config.get("policy") == "SharedMlpPolicy":
         return 1.0  # every rollout trains
-    return len(rows) * config.n_envs * config.n_steps / rows[-1]["timesteps"]
+    return len(rows) * config["n_envs"] * config["n_steps"] / rows[-1]["timesteps"]
 
 
 def _cell(values: Sequence[float], percent: bool = True) -> str:
