@@ -31,6 +31,21 @@ masked for good, so the storage and the SB3 (torch) path are unchanged; what shr
 task's output depends on, which the fused path exploits (:mod:`sb3_erp.common.fused_update`
 stacks only those modules): with ``L`` layers that have laterals, task ``m`` reads at most
 ``1 + L k`` modules whatever ``n_tasks`` is.
+
+Low-rank laterals (``lateral_rank=r``, off by default): the laterals into a layer of module ``m``
+are one map of rank ``r``, ``sum_t U^(m:t) h^(t) = A^(m) (B^(m) [h^(t)]_t)``: ``B^(m)``, of shape
+``(r, n_tasks * previous width)``, projects the concatenation of the source modules' previous
+layer to ``r`` values once, and ``A^(m)``, ``(width, r)``, expands them into the layer, as
+progressive networks' adapters reduce the dimension of their lateral inputs (Rusu et al. 2016,
+without the adapter's non-linearity, so that ``U^(m:t) = A^(m) B^(m:t)`` is Eq. 1's linear
+lateral restricted to rank ``r``). Both belong to the target module ``m`` (they train with its
+task only, like full laterals); the own block of ``B^(m)`` and the blocks of modules outside
+:attr:`BPNNModule.sources` are zeros whose gradients are masked for good. Such a layer stores its
+own ``W^(m)`` alone in the weight tensor and ``B^(m)``, ``A^(m)`` in ``<layer>_down`` and
+``<layer>_up``; per sample the laterals cost ``r (N p + w)`` multiply-adds instead of ``w N p``
+(``p``, ``w``: the previous and this layer's widths). SB3's (torch) path computes them factored;
+the fused numpy path does not have factored products and steps aside
+(:func:`sb3_erp.common.fused_update.unsupported_reason`).
 """
 
 from __future__ import annotations
@@ -53,6 +68,8 @@ class BPNNModule(nn.Module):
     :param lateral: whether the module has incoming laterals (with ``n_tasks > 1``).
     :param lateral_output: whether the head has incoming laterals too (only with ``lateral``).
     :param sources: the modules its laterals come from (default: every other module).
+    :param rank: low-rank laterals: the laterals into each layer as ``A B`` of this rank
+        (default: full lateral maps).
     """
 
     def __init__(
@@ -65,9 +82,12 @@ class BPNNModule(nn.Module):
         lateral: bool,
         lateral_output: bool,
         sources: Sequence[int] | None = None,
+        rank: int | None = None,
     ) -> None:
         super().__init__()
         self.index = index
+        #: Rank of the lateral maps (``None``: full).
+        self.rank = rank
         self.n_tasks = n_tasks
         everyone = [t for t in range(n_tasks) if t != index]
         #: The modules this module's laterals come from.
@@ -82,28 +102,61 @@ class BPNNModule(nn.Module):
         self.fused = [lateral and n_tasks > 1 and i >= 1 and (i < len(hidden) or lateral_output) for i in range(len(outs))]
         self.weights: list[nn.Parameter] = []
         self.biases: list[nn.Parameter] = []
+        #: Per layer, ``B`` and ``A`` of low-rank laterals (``None`` elsewhere).
+        self.downs: list[nn.Parameter | None] = []
+        self.ups: list[nn.Parameter | None] = []
+        self._previous = sizes
         # Plain attributes rather than ParameterLists: a flat module tree keeps parameters() cheap
         # (SB3 walks it at every minibatch to clip gradients).
         for layer, (width, fused) in enumerate(zip(outs, self.fused)):
             name = "head" if layer == len(hidden) else f"layer{layer}"
             previous = sizes[layer]
-            weight = nn.Parameter(th.zeros(width, n_tasks * previous if fused else previous))
+            low_rank = fused and rank is not None
+            weight = nn.Parameter(th.zeros(width, n_tasks * previous if fused and not low_rank else previous))
             bias = nn.Parameter(th.zeros(n_tasks, width) if fused else th.zeros(width))
             self.register_parameter(f"{name}_weight", weight)
             self.register_parameter(f"{name}_bias", bias)
             self.weights.append(weight)
             self.biases.append(bias)
+            down = up = None
+            if low_rank:
+                down = nn.Parameter(th.zeros(int(rank), n_tasks * previous))
+                up = nn.Parameter(th.zeros(width, int(rank)))
+                self.register_parameter(f"{name}_down", down)
+                self.register_parameter(f"{name}_up", up)
+            self.downs.append(down)
+            self.ups.append(up)
         self._mask_laterals = False
-        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases)):
-            if self.fused[layer]:
-                for p, columns in ((weight, True), (bias, False)):
-                    present = self.present_mask(layer, along_columns=columns) if self.subset else None
-                    p.register_hook(self._masker(self._own_mask(p, layer, along_columns=columns), present))
+        for layer in range(len(outs)):
+            for p, own, present in self._lateral_parts(layer):
+                p.register_hook(self._masker(own, present))
+
+    def low_rank(self, layer: int) -> bool:
+        """Whether ``layer``'s laterals are factored (``lateral_rank``)."""
+        return self.downs[layer] is not None
+
+    def _lateral_parts(self, layer: int) -> list[tuple[nn.Parameter, th.Tensor, th.Tensor | None]]:
+        """The tensors of ``layer`` holding laterals, each with the mask of its own entries (what
+        trains while laterals are frozen) and, if some entries are absent laterals, the mask of
+        the present ones (``None``: all present)."""
+        if not self.fused[layer]:
+            return []
+        weight, bias = self.weights[layer], self.biases[layer]
+        bias_present = self.present_mask(layer, along_columns=False) if self.subset else None
+        parts = [(bias, self._own_mask(bias, layer, along_columns=False), bias_present)]
+        if self.low_rank(layer):
+            down, up = self.downs[layer], self.ups[layer]
+            assert down is not None and up is not None
+            down_present = self.present_mask(layer, along_columns=True)
+            down_present[:, self._block(layer, self.index)] = 0.0  # B reads the sources only
+            return [*parts, (down, th.zeros_like(down), down_present), (up, th.zeros_like(up), None)]
+        weight_present = self.present_mask(layer, along_columns=True) if self.subset else None
+        return [(weight, self._own_mask(weight, layer, along_columns=True), weight_present), *parts]
 
     # --- blocks ----------------------------------------------------------------------------
 
     def _block(self, layer: int, source: int) -> slice:
-        width = self.weights[layer].shape[1] // self.n_tasks
+        width = self._previous[layer]
         return slice(source * width, (source + 1) * width)
 
     def _own_mask(self, tensor: th.Tensor, layer: int, along_columns: bool) -> th.Tensor:
@@ -115,9 +168,13 @@ class BPNNModule(nn.Module):
         return mask
 
     def present_mask(self, layer: int, along_columns: bool) -> th.Tensor:
-        """Ones where ``layer``'s weight (``along_columns``) or bias holds its own or a source's
-        block, zeros on the blocks of modules that send it no laterals."""
-        tensor = self.weights[layer] if along_columns else self.biases[layer]
+        """Ones where ``layer``'s weight (``along_columns``; with low-rank laterals, ``B``) or bias
+        holds its own or a source's block, zeros on the blocks of modules that send it no laterals."""
+        if along_columns:
+            down = self.downs[layer]
+            tensor = self.weights[layer] if down is None else down
+        else:
+            tensor = self.biases[layer]
         mask = th.zeros_like(tensor)
         for source in [self.index, *self.sources]:
             if along_columns:
@@ -137,7 +194,7 @@ class BPNNModule(nn.Module):
     def own_weight(self, layer: int) -> th.Tensor:
         """``W^(m)`` of ``layer`` (the head is layer ``len(hidden)``), a view."""
         w = self.weights[layer]
-        return w[:, self._block(layer, self.index)] if self.fused[layer] else w
+        return w[:, self._block(layer, self.index)] if self.fused[layer] and not self.low_rank(layer) else w
 
     def own_bias(self, layer: int) -> th.Tensor:
         """``b^(m)`` of ``layer``, a view."""
@@ -146,9 +203,13 @@ class BPNNModule(nn.Module):
 
     def lateral_weight(self, layer: int, source: int) -> th.Tensor:
         """``U^(m:source)`` of ``layer``, a view; only where the layer has laterals (a masked
-        zero block for a module outside :attr:`sources`)."""
+        zero block for a module outside :attr:`sources`). With low-rank laterals it is computed,
+        ``A B^(m:source)``, not a view."""
         if not self.fused[layer] or source == self.index:
             raise ValueError(f"layer {layer} of module {self.index} has no lateral from module {source}")
+        down, up = self.downs[layer], self.ups[layer]
+        if down is not None and up is not None:
+            return up @ down[:, self._block(layer, source)]
         return self.weights[layer][:, self._block(layer, source)]
 
     def lateral_bias(self, layer: int, source: int) -> th.Tensor:
@@ -159,11 +220,9 @@ class BPNNModule(nn.Module):
 
     def laterals_at_zero_moments(self, optimizer: th.optim.Optimizer) -> bool:
         """Whether the optimizer holds no non-zero moment for any lateral entry of this module."""
-        for layer, (weight, bias) in enumerate(zip(self.weights, self.biases)):
-            if not self.fused[layer]:
-                continue
-            for p, along_columns in ((weight, True), (bias, False)):
-                lateral = 1.0 - self._own_mask(p, layer, along_columns)
+        for layer in range(len(self.fused)):
+            for p, own, _ in self._lateral_parts(layer):
+                lateral = 1.0 - own
                 for value in optimizer.state.get(p, {}).values():
                     if th.is_tensor(value) and value.shape == p.shape and bool((value * lateral).any()):
                         return False
@@ -185,6 +244,8 @@ class BPNN(nn.Module):
     :param lateral_gain: orthogonal gain of every lateral map; 0 starts the laterals at zero.
     :param lateral_sources: each module's laterals from the ``k`` modules before it (cyclically)
         rather than from every other module; ``None``: every other (the paper's BPNN).
+    :param lateral_rank: low-rank laterals: the laterals into each layer of a module as one map
+        ``A B`` of this rank; ``None``: full maps (the paper's BPNN).
     """
 
     def __init__(
@@ -200,8 +261,13 @@ class BPNN(nn.Module):
         head_gain: float = 1.0,
         lateral_gain: float = math.sqrt(2),
         lateral_sources: int | None = None,
+        lateral_rank: int | None = None,
     ) -> None:
         super().__init__()
+        if lateral_rank is not None and (isinstance(lateral_rank, bool) or int(lateral_rank) != lateral_rank or lateral_rank < 1):
+            raise ValueError(f"lateral_rank must be a positive integer, got {lateral_rank!r}")
+        if lateral_rank is not None and not lateral:
+            raise ValueError("lateral_rank factors the laterals: it needs lateral=True")
         if n_tasks < 1:
             raise ValueError(f"n_tasks must be >= 1, got {n_tasks}")
         if lateral_sources is not None and not 1 <= lateral_sources <= max(n_tasks - 1, 1):
@@ -217,6 +283,7 @@ class BPNN(nn.Module):
         self.lateral_output = lateral_output and self.lateral
         self.activation = activation_fn()
         self.lateral_sources = lateral_sources
+        self.lateral_rank = None if lateral_rank is None or not self.lateral else int(lateral_rank)
         self.task_modules = nn.ModuleList(
             BPNNModule(
                 m,
@@ -227,6 +294,7 @@ class BPNN(nn.Module):
                 self.lateral,
                 self.lateral_output,
                 self._sources(m, n_tasks, lateral_sources),
+                self.lateral_rank,
             )
             for m, out_dim in enumerate(out_dims)
         )
@@ -255,11 +323,28 @@ class BPNN(nn.Module):
                         continue
                     # Head laterals on the head's scale, so a small initial actor output stays small.
                     gain = (head_gain if layer == heads else lateral_gain) if lateral_gain > 0 else 0.0
+                    if module.low_rank(layer):
+                        self._init_low_rank(module, layer, gain)
+                        continue
                     for source in range(self.n_tasks):
                         if source != module.index:
                             block = module.lateral_weight(layer, source)
                             present = source in module.sources
                             nn.init.orthogonal_(block, gain=gain) if gain > 0 and present else nn.init.zeros_(block)
+
+    @staticmethod
+    def _init_low_rank(module: BPNNModule, layer: int, gain: float) -> None:
+        """``B`` with orthonormal rows over the sources' blocks, ``A`` orthogonal of ``gain``
+        (zeros for 0: ``B`` stays non-zero so that ``A`` still gets gradients): the ``r`` singular
+        values of ``A B`` are ``gain``, as those of each source's block of a full lateral map."""
+        down, up = module.downs[layer], module.ups[layer]
+        assert down is not None and up is not None
+        columns = th.cat([th.arange(module.n_tasks * module._previous[layer])[module._block(layer, s)] for s in module.sources])
+        compact = th.empty(down.shape[0], len(columns))
+        nn.init.orthogonal_(compact)
+        down.zero_()
+        down[:, columns] = compact
+        nn.init.orthogonal_(up, gain=gain) if gain > 0 else nn.init.zeros_(up)
 
     def reads(self, task: int) -> list[int]:
         """The modules ``task``'s outputs depend on, ``task`` first, then in task order: every
@@ -299,8 +384,9 @@ class BPNN(nn.Module):
         for module in self.task_modules:
             module._mask_laterals = frozen
 
-    def _stacked(self) -> list[tuple[th.Tensor, th.Tensor]]:
-        """Every module's hidden-layer rows stacked per layer, as ``(weights, biases)``.
+    def _stacked(self) -> list[tuple[th.Tensor, ...]]:
+        """Every module's hidden-layer rows stacked per layer, as ``(weights, biases)``, plus
+        ``(downs, ups)`` where the laterals are low-rank.
 
         Cached when no autograd is needed, keyed on the parameters' version counters (an optimizer
         step, ``load_state_dict`` or any in-place change bumps them, so a stale entry is never used).
@@ -311,12 +397,15 @@ class BPNN(nn.Module):
             if self._cache is not None and self._cache[0] == key:
                 return self._cache[1]
         modules = self.task_modules
-        stacked = []
+        stacked: list[tuple[th.Tensor, ...]] = []
         for layer in range(len(self.hidden)):
             weights = th.stack([m.weights[layer] for m in modules])
             biases = th.stack([m.biases[layer] for m in modules])
             # Eq. 1 sums the own bias and one bias per lateral pair.
-            stacked.append((weights, (biases.sum(dim=1) if modules[0].fused[layer] else biases)[:, None]))
+            entry: tuple[th.Tensor, ...] = (weights, (biases.sum(dim=1) if modules[0].fused[layer] else biases)[:, None])
+            if modules[0].low_rank(layer):
+                entry += (th.stack([m.downs[layer] for m in modules]), th.stack([m.ups[layer] for m in modules]))
+            stacked.append(entry)
         if not needs_graph:
             self._cache = (key, stacked)
         return stacked
@@ -331,13 +420,24 @@ class BPNN(nn.Module):
             return nn.functional.linear(h, module.weights[-1], module.biases[-1])
         stacked = self._stacked()
         batch = x.shape[0]
-        w, b = stacked[0]
+        w, b = stacked[0][:2]
         h = self.activation(th.matmul(x, w.transpose(1, 2)) + b)
-        for w, b in stacked[1:]:
+        for entry in stacked[1:]:
             # (n_tasks, batch, width) -> (batch, n_tasks * width): every module's input, laterals included.
             h_all = h.transpose(0, 1).reshape(batch, -1)
-            h = self.activation(th.matmul(h_all, w.transpose(1, 2)) + b)
+            if len(entry) == 2:
+                w, b = entry
+                h = self.activation(th.matmul(h_all, w.transpose(1, 2)) + b)
+            else:
+                w, b, down, up = entry
+                # Own rows on the module's own input, then the laterals through rank r.
+                lateral = th.matmul(th.matmul(h_all, down.transpose(1, 2)), up.transpose(1, 2))
+                h = self.activation(th.matmul(h, w.transpose(1, 2)) + lateral + b)
         if not self.lateral_output:
             return nn.functional.linear(h[task], module.weights[-1], module.biases[-1])
         last = h.transpose(0, 1).reshape(batch, -1)
+        down, up = module.downs[-1], module.ups[-1]
+        if down is not None and up is not None:
+            own = nn.functional.linear(h[task], module.weights[-1], module.biases[-1].sum(dim=0))
+            return own + nn.functional.linear(nn.functional.linear(last, down), up)
         return nn.functional.linear(last, module.weights[-1], module.biases[-1].sum(dim=0))

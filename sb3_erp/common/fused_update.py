@@ -90,6 +90,8 @@ def unsupported_reason(model: MultiTaskPPO) -> str | None:
         return f"activation {policy.activation_fn.__name__} (the fused update has tanh only)"
     if not isinstance(policy.features_extractor, FlattenExtractor) or not policy.share_features_extractor:
         return "a features extractor other than a shared FlattenExtractor"
+    if policy.actor.lateral_rank is not None:
+        return f"low-rank laterals (lateral_rank={policy.actor.lateral_rank}: the fused path has no factored products)"
     if policy.actor.hidden != policy.critic.hidden:
         return f"actor and critic of different sizes ({policy.actor.hidden} and {policy.critic.hidden})"
     return training_unsupported_reason(model)

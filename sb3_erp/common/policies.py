@@ -96,6 +96,9 @@ class BPNNPolicy(ActorCriticPolicy):
     :param lateral_sources: subset laterals (off by default): each module receives laterals from
         the ``k`` modules before it in task order, cyclically, not from every other module
         (:mod:`sb3_erp.common.bpnn`); the fused path then stacks only the modules a task reads.
+    :param lateral_rank: low-rank laterals (off by default): the laterals into each layer of a
+        module as one map ``A B`` of this rank (:mod:`sb3_erp.common.bpnn`); such a policy trains
+        on SB3's own rollouts and updates (the fused path has no factored products).
     :param task: the task active at construction.
     """
 
@@ -123,6 +126,7 @@ class BPNNPolicy(ActorCriticPolicy):
         lateral_output: bool = True,
         lateral_init_gain: float = math.sqrt(2),
         lateral_sources: int | None = None,
+        lateral_rank: int | None = None,
         task: int = 0,
     ) -> None:
         if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
@@ -144,6 +148,7 @@ class BPNNPolicy(ActorCriticPolicy):
         self.lateral_output = lateral_output
         self.lateral_init_gain = lateral_init_gain
         self.lateral_sources = lateral_sources
+        self.lateral_rank = lateral_rank
         super().__init__(
             observation_space,
             action_space,
@@ -187,6 +192,7 @@ class BPNNPolicy(ActorCriticPolicy):
             ortho_init=self.ortho_init,
             lateral_gain=self.lateral_init_gain,
             lateral_sources=self.lateral_sources,
+            lateral_rank=self.lateral_rank,
         )
         self.actor = BPNN(hidden=pi_hidden, out_dims=[head_size(s) for s in self.action_spaces], head_gain=0.01, **common)
         self.critic = BPNN(hidden=vf_hidden, out_dims=[1] * self.n_tasks, head_gain=1.0, **common)
@@ -212,6 +218,7 @@ class BPNNPolicy(ActorCriticPolicy):
             lateral_output=self.lateral_output,
             lateral_init_gain=self.lateral_init_gain,
             lateral_sources=self.lateral_sources,
+            lateral_rank=self.lateral_rank,
             task=self.active_task,
         )
         return data

@@ -1,0 +1,143 @@
+"""Low-rank laterals (``lateral_rank=r``): the laterals into a layer as one map ``A B`` of rank r."""
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_erp import MultiTaskPPO, ScriptedTaskCallback
+from sb3_erp.common.bpnn import BPNN
+from sb3_erp.envs import make_reacher_tasks
+from tests.test_mt_ppo import StopAfter
+from tests.test_policy import _Recorder, _stop_after, reference_bpnn
+
+
+def _masked_blocks(net: BPNN):
+    """(name, view) of every entry of ``B`` that must stay zero: its own block and absent sources'."""
+    for module in net.task_modules:
+        for layer, down in enumerate(module.downs):
+            if down is None:
+                continue
+            for source in range(net.n_tasks):
+                if source == module.index or source not in module.sources:
+                    yield f"{module.index}<-{source} layer {layer}", down[:, module._block(layer, source)]
+
+
+@pytest.mark.parametrize("lateral_output", [True, False])
+@pytest.mark.parametrize("n_tasks, sources", [(3, None), (5, None), (5, 2)])
+def test_low_rank_forward_is_eq1_with_factored_laterals(lateral_output, n_tasks, sources):
+    th.manual_seed(0)
+    net = BPNN(n_tasks, 16, [3, 4, 3], [d % 4 + 1 for d in range(n_tasks)], lateral_output=lateral_output,
+               lateral_sources=sources, lateral_rank=2)  # fmt: skip
+    with th.no_grad():
+        for p in net.parameters():
+            p.add_(th.randn_like(p) * 0.3)
+        for _, block in _masked_blocks(net):
+            block.zero_()
+    net.double()
+    x = th.randn(7, 16, dtype=th.float64)
+    for task in range(n_tasks):
+        # reference_bpnn sums U^(m:t) = A B^(m:t) pair by pair; the network projects once per layer.
+        th.testing.assert_close(net(x, task), reference_bpnn(net, x, task), atol=1e-6, rtol=0)
+
+
+def test_shapes_rank_and_initial_scale():
+    full = BPNN(6, 10, [64, 64], [3] * 6)
+    low = BPNN(6, 10, [64, 64], [3] * 6, lateral_rank=4)
+    module = low.task_modules[2]
+    assert module.weights[1].shape == (64, 64)  # the own W alone
+    assert module.downs[1].shape == (4, 6 * 64) and module.ups[1].shape == (64, 4)
+    assert module.downs[0] is None  # the first layer has no laterals
+    assert module.downs[2].shape == (4, 6 * 64) and module.ups[2].shape == (3, 4)  # the head's
+    stacked = th.cat([module.lateral_weight(1, s) for s in module.sources], dim=1)
+    assert th.linalg.matrix_rank(stacked) == 4
+    # The r singular values of A B are the lateral gain, sqrt(2).
+    np.testing.assert_allclose(th.linalg.svdvals(stacked)[:4].detach().numpy(), np.sqrt(2), rtol=1e-5)
+    for name, block in _masked_blocks(low):
+        assert th.count_nonzero(block) == 0, name
+    n_full = sum(p.numel() for p in full.parameters())
+    n_low = sum(p.numel() for p in low.parameters())
+    assert n_low < 0.35 * n_full  # the own layers (6 x 64 x 64 each) now dominate
+    assert th.count_nonzero(BPNN(3, 4, [8, 8], [1] * 3, lateral_rank=2, lateral_gain=0).task_modules[0].ups[1]) == 0
+
+
+def test_rank_validation():
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="lateral_rank must be a positive integer"):
+            BPNN(3, 4, [8], [1] * 3, lateral_rank=bad)
+    with pytest.raises(ValueError, match="needs lateral=True"):
+        BPNN(3, 4, [8], [1] * 3, lateral=False, lateral_rank=2)
+
+
+def test_gradients_and_frozen_laterals():
+    net = BPNN(3, 5, [4, 4], [2] * 3, lateral_rank=2)
+    x = th.randn(6, 5)
+    for frozen in (False, True):
+        net.freeze_laterals(frozen)
+        net.zero_grad()
+        net(x, 1).sum().backward()
+        module = net.task_modules[1]
+        assert module.weights[1].grad.abs().sum() > 0
+        for p in (module.downs[1], module.ups[1], module.downs[2], module.ups[2]):
+            assert (p.grad.abs().sum() == 0) == frozen
+        for m in net.task_modules:
+            if m.downs[1].grad is not None:
+                assert th.count_nonzero(m.downs[1].grad[:, m._block(1, m.index)]) == 0  # the own block of B
+        # Task 1's output reads the other modules' hidden layers (laterals included), not their heads.
+        other = net.task_modules[0]
+        assert other.weights[1].grad.abs().sum() > 0 and (other.ups[1].grad.abs().sum() > 0) != frozen
+        assert other.ups[2].grad is None or th.count_nonzero(other.ups[2].grad) == 0
+
+
+def test_trained_low_rank_laterals_cannot_be_frozen_again():
+    net = BPNN(3, 5, [4, 4], [2] * 3, lateral_rank=1)
+    optimizer = th.optim.Adam(net.parameters())
+    net.freeze_laterals(True, optimizer)  # nothing trained yet
+    net.freeze_laterals(False)
+    net(th.randn(6, 5), 0).sum().backward()
+    optimizer.step()
+    with pytest.raises(RuntimeError, match="have been trained"):
+        net.freeze_laterals(True, optimizer)
+
+
+def _model(fused=True, **kwargs):
+    return MultiTaskPPO(
+        "BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0), jumpstart_iterations=1, n_steps=50, batch_size=50,
+        n_epochs=2, seed=0, fused=fused, policy_kwargs=dict(net_arch=[8, 8], lateral_rank=2), **kwargs,
+    )  # fmt: skip
+
+
+def test_ppo_update_changes_only_the_selected_task():
+    model = _model(learning_rate=1e-2)
+    recorder = _Recorder([2, 0, 0, 1, 2, 1])
+    model.learn(total_timesteps=10**9, callback=[recorder, _stop_after(9)])
+    assert recorder.checked == 9
+    for net in (model.policy.actor, model.policy.critic):
+        for name, block in _masked_blocks(net):
+            assert th.count_nonzero(block) == 0, name
+
+
+def test_fused_steps_aside_and_says_why_once(capsys):
+    model = _model(verbose=1)
+    model.learn(10**9, callback=[ScriptedTaskCallback([1, 2]), StopAfter(5)])
+    assert not model._use_fused()
+    assert "low-rank laterals (lateral_rank=2" in model._fused_reason
+    assert capsys.readouterr().out.count("not the fused ones: low-rank laterals") == 1
+    # fused=True then runs exactly SB3's path.
+    reference = _model(fused=False)
+    reference.learn(10**9, callback=[ScriptedTaskCallback([1, 2]), StopAfter(5)])
+    assert model.history == reference.history
+    for a, b in zip(model.policy.parameters(), reference.policy.parameters()):
+        assert th.equal(a, b)
+
+
+def test_low_rank_round_trip(tmp_path):
+    model = _model()
+    model.learn(10**9, callback=[ScriptedTaskCallback([1, 2]), StopAfter(5)])
+    model.save(tmp_path / "m.zip")
+    loaded = MultiTaskPPO.load(tmp_path / "m.zip")
+    assert loaded.policy.lateral_rank == 2
+    obs = np.random.default_rng(0).normal(size=(5, 16))
+    for task in range(3):
+        np.testing.assert_array_equal(
+            model.predict(obs, deterministic=True, task=task)[0], loaded.predict(obs, deterministic=True, task=task)[0]
+        )
