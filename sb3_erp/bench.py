@@ -58,12 +58,12 @@ def scaled_config(
     tasks: int | None,
     width: int | None,
     batched_evaluation: bool = False,
-    lateral_sources: int | None = None,
+    laterals: dict[str, int] | None = None,
 ) -> Any:
     """``method``'s config, with ``width`` x 2 tanh modules if given, and (with ``tasks``) the
     reacher arms cycled 2/3/4-DoF to that many tasks (``--tasks``, ``--width``); with
-    ``batched_evaluation``, that option on (``--batched-evaluation``); with ``lateral_sources``,
-    BPNN's subset laterals (``--lateral-sources``)."""
+    ``batched_evaluation``, that option on (``--batched-evaluation``); ``laterals``: BPNN
+    keyword arguments added to the policy's (``lateral_sources``, ``lateral_rank``)."""
     overrides: dict[str, Any] = {"batched_evaluation": True} if batched_evaluation else {}
     if width is not None:
         overrides["policy_kwargs"] = f"dict(net_arch=[{width}, {width}], activation_fn=nn.Tanh)"
@@ -72,8 +72,8 @@ def scaled_config(
         if not all(e.startswith("sb3_erp/Reacher") for e in config.envs):
             raise ValueError("--tasks cycles the reacher arms: use it with a reacher config")
         config.envs = [f"sb3_erp/Reacher{2 + k % 3}DoF-v0" for k in range(tasks)]  # repeats: see scaled_envs
-    if lateral_sources is not None:
-        config.policy_kwargs = {**policy_kwargs(config), "lateral_sources": lateral_sources}
+    if laterals:
+        config.policy_kwargs = {**policy_kwargs(config), **laterals}
     return config
 
 
@@ -100,9 +100,9 @@ class _Ours:
         tasks: int | None = None,
         width: int | None = None,
         batched_evaluation: bool = False,
-        lateral_sources: int | None = None,
+        laterals: dict[str, int] | None = None,
     ) -> None:
-        self.config = scaled_config(method, config_path, tasks, width, batched_evaluation, lateral_sources)
+        self.config = scaled_config(method, config_path, tasks, width, batched_evaluation, laterals)
         kwargs = model_kwargs(self.config)
         kwargs["jumpstart_iterations"] = 0
         kwargs["fused"] = fused
@@ -238,6 +238,7 @@ def bench(
     batched_evaluation: bool = False,
     warmup: int = 3,
     lateral_sources: int | None = None,
+    lateral_rank: int | None = None,
 ) -> dict[str, Any]:
     """Run every side and return the figures (also printed as JSON by the CLI).
 
@@ -255,6 +256,8 @@ def bench(
     :param batched_evaluation: our side with ``batched_evaluation`` on.
     :param warmup: untimed iterations of each side first.
     :param lateral_sources: our side's BPNN with subset laterals (``lateral_sources=k``).
+    :param lateral_rank: our side's BPNN with low-rank laterals (``lateral_rank=r``; they run on
+        SB3's path, so the fused path's arithmetic count is absent).
     """
     th.set_num_threads(1)
     threadpool_limits(1)  # numpy's BLAS as torch: one thread, as runs train (sb3_erp.run.train)
@@ -263,8 +266,8 @@ def bench(
         result.update(tasks=tasks, width=width)
     if batched_evaluation:
         result["batched_evaluation"] = True
-    if lateral_sources is not None:
-        result["lateral_sources"] = lateral_sources
+    laterals = {k: v for k, v in (("lateral_sources", lateral_sources), ("lateral_rank", lateral_rank)) if v is not None}
+    result.update(laterals)
     ours = _Ours(
         method,
         config,
@@ -272,7 +275,7 @@ def bench(
         tasks=tasks,
         width=width,
         batched_evaluation=batched_evaluation,
-        lateral_sources=lateral_sources,
+        laterals=laterals,
     )
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     sides: dict[str, Any] = {"": ours}
@@ -285,7 +288,7 @@ def bench(
             tasks=tasks,
             width=width,
             batched_evaluation=batched_evaluation,
-            lateral_sources=lateral_sources,
+            laterals=laterals,
         )
     if naive:
         sides["naive_"] = _Naive(method, config, warmup=warmup, tasks=tasks, width=width)
@@ -326,6 +329,7 @@ def main(
     batched_evaluation: bool = False,
     warmup: int = 3,
     lateral_sources: int | None = None,
+    lateral_rank: int | None = None,
 ) -> int:
     result = bench(
         method,
@@ -338,6 +342,7 @@ def main(
         batched_evaluation=batched_evaluation,
         warmup=warmup,
         lateral_sources=lateral_sources,
+        lateral_rank=lateral_rank,
     )
     for key, value in result.items():
         print(f"{key:>40}: {value:.4f}" if isinstance(value, float) else f"{key:>40}: {value}")

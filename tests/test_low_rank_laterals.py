@@ -141,3 +141,14 @@ def test_low_rank_round_trip(tmp_path):
         np.testing.assert_array_equal(
             model.predict(obs, deterministic=True, task=task)[0], loaded.predict(obs, deterministic=True, task=task)[0]
         )
+
+
+def test_bench_takes_the_rank_to_sb3s_path():
+    from sb3_erp.bench import bench
+
+    result = bench("erp-bpnn", iterations=1, naive=False, tasks=4, width=8, warmup=1, lateral_rank=2)
+    assert result["lateral_rank"] == 2
+    assert result["seconds_per_iteration"] > 0
+    # The fused path stepped aside, so there is no count of its products.
+    assert "matmul_gflop_per_iteration" not in result
+    assert "matmul_gflop_per_iteration" in bench("erp-bpnn", iterations=1, naive=False, tasks=4, width=8, warmup=1)

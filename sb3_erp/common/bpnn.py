@@ -264,7 +264,9 @@ class BPNN(nn.Module):
         lateral_rank: int | None = None,
     ) -> None:
         super().__init__()
-        if lateral_rank is not None and (isinstance(lateral_rank, bool) or int(lateral_rank) != lateral_rank or lateral_rank < 1):
+        if lateral_rank is not None and (
+            isinstance(lateral_rank, bool) or int(lateral_rank) != lateral_rank or lateral_rank < 1
+        ):
             raise ValueError(f"lateral_rank must be a positive integer, got {lateral_rank!r}")
         if lateral_rank is not None and not lateral:
             raise ValueError("lateral_rank factors the laterals: it needs lateral=True")
@@ -339,7 +341,8 @@ class BPNN(nn.Module):
         values of ``A B`` are ``gain``, as those of each source's block of a full lateral map."""
         down, up = module.downs[layer], module.ups[layer]
         assert down is not None and up is not None
-        columns = th.cat([th.arange(module.n_tasks * module._previous[layer])[module._block(layer, s)] for s in module.sources])
+        everything = th.arange(down.shape[1])
+        columns = th.cat([everything[module._block(layer, s)] for s in module.sources])
         compact = th.empty(down.shape[0], len(columns))
         nn.init.orthogonal_(compact)
         down.zero_()
