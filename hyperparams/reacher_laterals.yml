@@ -57,4 +57,4 @@ erp-bpnn-rank1:
   selection: argmax
   erp_returns: normalized
   checkpoint_every: 1
-  fused: true  # steps aside: low-rank laterals train on SB3's path (said once in the log)
+  fused: true

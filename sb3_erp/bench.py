@@ -118,7 +118,7 @@ class _Ours:
         _timed(fused_rollout, "dense_forward", self.parts, "forward")  # fused rollouts
         # Batched evaluation: the shared hidden layers, then each task's head.
         _timed(fused_rollout, "hidden_forward", self.parts, "forward")
-        _timed(fused_rollout, "matmul", self.parts, "forward")
+        _timed(fused_rollout, "head_forward", self.parts, "forward")
         _timed(self.model, "train", self.parts, "update")
         _timed(self.model, "_train_on_every_task", self.parts, "update")  # MTPPO's joint update
         self.elapsed, self.iterations, self.steps = 0.0, 0, 0  # the warm-up does not count
@@ -256,8 +256,7 @@ def bench(
     :param batched_evaluation: our side with ``batched_evaluation`` on.
     :param warmup: untimed iterations of each side first.
     :param lateral_sources: our side's BPNN with subset laterals (``lateral_sources=k``).
-    :param lateral_rank: our side's BPNN with low-rank laterals (``lateral_rank=r``; they run on
-        SB3's path, so the fused path's arithmetic count is absent).
+    :param lateral_rank: our side's BPNN with low-rank laterals (``lateral_rank=r``).
     """
     th.set_num_threads(1)
     threadpool_limits(1)  # numpy's BLAS as torch: one thread, as runs train (sb3_erp.run.train)

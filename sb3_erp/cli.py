@@ -319,7 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--width", type=int, default=None, help="modules of WIDTH x 2 tanh units")
     bn.add_argument("--no-naive", action="store_true", help="skip the naive loop")
     bn.add_argument("--lateral-sources", type=int, default=None, help="BPNN with subset laterals: each module reads K modules")
-    bn.add_argument("--lateral-rank", type=int, default=None, help="BPNN with low-rank laterals of rank R (SB3's path)")
+    bn.add_argument("--lateral-rank", type=int, default=None, help="BPNN with low-rank laterals of rank R")
     bn.add_argument(
         "--batched-evaluation", action="store_true", help="our side with batched_evaluation on (the other tasks side by side)"
     )

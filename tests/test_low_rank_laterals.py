@@ -4,9 +4,12 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_erp import MultiTaskPPO, ScriptedTaskCallback
+from sb3_erp import ERPCallback, MultiTaskPPO, ScriptedTaskCallback
 from sb3_erp.common.bpnn import BPNN
+from sb3_erp.common.fused_update import Factored
 from sb3_erp.envs import make_reacher_tasks
+from tests.test_fused_update import _compare
+from tests.test_fused_update import _model as _fused_model
 from tests.test_mt_ppo import StopAfter
 from tests.test_policy import _Recorder, _stop_after, reference_bpnn
 
@@ -116,18 +119,70 @@ def test_ppo_update_changes_only_the_selected_task():
             assert th.count_nonzero(block) == 0, name
 
 
-def test_fused_steps_aside_and_says_why_once(capsys):
-    model = _model(verbose=1)
-    model.learn(10**9, callback=[ScriptedTaskCallback([1, 2]), StopAfter(5)])
-    assert not model._use_fused()
-    assert "low-rank laterals (lateral_rank=2" in model._fused_reason
-    assert capsys.readouterr().out.count("not the fused ones: low-rank laterals") == 1
-    # fused=True then runs exactly SB3's path.
-    reference = _model(fused=False)
-    reference.learn(10**9, callback=[ScriptedTaskCallback([1, 2]), StopAfter(5)])
-    assert model.history == reference.history
-    for a, b in zip(model.policy.parameters(), reference.policy.parameters()):
-        assert th.equal(a, b)
+@pytest.mark.parametrize(
+    "kwargs",
+    [dict(net_arch=[8, 8], lateral_rank=2), dict(net_arch=[8], lateral_rank=3, lateral_sources=1),
+     dict(net_arch=[8, 8], lateral_rank=2, lateral_output=False)],
+)  # fmt: skip
+@pytest.mark.parametrize("laterals_frozen", [True, False])
+@pytest.mark.parametrize("canonical", [False, True])
+def test_fused_update_equals_autograd(kwargs, laterals_frozen, canonical):
+    # Frozen: mid-jumpstart (task 1 trained once, laterals never); else in the main loop.
+    steps = dict(jumpstart=2, iterations=3) if laterals_frozen else {}
+    model = _fused_model(policy_kwargs=kwargs, **steps)
+    model.batched_evaluation = canonical  # modules stacked in task order
+    model.set_task(1)
+    moved = _compare(model, laterals_frozen)
+    assert "actor.task_modules.1.layer0_weight" in moved and "log_stds.1" in moved
+    factors = {n for n in moved if n.endswith(("_down", "_up"))}
+    assert bool(factors) != laterals_frozen
+    assert isinstance(model._fused.layout(model.policy, 1, canonical).weights[1], Factored)
+
+
+def test_fused_training_run_equals_sb3():
+    """Fused rollouts and updates against SB3's own with low-rank laterals: a jumpstart, then ERP."""
+
+    def run(fused):
+        model = MultiTaskPPO(
+            "BPNNPolicy", make_reacher_tasks(n_envs=4, seed=1), jumpstart_iterations=2, n_steps=50, batch_size=25,
+            seed=1, fused=fused, policy_kwargs=dict(net_arch=[8, 8], lateral_rank=2),
+        )  # fmt: skip
+        return model.learn(10**9, callback=[ERPCallback(), StopAfter(10)])
+
+    fused, reference = run(True), run(False)
+    assert fused._use_fused() and not reference._use_fused()
+    assert [r["task"] for r in fused.history] == [r["task"] for r in reference.history]
+    assert fused.history[-1]["phase"] == "main"
+    for a, b in zip(fused.history, reference.history):
+        np.testing.assert_allclose(np.array(a["return"], float), np.array(b["return"], float), rtol=1e-5, atol=1e-5)
+    for (name, a), b in zip(fused.policy.state_dict().items(), reference.policy.state_dict().values()):
+        np.testing.assert_allclose(a.float().numpy(), b.float().numpy(), rtol=0, atol=1e-5, err_msg=name)
+
+
+def test_batched_evaluation_is_the_sequential_one():
+    def run(batched):
+        model = MultiTaskPPO(
+            "BPNNPolicy", make_reacher_tasks(n_envs=3, seed=7), jumpstart_iterations=1, n_steps=50, batch_size=50,
+            n_epochs=2, seed=7, batched_evaluation=batched, policy_kwargs=dict(net_arch=[8, 8], lateral_rank=2),
+        )  # fmt: skip
+        return model.learn(10**9, callback=[ERPCallback(), StopAfter(8)])
+
+    batched, sequential = run(True), run(False)
+    assert batched._batches_evaluation()
+    assert [r["task"] for r in batched.history] == [r["task"] for r in sequential.history]
+    for a, b in zip(batched.history, sequential.history):
+        np.testing.assert_allclose(np.array(a["return"], float), np.array(b["return"], float), rtol=1e-4, atol=1e-4)
+
+
+def test_low_rank_cuts_the_fused_arithmetic():
+    """8 tasks of 32 units, rank 4: an iteration's matrix products (counted from the shapes, not
+    timed) fall to well under half of full laterals'."""
+    from sb3_erp.bench import bench
+
+    full = bench("erp-bpnn", iterations=1, naive=False, tasks=8, width=32, warmup=1)
+    low = bench("erp-bpnn", iterations=1, naive=False, tasks=8, width=32, warmup=1, lateral_rank=4)
+    assert low["lateral_rank"] == 4
+    assert low["matmul_gflop_per_iteration"] < 0.5 * full["matmul_gflop_per_iteration"]
 
 
 def test_low_rank_round_trip(tmp_path):
@@ -141,14 +196,3 @@ def test_low_rank_round_trip(tmp_path):
         np.testing.assert_array_equal(
             model.predict(obs, deterministic=True, task=task)[0], loaded.predict(obs, deterministic=True, task=task)[0]
         )
-
-
-def test_bench_takes_the_rank_to_sb3s_path():
-    from sb3_erp.bench import bench
-
-    result = bench("erp-bpnn", iterations=1, naive=False, tasks=4, width=8, warmup=1, lateral_rank=2)
-    assert result["lateral_rank"] == 2
-    assert result["seconds_per_iteration"] > 0
-    # The fused path stepped aside, so there is no count of its products.
-    assert "matmul_gflop_per_iteration" not in result
-    assert "matmul_gflop_per_iteration" in bench("erp-bpnn", iterations=1, naive=False, tasks=4, width=8, warmup=1)

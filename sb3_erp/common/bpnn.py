@@ -43,9 +43,8 @@ task only, like full laterals); the own block of ``B^(m)`` and the blocks of mod
 :attr:`BPNNModule.sources` are zeros whose gradients are masked for good. Such a layer stores its
 own ``W^(m)`` alone in the weight tensor and ``B^(m)``, ``A^(m)`` in ``<layer>_down`` and
 ``<layer>_up``; per sample the laterals cost ``r (N p + w)`` multiply-adds instead of ``w N p``
-(``p``, ``w``: the previous and this layer's widths). SB3's (torch) path computes them factored;
-the fused numpy path does not have factored products and steps aside
-(:func:`sb3_erp.common.fused_update.unsupported_reason`).
+(``p``, ``w``: the previous and this layer's widths). Both SB3's (torch) path and the fused numpy
+path (:class:`sb3_erp.common.fused_update.Factored`) compute them factored.
 """
 
 from __future__ import annotations
@@ -128,14 +127,14 @@ class BPNNModule(nn.Module):
             self.ups.append(up)
         self._mask_laterals = False
         for layer in range(len(outs)):
-            for p, own, present in self._lateral_parts(layer):
+            for p, own, present in self.lateral_parts(layer):
                 p.register_hook(self._masker(own, present))
 
     def low_rank(self, layer: int) -> bool:
         """Whether ``layer``'s laterals are factored (``lateral_rank``)."""
         return self.downs[layer] is not None
 
-    def _lateral_parts(self, layer: int) -> list[tuple[nn.Parameter, th.Tensor, th.Tensor | None]]:
+    def lateral_parts(self, layer: int) -> list[tuple[nn.Parameter, th.Tensor, th.Tensor | None]]:
         """The tensors of ``layer`` holding laterals, each with the mask of its own entries (what
         trains while laterals are frozen) and, if some entries are absent laterals, the mask of
         the present ones (``None``: all present)."""
@@ -221,7 +220,7 @@ class BPNNModule(nn.Module):
     def laterals_at_zero_moments(self, optimizer: th.optim.Optimizer) -> bool:
         """Whether the optimizer holds no non-zero moment for any lateral entry of this module."""
         for layer in range(len(self.fused)):
-            for p, own, _ in self._lateral_parts(layer):
+            for p, own, _ in self.lateral_parts(layer):
                 lateral = 1.0 - own
                 for value in optimizer.state.get(p, {}).values():
                     if th.is_tensor(value) and value.shape == p.shape and bool((value * lateral).any()):

@@ -30,7 +30,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_erp.common import fused_shared
 from sb3_erp.common.callbacks import locals_updater
-from sb3_erp.common.fused_update import FusedPPOUpdate, dense_forward, hidden_forward, matmul
+from sb3_erp.common.fused_update import FusedPPOUpdate, _take, dense_forward, head_forward, hidden_forward
 from sb3_erp.common.vec_env import clip_ufunc
 
 if TYPE_CHECKING:
@@ -136,12 +136,12 @@ class FusedRollout:
             if which is not None:
                 self._hidden.clear()  # rebuilt at the next parameter change anyway: keep one
             hidden = self._hidden[which] = (
-                [values[w] for w in layout.weights[:-1]],
+                [_take(values, w) for w in layout.weights[:-1]],
                 [values[b].sum(axis=2) for b in layout.biases[:-1]],
             )
         head = self._heads.get(task)
         if head is None:
-            head = self._heads[task] = (values[layout.weights[-1]], values[layout.biases[-1]].sum(axis=2))
+            head = self._heads[task] = (_take(values, layout.weights[-1]), values[layout.biases[-1]].sum(axis=2))
         return [*hidden[0], head[0]], [*hidden[1], head[1]]
 
     def _shared_network(self, model: MultiTaskPPO, task: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -289,7 +289,7 @@ class FusedRollout:
                     obs = np.concatenate([np.asarray(slot.last_obs, dtype=np.float32) for slot in slots])
                     features = hidden_forward(hidden_w, hidden_b, obs)
                     for i, (slot, head, (weights, biases)) in enumerate(zip(slots, heads, networks)):
-                        out = matmul(features[:, rows[i] : rows[i + 1]], weights[-1]) + biases[-1][:, None, :]
+                        out = head_forward(features[:, rows[i] : rows[i + 1]], weights[-1], biases[-1])
                         n_envs = head["n_envs"]
                         if head["discrete"]:
                             actions, log_prob = _categorical(out[0], n_envs)
@@ -334,7 +334,7 @@ class FusedRollout:
                 last = np.concatenate([np.asarray(slot.last_obs, dtype=np.float32) for slot in slots])
                 features = hidden_forward(hidden_w, hidden_b, last)
                 for i, (slot, (weights, biases)) in enumerate(zip(slots, networks)):
-                    out = matmul(features[:, rows[i] : rows[i + 1]], weights[-1]) + biases[-1][:, None, :]
+                    out = head_forward(features[:, rows[i] : rows[i + 1]], weights[-1], biases[-1])
                     values = th.from_numpy(out[1, :, :1])
                     slot.rollout_buffer.compute_returns_and_advantage(last_values=values, dones=slot.last_episode_starts)  # type: ignore[arg-type]
                 callback.on_rollout_end()

@@ -9,7 +9,9 @@ with:
 * actor and critic as one stacked dense network: hidden layer ``l`` of every module is one
   ``(2, in, out)`` matrix (2 = actor, critic) whose column block ``i`` is module ``i``'s rows of
   Eq. 1 (its own weights and the laterals into it) and whose zero blocks are absent laterals;
-  modules are ordered with the trained task first, so what trains is the first column block;
+  modules are ordered with the trained task first, so what trains is the first column block
+  (with low-rank laterals a layer that has laterals is :class:`Factored` instead: each module's
+  own block and its rank-``r`` projection of the others, with no ``N p x N w`` matrix);
 * a hand-written backward of that network and of PPO's clipped loss, Gaussian log-likelihood,
   entropy and value loss;
 * Adam (``torch.optim.Adam``'s update, step for step) on one flat vector holding exactly the
@@ -31,7 +33,7 @@ import math
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import torch as th
@@ -90,8 +92,6 @@ def unsupported_reason(model: MultiTaskPPO) -> str | None:
         return f"activation {policy.activation_fn.__name__} (the fused update has tanh only)"
     if not isinstance(policy.features_extractor, FlattenExtractor) or not policy.share_features_extractor:
         return "a features extractor other than a shared FlattenExtractor"
-    if policy.actor.lateral_rank is not None:
-        return f"low-rank laterals (lateral_rank={policy.actor.lateral_rank}: the fused path has no factored products)"
     if policy.actor.hidden != policy.critic.hidden:
         return f"actor and critic of different sizes ({policy.actor.hidden} and {policy.critic.hidden})"
     return training_unsupported_reason(model)
@@ -123,33 +123,135 @@ def training_unsupported_reason(model: MultiTaskPPO) -> str | None:
     return None
 
 
+class Factored(NamedTuple):
+    """A stacked layer with low-rank laterals (``lateral_rank``): ``down`` ``(2, K p, K r)`` holds
+    every stacked module's ``B`` (column block ``i``: module ``i``'s rows over its sources' input
+    blocks; its own and absent sources' blocks are zeros) and ``mix`` ``(2, K, p + r, w)`` each
+    module's own ``W^T`` above its ``A^T``: module ``i``'s pre-activation is ``[h_i, z_i] @
+    mix[:, i]`` with ``z = h @ down``. A head has ``K = 1`` and reads the block ``own`` of ``h``
+    (the task's); hidden layers have ``own=None`` (module ``i`` reads block ``i``)."""
+
+    down: np.ndarray
+    mix: np.ndarray
+    own: int | None
+
+
+def _take(values: np.ndarray, labels: Any) -> Any:
+    """``values[labels]`` for a dense label array, or for each array of a :class:`Factored` one."""
+    if isinstance(labels, Factored):
+        return Factored(values[labels.down], values[labels.mix], labels.own)
+    return values[labels]
+
+
+def factored_forward(h: np.ndarray, layer: Factored) -> tuple[np.ndarray, np.ndarray]:
+    """Pre-activation ``(2, batch, K w)`` of a :class:`Factored` layer, and its modules' inputs
+    ``[h_i, z_i]`` ``(2, K, batch, p + r)`` (what the backward needs).
+
+    :param h: the layer's input ``(2, batch, K_in p)``.
+    :param layer: the layer's arrays.
+    """
+    z = matmul(h, layer.down)
+    two, batch, _ = h.shape
+    k = layer.mix.shape[1]
+    r = z.shape[2] // k
+    p = layer.mix.shape[2] - r
+    if layer.own is None:
+        inputs = np.concatenate([h.reshape(two, batch, k, p), z.reshape(two, batch, k, r)], axis=3).transpose(0, 2, 1, 3)
+    else:
+        inputs = np.concatenate([h[:, :, layer.own * p : (layer.own + 1) * p], z], axis=2)[:, None]
+    out = matmul(inputs, layer.mix)  # (2, K, batch, w)
+    return out.transpose(0, 2, 1, 3).reshape(two, batch, -1), inputs
+
+
+def factored_backward(
+    grad: np.ndarray, h: np.ndarray, inputs: np.ndarray, layer: Factored, module: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The gradients of stacked ``module``'s ``mix`` block ``(2, p + r, w)`` and ``down`` column
+    block ``(2, K_in p, r)``, and the gradient at the layer's input ``(2, batch, K_in p)``.
+
+    :param grad: the loss's gradient at the layer's pre-activation ``(2, batch, K w)``.
+    :param h: the layer's input.
+    :param inputs: :func:`factored_forward`'s second output.
+    :param layer: the layer's arrays.
+    :param module: the trained module's position among the layer's ``K`` (0 for a head).
+    """
+    two, batch, _ = grad.shape
+    k, width = layer.mix.shape[1], layer.mix.shape[3]
+    r = layer.down.shape[2] // k
+    p = layer.mix.shape[2] - r
+    g = grad.reshape(two, batch, k, width).transpose(0, 2, 1, 3)
+    d_mix = matmul(inputs[:, module].transpose(0, 2, 1), np.ascontiguousarray(g[:, module]))
+    d_inputs = matmul(g, layer.mix.transpose(0, 1, 3, 2))  # (2, K, batch, p + r)
+    dz = d_inputs[..., p:].transpose(0, 2, 1, 3).reshape(two, batch, k * r)
+    d_down = matmul(h.transpose(0, 2, 1), np.ascontiguousarray(dz[:, :, module * r : (module + 1) * r]))
+    dh = matmul(dz, layer.down.transpose(0, 2, 1))
+    if layer.own is None:
+        dh += d_inputs[..., :p].transpose(0, 2, 1, 3).reshape(two, batch, k * p)
+    else:
+        dh[:, :, layer.own * p : (layer.own + 1) * p] += d_inputs[:, 0, :, :p]
+    return d_mix, d_down, dh
+
+
+def head_forward(h: np.ndarray, weight: np.ndarray | Factored, bias: np.ndarray) -> np.ndarray:
+    """A stacked head's output ``(2, batch, out)`` on the last hidden layer ``h``.
+
+    :param h: the last hidden layer ``(2, batch, width)``.
+    :param weight: the head's ``(2, width, out)`` weights, or its :class:`Factored` arrays.
+    :param bias: its ``(2, out)`` biases.
+    """
+    if isinstance(weight, Factored):
+        out = factored_forward(h, weight)[0]
+        np.add(out, bias[:, None, :], out=out)
+        return out
+    return matmul(h, weight) + bias[:, None, :]
+
+
 def dense_forward(
-    weights: list[np.ndarray], biases: list[np.ndarray], x: np.ndarray, activations: list[np.ndarray] | None = None
+    weights: list[Any],
+    biases: list[np.ndarray],
+    x: np.ndarray,
+    activations: list[np.ndarray] | None = None,
+    inputs: dict[int, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Output ``(2, batch, action_dim)`` of the stacked network: actor means in ``[0]``, values in ``[1, :, 0]``.
 
-    :param weights: the layers' ``(2, in, out)`` weights (:meth:`_Layout.dense`).
+    :param weights: the layers' ``(2, in, out)`` weights (:meth:`_Layout.dense`), or :class:`Factored` arrays.
     :param biases: the layers' ``(2, out)`` biases.
     :param x: float32 inputs ``(batch, in_dim)``.
     :param activations: if given, every hidden layer's activations are appended to it.
+    :param inputs: if given, the modules' inputs of every :class:`Factored` layer, by layer.
     """
-    h = hidden_forward(weights[:-1], biases[:-1], x, activations)
-    return matmul(h, weights[-1]) + biases[-1][:, None, :]
+    h = hidden_forward(weights[:-1], biases[:-1], x, activations, inputs)
+    if inputs is not None and isinstance(weights[-1], Factored):
+        out, inputs[len(weights) - 1] = factored_forward(h, weights[-1])
+        np.add(out, biases[-1][:, None, :], out=out)
+        return out
+    return head_forward(h, weights[-1], biases[-1])
 
 
 def hidden_forward(
-    weights: list[np.ndarray], biases: list[np.ndarray], x: np.ndarray, activations: list[np.ndarray] | None = None
+    weights: list[Any],
+    biases: list[np.ndarray],
+    x: np.ndarray,
+    activations: list[np.ndarray] | None = None,
+    inputs: dict[int, np.ndarray] | None = None,
 ) -> np.ndarray:
     """The last hidden layer ``(2, batch, width)`` of the stacked network's hidden ``weights``.
 
-    :param weights: the hidden layers' ``(2, in, out)`` weights.
+    :param weights: the hidden layers' ``(2, in, out)`` weights, or :class:`Factored` arrays.
     :param biases: their ``(2, out)`` biases.
     :param x: float32 inputs ``(batch, in_dim)``, or ``(2, batch, in_dim)``.
     :param activations: if given, every hidden layer's activations are appended to it.
+    :param inputs: if given, the modules' inputs of every :class:`Factored` layer, by layer.
     """
     h = x
-    for w, b in zip(weights, biases):
-        h = matmul(h, w)
+    for layer, (w, b) in enumerate(zip(weights, biases)):
+        if isinstance(w, Factored):
+            h, layer_inputs = factored_forward(h, w)
+            if inputs is not None:
+                inputs[layer] = layer_inputs
+        else:
+            h = matmul(h, w)
         np.add(h, b[:, None, :], out=h)  # in place: the same sums and tanh as np.tanh(h @ w + b)
         np.tanh(h, out=h)
         if activations is not None:
@@ -168,6 +270,12 @@ class _Segment:
     bias: slice
     weight_shape: tuple[int, ...]
     bias_shape: tuple[int, ...]
+    #: A :class:`Factored` layer: the trained module's position among its ``K`` (its ``mix``
+    #: block is ``weight``), and where its ``down`` columns sit (flat slice, columns, shape).
+    module: int | None = None
+    down: slice | None = None
+    down_cols: slice | None = None
+    down_shape: tuple[int, ...] | None = None
 
 
 class _Layout:
@@ -183,6 +291,10 @@ class _Layout:
     tasks' layouts) and only the heads differ: what batched evaluation needs to run every task in
     one forward, and what keeps many tasks' layouts small. The two orders compute the same network;
     their sums run in different orders, so results agree to float32 rounding.
+
+    With low-rank laterals (``lateral_rank``) the layers that have laterals are :class:`Factored`
+    label arrays: the modules' own weights act block by block and the laterals through each
+    module's rank-``r`` projection, so no ``K p x K w`` matrix is formed.
 
     :param policy: the policy.
     :param task: the task whose head, trainable entries and segments the layout holds.
@@ -239,18 +351,12 @@ class _Layout:
         absent = np.zeros(self.zero + 1, dtype=bool)
         for net in nets:
             for module in net.task_modules:
-                for layer, fused in enumerate(module.fused):
-                    if not fused:
-                        continue
-                    w, b = label(module.weights[layer]), label(module.biases[layer])
-                    lateral[w.ravel()] = True
-                    lateral[b.ravel()] = True
-                    lateral[w[:, module._block(layer, module.index)].ravel()] = False
-                    lateral[b[module.index].ravel()] = False
-                    for source in range(n_tasks):
-                        if source != module.index and source not in module.sources:
-                            absent[w[:, module._block(layer, source)].ravel()] = True
-                            absent[b[source].ravel()] = True
+                for layer in range(len(module.fused)):
+                    for p, own, present in module.lateral_parts(layer):
+                        entries = label(p)
+                        lateral[entries[own.numpy() == 0]] = True
+                        if present is not None:
+                            absent[entries[present.numpy() == 0]] = True
         self.weights: list[np.ndarray] = []
         self.biases: list[np.ndarray] = []
         for layer in range(len(hidden) + 1):
@@ -259,7 +365,10 @@ class _Layout:
                 self.weights.append(shared[layer][0])
                 self.biases.append(shared[layer][1])
                 continue
-            w_idx, b_idx = self._layer_labels(nets, order, task, layer, label, index_type)
+            if nets[0].task_modules[task].low_rank(layer):
+                w_idx, b_idx = self._factored_labels(nets, order, task, layer, label, index_type)
+            else:
+                w_idx, b_idx = self._layer_labels(nets, order, task, layer, label, index_type)
             self.weights.append(w_idx)
             self.biases.append(b_idx)
         # The trained module is column block ``position``; its inputs are every row where it has laterals.
@@ -268,6 +377,9 @@ class _Layout:
         start = 0
         for layer, (w_idx, b_idx) in enumerate(zip(self.weights, self.biases)):
             head = layer == len(hidden)
+            if isinstance(w_idx, Factored):
+                start = self._factored_segment(layer, w_idx, b_idx, None if head else position, labels, start)
+                continue
             fused = b_idx.shape[2] > 1
             previous = in_dim if layer == 0 else hidden[layer - 1]
             rows = slice(None) if layer == 0 or fused else slice(position * previous, (position + 1) * previous)
@@ -335,9 +447,68 @@ class _Layout:
                     b_idx[n, cols, :] = b.T if fused else b[:, None]
         return w_idx, b_idx
 
-    def dense(self, values: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    def _factored_segment(
+        self, layer: int, w_idx: Factored, b_idx: np.ndarray, position: int | None, labels: list[np.ndarray], start: int
+    ) -> int:
+        """Append the segment of a :class:`Factored` layer (the trained module's ``mix`` block, its
+        biases and ``down`` columns, in that order) and its labels; where the next one starts.
+
+        :param position: the trained module's column block (``None``: a head).
+        """
+        module = 0 if position is None else position
+        r = w_idx.down.shape[2] // w_idx.mix.shape[1]
+        width = w_idx.mix.shape[3]
+        cols = slice(None) if position is None else slice(position * width, (position + 1) * width)
+        down_cols = slice(module * r, (module + 1) * r)
+        m_part, b_part, d_part = w_idx.mix[:, module], b_idx[:, cols, :], w_idx.down[:, :, down_cols]
+        labels += [m_part.ravel(), b_part.ravel(), d_part.ravel()]
+        weight = slice(start, start + m_part.size)
+        bias = slice(weight.stop, weight.stop + b_part.size)
+        down = slice(bias.stop, bias.stop + d_part.size)
+        shapes = (m_part.shape, b_part.shape)
+        self.segments.append(_Segment(layer, slice(None), cols, weight, bias, *shapes, module, down, down_cols, d_part.shape))
+        return down.stop
+
+    def _factored_labels(
+        self,
+        nets: tuple[Any, Any],
+        order: list[int],
+        task: int,
+        layer: int,
+        label: Callable[[th.Tensor], np.ndarray],
+        index_type: type[np.integer],
+    ) -> tuple[Factored, np.ndarray]:
+        """Label arrays of one :class:`Factored` layer (the head: ``task``'s), modules in ``order``."""
+        hidden = nets[0].hidden
+        head = layer == len(hidden)
+        previous = hidden[layer - 1]
+        outputs = [task] if head else order
+        r = int(nets[0].lateral_rank)
+        width = self.action_dim if head else hidden[layer]
+        n_tasks = nets[0].n_tasks
+        down = np.full((2, len(order) * previous, len(outputs) * r), self.zero, dtype=index_type)
+        mix = np.full((2, len(outputs), previous + r, width), self.zero, dtype=index_type)
+        b_idx = np.full((2, len(outputs) * width, n_tasks), self.zero, dtype=index_type)
+        for n, net in enumerate(nets):
+            for i, m in enumerate(outputs):
+                module = net.task_modules[m]
+                d = label(module.downs[layer])
+                for j, s in enumerate(order):
+                    if s in module.sources:  # its own and absent blocks stay structural zeros
+                        block = d[:, module._block(layer, s)].T
+                        down[n, j * previous : (j + 1) * previous, i * r : (i + 1) * r] = block
+                own = label(module.weights[layer])
+                units = own.shape[0]  # the critic's head has one, the actor's the action's size
+                mix[n, i, :previous, :units] = own.T
+                mix[n, i, previous:, :units] = label(module.ups[layer]).T
+                rows = label(module.biases[layer]).T.copy()
+                rows[:, [t for t in range(n_tasks) if t != m and t not in module.sources]] = self.zero
+                b_idx[n, i * width : i * width + units, :] = rows
+        return Factored(down, mix, order.index(task) if head else None), b_idx
+
+    def dense(self, values: np.ndarray) -> tuple[list[Any], list[np.ndarray]]:
         """The stacked network's weights and biases from :meth:`gather`'s concatenation of the parameters."""
-        return [values[w] for w in self.weights], [values[b].sum(axis=2) for b in self.biases]
+        return [_take(values, w) for w in self.weights], [values[b].sum(axis=2) for b in self.biases]
 
     def gather(self, tensors: list[th.Tensor | None]) -> np.ndarray:
         """Concatenation of one tensor per parameter (``None``: zeros), plus the structural zero."""
@@ -384,12 +555,17 @@ class _FlatNet:
         self.mask = layout.mask_jumpstart if laterals_frozen else layout.mask_main
         # The backward multiplies by every layer's transposed weights (the second layer's rows of
         # the trained module only): kept contiguous, updated with the weights at every step.
+        # (Factored layers multiply by their arrays' transposed views instead.)
         first = layout.segments[0].cols
         self.transposed = [np.empty(0, dtype=np.float32)] + [
-            np.ascontiguousarray((w if layer > 1 else w[:, first, :]).transpose(0, 2, 1))
+            np.empty(0, dtype=np.float32)
+            if isinstance(w, Factored)
+            else np.ascontiguousarray((w if layer > 1 else w[:, first, :]).transpose(0, 2, 1))
             for layer, w in enumerate(self.weights)
             if layer > 0
         ]
+        #: The modules' inputs of every Factored layer in the last forward (for the backward).
+        self.inputs: dict[int, np.ndarray] = {}
 
     @property
     def log_std(self) -> np.ndarray:
@@ -398,7 +574,8 @@ class _FlatNet:
     def forward(self, x: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
         """Every layer's activations (input first) and the heads' output, actor and critic on axis 0."""
         hs = [x]
-        return hs, dense_forward(self.weights, self.biases, x, hs)
+        self.inputs = {}
+        return hs, dense_forward(self.weights, self.biases, x, hs, self.inputs)
 
     def gradient(self, hs: list[np.ndarray], d_out: np.ndarray, d_log_std: np.ndarray) -> np.ndarray:
         """The flat vector's gradient, given the loss's gradient at the heads and at the log-std."""
@@ -418,6 +595,16 @@ class _FlatNet:
                 if layer < n_layers - 1:
                     grad *= _tanh_slope(hs[layer + 1])
                 g_cols = grad[:, :, seg.cols]
+                weights = self.weights[layer]
+                if isinstance(weights, Factored):
+                    assert seg.module is not None
+                    d_mix, d_down, grad = factored_backward(grad, hs[layer], self.inputs[layer], weights, seg.module)
+                    grads[2 * layer] = d_mix
+                    bias = np.add.reduce(g_cols, axis=1)[:, :, None].repeat(seg.bias_shape[2], axis=2)
+                    grads[2 * layer + 1] = np.concatenate([bias.reshape(-1), d_down.reshape(-1)])
+                    if layer == 1:
+                        grad = grad[:, :, first]
+                    continue
                 grads[2 * layer] = matmul(hs[layer][:, :, seg.rows].transpose(0, 2, 1), g_cols)
                 grad = matmul(grad, self.transposed[layer])
             # Every bias row of a unit (own and per-lateral) gets the unit's gradient.
@@ -440,6 +627,11 @@ class _FlatNet:
         first = self.layout.segments[0].cols
         for seg in self.layout.segments:
             weights = self.weights[seg.layer]
+            if isinstance(weights, Factored):
+                weights.mix[:, seg.module] = theta[seg.weight].reshape(seg.weight_shape)
+                weights.down[:, :, seg.down_cols] = theta[seg.down].reshape(seg.down_shape)
+                self.biases[seg.layer][:, seg.cols] = np.add.reduce(theta[seg.bias].reshape(seg.bias_shape), axis=2)
+                continue
             weights[:, seg.rows, seg.cols] = theta[seg.weight].reshape(seg.weight_shape)
             self.biases[seg.layer][:, seg.cols] = np.add.reduce(theta[seg.bias].reshape(seg.bias_shape), axis=2)
             if seg.layer > 1:
@@ -541,7 +733,8 @@ class FusedPPOUpdate:
         seen: set[int] = set()
         total = 0
         for layout in self._layouts.values():
-            for array in (*layout.weights, *layout.biases):
+            arrays = [a for w in layout.weights for a in (w[:2] if isinstance(w, Factored) else (w,))]
+            for array in (*arrays, *layout.biases):
                 if id(array) not in seen:
                     seen.add(id(array))
                     total += array.nbytes

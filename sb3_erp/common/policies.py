@@ -97,8 +97,8 @@ class BPNNPolicy(ActorCriticPolicy):
         the ``k`` modules before it in task order, cyclically, not from every other module
         (:mod:`sb3_erp.common.bpnn`); the fused path then stacks only the modules a task reads.
     :param lateral_rank: low-rank laterals (off by default): the laterals into each layer of a
-        module as one map ``A B`` of this rank (:mod:`sb3_erp.common.bpnn`); such a policy trains
-        on SB3's own rollouts and updates (the fused path has no factored products).
+        module as one map ``A B`` of this rank (:mod:`sb3_erp.common.bpnn`), computed factored
+        on both paths.
     :param task: the task active at construction.
     """
 
