@@ -30,13 +30,13 @@ from torch import nn
 from sb3_erp.common import fused_update
 from sb3_erp.common.fused_update import (
     FusedPPOUpdate,
-    _normalized_per_minibatch,
+    MinibatchTerms,
     _rollout_data,
     _tanh_slope,
     hidden_forward,
+    ppo_epochs,
     training_unsupported_reason,
 )
-from sb3_erp.common.vec_env import clip_ufunc
 
 if TYPE_CHECKING:
     from sb3_erp.common.policies import SharedMlpPolicy
@@ -351,44 +351,20 @@ class FusedSharedUpdate:
         task_of_row = data[:, d - policy.n_tasks : d].argmax(axis=1)
         head_col = np.asarray(policy.head_of_task, dtype=np.float32)[task_of_row]
         data = np.concatenate([data, head_col[:, None]], axis=1)
-        n = data.shape[0]
         ent_coef, vf_coef, max_norm = float(model.ent_coef), float(model.vf_coef), float(model.max_grad_norm)
-        records: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]] = []
-        approx_kl_divs: list[float] = []
-        last_epoch = 0
-        stop = False
-        for epoch in range(model.n_epochs):
-            approx_kl_divs, last_epoch = [], len(records)
-            # As RolloutBuffer.get: one permutation per epoch, minibatches in its order.
-            epoch_rows = data[np.random.permutation(n)]
-            epoch_advantages = epoch_rows[:, d + width + 1]
-            if model.normalize_advantage:
-                epoch_advantages = _normalized_per_minibatch(epoch_advantages, model.batch_size)
-            for start in range(0, n, model.batch_size):
-                rows = epoch_rows[start : start + model.batch_size]
-                size = rows.shape[0]
-                old_log_prob, returns = rows[:, d + width], rows[:, d + width + 2]
-                advantages = epoch_advantages[start : start + model.batch_size]
-                batch = _Minibatch(net, rows[:, :d], rows[:, d : d + width], rows[:, -1].astype(np.int64))
-                log_ratio = batch.log_prob - old_log_prob
-                ratio = np.exp(log_ratio)
-                pg1 = advantages * ratio
-                pg2 = advantages * clip_ufunc(ratio, 1 - clip_range, 1 + clip_range)
-                error = batch.values - returns
-                records.append((np.minimum(pg1, pg2), ratio, error, log_ratio, -float(np.mean(batch.entropy))))
-                if model.target_kl is not None:
-                    approx_kl_divs.append(float(np.mean((ratio - 1) - log_ratio)))
-                    if approx_kl_divs[-1] > 1.5 * model.target_kl:
-                        stop = True
-                        if model.verbose >= 1:
-                            print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_divs[-1]:.2f}")
-                        break
-                # min() passes the gradient of the unclipped term where it is the smaller one.
-                d_log_prob = (-1.0 / size) * advantages * (pg1 <= pg2) * ratio
+
+        def minibatch(rows: np.ndarray, advantages: np.ndarray) -> MinibatchTerms:
+            size = rows.shape[0]
+            old_log_prob, returns = rows[:, d + width], rows[:, d + width + 2]
+            batch = _Minibatch(net, rows[:, :d], rows[:, d : d + width], rows[:, -1].astype(np.int64))
+            error = batch.values - returns
+
+            def step(d_log_prob: np.ndarray) -> None:
                 batch.backward(net, d_log_prob, (2.0 * vf_coef / size) * error, ent_coef)
                 net.adam_step([0, *(1 + h for h, _, _ in batch.present)], lr, beta1, beta2, eps, max_norm)
-            model._n_updates += 1
-            if stop:
-                break
+
+            return batch.log_prob - old_log_prob, error, -float(np.mean(batch.entropy)), step
+
+        records, last_epoch, approx_kl_divs = ppo_epochs(model, data, d + width + 1, clip_range, minibatch)
         net.write_back(optimizer)
         FusedPPOUpdate._log(model, records, last_epoch, approx_kl_divs, clip_range, vf_coef, ent_coef)

@@ -686,6 +686,64 @@ def _normalized_per_minibatch(advantages: np.ndarray, batch_size: int) -> np.nda
     return out
 
 
+#: One minibatch's PPO terms for :func:`ppo_epochs`: its log-ratios, value errors, entropy loss,
+#: and what takes the step given the loss's gradient at the log-probabilities.
+MinibatchTerms = tuple[np.ndarray, np.ndarray, float, Callable[[np.ndarray], None]]
+#: What :func:`ppo_epochs` records per minibatch: clipped surrogate, ratio, value error,
+#: log-ratio, entropy loss (for :meth:`FusedPPOUpdate._log`).
+Records = list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]]
+
+
+def ppo_epochs(
+    model: MultiTaskPPO,
+    data: np.ndarray,
+    advantage_column: int,
+    clip_range: float,
+    minibatch: Callable[[np.ndarray, np.ndarray], MinibatchTerms],
+) -> tuple[Records, int, list[float]]:
+    """``PPO.train``'s epochs and minibatches over the rollout rows ``data``: one permutation per
+    epoch (as ``RolloutBuffer.get``), advantages normalised per minibatch, the clipped surrogate,
+    ``target_kl``'s early stop; the network's part is ``minibatch``.
+
+    :param model: the algorithm (its ``n_epochs``, ``batch_size``, ``normalize_advantage``,
+        ``target_kl``; its ``_n_updates`` is counted).
+    :param data: one row per sample, the advantages in ``advantage_column``.
+    :param clip_range: PPO's clip range.
+    :param minibatch: given a minibatch's rows and normalised advantages, its terms (the forward).
+    :return: the records of every minibatch, where the last epoch's start, its KL estimates.
+    """
+    n = data.shape[0]
+    records: Records = []
+    approx_kl_divs: list[float] = []
+    last_epoch = 0
+    for epoch in range(model.n_epochs):
+        approx_kl_divs, last_epoch = [], len(records)
+        epoch_rows = data[np.random.permutation(n)]
+        epoch_advantages = epoch_rows[:, advantage_column]
+        if model.normalize_advantage:
+            epoch_advantages = _normalized_per_minibatch(epoch_advantages, model.batch_size)
+        for start in range(0, n, model.batch_size):
+            rows = epoch_rows[start : start + model.batch_size]
+            advantages = epoch_advantages[start : start + model.batch_size]
+            size = rows.shape[0]
+            log_ratio, error, entropy_loss, step = minibatch(rows, advantages)
+            ratio = np.exp(log_ratio)
+            pg1 = advantages * ratio
+            pg2 = advantages * clip_ufunc(ratio, 1 - clip_range, 1 + clip_range)
+            records.append((np.minimum(pg1, pg2), ratio, error, log_ratio, entropy_loss))
+            if model.target_kl is not None:
+                approx_kl_divs.append(float(np.mean((ratio - 1) - log_ratio)))
+                if approx_kl_divs[-1] > 1.5 * model.target_kl:
+                    if model.verbose >= 1:
+                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_divs[-1]:.2f}")
+                    model._n_updates += 1
+                    return records, last_epoch, approx_kl_divs
+            # min() passes the gradient of the unclipped term where it is the smaller one (ties included).
+            step((-1.0 / size) * advantages * (pg1 <= pg2) * ratio)
+        model._n_updates += 1
+    return records, last_epoch, approx_kl_divs
+
+
 def _same_tensors(a: list[th.Tensor], b: list[th.Tensor]) -> bool:
     return len(a) == len(b) and all(x is y for x, y in zip(a, b))
 
@@ -755,78 +813,56 @@ class FusedPPOUpdate:
         lr, betas, eps = float(group["lr"]), tuple(group["betas"]), float(group["eps"])
         net = _FlatNet(layout, optimizer, policy.laterals_frozen)
         data = _rollout_data(model)
-        n = data.shape[0]
         d, a, ac = layout.in_dim, layout.action_dim, layout.action_columns
         ent_coef, vf_coef, max_norm = float(model.ent_coef), float(model.vf_coef), float(model.max_grad_norm)
         entropy_const = a * (0.5 + _LOG_SQRT_2PI)
-        records: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]] = []
-        approx_kl_divs: list[float] = []
-        last_epoch = 0
-        d_out = np.zeros((2, 0, 0), dtype=np.float32)
-        stop = False
-        for epoch in range(model.n_epochs):
-            approx_kl_divs, last_epoch = [], len(records)
-            # As RolloutBuffer.get: one permutation per epoch, minibatches in its order.
-            epoch_rows = data[np.random.permutation(n)]
-            epoch_advantages = epoch_rows[:, d + ac + 1]
-            if model.normalize_advantage:
-                epoch_advantages = _normalized_per_minibatch(epoch_advantages, model.batch_size)
-            for start in range(0, n, model.batch_size):
-                rows = epoch_rows[start : start + model.batch_size]
-                x, actions = rows[:, :d], rows[:, d : d + ac]
-                old_log_prob, returns = rows[:, d + ac], rows[:, d + ac + 2]
-                advantages = epoch_advantages[start : start + model.batch_size]
-                size = rows.shape[0]
-                hs, out = net.forward(x)
-                if layout.discrete:
-                    # Categorical(logits): log p = logits - logsumexp(logits), as torch computes it.
-                    shifted = out[0] - out[0].max(axis=1, keepdims=True)
-                    log_p = shifted - np.log(np.add.reduce(np.exp(shifted), axis=1, keepdims=True))
-                    p = np.exp(log_p)
-                    chosen = actions[:, 0].astype(np.int64)
-                    log_ratio = log_p[np.arange(size), chosen] - old_log_prob
-                    entropy = -np.add.reduce(p * log_p, axis=1)
-                    entropy_loss = -float(np.mean(entropy))
-                else:
-                    log_std = net.log_std
-                    inv_var = np.exp(-2.0 * log_std)
-                    diff = actions - out[0]
-                    z2 = diff * diff * inv_var
-                    log_std_sum = np.add.reduce(log_std)
-                    log_ratio = -0.5 * np.add.reduce(z2, axis=1) - (log_std_sum + a * _LOG_SQRT_2PI) - old_log_prob
-                    entropy_loss = -(entropy_const + float(log_std_sum))
-                ratio = np.exp(log_ratio)
-                pg1 = advantages * ratio
-                pg2 = advantages * clip_ufunc(ratio, 1 - clip_range, 1 + clip_range)
-                error = out[1, :, 0] - returns
-                records.append((np.minimum(pg1, pg2), ratio, error, log_ratio, entropy_loss))
-                if model.target_kl is not None:
-                    approx_kl_divs.append(float(np.mean((ratio - 1) - log_ratio)))
-                    if approx_kl_divs[-1] > 1.5 * model.target_kl:
-                        stop = True
-                        if model.verbose >= 1:
-                            print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_divs[-1]:.2f}")
-                        break
-                # loss = pg loss + ent_coef * entropy loss + vf_coef * value loss; min() passes the
-                # gradient of the unclipped term where it is the smaller one (ties included).
-                d_log_prob = (-1.0 / size) * advantages * (pg1 <= pg2) * ratio
-                if d_out.shape[1:] != out.shape[1:]:
-                    d_out = np.zeros(out.shape, dtype=np.float32)
+        d_out = [np.zeros((2, 0, 0), dtype=np.float32)]  # reused while the minibatch size stays
+
+        def minibatch(rows: np.ndarray, advantages: np.ndarray) -> MinibatchTerms:
+            x, actions = rows[:, :d], rows[:, d : d + ac]
+            old_log_prob, returns = rows[:, d + ac], rows[:, d + ac + 2]
+            size = rows.shape[0]
+            hs, out = net.forward(x)
+            if layout.discrete:
+                # Categorical(logits): log p = logits - logsumexp(logits), as torch computes it.
+                shifted = out[0] - out[0].max(axis=1, keepdims=True)
+                log_p = shifted - np.log(np.add.reduce(np.exp(shifted), axis=1, keepdims=True))
+                p = np.exp(log_p)
+                chosen = actions[:, 0].astype(np.int64)
+                log_ratio = log_p[np.arange(size), chosen] - old_log_prob
+                entropy = -np.add.reduce(p * log_p, axis=1)
+                entropy_loss = -float(np.mean(entropy))
+            else:
+                log_std = net.log_std
+                inv_var = np.exp(-2.0 * log_std)
+                diff = actions - out[0]
+                z2 = diff * diff * inv_var
+                log_std_sum = np.add.reduce(log_std)
+                log_ratio = -0.5 * np.add.reduce(z2, axis=1) - (log_std_sum + a * _LOG_SQRT_2PI) - old_log_prob
+                entropy_loss = -(entropy_const + float(log_std_sum))
+            error = out[1, :, 0] - returns
+
+            def step(d_log_prob: np.ndarray) -> None:
+                # loss = pg loss + ent_coef * entropy loss + vf_coef * value loss.
+                if d_out[0].shape[1:] != out.shape[1:]:
+                    d_out[0] = np.zeros(out.shape, dtype=np.float32)
+                grad = d_out[0]
                 if layout.discrete:
                     # d log p_a / d logits = onehot(a) - p; the entropy term -ent_coef * mean(H)
                     # has d/d logits_j = ent_coef / size * p_j (log p_j + H).
                     d_logits = -d_log_prob[:, None] * p
                     d_logits[np.arange(size), chosen] += d_log_prob
-                    d_out[0] = d_logits + (ent_coef / size) * p * (log_p + entropy[:, None])
+                    grad[0] = d_logits + (ent_coef / size) * p * (log_p + entropy[:, None])
                     d_log_std = np.zeros(0, dtype=np.float32)
                 else:
-                    d_out[0] = d_log_prob[:, None] * diff * inv_var
+                    grad[0] = d_log_prob[:, None] * diff * inv_var
                     d_log_std = np.add.reduce(d_log_prob[:, None] * (z2 - 1.0), axis=0) - ent_coef
-                d_out[1, :, 0] = (2.0 * vf_coef / size) * error
-                net.adam_step(net.gradient(hs, d_out, d_log_std), lr, betas, eps, max_norm)
-            model._n_updates += 1
-            if stop:
-                break
+                grad[1, :, 0] = (2.0 * vf_coef / size) * error
+                net.adam_step(net.gradient(hs, grad, d_log_std), lr, betas, eps, max_norm)
+
+            return log_ratio, error, entropy_loss, step
+
+        records, last_epoch, approx_kl_divs = ppo_epochs(model, data, d + ac + 1, clip_range, minibatch)
         net.write_back(optimizer)
         self._log(model, records, last_epoch, approx_kl_divs, clip_range, vf_coef, ent_coef)
 
