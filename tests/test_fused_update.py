@@ -69,7 +69,7 @@ def _snapshot(model):
     )
 
 
-def _compare(model, phase_laterals_frozen, atol=2e-6):
+def _compare(model, phase_laterals_frozen, atol=2e-6, moment_atol=1e-9):
     assert unsupported_reason(model) is None
     model.policy.freeze_laterals(phase_laterals_frozen)
     state = _snapshot(model)
@@ -94,7 +94,9 @@ def _compare(model, phase_laterals_frozen, atol=2e-6):
         sa, sb = fused[1][i], reference[1][i]
         assert sa.keys() == sb.keys(), names[id(p)]
         for key in sa:
-            np.testing.assert_allclose(sa[key].numpy(), sb[key].numpy(), rtol=1e-4, atol=1e-9, err_msg=f"{names[id(p)]} {key}")
+            np.testing.assert_allclose(
+                sa[key].numpy(), sb[key].numpy(), rtol=1e-4, atol=moment_atol, err_msg=f"{names[id(p)]} {key}"
+            )
         if id(p) not in trainable:
             saved = before_optim["state"].get(i)
             if saved is None:
