@@ -368,3 +368,23 @@ def test_fused_categorical_training_equals_sb3():
         np.testing.assert_allclose(
             getattr(fused.rollout_buffer, name), getattr(reference.rollout_buffer, name), rtol=1e-5, atol=1e-5, err_msg=name
         )
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_layouts_over_their_budget_say_so_once(batched):
+    """Task-first layouts rebuilt because they do not fit the byte budget: one warning that names
+    the way out; batched evaluation's canonical layouts share their hidden layers and say nothing."""
+    import warnings
+
+    model = MultiTaskPPO(
+        "BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0), jumpstart_iterations=1, n_steps=50, batch_size=50,
+        n_epochs=1, seed=0, batched_evaluation=batched,
+    )  # fmt: skip
+    model._fused.max_layout_bytes = 1  # room for one layout at a time
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model.learn(10**9, callback=[ScriptedTaskCallback([0, 1, 2, 0, 1]), StopAfter(8)])
+    budget = [w for w in caught if "exceed their byte budget" in str(w.message)]
+    assert len(budget) == (0 if batched else 1)
+    if not batched:
+        assert "batched_evaluation=True" in str(budget[0].message)

@@ -30,6 +30,7 @@ path does not cover (other activations, value clipping, gSDE, ...): then SB3's `
 from __future__ import annotations
 
 import math
+import warnings
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -761,6 +762,9 @@ class FusedPPOUpdate:
 
     def __init__(self) -> None:
         self._layouts: OrderedDict[tuple[int, bool], _Layout] = OrderedDict()
+        #: Layouts evicted for the byte budget (a rebuild of one of them means the layouts thrash).
+        self._evicted: set[tuple[int, bool]] = set()
+        self._warned = False
 
     def layout(self, policy: BPNNPolicy, task: int, canonical: bool = False) -> _Layout:
         """The index maps of ``task`` in ``policy`` (rebuilt if its parameters are other tensors).
@@ -779,10 +783,20 @@ class FusedPPOUpdate:
                     if other_canonical and _same_tensors(other.params, params):
                         shared = list(zip(other.weights[:-1], other.biases[:-1]))
                         break
+            if key in self._evicted and not canonical and not self._warned:
+                self._warned = True
+                warnings.warn(
+                    f"the fused path's task-first layouts of {policy.n_tasks} tasks exceed their byte budget "
+                    f"(FusedPPOUpdate.max_layout_bytes, {self.max_layout_bytes // 2**20} MB) and are rebuilt as "
+                    "the tasks take turns; batched_evaluation=True shares one set of hidden layers between all "
+                    "tasks (docs/PERFORMANCE.md)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
             layout = self._layouts[key] = _Layout(policy, task, canonical, shared)  # inserted last
             # Only a new layout can take the maps over the budget: evict here, not at every call.
             while len(self._layouts) > 1 and self._layout_bytes() > self.max_layout_bytes:
-                self._layouts.popitem(last=False)
+                self._evicted.add(self._layouts.popitem(last=False)[0])
         else:
             self._layouts.move_to_end(key)
         return layout
