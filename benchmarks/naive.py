@@ -63,9 +63,9 @@ class NaiveMultiTask:
         self.steps += model.n_steps * model.n_envs
         evaluate = self.iterations % self.eval_every == 0
         self.iterations += 1
+        if not evaluate:
+            return
         for k, (other, env) in enumerate(zip(self.models, self.envs)):
-            if not evaluate:
-                break
             if k == task:
                 continue
             obs = self.obs[k]

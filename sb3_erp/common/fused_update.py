@@ -193,15 +193,25 @@ def factored_backward(
     return d_mix, d_down, dh
 
 
-def head_forward(h: np.ndarray, weight: np.ndarray | Factored, bias: np.ndarray) -> np.ndarray:
+def head_forward(
+    h: np.ndarray,
+    weight: np.ndarray | Factored,
+    bias: np.ndarray,
+    inputs: dict[int, np.ndarray] | None = None,
+    layer: int = -1,
+) -> np.ndarray:
     """A stacked head's output ``(2, batch, out)`` on the last hidden layer ``h``.
 
     :param h: the last hidden layer ``(2, batch, width)``.
     :param weight: the head's ``(2, width, out)`` weights, or its :class:`Factored` arrays.
     :param bias: its ``(2, out)`` biases.
+    :param inputs: if given and the head is :class:`Factored`, its modules' inputs go in under ``layer``.
+    :param layer: the head's index among the layers.
     """
     if isinstance(weight, Factored):
-        out = factored_forward(h, weight)[0]
+        out, head_inputs = factored_forward(h, weight)
+        if inputs is not None:
+            inputs[layer] = head_inputs
         np.add(out, bias[:, None, :], out=out)
         return out
     return matmul(h, weight) + bias[:, None, :]
@@ -223,11 +233,7 @@ def dense_forward(
     :param inputs: if given, the modules' inputs of every :class:`Factored` layer, by layer.
     """
     h = hidden_forward(weights[:-1], biases[:-1], x, activations, inputs)
-    if inputs is not None and isinstance(weights[-1], Factored):
-        out, inputs[len(weights) - 1] = factored_forward(h, weights[-1])
-        np.add(out, biases[-1][:, None, :], out=out)
-        return out
-    return head_forward(h, weights[-1], biases[-1])
+    return head_forward(h, weights[-1], biases[-1], inputs, len(weights) - 1)
 
 
 def hidden_forward(
@@ -440,13 +446,17 @@ class _Layout:
                             w_idx[n, j * previous : (j + 1) * previous, cols] = w[:, s * previous : (s + 1) * previous].T
                 else:
                     w_idx[n, i * previous : (i + 1) * previous, cols] = w.T
-                if fused and module.subset:
-                    rows = b.T.copy()
-                    rows[:, [t for t in range(nets[0].n_tasks) if t != m and t not in module.sources]] = self.zero
-                    b_idx[n, cols, :] = rows
-                else:
-                    b_idx[n, cols, :] = b.T if fused else b[:, None]
+                b_idx[n, cols, :] = self._bias_rows(module, b) if fused else b[:, None]
         return w_idx, b_idx
+
+    def _bias_rows(self, module: Any, b: np.ndarray) -> np.ndarray:
+        """A lateral layer's bias labels ``b`` ``(n_tasks, width)`` as ``(width, n_tasks)`` rows,
+        the rows of modules that send ``module`` no laterals as structural zeros."""
+        if not module.subset:
+            return b.T
+        rows = b.T.copy()
+        rows[:, [t for t in range(module.n_tasks) if t != module.index and t not in module.sources]] = self.zero
+        return rows
 
     def _factored_segment(
         self, layer: int, w_idx: Factored, b_idx: np.ndarray, position: int | None, labels: list[np.ndarray], start: int
@@ -502,9 +512,7 @@ class _Layout:
                 units = own.shape[0]  # the critic's head has one, the actor's the action's size
                 mix[n, i, :previous, :units] = own.T
                 mix[n, i, previous:, :units] = label(module.ups[layer]).T
-                rows = label(module.biases[layer]).T.copy()
-                rows[:, [t for t in range(n_tasks) if t != m and t not in module.sources]] = self.zero
-                b_idx[n, i * width : i * width + units, :] = rows
+                b_idx[n, i * width : i * width + units, :] = self._bias_rows(module, label(module.biases[layer]))
         return Factored(down, mix, order.index(task) if head else None), b_idx
 
     def dense(self, values: np.ndarray) -> tuple[list[Any], list[np.ndarray]]:
