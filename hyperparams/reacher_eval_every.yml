@@ -2,8 +2,10 @@
 # protocol: reacher.yml's erp-bpnn with the other tasks evaluated at every 3rd main-loop
 # iteration only (2 of 5 episodes evaluation instead of 2 of 3). Compare with erp-bpnn and
 # random-bpnn of reacher.yml, whose runs are committed in docs/results/runs/.
-#   sb3-erp reproduce --config hyperparams/reacher_eval_every.yml --methods erp-bpnn-eval3 --seeds 3
-erp-bpnn-eval3:
+# random-bpnn-eval3 and random-mlp-eval3 are the random baselines with the same eval_every, so
+# that the budget effect (more training episodes) and the selection effect are told apart.
+#   sb3-erp reproduce --config hyperparams/reacher_eval_every.yml --seeds 5
+erp-bpnn-eval3: &eval3
   envs: [sb3_erp/Reacher2DoF-v0, sb3_erp/Reacher3DoF-v0, sb3_erp/Reacher4DoF-v0]
   n_envs: 8
   normalize: true
@@ -28,3 +30,12 @@ erp-bpnn-eval3:
   checkpoint_every: 1
   fused: true
   eval_every: 3
+
+random-bpnn-eval3:
+  <<: *eval3
+  task_selection: random
+
+random-mlp-eval3:
+  <<: *eval3
+  policy: 'IndependentMlpPolicy'
+  task_selection: random

@@ -5,23 +5,33 @@ from sb3_erp.common.callbacks import (
     ERPCallback,
     MultiTaskCallback,
     RandomTaskCallback,
+    RoundRobinTaskCallback,
     ScriptedTaskCallback,
     StopTrainingOnEpisodes,
     TaskEvalCallback,
     TaskSelectionCallback,
+    TSCLOnlineCallback,
+    TSCLSamplingCallback,
+    TSCLWindowCallback,
 )
-from sb3_erp.mt_ppo import BPNNPolicy, IndependentMlpPolicy, MultiTaskPPO
+from sb3_erp.mt_ppo import PAPER_HYPERPARAMS, BPNNPolicy, IndependentMlpPolicy, MultiTaskPPO, SharedMlpPolicy
 from sb3_erp.version import __version__
 
 __all__ = [
+    "PAPER_HYPERPARAMS",
     "BPNNPolicy",
     "ERPCallback",
     "IndependentMlpPolicy",
     "MultiTaskCallback",
     "MultiTaskPPO",
     "RandomTaskCallback",
+    "RoundRobinTaskCallback",
     "ScriptedTaskCallback",
+    "SharedMlpPolicy",
     "StopTrainingOnEpisodes",
+    "TSCLOnlineCallback",
+    "TSCLSamplingCallback",
+    "TSCLWindowCallback",
     "TaskEvalCallback",
     "TaskSelectionCallback",
     "__version__",

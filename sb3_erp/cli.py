@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -11,6 +12,7 @@ from typing import Any
 from sb3_erp.common.checkpoint import CheckpointError
 from sb3_erp.config import DEFAULT_CONFIG, ConfigError, load_config
 from sb3_erp.ray_backend import MissingExtraError
+from sb3_erp.report import ReportError
 from sb3_erp.run_folder import RunFolderError
 
 DEFAULT_METHOD = "erp-bpnn"
@@ -22,7 +24,7 @@ def _train(args: argparse.Namespace) -> int:
 
     from sb3_erp.config import read_run_config
     from sb3_erp.run import train
-    from sb3_erp.run_folder import CONFIG
+    from sb3_erp.run_folder import CONFIG, is_finished, metric_rows
 
     if args.resume:
         out = Path(args.resume)
@@ -41,6 +43,8 @@ def _train(args: argparse.Namespace) -> int:
         method = args.method or DEFAULT_METHOD
         config = load_config(args.config or DEFAULT_CONFIG, method, overrides)
         out = Path(args.out) if args.out else Path("runs") / method / f"seed{config.seed}"
+    args.run_dir = out  # for the message of a full disk (main)
+    rows_before = metric_rows(out) if args.resume and is_finished(out) else None
     model, stopped_by = train(
         config,
         out,
@@ -56,6 +60,9 @@ def _train(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 128 + stopped_by
+    if rows_before is not None and model.iteration == rows_before:
+        print(f"the run in {out} has already finished ({model.num_episodes} episodes, {model.iteration} iterations)")
+        return 0
     print(f"trained for {model.num_episodes} episodes ({model.iteration} iterations); results in {out}")
     return 0
 
@@ -354,9 +361,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"sb3-erp: config error: {exc}", file=sys.stderr)
         return 2
-    except (CheckpointError, RunFolderError, MissingExtraError) as exc:
+    except (CheckpointError, RunFolderError, MissingExtraError, ReportError) as exc:
         print(f"sb3-erp: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        # Whatever was being written, the last checkpoint is whole (checkpoints are replaced atomically).
+        run = getattr(args, "run_dir", None)
+        resume = f"; then continue with: sb3-erp train --resume {run}" if run is not None else ""
+        print(f"sb3-erp: {exc.strerror or exc}{resume}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

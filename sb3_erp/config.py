@@ -30,29 +30,35 @@ class ConfigError(ValueError):
 
 @dataclass
 class TrainConfig:
-    """Everything a run depends on. Field names are the YAML keys."""
+    """Everything a run depends on. Field names are the YAML keys.
+
+    A key left out takes ``MultiTaskPPO``'s default, as rl-zoo3 leaves SB3's (SB3's PPO
+    defaults, modules of [64, 64]); ``hyperparams/reacher.yml`` spells out the paper's values.
+    """
 
     envs: list[str] = field(
         default_factory=lambda: ["sb3_erp/Reacher2DoF-v0", "sb3_erp/Reacher3DoF-v0", "sb3_erp/Reacher4DoF-v0"]
     )
-    n_envs: int = 8
+    n_envs: int = 1
     normalize: bool = True
     policy: str = "BPNNPolicy"
-    policy_kwargs: str = "dict(net_arch=[2, 2, 2], activation_fn=nn.Tanh)"
-    #: Episode budget across tasks (training and evaluation); ``null`` for none.
-    n_episodes: int | None = 100_000
+    #: The policy's keyword arguments, a Python expression (rl-zoo3's); ``dict()``: its defaults.
+    policy_kwargs: str = "dict()"
+    #: Episode budget across tasks (training and evaluation); ``null`` for none. At least one of
+    #: ``n_episodes`` and ``n_timesteps`` is set; the run stops at the first one reached.
+    n_episodes: int | None = None
     #: Step budget across tasks (rl-zoo3's key), checked at iteration ends; ``null`` for none.
     n_timesteps: int | None = None
-    n_steps: int = 100
-    batch_size: int = 32
-    n_epochs: int = 5
-    gamma: float = 0.9
-    gae_lambda: float = 1.0
-    learning_rate: float | str = 1.04019e-4
-    clip_range: float | str = 0.3
-    ent_coef: float = 7.52585e-08
-    vf_coef: float = 0.950368
-    max_grad_norm: float = 0.9
+    n_steps: int = 2048
+    batch_size: int = 64
+    n_epochs: int = 10
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    learning_rate: float | str = 3e-4
+    clip_range: float | str = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
     jumpstart_iterations: int = 20
     task_selection: str = "erp"
     window: int = 5
@@ -284,7 +290,33 @@ def policy_kwargs(config: TrainConfig, where: str = "config") -> dict[str, Any]:
         raise ConfigError(f"{where}: policy_kwargs {config.policy_kwargs!r} is not a valid expression: {exc}") from None
     if not isinstance(value, dict):
         raise ConfigError(f"{where}: policy_kwargs must evaluate to a dict, got {type(value).__name__}")
+    accepted = policy_keywords(config.policy)
+    for key in value:
+        if key not in accepted:
+            hint = difflib.get_close_matches(str(key), sorted(accepted), n=1)
+            raise ConfigError(
+                f"{where}: policy_kwargs: {config.policy} has no argument {key!r}"
+                + (f" (did you mean {hint[0]!r}?)" if hint else "")
+            )
     return value
+
+
+def policy_keywords(policy: str) -> set[str]:
+    """The keyword arguments a config's ``policy_kwargs`` may give ``policy`` (its constructor's,
+    through every ``**kwargs`` it passes on, less what ``MultiTaskPPO`` fills in)."""
+    import inspect
+
+    from sb3_erp import mt_ppo
+
+    names: set[str] = set()
+    for cls in getattr(mt_ppo, policy).__mro__:
+        if "__init__" not in vars(cls):
+            continue
+        parameters = inspect.signature(cls.__init__).parameters.values()
+        names |= {p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+        if not any(p.kind is p.VAR_KEYWORD for p in parameters):
+            break
+    return names - {"self", "observation_space", "action_space", "lr_schedule", "action_spaces", "task"}
 
 
 def read_run_config(path: str | Path) -> TrainConfig:

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from gymnasium.error import DependencyNotInstalled
 
 FORMATS = ("mp4", "gif")
 
@@ -63,7 +64,15 @@ def play(view: Any, env: Any, episodes: int) -> list[np.ndarray]:
     :param episodes: episodes to play.
     """
     obs = env.reset()
-    frame = env.render()
+    try:
+        frame = env.render()
+    except DependencyNotInstalled as exc:
+        from sb3_erp.ray_backend import MissingExtraError
+
+        raise MissingExtraError(
+            f"rendering task {view.task_name} needs a package that is not installed ({exc}): "
+            'pip install "sb3-erp[render]" installs what every shipped task set renders with'
+        ) from None
     if frame is None:
         raise ValueError(f"the env of task {view.task_name} renders no rgb_array frames")
     frames = [frame]

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import csv
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -76,10 +76,70 @@ def find_runs(root: Path, finished_only: bool = False) -> dict[str, dict[int, Pa
     """
     runs: dict[str, dict[int, Path]] = {}
     for run in sorted({p.parent for p in root.glob("*/seed*/metrics.csv*")}):
-        if metrics_file(run) is None or (finished_only and not is_finished_record(run)):
+        seed = run.name.removeprefix("seed")
+        if not seed.isdigit() or metrics_file(run) is None or (finished_only and not is_finished_record(run)):
             continue
-        runs.setdefault(run.parent.name, {})[int(run.name.removeprefix("seed"))] = run
+        runs.setdefault(run.parent.name, {})[int(seed)] = run
     return runs
+
+
+class ReportError(ValueError):
+    """A folder that ``report`` cannot read as runs, with what it expected."""
+
+
+def _no_runs(roots: Sequence[Path]) -> ReportError:
+    """The error for folders holding no ``<method>/seed<k>/`` runs, saying what they hold instead."""
+    for root in roots:
+        if metrics_file(root) is not None:
+            return ReportError(
+                f"{root} is one run; report reads a folder of runs laid out as <method>/seed<k>/ "
+                f"(e.g. {root.parent.parent if root.parent.name else root.parent})"
+            )
+        if metrics_file(root.parent) is None and any(root.glob("seed*/metrics.csv*")):
+            return ReportError(f"{root} holds the seeds of one method; give the folder above it ({root.parent})")
+    return ReportError(f"no runs under {', '.join(map(str, roots))} (expected <method>/seed<k>/metrics.csv)")
+
+
+#: The packages a run's ``run_info.json`` names whose versions can change its rows.
+VERSIONED = ("torch", "stable_baselines3", "gymnasium", "mujoco", "numpy")
+
+
+def installed_versions() -> dict[str, str]:
+    """The installed versions of :data:`VERSIONED`, as ``run_info.json`` writes them."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    found = {}
+    for name in VERSIONED:
+        try:
+            found[name] = version(name.replace("_", "-"))
+        except PackageNotFoundError:
+            continue
+    return found
+
+
+def _warn_versions(runs: Iterable[Path]) -> None:
+    """Warn when runs were made under versions other than the installed ones (their rows need not
+    be reproduced bit for bit here)."""
+    import json
+
+    here = installed_versions()
+    differ: dict[str, set[str]] = {}
+    for run in runs:
+        try:
+            info = json.loads((run / "run_info.json").read_text())
+        except (OSError, ValueError):
+            continue
+        for name, installed in here.items():
+            made = info.get(name)
+            if made is not None and made.split("+")[0] != installed.split("+")[0]:
+                differ.setdefault(name, set()).add(made)
+    if differ:
+        listed = "; ".join(f"{name} {', '.join(sorted(v))} (installed: {here[name]})" for name, v in sorted(differ.items()))
+        warnings.warn(
+            f"some runs were made under other versions than the installed ones: {listed}. The tables are theirs; "
+            "a re-run here may differ in the last bits (pip install -c constraints.txt gives the committed results' versions)",
+            stacklevel=3,
+        )
 
 
 def _task_names(row: dict[str, Any]) -> list[str]:
@@ -98,7 +158,7 @@ def value_at(rows: Sequence[dict[str, Any]], episodes: int, metric: str, reading
     if reading not in READINGS:
         raise ValueError(f"reading must be one of {READINGS}, got {reading!r}")
     end = next((i for i, row in enumerate(rows) if row["episodes"] >= episodes), None)
-    if end is None:
+    if end is None or f"mean/best_{metric}" not in rows[end]:
         return None
     best = max if HIGHER_IS_BETTER[metric] else min
     if reading == "mean-of-task-bests":
@@ -346,12 +406,15 @@ def _save(fig: Any, path: Path) -> Path:
 def plot_curves(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], list[dict[str, Any]]], out: Path) -> Path:
     """Figure 4: the three metrics against episodes, mean and std band over seeds per method."""
     plt = _pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    # The metrics the runs recorded (a task set other than the reachers may have only the return).
+    shown = [m for m in METRICS if any(f"mean/best_{m}" in rows[0] for rows in metrics.values() if rows)]
+    fig, axes = plt.subplots(1, len(shown), figsize=(5 * len(shown), 4), squeeze=False)
+    axes = axes[0]
     for method, seeds in runs.items():
         # Each seed's curve ends where its run got to; the mean is over the seeds present there.
         reach = max(metrics[(method, s)][-1]["episodes"] for s in seeds)
         grid = np.linspace(0, reach, 200)
-        for ax, metric in zip(axes, METRICS):
+        for ax, metric in zip(axes, shown):
             curves = []
             for s in seeds:
                 rows = [r for r in metrics[(method, s)] if r[f"mean/best_{metric}"] is not None]
@@ -367,7 +430,7 @@ def plot_curves(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int],
                 mean, std = np.nanmean(curves_arr, axis=0), np.nanstd(curves_arr, axis=0)
             ax.plot(grid, mean, label=f"{method} (n={len(curves)})")
             ax.fill_between(grid, mean - std, mean + std, alpha=0.2)
-    for ax, metric in zip(axes, METRICS):
+    for ax, metric in zip(axes, shown):
         ax.set_xlabel("episodes (all tasks)")
         ax.set_title(("max " if HIGHER_IS_BETTER[metric] else "min ") + LABELS[metric])
         ax.grid(alpha=0.3)
@@ -708,10 +771,11 @@ def report(
                 raise ValueError(f"method {method!r} is in more than one of {[str(r) for r in roots]}")
             runs[method] = seeds
     if not runs:
-        raise FileNotFoundError(f"no runs under {', '.join(map(str, roots))} (expected <method>/seed<k>/metrics.csv)")
+        raise _no_runs(roots)
     for reading in readings:
         if reading not in READINGS:
             raise ValueError(f"reading must be one of {READINGS}, got {reading!r}")
+    _warn_versions(run for seeds in runs.values() for run in seeds.values())
     order = ["erp-bpnn", "random-bpnn", "random-mlp", "mtppo"]
     runs = dict(sorted(runs.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)))
     metrics = {(m, s): read_metrics(metrics_file(run)) for m, seeds in runs.items() for s, run in seeds.items()}  # type: ignore[arg-type]
@@ -720,6 +784,13 @@ def report(
     # no Table I, IQM or improvement table, rather than tables of n/a.
     reached = any(r.get("mean/best_distance") is not None for rows in metrics.values() for r in rows)
     if reached:
+        longest = max(rows[-1]["episodes"] for rows in metrics.values() if rows)
+        if longest < THRESHOLDS[0]:
+            warnings.warn(
+                f"Table I reads the runs at {', '.join(f'{t:,}' for t in THRESHOLDS)} episodes and the longest run has "
+                f"{longest:,.0f}: every cell is n/a (the curves in fig4_metrics.png show the runs as far as they went)",
+                stacklevel=2,
+            )
         for reading, rows in tables.items():
             write_table(rows, runs, out, reading)
         write_paper_gap(tables, out)

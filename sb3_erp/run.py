@@ -22,6 +22,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch as th
 import yaml
 from stable_baselines3.common.logger import configure
@@ -40,7 +41,7 @@ from sb3_erp.common.callbacks import (
 )
 from sb3_erp.common.checkpoint import CheckpointEvery, StopOnSignal, atomic_save
 from sb3_erp.common.metrics import MetricsCallback
-from sb3_erp.config import TrainConfig, budget_dependent_keys, policy_kwargs, read_run_config, resolve_goal
+from sb3_erp.config import ConfigError, TrainConfig, budget_dependent_keys, policy_kwargs, read_run_config, resolve_goal
 from sb3_erp.envs import EPISODE_STEPS, REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, make_task_vec_env, reacher_id
 from sb3_erp.mt_ppo import MultiTaskPPO
 from sb3_erp.run_folder import (
@@ -188,6 +189,7 @@ def save_run_info(path: Path) -> None:
         "stable_baselines3": stable_baselines3.__version__,
         "gymnasium": gymnasium.__version__,
         "mujoco": mujoco.__version__,
+        "numpy": np.__version__,
         "machine": f"{platform.machine()} {platform.processor()} ({os.cpu_count()} cores)",
         "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
     }
@@ -293,9 +295,13 @@ def _train_locked(
     elif resume:
         model = MultiTaskPPO.load(legacy, envs=envs, restore_envs=True, verbose=verbose)
     else:
+        try:
+            model = MultiTaskPPO(config.policy, envs, verbose=verbose, **model_kwargs(config))
+        except (TypeError, ValueError) as exc:
+            # Before anything is written: the folder holds no run, so the corrected config can start in it.
+            raise ConfigError(f"the model cannot be built from this config: {exc}") from exc
         save_config(config, out / CONFIG)
         save_run_info(out / RUN_INFO)
-        model = MultiTaskPPO(config.policy, envs, verbose=verbose, **model_kwargs(config))
     done = model.history[-1]["episodes"] if model.history else 0
     if resume and config.n_episodes != saved.n_episodes:
         if config.n_episodes is None or config.n_episodes < done:

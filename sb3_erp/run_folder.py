@@ -73,7 +73,10 @@ def describe_run(out: str | Path) -> str:
         if isinstance(config, dict):
             selection = config.get("task_selection", "erp")
             parts.append(f"{config.get('policy', '?')} with {selection} task selection, seed {config.get('seed', '?')}")
-            parts.append(f"budget {config.get('n_episodes', '?')} episodes")
+            budget = [
+                f"{config[k]:,} {unit}" for k, unit in (("n_episodes", "episodes"), ("n_timesteps", "steps")) if config.get(k)
+            ]
+            parts.append(f"budget {' or '.join(budget) or '?'}")
         else:
             parts.append(f"unreadable {CONFIG}")
     parts.append(f"{metric_rows(out)} iterations in {METRICS}")

@@ -208,6 +208,9 @@ def tune(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     base = load_config(config, method, {"seed": seed, **({"n_episodes": episodes} if episodes else {})})
+    # best.yml is for a full run: it keeps the config's own budget, not the trials' shorter one.
+    full = load_config(config, method, {"seed": seed})
+    budget = {"n_episodes": full.n_episodes, "n_timesteps": full.n_timesteps}
     study_name = study_name or method
     study = optuna.create_study(
         study_name=study_name,
@@ -251,12 +254,20 @@ def tune(
     study.optimize(objective, n_trials=trials, catch=(Exception,))
     for worker in workers:
         worker.wait()
-    write_results(study, base, method, out)
+    write_results(study, base, method, out, budget)
     return study
 
 
-def write_results(study: Any, base: TrainConfig, method: str, out: Path) -> None:
-    """``best.yml`` (the best trial as a config entry), ``trials.csv`` and ``history.png``."""
+def write_results(study: Any, base: TrainConfig, method: str, out: Path, budget: dict[str, int | None] | None = None) -> None:
+    """``best.yml`` (the best trial as a config entry), ``trials.csv`` and ``history.png``.
+
+    :param study: the Optuna study.
+    :param base: the config the trials started from (their budget included).
+    :param method: the config entry tuned.
+    :param out: the study's folder.
+    :param budget: ``n_episodes`` and ``n_timesteps`` for ``best.yml`` (the run it is meant for);
+        default the trials' own.
+    """
     from optuna.trial import TrialState
 
     trials = study.get_trials(deepcopy=False)
@@ -269,10 +280,13 @@ def write_results(study: Any, base: TrainConfig, method: str, out: Path) -> None
     complete = [t for t in trials if t.state == TrialState.COMPLETE]
     if complete:
         best = max(complete, key=lambda t: t.value)
-        entry = {**base.to_dict(), **{k: best.user_attrs[k] for k in TUNED if k in best.user_attrs}}
+        entry = {**base.to_dict(), **{k: best.user_attrs[k] for k in TUNED if k in best.user_attrs}, **(budget or {})}
+        trial_budget = ", ".join(f"{k} {base.to_dict()[k]}" for k in ("n_episodes", "n_timesteps") if base.to_dict()[k])
+        run_budget = ", ".join(f"{k} {entry[k]}" for k in ("n_episodes", "n_timesteps") if entry[k])
         header = (
             f"# sb3-erp tune: the best of {len(complete)} complete trials of study {study.study_name!r}: "
             f"trial {best.number}, task-mean best return {best.value:.4f}\n"
+            f"# The trials ran with {trial_budget}; this entry has the budget of the config tuned ({run_budget}).\n"
         )
         (out / "best.yml").write_text(header + yaml.safe_dump({method: entry}, sort_keys=False))
         import matplotlib

@@ -91,7 +91,7 @@ def test_report_writes_table_and_figures(protocol, tmp_path):
     metrics = {(m, s): read_metrics(d / "metrics.csv") for m, seeds in runs.items() for s, d in seeds.items()}
     value = rpt.value_at(metrics[("erp-bpnn", 0)], 60, "return")
     assert value is not None and value < 0
-    assert "Table" not in result.stderr
+    assert "Traceback" not in result.stderr and "every cell is n/a" in result.stderr  # it says why
 
 
 def test_iqm_and_bootstrap():

@@ -8,7 +8,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EveryNTimesteps
 from stable_baselines3.common.logger import Logger
 
-from sb3_erp import ERPCallback, MultiTaskPPO, ScriptedTaskCallback
+from sb3_erp import PAPER_HYPERPARAMS, ERPCallback, MultiTaskPPO, ScriptedTaskCallback
 from sb3_erp.common.callbacks import locals_updater
 from sb3_erp.common.fused_update import unsupported_reason
 from sb3_erp.envs import make_reacher_tasks
@@ -24,15 +24,11 @@ class _Capture(Logger):
 
 
 def _model(policy="BPNNPolicy", jumpstart=1, iterations=5, policy_kwargs=None, **kwargs):
-    settings = dict(n_steps=50, batch_size=25, n_epochs=3)
-    settings.update(kwargs)
+    # The paper's settings (the fused path's reference configuration), at toy scale.
+    settings = {**PAPER_HYPERPARAMS, "n_steps": 50, "batch_size": 25, "n_epochs": 3, **kwargs}
+    settings["policy_kwargs"] = {**PAPER_HYPERPARAMS["policy_kwargs"], **(policy_kwargs or {})}
     model = MultiTaskPPO(
-        policy,
-        make_reacher_tasks(n_envs=2, seed=3),
-        jumpstart_iterations=jumpstart,
-        seed=3,
-        policy_kwargs=policy_kwargs,
-        **settings,
+        policy, make_reacher_tasks(n_envs=2, seed=3), **{**settings, "jumpstart_iterations": jumpstart}, seed=3
     )
     # Train a few iterations first, so Adam holds moments of several tasks.
     model.learn(10**9, callback=[ScriptedTaskCallback([2, 0, 1, 2, 1, 0, 2]), StopAfter(iterations)])
@@ -181,7 +177,8 @@ def test_unsupported_falls_back():
 
 def _trained(policy, seed, fused, jumpstart, callback):
     envs = make_reacher_tasks(n_envs=4, seed=seed)
-    model = MultiTaskPPO(policy, envs, jumpstart_iterations=jumpstart, n_steps=50, batch_size=25, seed=seed, fused=fused)
+    settings = {**PAPER_HYPERPARAMS, "jumpstart_iterations": jumpstart, "n_steps": 50, "batch_size": 25}
+    model = MultiTaskPPO(policy, envs, seed=seed, fused=fused, **settings)
     return model.learn(10**9, callback=callback)
 
 

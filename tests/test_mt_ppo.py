@@ -9,6 +9,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import unwrap_vec_normalize
 
 from sb3_erp import (
+    PAPER_HYPERPARAMS,
     ERPCallback,
     MultiTaskCallback,
     MultiTaskPPO,
@@ -364,7 +365,7 @@ def test_random_mlp_tasks_never_influence_each_other():
 @pytest.mark.slow
 def test_real_run_improves_every_task():
     """The paper's settings on the three reachers: every task's return rises clearly."""
-    model = MultiTaskPPO("BPNNPolicy", make_reacher_tasks(n_envs=8, seed=0), jumpstart_iterations=20, seed=0)
+    model = MultiTaskPPO("BPNNPolicy", make_reacher_tasks(n_envs=8, seed=0), seed=0, **PAPER_HYPERPARAMS)
     model.learn(10**9, callback=[ERPCallback(), StopAfter(150)])
     for task in range(3):
         returns = [r["return"][task] for r in model.history if r["return"][task] is not None]

@@ -12,7 +12,8 @@ ACTS = [spaces.Box(-1, 1, (d,), dtype=np.float32) for d in (2, 3, 4)]
 
 
 def make_policy(policy_class=BPNNPolicy, **kwargs):
-    return policy_class(OBS, ACTS[0], lambda _: 3e-4, action_spaces=ACTS, **kwargs)
+    """The paper's modules ([2, 2, 2]) unless ``net_arch`` says otherwise."""
+    return policy_class(OBS, ACTS[0], lambda _: 3e-4, action_spaces=ACTS, **{"net_arch": [2, 2, 2], **kwargs})
 
 
 def reference_bpnn(net: BPNN, x: th.Tensor, task: int) -> th.Tensor:

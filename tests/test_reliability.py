@@ -232,7 +232,7 @@ def test_corrupt_checkpoints_give_a_clear_error(tmp_path, saved_files, damage, n
         ({"n_steps": "100"}, "n_steps must be int, got '100'"),
         ({"normalize": 1}, "normalize must be bool"),
         ({"n_envs": True}, "n_envs must be int, got True"),
-        ({"batch_size": 1000}, "batch_size must be at most a rollout (n_steps x n_envs = 800)"),
+        ({"batch_size": 3000}, "batch_size must be at most a rollout (n_steps x n_envs = 2048)"),  # SB3's defaults
         ({"window": 1, "jumpstart_iterations": 20}, "window must be >= 2"),
         ({"jumpstart_iterations": 3}, "jumpstart_iterations must be at least the ERP window (5)"),
         ({"gamma": 1.5}, "gamma must be in (0, 1]"),
@@ -354,7 +354,7 @@ def test_nan_or_inf_from_an_env_stops_at_that_step():
         batch_size=50,
         jumpstart_iterations=1,
     )
-    with pytest.raises(ValueError, match="found inf in rewards"):
+    with pytest.raises(ValueError, match=r"task .task1.: found inf in rewards"):
         model.learn(10_000)
     # Task 0's jumpstart iteration, then six good steps of task 1: the seventh raises.
     assert model.num_timesteps == 100 + 2 * 6

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import warnings
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -470,28 +471,26 @@ class StopTrainingOnEpisodes(MultiTaskCallback):
         return True
 
 
-class EpisodeProgressBarCallback(ProgressBarCallback):
-    """SB3's progress bar, counting finished episodes against an episode budget (what
-    ``learn(progress_bar=True)`` shows when a :class:`StopTrainingOnEpisodes` sets the budget).
+class _CappedProgressBar(ProgressBarCallback):
+    """SB3's progress bar over a count that a multi-task iteration, which never stops midway,
+    may carry past the budget: the bar stops at its total instead of overshooting it."""
 
-    A resumed run's bar starts at the episodes already done, so its rate and ETA are this
-    session's.
+    unit = "it"
 
-    :param max_episodes: the episode budget.
-    """
-
-    def __init__(self, max_episodes: int) -> None:
+    def __init__(self, total: int) -> None:
         super().__init__()
-        self.max_episodes = max_episodes
+        self.total = total
+
+    def _count(self) -> int:
+        raise NotImplementedError
 
     def _on_training_start(self) -> None:
         from tqdm.rich import tqdm  # as SB3's bar; ProgressBarCallback has checked it is installed
 
-        done = min(self.model.num_episodes, self.max_episodes)  # type: ignore[attr-defined]
-        self.pbar = tqdm(total=self.max_episodes, initial=done, unit="episodes")
+        self.pbar = tqdm(total=self.total, initial=min(self._count(), self.total), unit=self.unit)
 
     def _on_step(self) -> bool:
-        done = min(self.model.num_episodes, self.max_episodes)  # type: ignore[attr-defined]
+        done = min(self._count(), self.total)
         if done > self.pbar.n:
             self.pbar.update(done - self.pbar.n)
         return True
@@ -499,6 +498,43 @@ class EpisodeProgressBarCallback(ProgressBarCallback):
     def _on_training_end(self) -> None:
         self._on_step()
         super()._on_training_end()
+
+
+class EpisodeProgressBarCallback(_CappedProgressBar):
+    """SB3's progress bar, counting finished episodes against an episode budget (what
+    ``learn(progress_bar=True)`` shows when a :class:`StopTrainingOnEpisodes` sets the budget).
+
+    A resumed run's bar starts at the episodes already done, so its rate and ETA are the
+    resumed process's.
+
+    :param max_episodes: the episode budget.
+    """
+
+    unit = "episodes"
+
+    def __init__(self, max_episodes: int) -> None:
+        super().__init__(max_episodes)
+        self.max_episodes = max_episodes
+
+    def _count(self) -> int:
+        return self.model.num_episodes  # type: ignore[attr-defined]
+
+
+class TimestepProgressBarCallback(_CappedProgressBar):
+    """SB3's progress bar over this ``learn()``'s timesteps (what ``learn(progress_bar=True)``
+    shows without an episode budget), stopping at the budget.
+
+    :param total_timesteps: the steps this ``learn()`` may take.
+    """
+
+    unit = "steps"
+
+    def _on_training_start(self) -> None:
+        self._start = self.model.num_timesteps
+        super()._on_training_start()
+
+    def _count(self) -> int:
+        return self.model.num_timesteps - self._start
 
 
 class TaskEvalCallback(EvalCallback):
@@ -527,7 +563,18 @@ class TaskEvalCallback(EvalCallback):
         view = model.task_policy(self.task)
         self.task = view.task
         self.task_name = view.task_name
+        self._raw_env = model.task_raw_env(self.task)
         super().init_callback(view)
+
+    def _init_callback(self) -> None:
+        # SB3 compares the eval env with the training env, which here carries the model's
+        # wrappers (normalisation, episode sums): compare with the task's env as given instead.
+        if self._raw_env is not None and isinstance(self._raw_env, type(self.eval_env)):
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
+                super()._init_callback()
+        else:
+            super()._init_callback()
 
     def _on_step(self) -> bool:
         if self.verbose < 1 or not (self.eval_freq > 0 and self.n_calls % self.eval_freq == 0):

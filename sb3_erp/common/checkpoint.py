@@ -11,6 +11,7 @@ of a run.
 
 from __future__ import annotations
 
+import errno
 import io
 import os
 import pickle
@@ -48,15 +49,26 @@ def atomic_save(model: Any, path: str | Path) -> None:
     _atomic_write(path, [buffer.getvalue()])
 
 
+class DiskFullError(OSError):
+    """A file could not be written for lack of space (or quota); the file it was to replace is intact."""
+
+
 def _atomic_write(path: str | Path, chunks: Iterable[bytes]) -> None:
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        for chunk in chunks:
-            f.write(chunk)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            for chunk in chunks:
+                f.write(chunk)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            kept = "the previous one is intact" if path.exists() else "nothing was written"
+            raise DiskFullError(exc.errno, f"no space left to write {path} ({kept}): free some space") from None
+        raise
 
 
 _MAGIC = b"sb3-erp ckpt"

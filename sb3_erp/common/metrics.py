@@ -3,19 +3,22 @@
 Per iteration and task (means over that iteration's episodes, raw units):
 
 * ``return``: episodic return, the raw sum of rewards (higher is better);
-* ``distance``: fingertip-to-target distance at the episode's last step, in metres;
-* ``path_deviation``: fingertip path length minus the straight line from its start to the goal, m.
+* one column per step-info key the task set records (``MultiTaskPPO.episode_info_keys``); the
+  reachers' are ``distance`` (fingertip-to-target distance at the episode's last step, in metres)
+  and ``path_deviation`` (fingertip path length minus the straight line from its start to the
+  goal, m).
 
 ``best_*`` is the best value so far (max return, min distance, min deviation) of that task, the
 paper's reporting ("we save the best policies obtained up to that iteration"), and ``mean/best_*``
-its average over tasks, the figure Table I reports.
+its average over tasks, the figure Table I reports. A key of no known direction
+(:data:`HIGHER_IS_BETTER`, or ``MetricsCallback``'s ``higher_is_better``) gets no best columns.
 """
 
 from __future__ import annotations
 
 import csv
 import shutil
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +27,7 @@ import numpy as np
 from sb3_erp.common.callbacks import MultiTaskCallback
 from sb3_erp.common.checkpoint import atomic_save
 
+#: The reachers' metrics (the paper's), the columns of their ``metrics.csv`` files.
 METRICS = ("return", "distance", "path_deviation")
 #: Success rate per iteration, where the tasks' envs report SB3's ``is_success`` at episode ends.
 SUCCESS = "success_rate"
@@ -37,16 +41,27 @@ def has_success(records: Sequence[dict[str, Any]]) -> bool:
     return any(v is not None for r in records for v in (r.get(SUCCESS) or ()))
 
 
-def metric_columns(task_names: Sequence[str], success: bool = False) -> list[str]:
+def metric_columns(
+    task_names: Sequence[str],
+    success: bool = False,
+    metrics: Sequence[str] = METRICS,
+    higher_is_better: Mapping[str, bool] = HIGHER_IS_BETTER,
+) -> list[str]:
     """The columns of ``metrics.csv`` for these tasks, in order (success columns last, and only
     with ``success``: runs whose envs never report ``is_success`` keep the columns they always had).
+
+    :param task_names: the tasks, in the model's order.
+    :param success: whether to write success rates.
+    :param metrics: ``"return"`` and the recorded step-info keys.
+    :param higher_is_better: each metric's direction; metrics without one get no best columns.
     """
+    ranked = [m for m in metrics if m in higher_is_better]
     columns = list(RECORD_COLUMNS)
     for name in task_names:
-        columns += [f"{name}/{m}" for m in METRICS]
-        columns += [f"{name}/best_{m}" for m in METRICS]
+        columns += [f"{name}/{m}" for m in metrics]
+        columns += [f"{name}/best_{m}" for m in ranked]
         columns.append(f"{name}/erp")
-    columns += [f"mean/best_{m}" for m in METRICS]
+    columns += [f"mean/best_{m}" for m in ranked]
     if success:
         for name in task_names:
             columns += [f"{name}/{SUCCESS}", f"{name}/best_{SUCCESS}"]
@@ -59,29 +74,42 @@ class MetricRows:
 
     :param task_names: the tasks, in the model's order.
     :param success: whether to write success rates (see :func:`metric_columns`).
+    :param metrics: ``"return"`` and the recorded step-info keys (default: the reachers').
+    :param higher_is_better: each metric's direction (see :func:`metric_columns`).
     """
 
-    def __init__(self, task_names: Sequence[str], success: bool = False) -> None:
+    def __init__(
+        self,
+        task_names: Sequence[str],
+        success: bool = False,
+        metrics: Sequence[str] = METRICS,
+        higher_is_better: Mapping[str, bool] = HIGHER_IS_BETTER,
+    ) -> None:
         self.task_names = list(task_names)
         self.success = success
-        self.columns = metric_columns(self.task_names, success)
+        self.metrics = list(metrics)
+        self.higher_is_better = dict(higher_is_better)
+        self.columns = metric_columns(self.task_names, success, self.metrics, self.higher_is_better)
         self.best: dict[tuple[int, str], float] = {}
 
     def row(self, record: dict[str, Any]) -> dict[str, Any]:
         """The row of ``record``; updates the running bests."""
         row: dict[str, Any] = {key: record[key] for key in RECORD_COLUMNS}
         row["task"] = "all" if record["task"] is None else self.task_names[record["task"]]
-        metrics = (*METRICS, SUCCESS) if self.success else METRICS
+        metrics = [*self.metrics, SUCCESS] if self.success else self.metrics
+        ranked = [m for m in metrics if m in self.higher_is_better]
         for k, name in enumerate(self.task_names):
             for m in metrics:
                 value = (record.get(m) or [None] * len(self.task_names))[k]
                 row[f"{name}/{m}"] = value
+                if m not in self.higher_is_better:
+                    continue
                 old = self.best.get((k, m))
-                if value is not None and (old is None or (value > old if HIGHER_IS_BETTER[m] else value < old)):
+                if value is not None and (old is None or (value > old if self.higher_is_better[m] else value < old)):
                     self.best[(k, m)] = value
                 row[f"{name}/best_{m}"] = self.best.get((k, m))
             row[f"{name}/erp"] = record["erp"][k]
-        for m in metrics:
+        for m in ranked:
             values = [self.best.get((k, m)) for k in range(len(self.task_names))]
             row[f"mean/best_{m}"] = float(np.mean(values)) if all(v is not None for v in values) else None
         return row
@@ -98,6 +126,8 @@ class MetricsCallback(MultiTaskCallback):
         (laterals make a task's policy depend on every module); ``None`` to save none.
     :param snapshot_episodes: episode counts at which the best models are copied to
         ``best_at_<N>/`` beside ``best_model_dir`` (what Figure 5 draws at, e.g., 80K episodes).
+    :param higher_is_better: directions of the task set's step-info metrics beyond
+        :data:`HIGHER_IS_BETTER`'s, for their best columns.
     :param verbose: verbosity.
     """
 
@@ -106,9 +136,11 @@ class MetricsCallback(MultiTaskCallback):
         path: str | Path,
         best_model_dir: str | Path | None = None,
         snapshot_episodes: Sequence[int] = (),
+        higher_is_better: Mapping[str, bool] | None = None,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
+        self.higher_is_better = {**HIGHER_IS_BETTER, **(higher_is_better or {})}
         self.path = Path(path)
         self.best_model_dir = Path(best_model_dir) if best_model_dir is not None else None
         self.snapshot_episodes = sorted(snapshot_episodes)
@@ -126,7 +158,8 @@ class MetricsCallback(MultiTaskCallback):
         """Write the file afresh: the header, then the rows of ``records``."""
         if self._file is not None:
             self._file.close()
-        self._rows = MetricRows(self.model.task_names, success)
+        metrics = ("return", *self.model.episode_info_keys)
+        self._rows = MetricRows(self.model.task_names, success, metrics, self.higher_is_better)
         self._file = open(self.path, "w", newline="")
         self._writer = csv.DictWriter(self._file, fieldnames=self._rows.columns)
         self._writer.writeheader()

@@ -73,7 +73,8 @@ class BPNNPolicy(ActorCriticPolicy):
     :param action_space: action space of the task active at construction (``action_spaces[task]``).
     :param lr_schedule: learning rate schedule.
     :param net_arch: hidden sizes of every module, a list for both networks or ``dict(pi=..., vf=...)``;
-        default ``[2, 2, 2]`` as the paper.
+        default ``[64, 64]``, SB3's ``MlpPolicy`` default (the paper's reacher modules are
+        ``[2, 2, 2]``: :data:`sb3_erp.PAPER_HYPERPARAMS`).
     :param activation_fn: activation function (the paper: tanh).
     :param ortho_init: SB3's orthogonal initialisation (hidden ``sqrt(2)``, actor head 0.01, critic head 1).
     :param use_sde: not supported (state-dependent exploration needs one latent per task).
@@ -141,8 +142,8 @@ class BPNNPolicy(ActorCriticPolicy):
             raise ValueError(f"task {task} out of range for {len(action_spaces)} tasks")
         if action_space != action_spaces[task]:
             raise ValueError(f"action_space {action_space} is not the space of task {task}: {action_spaces[task]}")
-        # The paper's modules: three hidden layers of two units (SB3's default would be [64, 64]).
-        net_arch = [2, 2, 2] if net_arch is None else net_arch
+        # SB3's MlpPolicy width per module; the paper's [2, 2, 2] is PAPER_HYPERPARAMS' choice.
+        net_arch = [64, 64] if net_arch is None else net_arch
         self.action_spaces = action_spaces
         self.lateral = lateral
         self.lateral_output = lateral_output

@@ -17,6 +17,23 @@ except ImportError:  # numpy < 2
     from numpy.core.umath import clip as clip_ufunc
 
 
+def declared_info_keys(envs: list[VecEnv]) -> list[str]:
+    """The step-info keys the envs copy into each episode's info at its end, in order of first
+    appearance: SB3's ``Monitor(info_keywords=...)`` of each task's first copy, or the
+    ``info_keywords`` of a batched VecEnv (``sb3_erp.envs.vec_batched.BatchedVecEnv``).
+
+    :param envs: the tasks' VecEnvs (below any normalisation).
+    """
+    keys: list[str] = []
+    for env in envs:
+        try:
+            declared = env.get_attr("info_keywords", indices=[0])[0]
+        except (AttributeError, IndexError):  # no Monitor, or one without the attribute
+            declared = ()
+        keys += [key for key in declared or () if key not in keys]
+    return keys
+
+
 class VecEpisodeReturn(VecEnvWrapper):
     """Add each episode's sum of the rewards seen *here* to SB3's episode info as ``r_norm``.
 
@@ -51,11 +68,25 @@ class VecCheckFinite(VecCheckNan):
     SB3's own check (``isnan`` and ``isinf`` per array, with its error message) runs only when a
     sum is not finite or a value is not a numpy array, so errors and warnings are SB3's.
 
+    Given ``task``, SB3's error names the task that produced the value.
+
     :param venv: the vectorised environment.
     :param raise_exception: raise on NaN or inf instead of warning.
     :param warn_once: warn only once (without ``raise_exception``).
     :param check_inf: also look for inf (otherwise NaN only).
+    :param task: the name of the task whose env this is (``None``: no name in the message).
     """
+
+    def __init__(
+        self,
+        venv: VecEnv,
+        raise_exception: bool = False,
+        warn_once: bool = True,
+        check_inf: bool = True,
+        task: str | None = None,
+    ) -> None:
+        super().__init__(venv, raise_exception=raise_exception, warn_once=warn_once, check_inf=check_inf)
+        self.task = task
 
     def _check_val(self, event: str, **kwargs: Any) -> None:
         for value in kwargs.values():
@@ -64,7 +95,12 @@ class VecCheckFinite(VecCheckNan):
             if not isinstance(value, np.ndarray) or (
                 value.dtype.kind == "f" and not math.isfinite(np.add.reduce(value, axis=None))
             ):
-                super()._check_val(event, **kwargs)
+                try:
+                    super()._check_val(event, **kwargs)
+                except ValueError as exc:
+                    if self.task is None:
+                        raise
+                    raise ValueError(f"task {self.task!r}: {exc}") from None
                 return
 
 

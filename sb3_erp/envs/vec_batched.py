@@ -70,7 +70,7 @@ class BatchedVecEnv(VecEnv):
     """
 
     #: Attributes :meth:`get_attr` reads from this VecEnv rather than from the template env.
-    own_attributes: tuple[str, ...] = ("spec",)
+    own_attributes: tuple[str, ...] = ("spec", "info_keywords")
 
     def __init__(
         self,

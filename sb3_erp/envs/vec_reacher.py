@@ -45,7 +45,7 @@ class ReacherVecEnv(MujocoVecEnv):
     :param env_kwargs: keyword arguments of :class:`NLinkReacherEnv` (its model and reward weights).
     """
 
-    own_attributes = ("spec", "n_links")
+    own_attributes = ("spec", "info_keywords", "n_links")
     render_hint = 'make it with make_reacher_tasks(..., env_kwargs={"render_mode": "rgb_array"})'
 
     def __init__(

@@ -6,8 +6,9 @@ import io
 import pathlib
 import pickle
 import random
+import warnings
 from collections import deque
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, TypeVar
 
@@ -32,6 +33,7 @@ from sb3_erp.common.callbacks import (
     StopTrainingOnEpisodes,
     TaskEvalCallback,
     TaskSelectionCallback,
+    TimestepProgressBarCallback,
 )
 from sb3_erp.common.checkpoint import (
     CheckpointError,
@@ -58,11 +60,12 @@ from sb3_erp.common.vec_env import (
     FastVecNormalize,
     VecCheckFinite,
     VecEpisodeReturn,
+    declared_info_keys,
     fast_statistics,
     get_env_state,
     set_env_state,
 )
-from sb3_erp.envs import EPISODE_INFO_KEYS, TASK_SEED_STRIDE, make_task_vec_env
+from sb3_erp.envs import TASK_SEED_STRIDE, make_task_vec_env
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
 from sb3_erp.mt_ppo.task_policy import TaskPolicy
 
@@ -146,8 +149,18 @@ class MultiTaskPPO(PPO):
     the one requested by a :class:`~sb3_erp.common.callbacks.TaskSelectionCallback` passed to
     ``learn`` (an :class:`~sb3_erp.ERPCallback` with the paper's settings is added if there is none).
 
-    The defaults are the paper's: rl-zoo3's PPO hyperparameters for Reacher, 100 steps x 8 envs
-    (2 episodes per env), reward and observation normalisation with rewards clipped to (-10, 10).
+    The PPO defaults are SB3's :class:`~stable_baselines3.PPO` defaults (learning rate 3e-4,
+    2048 steps, minibatches of 64, 10 epochs, gamma 0.99, GAE 0.95, clip 0.2) and each task's
+    module has SB3's ``MlpPolicy`` width, ``[64, 64]``; the paper's reacher settings are
+    :data:`sb3_erp.PAPER_HYPERPARAMS` (``MultiTaskPPO(policy, envs, **PAPER_HYPERPARAMS)``).
+    Two defaults are the algorithm's rather than SB3's: every task is normalised by its own
+    ``VecNormalize`` (ERP compares the progress of tasks whose rewards have different scales),
+    and the jumpstart trains each task 20 iterations first (the paper's K_init).
+
+    Every ``learn()`` continues the model's schedule, as SB3's ``learn`` continues its policy:
+    the jumpstart happens once per model (also across ``save``/``load``), the history and ERP's
+    windows carry on, and the laterals stay trainable. ``reset_num_timesteps`` does only what it
+    does in SB3 (restarts the timestep counter and its logging, and resets the envs).
 
     After training, every call that concerns one task takes it as an argument (an index or a
     name from ``task_names``): ``predict(obs, task=...)`` takes the *raw* observations the task's
@@ -157,13 +170,16 @@ class MultiTaskPPO(PPO):
 
     :param policy: ``"BPNNPolicy"``, ``"IndependentMlpPolicy"`` or a :class:`BPNNPolicy` subclass.
     :param envs: one environment per task: a VecEnv, or a gymnasium id made into ``n_envs`` copies.
-        All share the observation shape (pad them, see :class:`sb3_erp.envs.PadObservation`);
-        each keeps its own Box action space. Give them without ``VecNormalize``: ``normalize``
-        adds one per task. ``None`` only when loading (see :meth:`load`).
+        Observation spaces may differ (flattened and zero-padded onto one input, see
+        :mod:`sb3_erp.common.observations`), and so may action spaces (each task has its own
+        head). Give them without ``VecNormalize``: ``normalize`` adds one per task. ``None`` only
+        when loading (see :meth:`load`).
     :param jumpstart_iterations: iterations per task in the jumpstart (the paper's K_init = 20);
         default 20, and 0 for :class:`~sb3_erp.common.policies.SharedMlpPolicy` (MTPPO has none).
+        ``learn`` warns when its budget ends before every task has had its jumpstart.
     :param normalize: wrap every task in its own ``VecNormalize`` (rl-zoo3's ``normalize: true``),
-        unless it already has one; the stats of each task travel with ``save``.
+        unless it already has one; the stats of each task travel with ``save``. Default ``True``:
+        ERP's slopes compare tasks, and normalised rewards put them on comparable scales.
     :param normalize_kwargs: keyword arguments of ``VecNormalize`` (``gamma`` defaults to ``gamma``).
     :param eval_updates_normalization: whether the evaluation rollouts of non-trained tasks update
         their normalisation statistics. Default ``True``: they are on-policy samples of the same
@@ -195,8 +211,12 @@ class MultiTaskPPO(PPO):
         rounding) when the policy allows it (:func:`~sb3_erp.common.fused_update.unsupported_reason`).
         ``False`` always uses SB3's own methods.
     :param task_names: names used in the logs (``task/<name>/...``); default from the env ids.
-    :param n_envs: copies per task when ``envs`` holds ids.
-    :param learning_rate: see :class:`~stable_baselines3.PPO`; default rl-zoo3's Reacher value.
+    :param episode_info_keys: step-info keys averaged over each iteration's episodes into the
+        history, the logs and ``metrics.csv`` (e.g. the reachers' ``distance``), read from each
+        episode's end as SB3's ``Monitor(info_keywords=...)`` puts them there. Default: the
+        ``info_keywords`` the tasks' envs declare (their ``Monitor`` or batched VecEnv), in order.
+    :param n_envs: copies per task when ``envs`` holds ids (default 1, as SB3's ``PPO``).
+    :param learning_rate: see :class:`~stable_baselines3.PPO`.
     :param n_steps: steps per env per rollout (the paper: 100 = 2 episodes of 50).
     :param batch_size: minibatch size.
     :param n_epochs: epochs per update.
@@ -232,18 +252,19 @@ class MultiTaskPPO(PPO):
         batched_evaluation: bool = False,
         fused: bool = True,
         task_names: Sequence[str] | None = None,
-        n_envs: int = 8,
-        learning_rate: float | Schedule = 1.04019e-4,
-        n_steps: int = 100,
-        batch_size: int = 32,
-        n_epochs: int = 5,
-        gamma: float = 0.9,
-        gae_lambda: float = 1.0,
-        clip_range: float | Schedule = 0.3,
-        ent_coef: float = 7.52585e-08,
-        vf_coef: float = 0.950368,
-        max_grad_norm: float = 0.9,
-        policy_kwargs: dict[str, Any] | None = None,
+        episode_info_keys: Sequence[str] | None = None,
+        n_envs: int = 1,
+        learning_rate: float | Schedule = 3e-4,
+        n_steps: int = 2048,
+        batch_size: int = 64,
+        n_epochs: int = 10,
+        gamma: float = 0.99,
+        gae_lambda: float = 0.95,
+        clip_range: float | Schedule = 0.2,
+        ent_coef: float = 0.0,
+        vf_coef: float = 0.5,
+        max_grad_norm: float = 0.5,
+        policy_kwargs: Mapping[str, Any] | None = None,
         seed: int | None = None,
         _init_setup_model: bool = True,
         **ppo_kwargs: Any,
@@ -292,6 +313,10 @@ class MultiTaskPPO(PPO):
         #: Every task's own observation space (what ``predict`` takes for that task).
         self.task_observation_spaces = [e.observation_space for e in user_envs]
         self._check_task_spaces(user_envs, self.task_names)
+        #: The step-info keys recorded per episode (see ``episode_info_keys``).
+        self.episode_info_keys = (
+            list(episode_info_keys) if episode_info_keys is not None else declared_info_keys(self._raw_envs)
+        )
         #: Where each task's (flattened) observation sits in the shared input, ``None`` when the
         #: tasks already share one layout (see :mod:`sb3_erp.common.observations`).
         self.observation_layout = input_layout(self.task_names, self.task_observation_spaces)
@@ -327,7 +352,7 @@ class MultiTaskPPO(PPO):
             ent_coef=ent_coef,
             vf_coef=vf_coef,
             max_grad_norm=max_grad_norm,
-            policy_kwargs=policy_kwargs,
+            policy_kwargs=None if policy_kwargs is None else dict(policy_kwargs),
             seed=seed,
             _init_setup_model=_init_setup_model,
             **ppo_kwargs,
@@ -341,7 +366,7 @@ class MultiTaskPPO(PPO):
                 env = VecFlattenObservation(env)
             env = VecPadObservation(env, size)
         # NaN or inf from an env is an error at the step it appears, never silent corruption.
-        env = VecCheckFinite(env, raise_exception=True)
+        env = VecCheckFinite(env, raise_exception=True, task=self.task_names[task])
         if self.normalize and unwrap_vec_normalize(env) is None:
             env = FastVecNormalize(env, **{"gamma": gamma, **self.normalize_kwargs})
         elif (normalizer := unwrap_vec_normalize(env)) is not None:
@@ -638,12 +663,12 @@ class MultiTaskPPO(PPO):
                 f"this model was loaded without envs, for predict only; to train it, load it with one env per task "
                 f"({self.task_names}, in this order): MultiTaskPPO.load(path, envs=[...])"
             )
-        if reset_num_timesteps:
-            self.history, self.iteration, self.num_episodes, self._requested_task = [], 0, 0, None
+        # The schedule (iteration, history, requested task) is the model's: never reset here.
         self._fused_checked = False
         total_timesteps, callback = super()._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
+        self._warn_short_jumpstart(total_timesteps - self.num_timesteps)
         if self.observation_layout is not None:
             size = self._input_size()
             self.logger.log(f"MultiTaskPPO: {layout_description(self.observation_layout, size)}")
@@ -660,6 +685,35 @@ class MultiTaskPPO(PPO):
                 slot.ep_success_buffer = deque(maxlen=self._stats_window_size)
         return total_timesteps, callback
 
+    def _warn_short_jumpstart(self, budget: int) -> None:
+        """Warn when a step budget ends before every task has had its jumpstart.
+
+        :param budget: the steps this ``learn()`` may take.
+        """
+        size = self.jumpstart_iterations
+        left = [
+            (i // size, self.n_steps * self._slots[i // size].env.num_envs) for i in range(self.iteration, size * self.n_tasks)
+        ]
+        needed = sum(steps for _, steps in left)
+        reached, steps, started = set(), 0, 0
+        for task, cost in left:  # as learn()'s loop: an iteration starts while steps < budget
+            if steps >= budget:
+                break
+            reached.add(task)
+            steps += cost
+            started += 1
+        if self.shared or started == len(left):
+            return
+        trained = {record["task"] for record in self.history}
+        untrained = [name for k, name in enumerate(self.task_names) if k not in reached | trained]
+        warnings.warn(
+            f"learn() has a budget of {budget:,} steps, and the rest of the jumpstart ({size} iterations per task, "
+            f"in task order) needs {needed:,}: training stops inside it"
+            + (f", and {', '.join(untrained)} will not train at all" if untrained else "")
+            + ". Give learn() at least that many steps, or a smaller jumpstart_iterations.",
+            stacklevel=4,
+        )
+
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
         every = list(_iter_callbacks(callback))
         found = [c for c in every if isinstance(c, TaskSelectionCallback)]
@@ -673,9 +727,11 @@ class MultiTaskPPO(PPO):
             )
         extra: list[BaseCallback] = [] if found else [ERPCallback()]
         budgets = [c.max_episodes for c in every if isinstance(c, StopTrainingOnEpisodes)]
-        if progress_bar and budgets:
-            # The budget is in episodes, so the bar counts episodes (SB3's counts timesteps).
-            extra.append(EpisodeProgressBarCallback(min(budgets)))
+        if progress_bar:
+            # With an episode budget the bar counts episodes; either bar stops at its budget, which
+            # the last iteration may pass (SB3's would show e.g. 20,480/20,000).
+            steps = self._total_timesteps - self.num_timesteps
+            extra.append(EpisodeProgressBarCallback(min(budgets)) if budgets else TimestepProgressBarCallback(steps))
             progress_bar = False
         if extra:
             callback = [*(callback if isinstance(callback, list) else [callback] if callback is not None else []), *extra]
@@ -726,10 +782,9 @@ class MultiTaskPPO(PPO):
                 return None
         return self._episode_stats(self._iteration_episodes, self._iteration_successes)
 
-    @staticmethod
-    def _episode_stats(episodes: list[dict[str, Any]], successes: list[float]) -> dict[str, float | None]:
+    def _episode_stats(self, episodes: list[dict[str, Any]], successes: list[float]) -> dict[str, float | None]:
         """A rollout's record entries: the means over its finished episodes (``None``: none, or not reported)."""
-        keys = {"return": "r", "return_norm": "r_norm", **{k: k for k in EPISODE_INFO_KEYS}}
+        keys = {"return": "r", "return_norm": "r_norm", **{k: k for k in self.episode_info_keys}}
         stats: dict[str, float | None] = {
             name: float(np.mean([e[key] for e in episodes])) if episodes and all(key in e for e in episodes) else None
             for name, key in keys.items()
@@ -787,7 +842,7 @@ class MultiTaskPPO(PPO):
             "phase": MAIN,
             "task": None,  # every task
         }
-        for key in ("return", "return_norm", *EPISODE_INFO_KEYS, "success_rate"):
+        for key in ("return", "return_norm", *self.episode_info_keys, "success_rate"):
             record[key] = [s[key] for s in stats]  # type: ignore[index]
         record["erp"] = [None] * self.n_tasks
         return record
@@ -829,7 +884,6 @@ class MultiTaskPPO(PPO):
         if self.shared:
             return self._run_shared_iteration(callback)
         phase, task = self._phase_and_task()
-        self._requested_task = None
         self.policy.freeze_laterals(phase == JUMPSTART)
         stats: list[dict[str, float | None] | None] = [None] * self.n_tasks
         stats[task] = self._rollout(task, callback)
@@ -846,6 +900,8 @@ class MultiTaskPPO(PPO):
             for other, record in zip(others, evaluated):
                 stats[other] = record
             self.set_task(task)
+        # Consumed only now: an iteration a callback stopped midway runs again on the next learn().
+        self._requested_task = None
         self.iteration += 1
         record: dict[str, Any] = {
             "iteration": self.iteration,
@@ -854,7 +910,7 @@ class MultiTaskPPO(PPO):
             "phase": phase,
             "task": task,
         }
-        for key in ("return", "return_norm", *EPISODE_INFO_KEYS, "success_rate"):
+        for key in ("return", "return_norm", *self.episode_info_keys, "success_rate"):
             record[key] = [s[key] if s is not None else None for s in stats]
         record["erp"] = [None] * self.n_tasks
         return record
@@ -865,7 +921,7 @@ class MultiTaskPPO(PPO):
         self.logger.record("multitask/trained_task", -1 if record["task"] is None else record["task"])  # -1: all
         self.logger.record("multitask/jumpstart", int(record["phase"] == JUMPSTART))
         for k, name in enumerate(self.task_names):
-            for key in ("return", "return_norm", *EPISODE_INFO_KEYS, "success_rate", "erp"):
+            for key in ("return", "return_norm", *self.episode_info_keys, "success_rate", "erp"):
                 if record.get(key) is not None and record[key][k] is not None:
                     self.logger.record(f"task/{name}/{key}", record[key][k])
 
@@ -893,7 +949,17 @@ class MultiTaskPPO(PPO):
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
         callback.on_training_start(locals(), globals())
-        while self.num_timesteps < total_timesteps:
+        budgets = [c for c in self._iteration_callbacks if isinstance(c, StopTrainingOnEpisodes)]
+        spent = [c.max_episodes for c in budgets if self.num_episodes >= c.max_episodes]
+        if spent:
+            warnings.warn(
+                f"StopTrainingOnEpisodes({min(spent):,}) counts the model's episodes, and this model has run "
+                f"{self.num_episodes:,} already: nothing to train. To train N more, pass "
+                f"StopTrainingOnEpisodes(model.num_episodes + N).",
+                stacklevel=2,
+            )
+        stopped_by_episodes = False  # (a step budget too short for the jumpstart was said up front)
+        while not spent and self.num_timesteps < total_timesteps:
             record = self._run_iteration(callback)
             if record is None:
                 break
@@ -903,10 +969,27 @@ class MultiTaskPPO(PPO):
             self._log_record(record)
             if log_interval is not None and self.iteration % log_interval == 0:
                 self.dump_logs(self.iteration)
+            stopped_by_episodes = any(
+                not go and isinstance(c, StopTrainingOnEpisodes) for c, go in zip(self._iteration_callbacks, keep_going)
+            )
             if not all(keep_going):
                 break
+        if stopped_by_episodes:
+            self._warn_untrained()
         callback.on_training_end()
         return self
+
+    def _warn_untrained(self) -> None:
+        """Warn when an episode budget ended training before some task's first iteration."""
+        trained = {record["task"] for record in self.history}
+        untrained = [name for k, name in enumerate(self.task_names) if k not in trained]
+        if untrained and not self.shared:
+            warnings.warn(
+                f"training reached its episode budget inside the jumpstart ({self.jumpstart_iterations} iterations per "
+                f"task, in task order): {', '.join(untrained)} never trained. Give a larger budget, or a smaller "
+                "jumpstart_iterations.",
+                stacklevel=3,
+            )
 
     # --- persistence -----------------------------------------------------------------------
 
@@ -1020,8 +1103,14 @@ class MultiTaskPPO(PPO):
             generators, last observations), to continue a run exactly; needs envs that can save
             their state (the ``BatchedVecEnv`` subclasses: reachers, pendulums, CartPole, Acrobot). Otherwise every
             env is reset before training.
-        :param kwargs: attributes to change on the loaded model.
+        :param kwargs: attributes to change on the loaded model; ``env`` (SB3's keyword) is taken
+            as ``envs``.
         """
+        if "env" in kwargs:
+            env = kwargs.pop("env")
+            if envs is not None:
+                raise TypeError("give the tasks' envs once: envs=[...] (env= is SB3's name for the same argument)")
+            envs = env
         if not isinstance(path, io.BufferedIOBase):
             check_model_file(path if str(path).endswith(".zip") or pathlib.Path(path).exists() else f"{path}.zip")
         data, params, _ = load_from_zip_file(
@@ -1084,6 +1173,13 @@ class MultiTaskPPO(PPO):
         if envs is None:
             return cls._restore_without_envs(path, data, params, run_state, device, kwargs)
         saved_spaces = data["task_action_spaces"]
+        if isinstance(envs, (VecEnv, str)):
+            if len(saved_spaces) != 1:
+                raise TypeError(
+                    f"{path} holds {len(saved_spaces)} tasks ({data.get('task_names')}): load it with one env per task, "
+                    "in this order, as a list: MultiTaskPPO.load(path, envs=[...])"
+                )
+            envs = [envs]
         kwargs = dict(kwargs)
         model = cls(
             policy=data["policy_class"],

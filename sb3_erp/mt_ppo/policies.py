@@ -1,3 +1,3 @@
-from sb3_erp.common.policies import BPNNPolicy, IndependentMlpPolicy
+from sb3_erp.common.policies import BPNNPolicy, IndependentMlpPolicy, SharedMlpPolicy
 
-__all__ = ["BPNNPolicy", "IndependentMlpPolicy"]
+__all__ = ["BPNNPolicy", "IndependentMlpPolicy", "SharedMlpPolicy"]
