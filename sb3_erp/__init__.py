@@ -1,20 +1,18 @@
 """sb3-erp: multi-task PPO with Episodic Return Progress task selection and bidirectional
 progressive networks (ERP-BPNN), as a Stable-Baselines3 extension."""
 
-from sb3_erp.common.callbacks import (
+from sb3_erp.common.callbacks import MultiTaskCallback, StopTrainingOnEpisodes, TaskEvalCallback
+from sb3_erp.mt_ppo import PAPER_HYPERPARAMS, BPNNPolicy, IndependentMlpPolicy, MultiTaskPPO, SharedMlpPolicy
+from sb3_erp.mt_ppo.task_selection import (
     ERPCallback,
-    MultiTaskCallback,
     RandomTaskCallback,
     RoundRobinTaskCallback,
     ScriptedTaskCallback,
-    StopTrainingOnEpisodes,
-    TaskEvalCallback,
     TaskSelectionCallback,
     TSCLOnlineCallback,
     TSCLSamplingCallback,
     TSCLWindowCallback,
 )
-from sb3_erp.mt_ppo import PAPER_HYPERPARAMS, BPNNPolicy, IndependentMlpPolicy, MultiTaskPPO, SharedMlpPolicy
 from sb3_erp.version import __version__
 
 __all__ = [

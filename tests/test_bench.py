@@ -1,4 +1,4 @@
-from sb3_erp.bench import bench
+from sb3_erp.experiments.bench import bench
 
 
 def test_bench_reports_every_figure():
@@ -61,7 +61,7 @@ def test_scaling_sweep_writes_table_plot_and_document_and_resumes(tmp_path, monk
 
 
 def test_scaling_leaves_out_bpnn_cells_too_large_to_run():
-    cells = __import__("sb3_erp.scaling", fromlist=["cells"]).cells()
+    cells = __import__("sb3_erp.experiments.scaling", fromlist=["cells"]).cells()
     assert ("erp-bpnn", 50, 64) in cells and ("erp-bpnn", 30, 256) not in cells and ("random-mlp", 50, 256) in cells
 
 
@@ -71,9 +71,9 @@ def test_naive_mtppo_is_one_stock_ppo_over_every_task():
     import numpy as np
     from stable_baselines3 import PPO
 
-    from benchmarks.naive import NaiveMTPPO, TaskConcatVecEnv
-    from sb3_erp.config import load_config
     from sb3_erp.envs import make_reacher_tasks
+    from sb3_erp.experiments.config import load_config
+    from sb3_erp.experiments.naive import NaiveMTPPO, TaskConcatVecEnv
 
     arms = make_reacher_tasks(n_envs=2, seed=0, dofs=(2, 4), vectorized=False)
     joint = TaskConcatVecEnv(arms)
@@ -100,8 +100,8 @@ def test_naive_mtppo_is_one_stock_ppo_over_every_task():
 def test_naive_composition_evaluates_as_often_as_the_config_says():
     """With eval_every, the naive loop evaluates the other tasks as MultiTaskPPO does (every k-th
     iteration, the first included), so bench compares the same work."""
-    from benchmarks.naive import NaiveMultiTask
-    from sb3_erp.config import DEFAULT_CONFIG, load_config
+    from sb3_erp.experiments.config import DEFAULT_CONFIG, load_config
+    from sb3_erp.experiments.naive import NaiveMultiTask
 
     small = {"n_envs": 2, "n_steps": 50, "batch_size": 50, "n_epochs": 1, "eval_every": 3}
     config = load_config(DEFAULT_CONFIG, "erp-bpnn", small)

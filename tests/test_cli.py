@@ -6,7 +6,7 @@ import sys
 import pytest
 
 from sb3_erp.common.metrics import read_metrics
-from sb3_erp.run import CHECKPOINT
+from sb3_erp.experiments.run import CHECKPOINT
 from tests.test_reliability import tiny_config
 
 
@@ -23,7 +23,7 @@ def protocol(tmp_path_factory):
     cmd = [
         sys.executable,
         "-m",
-        "sb3_erp.cli",
+        "sb3_erp.experiments.cli",
         "reproduce",
         "--seeds",
         "2",
@@ -65,18 +65,31 @@ def test_reproduce_resumes_unfinished_runs(protocol, tmp_path):
     before = (run_dir / "metrics.csv").read_bytes()
     (run_dir / "final_model.zip").unlink()
     config = tiny_config(tmp_path)
-    cmd = [sys.executable, "-m", "sb3_erp.cli", "reproduce", "--seeds", "2", "--config", str(config), "--out", str(runs)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sb3_erp.experiments.cli",
+        "reproduce",
+        "--seeds",
+        "2",
+        "--config",
+        str(config),
+        "--out",
+        str(runs),
+    ]
     result = run(cmd)
     assert "5 of 6 runs already finished, 1 to run" in result.stdout
     assert (run_dir / "final_model.zip").is_file() and (run_dir / "metrics.csv").read_bytes() == before
-    from sb3_erp.reproduce import run_command
+    from sb3_erp.experiments.run_folder import run_command
 
     assert "--resume" in run_command("random-mlp", 1, run_dir, str(config), None)
 
 
 def test_report_writes_table_and_figures(protocol, tmp_path):
     out = tmp_path / "report"
-    result = run([sys.executable, "-m", "sb3_erp.cli", "report", str(protocol), "--out", str(out), "--path-episodes", "60"])
+    result = run(
+        [sys.executable, "-m", "sb3_erp.experiments.cli", "report", str(protocol), "--out", str(out), "--path-episodes", "60"]
+    )
     names = ("table1.md", "table1.csv", "iqm.md", "fig4_metrics.png", "fig5_paths.png", "fig5_final_paths.png")
     for name in (*names, "fig6_selection.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
@@ -97,7 +110,7 @@ def test_report_writes_table_and_figures(protocol, tmp_path):
 def test_iqm_and_bootstrap():
     import numpy as np
 
-    from sb3_erp.report import bootstrap_ci, iqm
+    from sb3_erp.experiments.report import bootstrap_ci, iqm
 
     assert iqm(np.array([1.0, 2.0, 3.0, 4.0])) == pytest.approx(2.5)
     assert iqm(np.array([0.0, 1.0, 1.0, 1.0, 100.0, -100.0, 1.0, 1.0])) == pytest.approx(1.0)
@@ -106,7 +119,7 @@ def test_iqm_and_bootstrap():
 
 
 def test_rl_zoo3_trains_a_single_reacher(tmp_path):
-    from sb3_erp.config import HYPERPARAMS_DIR
+    from sb3_erp.experiments.config import HYPERPARAMS_DIR
 
     cmd = [
         sys.executable,
@@ -132,7 +145,7 @@ def test_rl_zoo3_trains_a_single_reacher(tmp_path):
 
 
 def test_report_evaluates_best_policies(protocol, tmp_path):
-    from sb3_erp.report import evaluate_best, write_policy_eval
+    from sb3_erp.experiments.report import evaluate_best, write_policy_eval
 
     run_dir = protocol / "erp-bpnn" / "seed0"
     mean_actions = evaluate_best(run_dir, None, deterministic=True, n_envs=2, per_env=1)
@@ -148,7 +161,7 @@ def test_report_evaluates_best_policies(protocol, tmp_path):
 
 
 def test_report_evaluates_final_policies(protocol, tmp_path):
-    from sb3_erp.report import evaluate_final, find_runs, write_final_eval
+    from sb3_erp.experiments.report import evaluate_final, find_runs, write_final_eval
 
     runs = find_runs(protocol)
     text = write_final_eval(runs, tmp_path, episodes=2)
@@ -161,7 +174,7 @@ def test_report_evaluates_final_policies(protocol, tmp_path):
 
 
 def test_reproduce_skips_runs_finished_in_committed_records(tmp_path):
-    from sb3_erp.reproduce import recorded_finished
+    from sb3_erp.experiments.reproduce import recorded_finished
 
     (tmp_path / "erp-bpnn" / "seed0").mkdir(parents=True)
     (tmp_path / "erp-bpnn" / "seed0" / "STATUS").write_text("finished\n")
@@ -170,6 +183,17 @@ def test_reproduce_skips_runs_finished_in_committed_records(tmp_path):
     assert recorded_finished(tmp_path, "erp-bpnn", 0)
     assert not recorded_finished(tmp_path, "erp-bpnn", 1) and not recorded_finished(tmp_path, "random-mlp", 0)
     config = tiny_config(tmp_path)
-    cmd = [sys.executable, "-m", "sb3_erp.cli", "reproduce", "--seeds", "1", "--methods", "erp-bpnn", "--config", str(config)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sb3_erp.experiments.cli",
+        "reproduce",
+        "--seeds",
+        "1",
+        "--methods",
+        "erp-bpnn",
+        "--config",
+        str(config),
+    ]
     result = run([*cmd, "--out", str(tmp_path / "runs"), "--records", str(tmp_path)])
     assert "1 of 1 runs already finished, 0 to run" in result.stdout

@@ -9,8 +9,8 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from sb3_erp import PAPER_HYPERPARAMS, MultiTaskPPO
-from sb3_erp.config import DEFAULT_CONFIG, TrainConfig, load_config, policy_kwargs
-from sb3_erp.run import model_kwargs
+from sb3_erp.experiments.config import DEFAULT_CONFIG, TrainConfig, load_config, policy_kwargs
+from sb3_erp.experiments.run import model_kwargs
 
 TASKS = ["CartPole-v1", "Acrobot-v1"]  # observations 4 and 6 (padded onto 6), Discrete(2) and Discrete(3)
 PPO_DEFAULTS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "ent_coef", "vf_coef")

@@ -10,8 +10,8 @@ from stable_baselines3.common.logger import Logger
 
 from sb3_erp import PAPER_HYPERPARAMS, ERPCallback, MultiTaskPPO, ScriptedTaskCallback
 from sb3_erp.common.callbacks import locals_updater
-from sb3_erp.common.fused_update import unsupported_reason
 from sb3_erp.envs import make_reacher_tasks
+from sb3_erp.mt_ppo.fused.update import unsupported_reason
 from tests.test_mt_ppo import StopAfter
 
 
@@ -153,12 +153,12 @@ def test_fused_equals_autograd_settings(settings):
 
 def test_fused_equals_autograd_through_torchs_blas(monkeypatch):
     """Wide modules multiply through torch's BLAS (every product here, with the threshold at 0)."""
-    from sb3_erp.common import fused_update
+    from sb3_erp.mt_ppo.fused import kernels
 
     calls = []
     original = th.matmul
-    monkeypatch.setattr(fused_update, "TORCH_MATMUL_MIN", 0)
-    monkeypatch.setattr(fused_update.th, "matmul", lambda a, b: calls.append(1) or original(a, b))
+    monkeypatch.setattr(kernels, "TORCH_MATMUL_MIN", 0)
+    monkeypatch.setattr(kernels.th, "matmul", lambda a, b: calls.append(1) or original(a, b))
     model = _model("BPNNPolicy")
     model.set_task(2)
     _compare(model, False)

@@ -4,10 +4,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from sb3_erp.config import ConfigError, load_config, resolve_goal, validate
 from sb3_erp.envs import make_reacher_tasks, reacher_id
 from sb3_erp.envs.reacher import GOAL_RADIUS, single_goal
-from sb3_erp.run import make_envs
+from sb3_erp.experiments.config import ConfigError, load_config, resolve_goal, validate
+from sb3_erp.experiments.run import make_envs
 
 
 def _targets(env, episodes: int, seed: int) -> np.ndarray:

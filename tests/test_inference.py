@@ -187,7 +187,7 @@ def test_checkpoint_callback_saves_every_tasks_normalization(tmp_path):
 def test_progress_bar_counts_episodes_against_the_budget():
     from stable_baselines3.common.callbacks import ProgressBarCallback
 
-    from sb3_erp.mt_ppo.mt_ppo import _iter_callbacks
+    from sb3_erp.mt_ppo.task_envs import iter_callbacks
 
     model = small_model(jumpstart=1)
     roots = []
@@ -199,7 +199,7 @@ def test_progress_bar_counts_episodes_against_the_budget():
 
     model._init_callback = keep_root
     model.learn(10**9, callback=[ScriptedTaskCallback([0]), StopTrainingOnEpisodes(40)], progress_bar=True)
-    callbacks = list(_iter_callbacks(roots[0]))
+    callbacks = list(iter_callbacks(roots[0]))
     bars = [c for c in callbacks if isinstance(c, EpisodeProgressBarCallback)]
     assert [(bar.pbar.total, bar.pbar.n) for bar in bars] == [(40, 40)]
     assert not any(type(c) is ProgressBarCallback for c in callbacks)  # no timestep bar beside it

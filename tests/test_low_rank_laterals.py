@@ -6,8 +6,8 @@ import torch as th
 
 from sb3_erp import ERPCallback, MultiTaskPPO, ScriptedTaskCallback
 from sb3_erp.common.bpnn import BPNN
-from sb3_erp.common.fused_update import Factored
 from sb3_erp.envs import make_reacher_tasks
+from sb3_erp.mt_ppo.fused.kernels import Factored
 from tests.test_fused_update import _compare
 from tests.test_fused_update import _model as _fused_model
 from tests.test_mt_ppo import StopAfter
@@ -179,7 +179,7 @@ def test_batched_evaluation_is_the_sequential_one():
 def test_low_rank_cuts_the_fused_arithmetic():
     """8 tasks of 32 units, rank 4: an iteration's matrix products (counted from the shapes, not
     timed) fall to well under half of full laterals'."""
-    from sb3_erp.bench import bench
+    from sb3_erp.experiments.bench import bench
 
     full = bench("erp-bpnn", iterations=1, naive=False, tasks=8, width=32, warmup=1)
     low = bench("erp-bpnn", iterations=1, naive=False, tasks=8, width=32, warmup=1, lateral_rank=4)

@@ -11,13 +11,13 @@ from gymnasium.error import DependencyNotInstalled
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_erp import ERPCallback, MultiTaskPPO, StopTrainingOnEpisodes, TaskEvalCallback
-from sb3_erp.cli import main
 from sb3_erp.common.callbacks import TimestepProgressBarCallback
 from sb3_erp.common.checkpoint import DiskFullError, write_checkpoint
 from sb3_erp.common.metrics import read_metrics
 from sb3_erp.envs import make_reacher_tasks
-from sb3_erp.report import ReportError, report
-from sb3_erp.run_folder import CONFIG, holds_run
+from sb3_erp.experiments.cli import main
+from sb3_erp.experiments.report import ReportError, report
+from sb3_erp.experiments.run_folder import CONFIG, holds_run
 
 SMALL = dict(n_steps=50, batch_size=50, n_epochs=1, policy_kwargs=dict(net_arch=[8, 8]))
 # CartPole + Acrobot at toy scale: 2 envs x 32 steps an iteration, jumpstart of 5 (the ERP window).
@@ -136,8 +136,8 @@ def test_a_config_without_a_budget_is_refused(tmp_path, capsys):
 
 
 def test_rendering_without_its_package_names_the_extra():
-    from sb3_erp.ray_backend import MissingExtraError
-    from sb3_erp.record import play
+    from sb3_erp.experiments.errors import MissingExtraError
+    from sb3_erp.experiments.record import play
 
     class NoPygame:
         def reset(self):
@@ -154,7 +154,7 @@ def test_rendering_without_its_package_names_the_extra():
 
 
 def test_a_classic_control_run_records(tmp_path):
-    from sb3_erp.record import record
+    from sb3_erp.experiments.record import record
 
     out = tmp_path / "run"
     assert _train(_write_config(tmp_path, n_timesteps=640), out) == 0

@@ -12,9 +12,9 @@ import pytest
 from gymnasium import spaces
 
 from sb3_erp import MultiTaskPPO, ScriptedTaskCallback
-from sb3_erp.config import ConfigError, validate
 from sb3_erp.envs import make_task_vec_env
 from sb3_erp.envs import metaworld as mw
+from sb3_erp.experiments.config import ConfigError, validate
 
 needs_metaworld = pytest.mark.skipif(not mw.available(), reason='needs metaworld: pip install "sb3-erp[metaworld]"')
 TWO = ["reach-v3", "drawer-close-v3"]
@@ -186,7 +186,7 @@ def test_report_reads_evaluations_and_aggregates_over_seeds(tmp_path):
     IQM over seeds, and the success curves recorded during training."""
     import json
 
-    from sb3_erp.metaworld_report import success_curves, write_metaworld_report
+    from sb3_erp.experiments.metaworld_report import success_curves, write_metaworld_report
 
     rates = {"erp-bpnn": [(0.5, 1.0), (0.0, 1.0), (1.0, 1.0)], "mtppo": [(0.0, 0.5)]}
     for method, seeds in rates.items():

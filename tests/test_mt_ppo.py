@@ -17,8 +17,8 @@ from sb3_erp import (
     ScriptedTaskCallback,
     StopTrainingOnEpisodes,
 )
-from sb3_erp.common.callbacks import least_squares_slope
 from sb3_erp.envs import make_reacher_tasks
+from sb3_erp.mt_ppo.task_selection import least_squares_slope
 
 SMALL = dict(n_steps=50, batch_size=50, n_epochs=1)  # 2 envs x 50 steps = 2 episodes a task an iteration
 

@@ -12,12 +12,13 @@ from pathlib import Path
 
 import pytest
 
-from sb3_erp.ray_backend import MissingExtraError, require_ray
+from sb3_erp.experiments.errors import MissingExtraError
+from sb3_erp.experiments.ray_backend import require_ray
 from tests.test_reliability import tiny_config
 
 
 def _reproduce(config, out, *extra, methods=("erp-bpnn", "random-bpnn", "random-mlp"), seeds=2):
-    cmd = [sys.executable, "-m", "sb3_erp.cli", "reproduce", "--seeds", str(seeds), "--jobs", "2"]
+    cmd = [sys.executable, "-m", "sb3_erp.experiments.cli", "reproduce", "--seeds", str(seeds), "--jobs", "2"]
     cmd += ["--methods", *methods, "--config", str(config), "--out", str(out), *extra]
     return cmd
 
@@ -32,7 +33,7 @@ def test_without_ray_backend_ray_says_what_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray fails, as when it is not installed
     with pytest.raises(MissingExtraError, match=r'pip install "sb3-erp\[ray\]"'):
         require_ray()
-    from sb3_erp.reproduce import reproduce
+    from sb3_erp.experiments.reproduce import reproduce
 
     with pytest.raises(MissingExtraError):
         reproduce(["erp-bpnn"], [0], Path("unused"), backend="ray")

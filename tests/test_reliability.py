@@ -19,9 +19,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_erp import MultiTaskPPO
 from sb3_erp.common.checkpoint import CheckpointError, atomic_save
-from sb3_erp.config import DEFAULT_CONFIG, ConfigError, TrainConfig, load_config, validate
 from sb3_erp.envs import make_reacher_tasks
-from sb3_erp.run import CHECKPOINT, LEGACY_CHECKPOINT
+from sb3_erp.experiments.config import DEFAULT_CONFIG, ConfigError, TrainConfig, load_config, validate
+from sb3_erp.experiments.run import CHECKPOINT, LEGACY_CHECKPOINT
 
 # A tiny protocol: 2 envs x 50 steps, jumpstart 5 per task, then ~6 main-loop iterations.
 TINY = dict(n_envs=2, n_steps=50, batch_size=50, n_epochs=1, jumpstart_iterations=5, window=5, n_episodes=66)
@@ -39,7 +39,7 @@ def train_cmd(config: Path, out: Path, method: str = "erp-bpnn", seed: int = 0) 
     return [
         sys.executable,
         "-m",
-        "sb3_erp.cli",
+        "sb3_erp.experiments.cli",
         "train",
         "--method",
         method,
@@ -105,7 +105,9 @@ def test_sigterm_then_resume_matches_uninterrupted(tmp_path, method):
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert "checkpoint saved" in err and "--resume" in err
     assert not (tmp_path / "cut" / "final_model.zip").exists()
-    resumed = run([sys.executable, "-m", "sb3_erp.cli", "train", "--resume", str(tmp_path / "cut"), "--no-progress"])
+    resumed = run(
+        [sys.executable, "-m", "sb3_erp.experiments.cli", "train", "--resume", str(tmp_path / "cut"), "--no-progress"]
+    )
     assert resumed.returncode == 0, resumed.stderr
     assert (tmp_path / "cut" / "metrics.csv").read_bytes() == (tmp_path / "full" / "metrics.csv").read_bytes()
 
@@ -122,7 +124,7 @@ def slow_fsync(fd):
         time.sleep(600)  # killed here, halfway through writing a checkpoint
     real_fsync(fd)
 ckpt.os.fsync = slow_fsync
-from sb3_erp.cli import main
+from sb3_erp.experiments.cli import main
 sys.exit(main(sys.argv[3:]))
 """
 
@@ -149,7 +151,7 @@ def test_sigkill_during_checkpoint_write_resumes_from_previous(tmp_path):
     assert leftovers, "the kill should have interrupted a write"
     # The previous checkpoint is intact and loads; resuming gives the uninterrupted run's metrics.
     MultiTaskPPO.load_checkpoint(cut / CHECKPOINT, envs=make_reacher_tasks(n_envs=2, seed=0))
-    resumed = run([sys.executable, "-m", "sb3_erp.cli", "train", "--resume", str(cut), "--no-progress"])
+    resumed = run([sys.executable, "-m", "sb3_erp.experiments.cli", "train", "--resume", str(cut), "--no-progress"])
     assert resumed.returncode == 0, resumed.stderr
     assert (cut / "metrics.csv").read_bytes() == (tmp_path / "full" / "metrics.csv").read_bytes()
 
@@ -218,7 +220,7 @@ def test_corrupt_checkpoints_give_a_clear_error(tmp_path, saved_files, damage, n
     run_dir.mkdir()
     (run_dir / "config.yml").write_text(yaml.safe_dump(TrainConfig(**TINY).to_dict()))
     (run_dir / name).write_bytes(data)
-    result = run([sys.executable, "-m", "sb3_erp.cli", "train", "--resume", str(run_dir), "--no-progress"])
+    result = run([sys.executable, "-m", "sb3_erp.experiments.cli", "train", "--resume", str(run_dir), "--no-progress"])
     assert result.returncode == 2 and name in result.stderr and "Traceback" not in result.stderr
 
 
@@ -266,7 +268,7 @@ def test_unknown_method_and_file(tmp_path):
     broken.write_text("erp-bpnn: [unclosed\n")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_config(broken, "erp-bpnn")
-    result = run([sys.executable, "-m", "sb3_erp.cli", "train", "--method", "erp-bpn", "--no-progress"])
+    result = run([sys.executable, "-m", "sb3_erp.experiments.cli", "train", "--method", "erp-bpn", "--no-progress"])
     assert result.returncode == 2 and "did you mean 'erp-bpnn'" in result.stderr and "Traceback" not in result.stderr
 
 
@@ -279,7 +281,8 @@ def test_shipped_configs_validate():
 def test_training_imports_rl_zoo3_only_when_needed(tmp_path):
     """A run of plain numbers and no config callback starts without rl-zoo3 (optuna, matplotlib)."""
     code = (
-        "import sys; from sb3_erp.config import load_config; from sb3_erp.run import model_kwargs, _user_callbacks; "
+        "import sys; from sb3_erp.experiments.config import load_config; "
+        "from sb3_erp.experiments.run import model_kwargs, _user_callbacks; "
         f"c = load_config({str(tiny_config(tmp_path))!r}, 'erp-bpnn'); model_kwargs(c); _user_callbacks(c); "
         "print(sorted(m for m in ('rl_zoo3', 'optuna', 'matplotlib') if m in sys.modules))"
     )
@@ -290,7 +293,7 @@ def test_training_imports_rl_zoo3_only_when_needed(tmp_path):
 def test_schedule_strings_and_config_callbacks_are_built_as_rl_zoo3_builds_them(tmp_path):
     """rl-zoo3's parsers are imported only when needed, and still used: a "lin_" schedule string
     becomes its linear schedule, a ``callback`` entry becomes that callback, called at every step."""
-    from sb3_erp.run import model_kwargs, train
+    from sb3_erp.experiments.run import model_kwargs, train
 
     config = load_config(tiny_config(tmp_path), "erp-bpnn", {"learning_rate": "lin_3e-4", "clip_range": 0.2})
     kwargs = model_kwargs(config)

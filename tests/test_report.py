@@ -7,7 +7,7 @@ import shutil
 import pytest
 
 from sb3_erp.common.metrics import MetricRows, read_metrics
-from sb3_erp.report import find_runs, probability_of_improvement, report, value_at
+from sb3_erp.experiments.report import find_runs, probability_of_improvement, report, value_at
 
 
 def _record(iteration, episodes, phase, task, returns, distances, deviations):

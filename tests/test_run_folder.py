@@ -10,10 +10,9 @@ import time
 import pytest
 import yaml
 
-from sb3_erp.cli import main
 from sb3_erp.common.metrics import read_metrics
-from sb3_erp.reproduce import run_command
-from sb3_erp.run_folder import LOCK, RunFolderError, RunLock
+from sb3_erp.experiments.cli import main
+from sb3_erp.experiments.run_folder import LOCK, RunFolderError, RunLock, run_command
 from tests.test_reliability import _wait_for_rows, tiny_config, train_cmd
 
 

@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from sb3_erp.common.callbacks import (
+from sb3_erp.mt_ppo.task_selection import (
     RoundRobinTaskCallback,
     TSCLOnlineCallback,
     TSCLSamplingCallback,

@@ -27,7 +27,7 @@ def test_one_network_heads_per_action_space_and_task_ids():
 
 
 def test_every_iteration_updates_once_on_every_tasks_rollout(monkeypatch):
-    from sb3_erp.common.fused_shared import FusedSharedUpdate
+    from sb3_erp.mt_ppo.fused.shared_update import FusedSharedUpdate
 
     model = _model()
     seen = []

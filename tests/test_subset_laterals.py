@@ -78,7 +78,7 @@ def test_subset_laterals_round_trip(tmp_path):
 def test_subset_laterals_cut_the_fused_arithmetic():
     """At 8 tasks, one source each: a task stacks 3 modules ([16, 16]) instead of 8, so an
     iteration's matrix products shrink by well over half (counted from the shapes, not timed)."""
-    from sb3_erp.bench import bench
+    from sb3_erp.experiments.bench import bench
 
     full = bench("erp-bpnn", iterations=1, naive=False, tasks=8, width=16, warmup=1)
     subset = bench("erp-bpnn", iterations=1, naive=False, tasks=8, width=16, warmup=1, lateral_sources=1)

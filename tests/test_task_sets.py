@@ -195,8 +195,8 @@ def test_erp_bpnn_learns_cartpole_and_acrobot(tmp_path):
     on Acrobot-v1 (mean actions, 10 episodes each) within 300K steps (docs/RESULTS.md)."""
     from stable_baselines3.common.evaluation import evaluate_policy
 
-    from sb3_erp.config import load_config
-    from sb3_erp.run import train
+    from sb3_erp.experiments.config import load_config
+    from sb3_erp.experiments.run import train
 
     config = load_config("hyperparams/classic_control.yml", "erp-bpnn", {"n_timesteps": 300_000})
     model, _ = train(config, tmp_path / "run")
@@ -212,8 +212,8 @@ def test_erp_bpnn_learns_both_inverted_pendulums(tmp_path):
     actions score about 4 on InvertedPendulum-v5 and about 50 on InvertedDoublePendulum-v5)."""
     from stable_baselines3.common.evaluation import evaluate_policy
 
-    from sb3_erp.config import load_config
-    from sb3_erp.run import train
+    from sb3_erp.experiments.config import load_config
+    from sb3_erp.experiments.run import train
 
     config = load_config("hyperparams/inverted_pendulums.yml", "erp-bpnn", {"n_timesteps": 400_000})
     model, _ = train(config, tmp_path / "run")

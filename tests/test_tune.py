@@ -8,8 +8,8 @@ import time
 import optuna
 import yaml
 
-from sb3_erp.cli import main
-from sb3_erp.tune import _storage
+from sb3_erp.experiments.cli import main
+from sb3_erp.experiments.tune import _storage
 from tests.test_reliability import tiny_config
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -19,7 +19,7 @@ def _tune(config, out, *extra):
     return [
         sys.executable,
         "-m",
-        "sb3_erp.cli",
+        "sb3_erp.experiments.cli",
         "tune",
         "--method",
         "erp-bpnn",

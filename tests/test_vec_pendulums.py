@@ -116,7 +116,9 @@ def test_pendulum_run_resumes_exactly(tmp_path):
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + signal.SIGTERM, err
-    resumed = run([sys.executable, "-m", "sb3_erp.cli", "train", "--resume", str(tmp_path / "cut"), "--no-progress"])
+    resumed = run(
+        [sys.executable, "-m", "sb3_erp.experiments.cli", "train", "--resume", str(tmp_path / "cut"), "--no-progress"]
+    )
     assert resumed.returncode == 0, resumed.stderr
     full = (tmp_path / "full" / "metrics.csv").read_bytes()
     assert len(full.splitlines()) > 6

@@ -44,7 +44,7 @@ task only, like full laterals); the own block of ``B^(m)`` and the blocks of mod
 own ``W^(m)`` alone in the weight tensor and ``B^(m)``, ``A^(m)`` in ``<layer>_down`` and
 ``<layer>_up``; per sample the laterals cost ``r (N p + w)`` multiply-adds instead of ``w N p``
 (``p``, ``w``: the previous and this layer's widths). Both SB3's (torch) path and the fused numpy
-path (:class:`sb3_erp.common.fused_update.Factored`) compute them factored.
+path (:class:`sb3_erp.mt_ppo.fused.kernels.Factored`) compute them factored.
 """
 
 from __future__ import annotations

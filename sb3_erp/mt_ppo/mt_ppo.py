@@ -2,76 +2,58 @@
 
 from __future__ import annotations
 
-import io
-import pathlib
-import pickle
-import random
 import warnings
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback, EventCallback
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import get_action_dim
-from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
-from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
+from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
-from sb3_erp.common import fused_shared
 from sb3_erp.common.buffers import FastRolloutBuffer
 from sb3_erp.common.callbacks import (
     EpisodeProgressBarCallback,
-    ERPCallback,
     MultiTaskCallback,
     StopTrainingOnEpisodes,
     TaskEvalCallback,
-    TaskSelectionCallback,
     TimestepProgressBarCallback,
 )
-from sb3_erp.common.checkpoint import (
-    CheckpointError,
-    check_model_file,
-    read_checkpoint,
-    to_arrays,
-    to_tensors,
-    write_checkpoint,
-)
-from sb3_erp.common.fused_rollout import FusedRollout
-from sb3_erp.common.fused_update import FusedPPOUpdate, unsupported_reason
-from sb3_erp.common.normalization import SETTINGS, NormalizationStatistics, TaskNormalizers
+from sb3_erp.common.normalization import NormalizationStatistics
 from sb3_erp.common.observations import (
-    VecFlattenObservation,
-    VecPadObservation,
-    VecTaskId,
-    check_observation_space,
     input_layout,
-    needs_flattening,
-    to_input,
 )
-from sb3_erp.common.policies import SharedMlpPolicy, check_action_space
+from sb3_erp.common.policies import SharedMlpPolicy
 from sb3_erp.common.vec_env import (
-    FastVecNormalize,
-    VecCheckFinite,
-    VecEpisodeReturn,
     declared_info_keys,
-    fast_statistics,
-    get_env_state,
-    set_env_state,
 )
-from sb3_erp.envs import TASK_SEED_STRIDE, make_task_vec_env
+from sb3_erp.envs import TASK_SEED_STRIDE
+from sb3_erp.mt_ppo.fused import shared_update as fused_shared
+from sb3_erp.mt_ppo.fused.rollout import FusedRollout
+from sb3_erp.mt_ppo.fused.update import FusedPPOUpdate, unsupported_reason
+from sb3_erp.mt_ppo.inference import TaskInference
+from sb3_erp.mt_ppo.persistence import MultiTaskPersistence
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
-from sb3_erp.mt_ppo.task_policy import TaskPolicy
+from sb3_erp.mt_ppo.record import JUMPSTART, MAIN, new_record
+from sb3_erp.mt_ppo.shared import JointUpdate
+from sb3_erp.mt_ppo.task_envs import (
+    as_vec_env,
+    below_model_wrappers,
+    check_task_spaces,
+    iter_callbacks,
+    layout_description,
+    task_name,
+    wrap_task_env,
+)
+from sb3_erp.mt_ppo.task_selection import ERPCallback, TaskSelectionCallback
 
 SelfMultiTaskPPO = TypeVar("SelfMultiTaskPPO", bound="MultiTaskPPO")
-
-JUMPSTART, MAIN = "jumpstart", "main"
 
 
 @dataclass
@@ -86,57 +68,7 @@ class _TaskSlot:
     ep_success_buffer: deque = field(default_factory=deque)
 
 
-def _iter_callbacks(callback: Any) -> Iterable[BaseCallback]:
-    """Every callback in a tree of lists, ``CallbackList`` and ``EventCallback`` children."""
-    if callback is None:
-        return
-    if isinstance(callback, (list, tuple)):
-        for c in callback:
-            yield from _iter_callbacks(c)
-        return
-    yield callback
-    if isinstance(callback, CallbackList):
-        yield from _iter_callbacks(callback.callbacks)
-    if isinstance(callback, EventCallback):
-        yield from _iter_callbacks(callback.callback)
-
-
-def _below_model_wrappers(env: VecEnv) -> VecEnv:
-    """The env under the wrappers the model adds (episode sums, normalisation, finite checks)."""
-    while isinstance(
-        env, (VecEpisodeReturn, VecNormalize, VecCheckFinite, VecPadObservation, VecFlattenObservation, VecTaskId)
-    ):
-        env = env.venv
-    return env
-
-
-def _as_vec_env(env: VecEnv | str, n_envs: int, seed: int | None) -> VecEnv:
-    """A task's env as a VecEnv: env ids become ``n_envs`` Monitor-wrapped copies."""
-    if isinstance(env, str):
-        return make_task_vec_env(env, n_envs, seed=seed)
-    if not isinstance(env, VecEnv):
-        raise TypeError(f"each task must be a VecEnv or an env id, got {type(env).__name__}")
-    return env
-
-
-def layout_description(layout: dict[str, tuple[int, int]], size: int) -> str:
-    """The input layout, said once in the log."""
-    parts = ", ".join(f"{name} -> [{start}:{stop}]" for name, (start, stop) in layout.items())
-    return f"observations flattened and zero-padded onto one input of {size} values: {parts}"
-
-
-def _task_name(env: VecEnv, index: int) -> str:
-    try:
-        spec = env.get_attr("spec", indices=[0])[0]
-    except (AttributeError, IndexError):
-        spec = None
-    if spec is None:
-        return f"task{index}"
-    # One registration for many tasks (Meta-World's "Meta-World/MT1"): the task is its env_name.
-    return str(spec.kwargs.get("env_name") or spec.id.split("/")[-1])
-
-
-class MultiTaskPPO(PPO):
+class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
     """PPO on several tasks that share one policy of per-task modules (ERP-BPNN and its baselines).
 
     An *iteration* is one PPO iteration on the selected task (``n_steps`` x ``n_envs`` transitions
@@ -196,7 +128,7 @@ class MultiTaskPPO(PPO):
         (``docs/METAWORLD.md`` measures what it changes).
     :param batched_evaluation: evaluate the other tasks of a main-loop iteration side by side,
         one forward of the shared hidden layers per step for all their envs
-        (:meth:`~sb3_erp.common.fused_rollout.FusedRollout.collect_lockstep`), instead of one task
+        (:meth:`~sb3_erp.mt_ppo.fused.rollout.FusedRollout.collect_lockstep`), instead of one task
         after the other. The same evaluation (same envs, policy, Gaussian draws and budget, each
         task's callbacks' ``on_step`` with its own locals), faster with many tasks or wide modules
         (``docs/PERFORMANCE.md``); results agree with the sequential evaluation to float32
@@ -205,10 +137,10 @@ class MultiTaskPPO(PPO):
         the evaluation is sequential. Default ``False``: the paper's configuration and every
         committed result were made sequentially.
     :param fused: run rollouts and PPO updates with the fused numpy implementations of SB3's
-        ``collect_rollouts`` and ``PPO.train`` (:mod:`sb3_erp.common.fused_rollout`,
-        :mod:`sb3_erp.common.fused_update`: same steps, callbacks and random draws, the policy's
+        ``collect_rollouts`` and ``PPO.train`` (:mod:`sb3_erp.mt_ppo.fused.rollout`,
+        :mod:`sb3_erp.mt_ppo.fused.update`: same steps, callbacks and random draws, the policy's
         forward and backward hand-written for the stacked modules; results equal to float32
-        rounding) when the policy allows it (:func:`~sb3_erp.common.fused_update.unsupported_reason`).
+        rounding) when the policy allows it (:func:`~sb3_erp.mt_ppo.fused.update.unsupported_reason`).
         ``False`` always uses SB3's own methods.
     :param task_names: names used in the logs (``task/<name>/...``); default from the env ids.
     :param episode_info_keys: step-info keys averaged over each iteration's episodes into the
@@ -301,18 +233,18 @@ class MultiTaskPPO(PPO):
         self._fused_reason: str | None = None
         self._fused_shared = fused_shared.FusedSharedUpdate()
         user_envs = [
-            _as_vec_env(env, n_envs, None if seed is None else seed + k * TASK_SEED_STRIDE) for k, env in enumerate(envs)
+            as_vec_env(env, n_envs, None if seed is None else seed + k * TASK_SEED_STRIDE) for k, env in enumerate(envs)
         ]
         #: The tasks' envs as given, below the model's wrappers (raw observations and rewards).
-        self._raw_envs = [_below_model_wrappers(env) for env in user_envs]
+        self._raw_envs = [below_model_wrappers(env) for env in user_envs]
         #: Each task's normalisation statistics when the model has no envs (loaded for inference).
         self._detached_normalization: list[NormalizationStatistics | None] = []
-        self.task_names = list(task_names) if task_names is not None else [_task_name(e, k) for k, e in enumerate(user_envs)]
+        self.task_names = list(task_names) if task_names is not None else [task_name(e, k) for k, e in enumerate(user_envs)]
         if len(self.task_names) != len(user_envs) or len(set(self.task_names)) != len(self.task_names):
             raise ValueError(f"task_names must be {len(user_envs)} distinct names, got {self.task_names}")
         #: Every task's own observation space (what ``predict`` takes for that task).
         self.task_observation_spaces = [e.observation_space for e in user_envs]
-        self._check_task_spaces(user_envs, self.task_names)
+        check_task_spaces(user_envs, self.task_names)
         #: The step-info keys recorded per episode (see ``episode_info_keys``).
         self.episode_info_keys = (
             list(episode_info_keys) if episode_info_keys is not None else declared_info_keys(self._raw_envs)
@@ -321,7 +253,18 @@ class MultiTaskPPO(PPO):
         #: tasks already share one layout (see :mod:`sb3_erp.common.observations`).
         self.observation_layout = input_layout(self.task_names, self.task_observation_spaces)
         size = None if self.observation_layout is None else max(stop for _, stop in self.observation_layout.values())
-        self._task_envs = [self._make_task_env(env, size, gamma, k, len(user_envs)) for k, env in enumerate(user_envs)]
+        self._task_envs = [
+            wrap_task_env(
+                env,
+                self.task_names[k],
+                size,
+                normalize,
+                self.normalize_kwargs,
+                gamma,
+                (k, len(user_envs)) if self.shared else None,
+            )
+            for k, env in enumerate(user_envs)
+        ]
         self.task_observation_space = self._task_envs[0].observation_space if self._task_envs else None
         self.task_action_spaces = [e.action_space for e in self._task_envs]
 
@@ -359,27 +302,6 @@ class MultiTaskPPO(PPO):
         )
 
     # --- construction ----------------------------------------------------------------------
-
-    def _make_task_env(self, env: VecEnv, size: int | None, gamma: float, task: int, n_tasks: int) -> VecEnv:
-        if size is not None:  # onto the shared input layout
-            if needs_flattening(env.observation_space):
-                env = VecFlattenObservation(env)
-            env = VecPadObservation(env, size)
-        # NaN or inf from an env is an error at the step it appears, never silent corruption.
-        env = VecCheckFinite(env, raise_exception=True, task=self.task_names[task])
-        if self.normalize and unwrap_vec_normalize(env) is None:
-            env = FastVecNormalize(env, **{"gamma": gamma, **self.normalize_kwargs})
-        elif (normalizer := unwrap_vec_normalize(env)) is not None:
-            fast_statistics(normalizer)
-        if self.shared:  # after normalisation, so the id stays exact zeros and ones
-            env = VecTaskId(env, task, n_tasks)
-        return VecEpisodeReturn(env)
-
-    @staticmethod
-    def _check_task_spaces(envs: Sequence[VecEnv], names: Sequence[str]) -> None:
-        for k, (env, name) in enumerate(zip(envs, names)):
-            check_observation_space(env.observation_space, f"{k} ({name})")
-            check_action_space(env.action_space, f"{k} ({name})")
 
     def _setup_model(self) -> None:
         self.policy_kwargs = {**self.policy_kwargs, "action_spaces": self.task_action_spaces}
@@ -442,9 +364,15 @@ class MultiTaskPPO(PPO):
             "_fused_shared",
         ]
 
+    @property
+    def uses_fused_path(self) -> bool:
+        """Whether rollouts and updates take the fused numpy path (see ``fused``), as decided for
+        the current policy (the reason it does not is in the log)."""
+        return self._use_fused()
+
     def _use_fused(self) -> bool:
         """Whether rollouts and updates take the fused numpy path (for ``SharedMlpPolicy``:
-        :mod:`~sb3_erp.common.fused_shared`'s update and the same fused rollouts)."""
+        :mod:`~sb3_erp.mt_ppo.fused.shared_update`'s update and the same fused rollouts)."""
         if not self.fused:
             return False
         if not self._fused_checked:
@@ -477,133 +405,6 @@ class MultiTaskPPO(PPO):
         return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
 
     # --- tasks -----------------------------------------------------------------------------
-
-    @property
-    def n_tasks(self) -> int:
-        """Number of tasks."""
-        return len(self.task_action_spaces)
-
-    @property
-    def active_task(self) -> int:
-        """Index of the task whose env, buffer and policy head the training loop is using (the
-        algorithm's state, which no public call that concerns one task depends on)."""
-        return self._active_task
-
-    @property
-    def task_envs(self) -> list[VecEnv]:
-        """The tasks' environments, as wrapped by the algorithm (normalisation included); empty
-        for a model loaded without envs."""
-        return list(self._task_envs)
-
-    def task_index(self, task: int | str) -> int:
-        """The index of ``task``, given as an index or a name from :attr:`task_names`.
-
-        :param task: task index or name.
-        """
-        if isinstance(task, str):
-            if task in self.task_names:
-                return self.task_names.index(task)
-            raise ValueError(f"no task named {task!r}; the tasks are {self.task_names}")
-        if isinstance(task, (bool, np.bool_)) or not isinstance(task, (int, np.integer)) or not 0 <= task < self.n_tasks:
-            raise ValueError(f"task must be an index in 0..{self.n_tasks - 1} or a name in {self.task_names}, got {task!r}")
-        return int(task)
-
-    def task_raw_env(self, task: int | str) -> VecEnv | None:
-        """The env of ``task`` as given to the model, below the model's wrappers (raw observations
-        and rewards), or ``None`` for a model loaded without envs.
-
-        :param task: task index or name.
-        """
-        index = self.task_index(task)
-        return self._raw_envs[index] if self._raw_envs else None
-
-    def task_normalization(self, task: int | str) -> VecNormalize | NormalizationStatistics | None:
-        """The observation (and reward) normalisation of ``task``: its env's ``VecNormalize``, the
-        statistics saved with the model when it has no envs, or ``None`` without normalisation.
-
-        :param task: task index or name.
-        """
-        index = self.task_index(task)
-        if self._task_envs:
-            return unwrap_vec_normalize(self._task_envs[index])
-        return self._detached_normalization[index] if self._detached_normalization else None
-
-    def _input_size(self) -> int:
-        """Values of the shared observation layout (the policy's input, less the task id if any)."""
-        return self.task_observation_space.shape[0] - (self.n_tasks if self.shared else 0)
-
-    def task_policy(self, task: int | str) -> TaskPolicy:
-        """A view of ``task`` with SB3's ``predict`` signature, for ``evaluate_policy`` and
-        ``EvalCallback`` (raw observations in, see :class:`~sb3_erp.mt_ppo.task_policy.TaskPolicy`).
-
-        :param task: task index or name.
-        """
-        return TaskPolicy(self, task)
-
-    def predict(  # type: ignore[override]
-        self,
-        observation: np.ndarray | dict[str, np.ndarray],
-        state: tuple[np.ndarray, ...] | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-        task: int | str | None = None,
-    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """The action of ``task`` for raw observations of that task.
-
-        ``observation`` is what the task's env returns, before any normalisation (one observation
-        or a batch); it is normalised with the task's statistics (:meth:`task_normalization`,
-        read, never updated) and fed to the task's head. The actions are in the task's own action
-        space. On a model of several tasks, ``task`` is required: there is no implied task.
-
-        :param observation: raw observation(s) of ``task``.
-        :param state: unused (no recurrent state); returned as given.
-        :param episode_start: unused.
-        :param deterministic: the mean action instead of a sample.
-        :param task: task index or name (see :attr:`task_names`); optional for a one-task model.
-        :return: the actions and ``state``.
-        """
-        if task is None:
-            if self.n_tasks != 1:
-                raise ValueError(
-                    f"this model has {self.n_tasks} tasks, so predict needs task= (an index or one of {self.task_names}); "
-                    "model.task_policy(task) gives a view with SB3's predict signature"
-                )
-            task = 0
-        index = self.task_index(task)
-        if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
-            return self.policy.predict(observation, state, episode_start, deterministic, task=index)  # SB3's error
-        space = self.task_observation_spaces[index]
-        if isinstance(space, spaces.Box):
-            shape = space.shape
-            observation = np.asarray(observation)
-            if observation.shape[-len(shape) :] != shape or observation.ndim not in (len(shape), len(shape) + 1):
-                raise ValueError(
-                    f"task {self.task_names[index]!r} observes shape {shape} (or (n_envs, *{shape})), got {observation.shape}"
-                )
-        if self.observation_layout is not None:
-            observation = to_input(space, observation, self._input_size())
-        normalization = self.task_normalization(index)
-        if normalization is not None:
-            observation = normalization.normalize_obs(observation)  # type: ignore[assignment]
-        return self.policy.predict(observation, state, episode_start, deterministic, task=index)
-
-    def get_vec_normalize_env(self, task: int | str | None = None) -> VecNormalize | TaskNormalizers | None:  # type: ignore[override]
-        """The normalisation of ``task``, or of every task.
-
-        With ``task``, that task's ``VecNormalize``. Without, on a model of several tasks, a
-        :class:`~sb3_erp.common.normalization.TaskNormalizers` of every task, whose ``save``
-        writes all their statistics to one file: so SB3's ``CheckpointCallback(save_vecnormalize=True)``
-        and rl-zoo3's ``SaveVecNormalizeCallback`` save every task's (the model file holds them
-        too). ``None`` when nothing is normalised.
-
-        :param task: task index or name.
-        """
-        if task is not None or self.n_tasks == 1:
-            return self.task_normalization(0 if task is None else task)  # type: ignore[return-value]
-        normalizers = [self.task_normalization(k) for k in range(self.n_tasks)]
-        if all(n is None for n in normalizers):
-            return None
-        return TaskNormalizers(self.task_names, normalizers)
 
     def set_env(self, env: Any, force_reset: bool = True) -> None:
         """Not for a multi-task model, which has one env per task: to train a loaded model,
@@ -715,7 +516,7 @@ class MultiTaskPPO(PPO):
         )
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
-        every = list(_iter_callbacks(callback))
+        every = list(iter_callbacks(callback))
         found = [c for c in every if isinstance(c, TaskSelectionCallback)]
         if len(found) > 1:
             raise ValueError(f"at most one task selection callback per learn() call, got {[type(c).__name__ for c in found]}")
@@ -736,7 +537,7 @@ class MultiTaskPPO(PPO):
         if extra:
             callback = [*(callback if isinstance(callback, list) else [callback] if callback is not None else []), *extra]
         callback = super()._init_callback(callback, progress_bar)
-        iteration_callbacks = [c for c in _iter_callbacks(callback) if isinstance(c, MultiTaskCallback)]
+        iteration_callbacks = [c for c in iter_callbacks(callback) if isinstance(c, MultiTaskCallback)]
         # The task selector runs first, so the record every other callback sees carries ERP.
         self._iteration_callbacks = sorted(iteration_callbacks, key=lambda c: not isinstance(c, TaskSelectionCallback))
         return callback
@@ -823,62 +624,6 @@ class MultiTaskPPO(PPO):
         actor = getattr(self.policy, "actor", None)  # a SharedMlpPolicy has none
         return self.batched_evaluation and self._use_fused() and bool(getattr(actor, "lateral", False))
 
-    def _run_shared_iteration(self, callback: BaseCallback) -> dict[str, Any] | None:
-        """MTPPO's iteration: a rollout of every task, then one PPO update on all of them."""
-        self._requested_task = None
-        stats: list[dict[str, float | None] | None] = [None] * self.n_tasks
-        for task in range(self.n_tasks):
-            stats[task] = self._rollout(task, callback)
-            if stats[task] is None:
-                return None
-        self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
-        self._train_on_every_task()
-        self.set_task(0)
-        self.iteration += 1
-        record: dict[str, Any] = {
-            "iteration": self.iteration,
-            "episodes": self.num_episodes,
-            "timesteps": self.num_timesteps,
-            "phase": MAIN,
-            "task": None,  # every task
-        }
-        for key in ("return", "return_norm", *self.episode_info_keys, "success_rate"):
-            record[key] = [s[key] for s in stats]  # type: ignore[index]
-        record["erp"] = [None] * self.n_tasks
-        return record
-
-    def _train_on_every_task(self) -> None:
-        """One PPO update (SB3's ``PPO.train``) on the union of every task's rollout buffer.
-
-        The buffers are concatenated into one, actions padded to the widest task's (the policy
-        reads each sample's own columns, routed by its one-hot task id), so minibatches mix tasks.
-        """
-        buffers = [slot.rollout_buffer for slot in self._slots]
-        width = max(get_action_dim(space) for space in self.task_action_spaces)
-        rows = sum(b.buffer_size * b.n_envs for b in buffers)
-        padded = spaces.Box(-np.inf, np.inf, (width,), dtype=np.float32)
-        joint = RolloutBuffer(
-            rows, self.observation_space, padded, device=self.device, gamma=self.gamma, gae_lambda=self.gae_lambda
-        )
-        start = 0
-        for buffer in buffers:
-            n = buffer.buffer_size * buffer.n_envs
-            part = slice(start, start + n)
-            joint.observations[part, 0] = buffer.observations.reshape(n, -1)
-            joint.actions[part, 0, : buffer.action_dim] = buffer.actions.reshape(n, -1)
-            for name in ("rewards", "returns", "episode_starts", "values", "log_probs", "advantages"):
-                getattr(joint, name)[part, 0] = getattr(buffer, name).reshape(n)
-            start += n
-        joint.pos, joint.full = rows, True
-        self.rollout_buffer, self.action_space = joint, padded
-        try:
-            if self._use_fused():
-                self._fused_shared.train(self)
-            else:
-                PPO.train(self)
-        finally:
-            self._load_slot(self._active_task)
-
     def _run_iteration(self, callback: BaseCallback) -> dict[str, Any] | None:
         """One multi-task iteration; its record, or ``None`` if a callback stopped it midway."""
         if self.shared:
@@ -903,17 +648,7 @@ class MultiTaskPPO(PPO):
         # Consumed only now: an iteration a callback stopped midway runs again on the next learn().
         self._requested_task = None
         self.iteration += 1
-        record: dict[str, Any] = {
-            "iteration": self.iteration,
-            "episodes": self.num_episodes,
-            "timesteps": self.num_timesteps,
-            "phase": phase,
-            "task": task,
-        }
-        for key in ("return", "return_norm", *self.episode_info_keys, "success_rate"):
-            record[key] = [s[key] if s is not None else None for s in stats]
-        record["erp"] = [None] * self.n_tasks
-        return record
+        return new_record(self, phase, task, stats)
 
     def _log_record(self, record: dict[str, Any]) -> None:
         self.logger.record("multitask/iteration", record["iteration"])
@@ -990,315 +725,3 @@ class MultiTaskPPO(PPO):
                 "jumpstart_iterations.",
                 stacklevel=3,
             )
-
-    # --- persistence -----------------------------------------------------------------------
-
-    def save(
-        self,
-        path: str | pathlib.Path | io.BufferedIOBase,
-        exclude: Iterable[str] | None = None,
-        include: Iterable[str] | None = None,
-    ) -> None:
-        """Save the model: every module, the optimizer, each task's normalisation statistics, the
-        history and the random states (python, numpy, torch, task choice).
-
-        :param path: where to save (a ``.zip`` is added if missing, as SB3 does).
-        :param exclude: attributes not to save.
-        :param include: attributes to save that would be excluded.
-        """
-        # One pickled blob rather than attributes: SB3 writes every attribute as indented JSON
-        # (plus the repr of every array in it), which made a save's cost grow with the history.
-        self._run_state = pickle.dumps(self._collect_run_state(), protocol=pickle.HIGHEST_PROTOCOL)
-        try:
-            super().save(path, exclude=exclude, include=include)
-        finally:
-            del self._run_state
-
-    def _collect_run_state(self) -> dict[str, Any]:
-        """What a save holds beyond SB3's attributes and state dicts: the history, every task's
-        normalisation statistics, the global random states and where every task's envs stand."""
-        task_normalization: list[dict[str, Any] | None] = []
-        for k in range(self.n_tasks):
-            n = self.task_normalization(k)
-            state = None if n is None else {"obs_rms": n.obs_rms, "ret_rms": n.ret_rms, **{s: getattr(n, s) for s in SETTINGS}}
-            if state is not None and isinstance(n, VecNormalize):
-                state["returns"] = n.returns.copy()
-            task_normalization.append(state)
-        global_rng_state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": th.get_rng_state()}
-        if not self._task_envs:  # loaded without envs: nothing stands anywhere
-            return {
-                "history": self.history,
-                "task_normalization": task_normalization,
-                "global_rng_state": global_rng_state,
-                "task_envs_state": None,
-            }
-        # Where every task's envs stand, so that a checkpoint continues exactly (see ``load``).
-        last = [
-            (self._last_obs, self._last_episode_starts) if k == self._active_task else (s.last_obs, s.last_episode_starts)
-            for k, s in enumerate(self._slots)
-        ]
-        task_envs_state = {
-            "last_obs": [o for o, _ in last],
-            "last_episode_starts": [e for _, e in last],
-            "episode_sums": [env._sums.copy() if isinstance(env, VecEpisodeReturn) else None for env in self._task_envs],
-            "envs": [get_env_state(env) for env in self._task_envs],
-        }
-        return {
-            "history": self.history,
-            "task_normalization": task_normalization,
-            "global_rng_state": global_rng_state,
-            "task_envs_state": task_envs_state,
-        }
-
-    def save_checkpoint(self, path: str | pathlib.Path) -> None:
-        """Write a run checkpoint: what :meth:`save` writes (the attributes SB3 saves, the state
-        dicts, the run state), as one checksummed pickle instead of SB3's archive, atomically.
-
-        It takes a few milliseconds where :meth:`save` takes about 15, so it can be written after
-        every iteration. Continue from it with :meth:`load_checkpoint`; for a model to share or
-        evaluate, use :meth:`save`.
-
-        :param path: the checkpoint file (written as given, no suffix added).
-        """
-        state_dicts, torch_variables = self._get_torch_save_params()
-        if torch_variables:
-            raise NotImplementedError(f"checkpoints do not hold torch variables {torch_variables}")
-        # The attributes BaseAlgorithm.save writes to its "data" member, with the same exclusions.
-        excluded = set(self._excluded_save_params()) | {name.split(".")[0] for name in state_dicts}
-        write_checkpoint(
-            path,
-            {
-                "data": {key: value for key, value in self.__dict__.items() if key not in excluded},
-                "params": to_arrays(self.get_parameters()),
-                "run_state": self._collect_run_state(),
-            },
-        )
-
-    @classmethod
-    def load(  # type: ignore[override]
-        cls: type[SelfMultiTaskPPO],
-        path: str | pathlib.Path | io.BufferedIOBase,
-        envs: Sequence[VecEnv | str] | None = None,
-        device: th.device | str = "auto",
-        custom_objects: dict[str, Any] | None = None,
-        print_system_info: bool = False,
-        restore_rng: bool = True,
-        restore_envs: bool = False,
-        **kwargs: Any,
-    ) -> SelfMultiTaskPPO:
-        """Load a model saved with :meth:`save`, onto ``envs`` (one per task, as at training) to
-        train or evaluate it, or without envs to :meth:`predict`: the task names, spaces and every
-        task's normalisation statistics are in the file.
-
-        SB3 model files hold pickles: load only files from a trusted source.
-
-        :param path: the saved model.
-        :param envs: the tasks' environments, in the saved order and with the saved spaces; ``None``
-            for a model that predicts (every task, raw observations in) but cannot ``learn``.
-        :param device: torch device.
-        :param custom_objects: objects to use instead of the saved ones (see SB3).
-        :param print_system_info: print the saving and loading systems' info.
-        :param restore_rng: restore the random states saved with the model, to continue training.
-        :param restore_envs: put ``envs`` back where the saved ones stood (physics, random
-            generators, last observations), to continue a run exactly; needs envs that can save
-            their state (the ``BatchedVecEnv`` subclasses: reachers, pendulums, CartPole, Acrobot). Otherwise every
-            env is reset before training.
-        :param kwargs: attributes to change on the loaded model; ``env`` (SB3's keyword) is taken
-            as ``envs``.
-        """
-        if "env" in kwargs:
-            env = kwargs.pop("env")
-            if envs is not None:
-                raise TypeError("give the tasks' envs once: envs=[...] (env= is SB3's name for the same argument)")
-            envs = env
-        if not isinstance(path, io.BufferedIOBase):
-            check_model_file(path if str(path).endswith(".zip") or pathlib.Path(path).exists() else f"{path}.zip")
-        data, params, _ = load_from_zip_file(
-            path, device=device, custom_objects=custom_objects, print_system_info=print_system_info
-        )
-        if data is None or params is None or "task_action_spaces" not in data:
-            raise CheckpointError(f"{path} is not a MultiTaskPPO model file")
-        if "_run_state" in data:
-            run_state = pickle.loads(data.pop("_run_state"))
-        else:  # files saved before the run state was one blob
-            run_state = {
-                "history": data.pop("history", []),
-                "task_normalization": data.pop("_task_normalization"),
-                "global_rng_state": data.pop("_global_rng_state"),
-                "task_envs_state": data.pop("_task_envs_state", None),
-            }
-        return cls._restore(path, data, params, run_state, envs, device, restore_rng, restore_envs, kwargs)
-
-    @classmethod
-    def load_checkpoint(
-        cls: type[SelfMultiTaskPPO],
-        path: str | pathlib.Path,
-        envs: Sequence[VecEnv | str],
-        device: th.device | str = "auto",
-        restore_envs: bool = True,
-        **kwargs: Any,
-    ) -> SelfMultiTaskPPO:
-        """Load a checkpoint written by :meth:`save_checkpoint`, to continue the run exactly.
-
-        Like :meth:`load` with ``restore_rng=True``. Checkpoints hold pickles: load only files
-        from a trusted source.
-
-        :param path: the checkpoint file.
-        :param envs: the tasks' environments, in the saved order and with the saved spaces.
-        :param device: torch device.
-        :param restore_envs: put ``envs`` back where the saved ones stood (see :meth:`load`).
-        :param kwargs: attributes to change on the loaded model.
-        """
-        state = read_checkpoint(path)
-        if not {"data", "params", "run_state"} <= state.keys() or "task_action_spaces" not in state["data"]:
-            raise CheckpointError(f"{path}: not a MultiTaskPPO checkpoint")
-        return cls._restore(
-            path, state["data"], to_tensors(state["params"]), state["run_state"], envs, device, True, restore_envs, kwargs
-        )
-
-    @classmethod
-    def _restore(
-        cls: type[SelfMultiTaskPPO],
-        path: Any,
-        data: dict[str, Any],
-        params: dict[str, Any],
-        run_state: dict[str, Any],
-        envs: Sequence[VecEnv | str],
-        device: th.device | str,
-        restore_rng: bool,
-        restore_envs: bool,
-        kwargs: dict[str, Any],
-    ) -> SelfMultiTaskPPO:
-        """A model on ``envs`` from saved attributes, state dicts and run state (see :meth:`load`)."""
-        if envs is None:
-            return cls._restore_without_envs(path, data, params, run_state, device, kwargs)
-        saved_spaces = data["task_action_spaces"]
-        if isinstance(envs, (VecEnv, str)):
-            if len(saved_spaces) != 1:
-                raise TypeError(
-                    f"{path} holds {len(saved_spaces)} tasks ({data.get('task_names')}): load it with one env per task, "
-                    "in this order, as a list: MultiTaskPPO.load(path, envs=[...])"
-                )
-            envs = [envs]
-        kwargs = dict(kwargs)
-        model = cls(
-            policy=data["policy_class"],
-            envs=envs,
-            # Env ids become as many copies as at training (the active task's count was saved).
-            n_envs=kwargs.pop("n_envs", data.get("n_envs", 8)),
-            normalize=data["normalize"],
-            normalize_kwargs=data["normalize_kwargs"],
-            gamma=data["gamma"],
-            n_steps=data["n_steps"],
-            batch_size=data["batch_size"],
-            device=device,
-            _init_setup_model=False,
-        )
-        if model.n_tasks != len(saved_spaces):
-            raise ValueError(f"{path} was saved with {len(saved_spaces)} tasks, got {model.n_tasks} envs")
-        for k, (saved, env) in enumerate(zip(saved_spaces, model._task_envs)):
-            if saved != env.action_space:
-                raise ValueError(f"task {k}: saved action space {saved}, env has {env.action_space}")
-        if data["task_observation_space"].shape != model.task_observation_space.shape:
-            raise ValueError(
-                f"saved observation shape {data['task_observation_space'].shape}, "
-                f"envs have {model.task_observation_space.shape}"
-            )
-        task_normalization = run_state["task_normalization"]
-        global_rng_state = run_state["global_rng_state"]
-        envs_state = run_state["task_envs_state"]
-        if restore_envs and envs_state is None:
-            raise ValueError(f"{path} holds no env state to restore")
-        for k, (saved, space) in enumerate(zip(data.get("task_observation_spaces", []), model.task_observation_spaces)):
-            if saved != space:
-                raise ValueError(f"task {k} ({model.task_names[k]}): saved observation space {saved}, env has {space}")
-        data = dict(data)
-        for key in (
-            "task_names",
-            "observation_space",
-            "action_space",
-            "n_envs",
-            "task_observation_spaces",
-            "observation_layout",
-        ):
-            data.pop(key, None)
-        model.__dict__.update(data)
-        model.history = run_state["history"]
-        model.__dict__.update(kwargs)
-        task_rng = model.task_rng  # _setup_model reseeds everything from the seed: keep the saved state
-        model._setup_model()
-        model.task_rng = task_rng
-        model.set_parameters(params, exact_match=True, device=device)
-        model._restore_task_state(path, task_normalization, envs_state if restore_envs else None)
-        if restore_rng:
-            random.setstate(global_rng_state["python"])
-            np.random.set_state(global_rng_state["numpy"])
-            th.set_rng_state(global_rng_state["torch"])
-        return model
-
-    @classmethod
-    def _restore_without_envs(
-        cls: type[SelfMultiTaskPPO],
-        path: Any,
-        data: dict[str, Any],
-        params: dict[str, Any],
-        run_state: dict[str, Any],
-        device: th.device | str,
-        kwargs: dict[str, Any],
-    ) -> SelfMultiTaskPPO:
-        """A model for inference from saved attributes: no envs, every task's statistics detached."""
-        model = cls(policy=data["policy_class"], envs=None, device=device, _init_setup_model=False)
-        model.__dict__.update(data)
-        # Files from before per-task observation spaces: every task observed the shared space.
-        model.task_observation_spaces = data.get("task_observation_spaces", [model.task_observation_space] * model.n_tasks)
-        layout = data.get("observation_layout")  # SB3's JSON made its pairs lists
-        model.observation_layout = None if layout is None else {name: tuple(span) for name, span in layout.items()}
-        model.history = run_state["history"]
-        model.__dict__.update(kwargs)
-        # No training loop to continue: the policy is built on task 0 (predict names its task).
-        model._active_task, model.action_space = 0, model.task_action_spaces[0]
-        model._setup_model()
-        model.set_parameters(params, exact_match=True, device=device)
-        defaults = {"gamma": model.gamma, **model.normalize_kwargs}
-        model._detached_normalization = [
-            None
-            if stats is None
-            else NormalizationStatistics(
-                stats["obs_rms"],
-                stats["ret_rms"],
-                # Files of earlier versions hold the statistics only: the settings are the model's.
-                **{s: stats[s] if s in stats else defaults[s] for s in SETTINGS if s in stats or s in defaults},
-            )
-            for stats in run_state["task_normalization"]
-        ]
-        return model
-
-    def _restore_task_state(self, path: Any, task_normalization: list[Any], envs_state: dict[str, Any] | None) -> None:
-        """Per-task normalisation statistics and, given ``envs_state``, where the envs stood."""
-        for env, stats in zip(self._task_envs, task_normalization):
-            normalizer = unwrap_vec_normalize(env)
-            if (normalizer is None) != (stats is None):
-                raise ValueError("normalisation of the envs does not match the saved model's")
-            if normalizer is not None:
-                normalizer.obs_rms, normalizer.ret_rms = stats["obs_rms"], stats["ret_rms"]
-                fast_statistics(normalizer)
-                if envs_state is not None:
-                    normalizer.returns = stats["returns"].copy()
-        for slot in self._slots:
-            slot.last_obs = None
-        if envs_state is None:
-            self._last_obs = None  # type: ignore[assignment]
-            return
-        for k, (env, slot) in enumerate(zip(self._task_envs, self._slots)):
-            if envs_state["envs"][k] is None:
-                # An env that cannot save its state (any but a BatchedVecEnv) starts its episodes
-                # afresh: reset when training starts, so the run continues, though not bit for bit.
-                slot.last_obs = None
-                continue
-            set_env_state(env, envs_state["envs"][k])
-            if isinstance(env, VecEpisodeReturn) and envs_state["episode_sums"][k] is not None:
-                env._sums[:] = envs_state["episode_sums"][k]
-            slot.last_obs = envs_state["last_obs"][k]
-            slot.last_episode_starts = envs_state["last_episode_starts"][k]
-        self._last_obs = self._slots[self._active_task].last_obs
-        self._last_episode_starts = self._slots[self._active_task].last_episode_starts

@@ -14,7 +14,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import VecEnv
 
 if TYPE_CHECKING:
-    from sb3_erp.mt_ppo.mt_ppo import MultiTaskPPO
+    from stable_baselines3.common.base_class import BaseAlgorithm
 
 
 class TaskLogger:
@@ -62,7 +62,7 @@ class TaskPolicy:
     :param task: task index or name.
     """
 
-    def __init__(self, model: MultiTaskPPO, task: int | str) -> None:
+    def __init__(self, model: BaseAlgorithm, task: int | str) -> None:
         self.model = model
         self.task = model.task_index(task)
         self.task_name = model.task_names[self.task]

@@ -1,4 +1,4 @@
-"""One training run from a :class:`~sb3_erp.config.TrainConfig`: what ``sb3-erp train`` does.
+"""One training run from a :class:`~sb3_erp.experiments.config.TrainConfig`: what ``sb3-erp train`` does.
 
 A run folder holds::
 
@@ -29,22 +29,19 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecEnv
 from threadpoolctl import threadpool_limits
 
-from sb3_erp.common.callbacks import (
-    ERPCallback,
-    RandomTaskCallback,
-    RoundRobinTaskCallback,
-    StopTrainingOnEpisodes,
-    TaskSelectionCallback,
-    TSCLOnlineCallback,
-    TSCLSamplingCallback,
-    TSCLWindowCallback,
-)
+from sb3_erp.common.callbacks import StopTrainingOnEpisodes
 from sb3_erp.common.checkpoint import CheckpointEvery, StopOnSignal, atomic_save
 from sb3_erp.common.metrics import MetricsCallback
-from sb3_erp.config import ConfigError, TrainConfig, budget_dependent_keys, policy_kwargs, read_run_config, resolve_goal
 from sb3_erp.envs import EPISODE_STEPS, REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, make_task_vec_env, reacher_id
-from sb3_erp.mt_ppo import MultiTaskPPO
-from sb3_erp.run_folder import (
+from sb3_erp.experiments.config import (
+    ConfigError,
+    TrainConfig,
+    budget_dependent_keys,
+    policy_kwargs,
+    read_run_config,
+    resolve_goal,
+)
+from sb3_erp.experiments.run_folder import (
     CHECKPOINT,
     CONFIG,
     FINAL_MODEL,
@@ -58,6 +55,16 @@ from sb3_erp.run_folder import (
     has_checkpoint,
     holds_run,
     is_finished,
+)
+from sb3_erp.mt_ppo import MultiTaskPPO
+from sb3_erp.mt_ppo.task_selection import (
+    ERPCallback,
+    RandomTaskCallback,
+    RoundRobinTaskCallback,
+    TaskSelectionCallback,
+    TSCLOnlineCallback,
+    TSCLSamplingCallback,
+    TSCLWindowCallback,
 )
 
 __all__ = ["CHECKPOINT", "FINAL_MODEL", "LEGACY_CHECKPOINT", "has_checkpoint", "is_finished", "make_envs", "train"]
@@ -244,7 +251,7 @@ def train(
 ) -> tuple[MultiTaskPPO, int | None]:
     """Train one run into ``out`` (see the module docstring for what it writes).
 
-    The folder is locked while the run writes it (:class:`~sb3_erp.run_folder.RunLock`).
+    The folder is locked while the run writes it (:class:`~sb3_erp.experiments.run_folder.RunLock`).
     A new run into a folder that holds another is refused unless ``overwrite``. With ``resume``,
     training continues from ``out``'s checkpoint exactly as if it had never stopped (same
     ``metrics.csv``); ``config`` is then the run's own, except that ``n_episodes`` may extend (or

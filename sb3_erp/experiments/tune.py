@@ -43,7 +43,7 @@ import numpy as np
 import yaml
 
 from sb3_erp.common.callbacks import MultiTaskCallback
-from sb3_erp.config import ConfigError, TrainConfig, load_config, validate
+from sb3_erp.experiments.config import ConfigError, TrainConfig, load_config, validate
 
 ARCHITECTURES = {
     "2x3": [2, 2, 2],
@@ -139,7 +139,7 @@ def _fail_orphans(study: Any) -> int:
     """Mark as failed the running trials whose process (on this host) is gone; how many."""
     from optuna.trial import TrialState
 
-    from sb3_erp.run_folder import _alive, _process_start
+    from sb3_erp.experiments.run_folder import _alive, _process_start
 
     failed = 0
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
@@ -203,7 +203,7 @@ def tune(
     """
     import optuna
 
-    from sb3_erp.run import train
+    from sb3_erp.experiments.run import train
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -228,7 +228,7 @@ def tune(
         share = [trials // jobs + (1 if j < trials % jobs else 0) for j in range(jobs)]
         trials = share[0]
         for j, n in enumerate(share[1:], start=1):
-            cmd = [sys.executable, "-m", "sb3_erp.cli", "tune", "--method", method, "--config", str(config)]
+            cmd = [sys.executable, "-m", "sb3_erp.experiments.cli", "tune", "--method", method, "--config", str(config)]
             cmd += ["--trials", str(n), "--out", str(out), "--study-name", study_name, "--sampler", sampler]
             cmd += ["--pruner", pruner, "--seed", str(seed + j), "--jobs", "1"]
             cmd += ["--storage", storage or str(out / "study.journal")]
@@ -236,7 +236,7 @@ def tune(
             workers.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL))
 
     def objective(trial: Any) -> float:
-        from sb3_erp.run_folder import _process_start
+        from sb3_erp.experiments.run_folder import _process_start
 
         trial.set_user_attr("host", socket.gethostname())
         trial.set_user_attr("pid", os.getpid())

@@ -27,27 +27,29 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
-from sb3_erp.common import fused_update
-from sb3_erp.common.fused_update import (
+from sb3_erp.mt_ppo.fused import kernels
+from sb3_erp.mt_ppo.fused.kernels import hidden_forward, tanh_slope
+from sb3_erp.mt_ppo.fused.update import (
     FusedPPOUpdate,
     MinibatchTerms,
-    _rollout_data,
-    _tanh_slope,
-    hidden_forward,
     ppo_epochs,
+    rollout_data,
     training_unsupported_reason,
 )
 
 if TYPE_CHECKING:
+    # The algorithm these serve (MultiTaskPPO, an SB3 PPO), named by SB3's class: the fused
+    # path does not import the algorithm that owns it.
+    from stable_baselines3 import PPO
+
     from sb3_erp.common.policies import SharedMlpPolicy
-    from sb3_erp.mt_ppo.mt_ppo import MultiTaskPPO
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # as torch's Normal computes it
 
 __all__ = ["FusedSharedUpdate", "stacked_head", "stacked_hidden", "unsupported_reason"]
 
 
-def unsupported_reason(model: MultiTaskPPO) -> str | None:
+def unsupported_reason(model: PPO) -> str | None:
     """Why :class:`FusedSharedUpdate` cannot run ``model``'s update exactly, or ``None`` if it can.
 
     :param model: the algorithm, with a ``SharedMlpPolicy``.
@@ -257,7 +259,7 @@ class _Minibatch:
     def __init__(self, net: _SharedNet, x: np.ndarray, actions: np.ndarray, head_rows: np.ndarray) -> None:
         self.hs = [x]
         self.latent = hidden_forward(net.weights, net.biases, x, self.hs)
-        self.values = fused_update.matmul(self.latent[1], net.value_w)[:, 0] + net.value_b[0]
+        self.values = kernels.matmul(self.latent[1], net.value_w)[:, 0] + net.value_b[0]
         size = len(x)
         self.log_prob = np.empty(size, dtype=np.float32)
         self.entropy = np.empty(size, dtype=np.float32)
@@ -268,7 +270,7 @@ class _Minibatch:
             if len(where) == 0:
                 continue
             lat = self.latent[0][where]
-            out = fused_update.matmul(lat, w) + b
+            out = kernels.matmul(lat, w) + b
             if net.discrete[h]:
                 # Categorical(logits): log p = logits - logsumexp(logits), as torch computes it.
                 shifted = out - out.max(axis=1, keepdims=True)
@@ -310,27 +312,27 @@ class _Minibatch:
                 lat, diff, inv_var, z2 = saved
                 d_out = dl[:, None] * diff * inv_var
                 g_log_std[...] = np.add.reduce(dl[:, None] * (z2 - 1.0), axis=0) - ent_coef * len(where) / size
-            g_w[...] = fused_update.matmul(lat.T, d_out)
+            g_w[...] = kernels.matmul(lat.T, d_out)
             g_b[...] = np.add.reduce(d_out, axis=0)
-            d_latent[0, where] = fused_update.matmul(d_out, net.heads_t[h])
-        g[2 * net.n_hidden][...] = fused_update.matmul(self.latent[1].T, d_value[:, None])
+            d_latent[0, where] = kernels.matmul(d_out, net.heads_t[h])
+        g[2 * net.n_hidden][...] = kernels.matmul(self.latent[1].T, d_value[:, None])
         g[2 * net.n_hidden + 1][...] = np.add.reduce(d_value)
         d_latent[1] = d_value[:, None] * net.value_w[:, 0]
         back = d_latent
         for layer in range(net.n_hidden - 1, -1, -1):
-            back *= _tanh_slope(self.hs[layer + 1])
+            back *= tanh_slope(self.hs[layer + 1])
             below = self.hs[layer]
-            g[2 * layer][...] = fused_update.matmul(below.T if layer == 0 else below.transpose(0, 2, 1), back)
+            g[2 * layer][...] = kernels.matmul(below.T if layer == 0 else below.transpose(0, 2, 1), back)
             g[2 * layer + 1][...] = np.add.reduce(back, axis=1)
             if layer > 0:
-                back = fused_update.matmul(back, net.transposed[layer])
+                back = kernels.matmul(back, net.transposed[layer])
 
 
 class FusedSharedUpdate:
     """Runs ``PPO.train`` for a :class:`~sb3_erp.common.policies.SharedMlpPolicy` on the model's
     (joint) rollout buffer, in numpy."""
 
-    def train(self, model: MultiTaskPPO) -> None:
+    def train(self, model: PPO) -> None:
         """One PPO update of ``model`` on its rollout buffer, as ``PPO.train`` does it.
 
         :param model: the algorithm (its policy passes :func:`unsupported_reason`).
@@ -344,7 +346,7 @@ class FusedSharedUpdate:
         lr, (beta1, beta2), eps = float(group["lr"]), tuple(group["betas"]), float(group["eps"])
         net = _SharedNet(policy)
         net.load_adam(optimizer)
-        data = _rollout_data(model)
+        data = rollout_data(model)
         d = policy.observation_space.shape[0]
         width = data.shape[1] - d - 3
         # Each row's head, from its one-hot task id (the last n_tasks inputs), as a last column.

@@ -22,15 +22,15 @@ FORMATS = ("mp4", "gif")
 def render_envs(config: Any, seed: int, size: int = 320) -> list[Any]:
     """One VecEnv per task of ``config`` (one copy each) that renders ``rgb_array`` frames.
 
-    :param config: the run's :class:`~sb3_erp.config.TrainConfig`.
+    :param config: the run's :class:`~sb3_erp.experiments.config.TrainConfig`.
     :param seed: the envs' seed.
     :param size: frame width and height of the reachers, in pixels.
     """
     from stable_baselines3.common.env_util import make_vec_env
 
-    from sb3_erp.config import resolve_goal
     from sb3_erp.envs import REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, monitor_kwargs, reacher_id
     from sb3_erp.envs.reacher import TOP_DOWN_CAMERA_CONFIG
+    from sb3_erp.experiments.config import resolve_goal
 
     reachers = {reacher_id(d): d for d in REACHER_DOFS}
     if all(env_id in reachers for env_id in config.envs):
@@ -67,7 +67,7 @@ def play(view: Any, env: Any, episodes: int) -> list[np.ndarray]:
     try:
         frame = env.render()
     except DependencyNotInstalled as exc:
-        from sb3_erp.ray_backend import MissingExtraError
+        from sb3_erp.experiments.errors import MissingExtraError
 
         raise MissingExtraError(
             f"rendering task {view.task_name} needs a package that is not installed ({exc}): "
@@ -129,7 +129,7 @@ def record(
     :return: the files written.
     """
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from sb3_erp.config import ConfigError, read_run_config
+    from sb3_erp.experiments.config import ConfigError, read_run_config
     from sb3_erp.mt_ppo import MultiTaskPPO
 
     run = Path(run)

@@ -11,6 +11,7 @@ import json
 import os
 import shutil
 import socket
+import sys
 import time
 from pathlib import Path
 from types import TracebackType
@@ -202,3 +203,21 @@ class RunLock:
         self, exc_type: type[BaseException] | None, exc: BaseException | None, traceback: TracebackType | None
     ) -> None:
         self.release()
+
+
+def run_command(method: str, seed: int, run_dir: Path, config: str, episodes: int | None) -> list[str]:
+    """The ``sb3-erp train`` command line of one run.
+
+    A run with a checkpoint is resumed, stating the method, seed and config it should have (so
+    that a folder holding another run is an error, not continued); a run that started but never
+    wrote a row of metrics is started again (``--overwrite``: nothing of it is lost); any other
+    folder gets a new run, which ``train`` refuses if the folder holds one.
+    """
+    base = [sys.executable, "-m", "sb3_erp.experiments.cli", "train", "--no-progress", "--method", method, "--seed", str(seed)]
+    base += ["--config", config]
+    if has_checkpoint(run_dir):
+        return [*base, "--resume", str(run_dir)]
+    cmd = [*base, "--out", str(run_dir)]
+    if holds_run(run_dir) and metric_rows(run_dir) == 0:
+        cmd.append("--overwrite")
+    return cmd + (["--episodes", str(episodes)] if episodes is not None else [])

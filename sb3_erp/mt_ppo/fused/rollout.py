@@ -28,13 +28,16 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_erp.common import fused_shared
 from sb3_erp.common.callbacks import locals_updater
-from sb3_erp.common.fused_update import FusedPPOUpdate, _take, dense_forward, head_forward, hidden_forward
 from sb3_erp.common.vec_env import clip_ufunc
+from sb3_erp.mt_ppo.fused import shared_update
+from sb3_erp.mt_ppo.fused.kernels import dense_forward, head_forward, hidden_forward, take
+from sb3_erp.mt_ppo.fused.update import FusedPPOUpdate
 
 if TYPE_CHECKING:
-    from sb3_erp.mt_ppo.mt_ppo import MultiTaskPPO
+    # The algorithm these serve (MultiTaskPPO, an SB3 PPO), named by SB3's class: the fused
+    # path does not import the algorithm that owns it.
+    from stable_baselines3 import PPO
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # as torch's Normal.log_prob computes it
 
@@ -118,7 +121,7 @@ class FusedRollout:
         self._hidden: dict[int | None, tuple[list[np.ndarray], list[np.ndarray]]] = {}
         self._heads: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def _network(self, model: MultiTaskPPO, task: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    def _network(self, model: PPO, task: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """``task``'s stacked weights and biases (hidden layers, then its head), rebuilt whenever a
         parameter has changed; the hidden layers are shared by every task with canonical layouts."""
         policy = model.policy
@@ -136,15 +139,15 @@ class FusedRollout:
             if which is not None:
                 self._hidden.clear()  # rebuilt at the next parameter change anyway: keep one
             hidden = self._hidden[which] = (
-                [_take(values, w) for w in layout.weights[:-1]],
+                [take(values, w) for w in layout.weights[:-1]],
                 [values[b].sum(axis=2) for b in layout.biases[:-1]],
             )
         head = self._heads.get(task)
         if head is None:
-            head = self._heads[task] = (_take(values, layout.weights[-1]), values[layout.biases[-1]].sum(axis=2))
+            head = self._heads[task] = (take(values, layout.weights[-1]), values[layout.biases[-1]].sum(axis=2))
         return [*hidden[0], head[0]], [*hidden[1], head[1]]
 
-    def _shared_network(self, model: MultiTaskPPO, task: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    def _shared_network(self, model: PPO, task: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """A ``SharedMlpPolicy``'s network for ``task``: the shared hidden layers, its head."""
         policy = model.policy
         key = tuple(p._version for p in policy.parameters())
@@ -152,14 +155,14 @@ class FusedRollout:
             self._key, self._hidden, self._heads, self._values = key, {}, {}, None
         hidden = self._hidden.get(None)
         if hidden is None:
-            hidden = self._hidden[None] = fused_shared.stacked_hidden(policy)  # type: ignore[arg-type]
+            hidden = self._hidden[None] = shared_update.stacked_hidden(policy)  # type: ignore[arg-type]
         head = self._heads.get(task)
         if head is None:
-            head = self._heads[task] = fused_shared.stacked_head(policy, task)  # type: ignore[arg-type]
+            head = self._heads[task] = shared_update.stacked_head(policy, task)  # type: ignore[arg-type]
         return [*hidden[0], head[0]], [*hidden[1], head[1]]
 
     def collect(
-        self, model: MultiTaskPPO, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
+        self, model: PPO, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
     ) -> bool:
         """``collect_rollouts`` of ``model``: ``n_rollout_steps`` steps of ``env`` into ``rollout_buffer``.
 
@@ -232,7 +235,7 @@ class FusedRollout:
         return True
 
     def collect_lockstep(
-        self, model: MultiTaskPPO, tasks: list[int], callback: BaseCallback, n_rollout_steps: int, rollouts: int = 1
+        self, model: PPO, tasks: list[int], callback: BaseCallback, n_rollout_steps: int, rollouts: int = 1
     ) -> list[tuple[list[dict[str, Any]], list[float]]] | None:
         """``rollouts`` rollouts of ``n_rollout_steps`` of each of ``tasks`` (not the active one), in
         lockstep: each step one forward of the hidden layers over every task's envs, then per task

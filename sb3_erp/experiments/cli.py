@@ -10,10 +10,10 @@ from pathlib import Path
 from typing import Any
 
 from sb3_erp.common.checkpoint import CheckpointError
-from sb3_erp.config import DEFAULT_CONFIG, ConfigError, load_config
-from sb3_erp.ray_backend import MissingExtraError
-from sb3_erp.report import ReportError
-from sb3_erp.run_folder import RunFolderError
+from sb3_erp.experiments.config import DEFAULT_CONFIG, ConfigError, load_config
+from sb3_erp.experiments.errors import MissingExtraError
+from sb3_erp.experiments.report import ReportError
+from sb3_erp.experiments.run_folder import RunFolderError
 
 DEFAULT_METHOD = "erp-bpnn"
 
@@ -22,9 +22,9 @@ def _train(args: argparse.Namespace) -> int:
     import dataclasses
     import signal
 
-    from sb3_erp.config import read_run_config
-    from sb3_erp.run import train
-    from sb3_erp.run_folder import CONFIG, is_finished, metric_rows
+    from sb3_erp.experiments.config import read_run_config
+    from sb3_erp.experiments.run import train
+    from sb3_erp.experiments.run_folder import CONFIG, is_finished, metric_rows
 
     if args.resume:
         out = Path(args.resume)
@@ -97,7 +97,7 @@ def _check_resume_flags(args: argparse.Namespace, out: Path, config: Any) -> Non
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from sb3_erp.reproduce import reproduce
+    from sb3_erp.experiments.reproduce import reproduce
 
     failed = reproduce(
         args.methods,
@@ -115,7 +115,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from sb3_erp.report import READINGS, report
+    from sb3_erp.experiments.report import READINGS, report
 
     readings = READINGS if args.reading == "all" else (args.reading,)
     out = report(
@@ -138,7 +138,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from sb3_erp.record import record
+    from sb3_erp.experiments.record import record
 
     for path in record(
         args.run, args.task, args.model, args.episodes, args.format, args.out, args.seed, args.together, args.size
@@ -148,7 +148,7 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _tune(args: argparse.Namespace) -> int:
-    from sb3_erp.tune import tune
+    from sb3_erp.experiments.tune import tune
 
     out = Path(args.out) if args.out else Path("runs") / "tune" / (args.study_name or args.method)
     study = tune(
@@ -176,7 +176,7 @@ def _tune(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from sb3_erp.bench import main
+    from sb3_erp.experiments.bench import main
 
     return main(
         args.method,
@@ -194,7 +194,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _scaling(args: argparse.Namespace) -> int:
-    from sb3_erp.scaling import sweep
+    from sb3_erp.experiments.scaling import sweep
 
     sweep(
         Path(args.out),
@@ -212,7 +212,7 @@ def _metaworld(args: argparse.Namespace) -> int:
     import torch as th
     from threadpoolctl import threadpool_limits
 
-    from sb3_erp.metaworld_report import write_metaworld_report
+    from sb3_erp.experiments.metaworld_report import write_metaworld_report
 
     # One thread, as training: small networks, and evaluations share the machine with runs.
     th.set_num_threads(1)

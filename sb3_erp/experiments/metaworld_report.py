@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from sb3_erp.common.metrics import read_metrics
-from sb3_erp.report import _pyplot, _save, bootstrap_ci, find_runs, iqm, metrics_file
+from sb3_erp.experiments.report import _pyplot, _save, bootstrap_ci, find_runs, iqm, metrics_file
 
 EVAL_FILE = "metaworld_eval.json"
 ORDER = ("erp-bpnn", "random-bpnn", "random-mlp", "mtppo")
@@ -70,7 +70,7 @@ def evaluate_run(run: Path, episodes: int = 50, n_envs: int = 10, overwrite: boo
 def training_share(run: Path) -> float | None:
     """The share of a run's environment steps that were training rollouts (the rest: ERP's
     evaluation of the other tasks), from its ``metrics.csv`` and ``config.yml``."""
-    from sb3_erp.config import read_yaml
+    from sb3_erp.experiments.config import read_yaml
 
     rows = read_metrics(metrics_file(run))  # type: ignore[arg-type]
     if not rows or not (run / "config.yml").is_file():

@@ -17,7 +17,7 @@ from typing import Any
 import yaml
 
 #: The packaged copy of the repository's ``hyperparams/`` folder.
-HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
+HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 DEFAULT_CONFIG = HYPERPARAMS_DIR / "reacher.yml"
 
 POLICIES = ("BPNNPolicy", "IndependentMlpPolicy", "SharedMlpPolicy")

@@ -10,32 +10,13 @@ save a checkpoint and stop, and the next ``reproduce`` continues them.
 from __future__ import annotations
 
 import subprocess
-import sys
 import time
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from sb3_erp.config import load_config
-from sb3_erp.run_folder import has_checkpoint, holds_run, is_finished, metric_rows
-
-
-def run_command(method: str, seed: int, run_dir: Path, config: str, episodes: int | None) -> list[str]:
-    """The ``sb3-erp train`` command line of one run.
-
-    A run with a checkpoint is resumed, stating the method, seed and config it should have (so
-    that a folder holding another run is an error, not continued); a run that started but never
-    wrote a row of metrics is started again (``--overwrite``: nothing of it is lost); any other
-    folder gets a new run, which ``train`` refuses if the folder holds one.
-    """
-    base = [sys.executable, "-m", "sb3_erp.cli", "train", "--no-progress", "--method", method, "--seed", str(seed)]
-    base += ["--config", config]
-    if has_checkpoint(run_dir):
-        return [*base, "--resume", str(run_dir)]
-    cmd = [*base, "--out", str(run_dir)]
-    if holds_run(run_dir) and metric_rows(run_dir) == 0:
-        cmd.append("--overwrite")
-    return cmd + (["--episodes", str(episodes)] if episodes is not None else [])
+from sb3_erp.experiments.config import load_config
+from sb3_erp.experiments.run_folder import is_finished, run_command
 
 
 def recorded_finished(records: Path | None, method: str, seed: int) -> bool:
@@ -70,14 +51,14 @@ def reproduce(
     :param records: committed records of finished runs to skip too (a sweep resumed on another
         machine, where only the records are).
     :param backend: ``local`` (``jobs`` processes here) or ``ray`` (a Ray task per run, see
-        :mod:`sb3_erp.ray_backend`; ``jobs`` then sizes the local Ray instance).
+        :mod:`sb3_erp.experiments.ray_backend`; ``jobs`` then sizes the local Ray instance).
     :param address: with ``ray``, a running cluster's address (default: start a local instance).
     :param cpus_per_run: with ``ray``, CPUs reserved per run.
     """
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     if backend == "ray":
-        from sb3_erp.ray_backend import require_ray
+        from sb3_erp.experiments.ray_backend import require_ray
 
         require_ray()  # before anything runs: say what to install
     for method in methods:  # fail fast on a typo, before starting anything
@@ -86,7 +67,7 @@ def reproduce(
     runs = [(m, s, out / m / f"seed{s}") for s in seeds for m in methods]
     todo = [r for r in runs if not is_finished(r[2]) and not recorded_finished(records, r[0], r[1])]
     if backend == "ray":
-        from sb3_erp.ray_backend import reproduce_on_ray
+        from sb3_erp.experiments.ray_backend import reproduce_on_ray
 
         print(f"reproduce: {len(runs) - len(todo)} of {len(runs)} runs already finished, {len(todo)} to run")
         # Without an address the local instance gets ``jobs`` CPUs, as many runs at a time as --jobs.

@@ -33,8 +33,7 @@ import math
 import warnings
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch as th
@@ -46,34 +45,19 @@ from torch import nn
 
 from sb3_erp.common.buffers import FastRolloutBuffer
 from sb3_erp.common.vec_env import clip_ufunc
+from sb3_erp.mt_ppo.fused import kernels
+from sb3_erp.mt_ppo.fused.kernels import LOG_SQRT_2PI, Factored, dense_forward, factored_backward, tanh_slope
+from sb3_erp.mt_ppo.fused.layout import Layout
 
 if TYPE_CHECKING:
+    # The algorithm these serve (MultiTaskPPO, an SB3 PPO), named by SB3's class: the fused
+    # path does not import the algorithm that owns it.
+    from stable_baselines3 import PPO
+
     from sb3_erp.common.policies import BPNNPolicy
-    from sb3_erp.mt_ppo.mt_ppo import MultiTaskPPO
-
-_LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
-
-#: Right-hand matrices of at least this many entries are multiplied through torch's BLAS. torch's
-#: CPU wheels link MKL, whose float32 GEMM beats numpy's OpenBLAS when the weights are large
-#: (640 x 640 at batch 8: 291 against 489 us; ``docs/PERFORMANCE.md``) and loses to numpy's lower
-#: call overhead when they are small (128 x 128 at batch 8: 11 against 6 us). The paper's modules
-#: stay far below it, so their results are numpy's, bit for bit.
-TORCH_MATMUL_MIN = 256 * 256
 
 
-def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.matmul(a, b)`` of float32 arrays, through torch when ``b`` is large
-    (:data:`TORCH_MATMUL_MIN`); the two agree to float32 rounding.
-
-    :param a: ``(..., m, k)``.
-    :param b: ``(..., k, n)``.
-    """
-    if b.shape[-2] * b.shape[-1] < TORCH_MATMUL_MIN:
-        return np.matmul(a, b)
-    return th.matmul(th.from_numpy(a), th.from_numpy(b)).numpy()
-
-
-def unsupported_reason(model: MultiTaskPPO) -> str | None:
+def unsupported_reason(model: PPO) -> str | None:
     """Why the fused update cannot run ``model``'s update exactly, or ``None`` if it can.
 
     :param model: the algorithm.
@@ -98,7 +82,7 @@ def unsupported_reason(model: MultiTaskPPO) -> str | None:
     return training_unsupported_reason(model)
 
 
-def training_unsupported_reason(model: MultiTaskPPO) -> str | None:
+def training_unsupported_reason(model: PPO) -> str | None:
     """What of ``model``'s training, whatever its policy, the fused updates do not reproduce
     (value clipping, an optimizer other than plain single-group Adam, squashed actions, another
     rollout buffer, parameters off float32 CPU), or ``None``.
@@ -124,429 +108,10 @@ def training_unsupported_reason(model: MultiTaskPPO) -> str | None:
     return None
 
 
-class Factored(NamedTuple):
-    """A stacked layer with low-rank laterals (``lateral_rank``): ``down`` ``(2, K p, K r)`` holds
-    every stacked module's ``B`` (column block ``i``: module ``i``'s rows over its sources' input
-    blocks; its own and absent sources' blocks are zeros) and ``mix`` ``(2, K, p + r, w)`` each
-    module's own ``W^T`` above its ``A^T``: module ``i``'s pre-activation is ``[h_i, z_i] @
-    mix[:, i]`` with ``z = h @ down``. A head has ``K = 1`` and reads the block ``own`` of ``h``
-    (the task's); hidden layers have ``own=None`` (module ``i`` reads block ``i``)."""
-
-    down: np.ndarray
-    mix: np.ndarray
-    own: int | None
-
-
-def _take(values: np.ndarray, labels: Any) -> Any:
-    """``values[labels]`` for a dense label array, or for each array of a :class:`Factored` one."""
-    if isinstance(labels, Factored):
-        return Factored(values[labels.down], values[labels.mix], labels.own)
-    return values[labels]
-
-
-def factored_forward(h: np.ndarray, layer: Factored) -> tuple[np.ndarray, np.ndarray]:
-    """Pre-activation ``(2, batch, K w)`` of a :class:`Factored` layer, and its modules' inputs
-    ``[h_i, z_i]`` ``(2, K, batch, p + r)`` (what the backward needs).
-
-    :param h: the layer's input ``(2, batch, K_in p)``.
-    :param layer: the layer's arrays.
-    """
-    z = matmul(h, layer.down)
-    two, batch, _ = h.shape
-    k = layer.mix.shape[1]
-    r = z.shape[2] // k
-    p = layer.mix.shape[2] - r
-    if layer.own is None:
-        inputs = np.concatenate([h.reshape(two, batch, k, p), z.reshape(two, batch, k, r)], axis=3).transpose(0, 2, 1, 3)
-    else:
-        inputs = np.concatenate([h[:, :, layer.own * p : (layer.own + 1) * p], z], axis=2)[:, None]
-    out = matmul(inputs, layer.mix)  # (2, K, batch, w)
-    return out.transpose(0, 2, 1, 3).reshape(two, batch, -1), inputs
-
-
-def factored_backward(
-    grad: np.ndarray, h: np.ndarray, inputs: np.ndarray, layer: Factored, module: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The gradients of stacked ``module``'s ``mix`` block ``(2, p + r, w)`` and ``down`` column
-    block ``(2, K_in p, r)``, and the gradient at the layer's input ``(2, batch, K_in p)``.
-
-    :param grad: the loss's gradient at the layer's pre-activation ``(2, batch, K w)``.
-    :param h: the layer's input.
-    :param inputs: :func:`factored_forward`'s second output.
-    :param layer: the layer's arrays.
-    :param module: the trained module's position among the layer's ``K`` (0 for a head).
-    """
-    two, batch, _ = grad.shape
-    k, width = layer.mix.shape[1], layer.mix.shape[3]
-    r = layer.down.shape[2] // k
-    p = layer.mix.shape[2] - r
-    g = grad.reshape(two, batch, k, width).transpose(0, 2, 1, 3)
-    d_mix = matmul(inputs[:, module].transpose(0, 2, 1), np.ascontiguousarray(g[:, module]))
-    d_inputs = matmul(g, layer.mix.transpose(0, 1, 3, 2))  # (2, K, batch, p + r)
-    dz = d_inputs[..., p:].transpose(0, 2, 1, 3).reshape(two, batch, k * r)
-    d_down = matmul(h.transpose(0, 2, 1), np.ascontiguousarray(dz[:, :, module * r : (module + 1) * r]))
-    dh = matmul(dz, layer.down.transpose(0, 2, 1))
-    if layer.own is None:
-        dh += d_inputs[..., :p].transpose(0, 2, 1, 3).reshape(two, batch, k * p)
-    else:
-        dh[:, :, layer.own * p : (layer.own + 1) * p] += d_inputs[:, 0, :, :p]
-    return d_mix, d_down, dh
-
-
-def head_forward(
-    h: np.ndarray,
-    weight: np.ndarray | Factored,
-    bias: np.ndarray,
-    inputs: dict[int, np.ndarray] | None = None,
-    layer: int = -1,
-) -> np.ndarray:
-    """A stacked head's output ``(2, batch, out)`` on the last hidden layer ``h``.
-
-    :param h: the last hidden layer ``(2, batch, width)``.
-    :param weight: the head's ``(2, width, out)`` weights, or its :class:`Factored` arrays.
-    :param bias: its ``(2, out)`` biases.
-    :param inputs: if given and the head is :class:`Factored`, its modules' inputs go in under ``layer``.
-    :param layer: the head's index among the layers.
-    """
-    if isinstance(weight, Factored):
-        out, head_inputs = factored_forward(h, weight)
-        if inputs is not None:
-            inputs[layer] = head_inputs
-        np.add(out, bias[:, None, :], out=out)
-        return out
-    return matmul(h, weight) + bias[:, None, :]
-
-
-def dense_forward(
-    weights: list[Any],
-    biases: list[np.ndarray],
-    x: np.ndarray,
-    activations: list[np.ndarray] | None = None,
-    inputs: dict[int, np.ndarray] | None = None,
-) -> np.ndarray:
-    """Output ``(2, batch, action_dim)`` of the stacked network: actor means in ``[0]``, values in ``[1, :, 0]``.
-
-    :param weights: the layers' ``(2, in, out)`` weights (:meth:`_Layout.dense`), or :class:`Factored` arrays.
-    :param biases: the layers' ``(2, out)`` biases.
-    :param x: float32 inputs ``(batch, in_dim)``.
-    :param activations: if given, every hidden layer's activations are appended to it.
-    :param inputs: if given, the modules' inputs of every :class:`Factored` layer, by layer.
-    """
-    h = hidden_forward(weights[:-1], biases[:-1], x, activations, inputs)
-    return head_forward(h, weights[-1], biases[-1], inputs, len(weights) - 1)
-
-
-def hidden_forward(
-    weights: list[Any],
-    biases: list[np.ndarray],
-    x: np.ndarray,
-    activations: list[np.ndarray] | None = None,
-    inputs: dict[int, np.ndarray] | None = None,
-) -> np.ndarray:
-    """The last hidden layer ``(2, batch, width)`` of the stacked network's hidden ``weights``.
-
-    :param weights: the hidden layers' ``(2, in, out)`` weights, or :class:`Factored` arrays.
-    :param biases: their ``(2, out)`` biases.
-    :param x: float32 inputs ``(batch, in_dim)``, or ``(2, batch, in_dim)``.
-    :param activations: if given, every hidden layer's activations are appended to it.
-    :param inputs: if given, the modules' inputs of every :class:`Factored` layer, by layer.
-    """
-    h = x
-    for layer, (w, b) in enumerate(zip(weights, biases)):
-        if isinstance(w, Factored):
-            h, layer_inputs = factored_forward(h, w)
-            if inputs is not None:
-                inputs[layer] = layer_inputs
-        else:
-            h = matmul(h, w)
-        np.add(h, b[:, None, :], out=h)  # in place: the same sums and tanh as np.tanh(h @ w + b)
-        np.tanh(h, out=h)
-        if activations is not None:
-            activations.append(h)
-    return h
-
-
-@dataclass
-class _Segment:
-    """Where one dense layer's trainable entries sit in the flat vector."""
-
-    layer: int
-    rows: slice
-    cols: slice
-    weight: slice
-    bias: slice
-    weight_shape: tuple[int, ...]
-    bias_shape: tuple[int, ...]
-    #: A :class:`Factored` layer: the trained module's position among its ``K`` (its ``mix``
-    #: block is ``weight``), and where its ``down`` columns sit (flat slice, columns, shape).
-    module: int | None = None
-    down: slice | None = None
-    down_cols: slice | None = None
-    down_shape: tuple[int, ...] | None = None
-
-
-class _Layout:
-    """Index maps between the policy's tensors, the dense stacked network and the flat vector.
-
-    Every policy parameter element has a label (its position in the concatenation of all
-    parameters); label ``n`` (one past the end) is a structural zero. Dense weights and biases
-    are label arrays, gathered from the concatenation once per update.
-
-    Modules are stacked in one of two orders. *Task first* (the default): the task's module is
-    column block 0, the others follow. *Canonical*: modules in task order whatever the task, so
-    the hidden layers are the same arrays for every task (``shared`` passes them between the
-    tasks' layouts) and only the heads differ: what batched evaluation needs to run every task in
-    one forward, and what keeps many tasks' layouts small. The two orders compute the same network;
-    their sums run in different orders, so results agree to float32 rounding.
-
-    With low-rank laterals (``lateral_rank``) the layers that have laterals are :class:`Factored`
-    label arrays: the modules' own weights act block by block and the laterals through each
-    module's rank-``r`` projection, so no ``K p x K w`` matrix is formed.
-
-    :param policy: the policy.
-    :param task: the task whose head, trainable entries and segments the layout holds.
-    :param canonical: stack modules in task order rather than the task's first.
-    :param shared: canonical hidden-layer label arrays built by another task's layout, reused.
-    """
-
-    def __init__(
-        self,
-        policy: BPNNPolicy,
-        task: int,
-        canonical: bool = False,
-        shared: list[tuple[np.ndarray, np.ndarray]] | None = None,
-    ) -> None:
-        params = list(policy.parameters())
-        self.params = params
-        offsets = np.cumsum([0] + [p.numel() for p in params])
-        self.offsets = offsets
-        self.zero = int(offsets[-1])
-        # Labels index the concatenation; int32 halves the index maps of many wide modules.
-        index_type = np.int32 if self.zero < 2**31 - 1 else np.int64
-        where = {id(p): i for i, p in enumerate(params)}
-        self._where = where
-
-        def label(p: th.Tensor) -> np.ndarray:
-            i = where[id(p)]
-            return np.arange(offsets[i], offsets[i + 1], dtype=index_type).reshape(tuple(p.shape))
-
-        nets = (policy.actor, policy.critic)
-        n_tasks = policy.n_tasks
-        # Without laterals only the task's own module reaches its outputs: the other modules are
-        # left out of the stacked network instead of sitting in it as blocks of zeros.
-        if not nets[0].lateral:
-            order = [task]
-        elif canonical:
-            order = list(range(n_tasks))
-        else:
-            # Every other module, or with subset laterals those the task's outputs read (BPNN.reads).
-            order = nets[0].reads(task)
-        #: The task's column block in the stacked hidden layers.
-        position = order.index(task)
-        self.canonical = canonical and nets[0].lateral
-        hidden = nets[0].hidden
-        in_dim = nets[0].task_modules[0].weights[0].shape[1]
-        self.task = task
-        self.action_dim = nets[0].out_dims[task]  # the head's width: means, or logits
-        #: A categorical head (Discrete actions, stored as one column) rather than a Gaussian one.
-        self.discrete = isinstance(policy.action_spaces[task], spaces.Discrete)
-        self.action_columns = 1 if self.discrete else self.action_dim
-        self.in_dim = in_dim
-        lateral = np.zeros(self.zero + 1, dtype=bool)
-        #: Entries of lateral blocks from modules outside a module's sources (subset laterals):
-        #: masked zeros that are neither stacked nor trained.
-        absent = np.zeros(self.zero + 1, dtype=bool)
-        for net in nets:
-            for module in net.task_modules:
-                for layer in range(len(module.fused)):
-                    for p, own, present in module.lateral_parts(layer):
-                        entries = label(p)
-                        lateral[entries[own.numpy() == 0]] = True
-                        if present is not None:
-                            absent[entries[present.numpy() == 0]] = True
-        self.weights: list[np.ndarray] = []
-        self.biases: list[np.ndarray] = []
-        for layer in range(len(hidden) + 1):
-            head = layer == len(hidden)
-            if not head and shared is not None and self.canonical:
-                self.weights.append(shared[layer][0])
-                self.biases.append(shared[layer][1])
-                continue
-            if nets[0].task_modules[task].low_rank(layer):
-                w_idx, b_idx = self._factored_labels(nets, order, task, layer, label, index_type)
-            else:
-                w_idx, b_idx = self._layer_labels(nets, order, task, layer, label, index_type)
-            self.weights.append(w_idx)
-            self.biases.append(b_idx)
-        # The trained module is column block ``position``; its inputs are every row where it has laterals.
-        labels: list[np.ndarray] = []
-        self.segments: list[_Segment] = []
-        start = 0
-        for layer, (w_idx, b_idx) in enumerate(zip(self.weights, self.biases)):
-            head = layer == len(hidden)
-            if isinstance(w_idx, Factored):
-                start = self._factored_segment(layer, w_idx, b_idx, None if head else position, labels, start)
-                continue
-            fused = b_idx.shape[2] > 1
-            previous = in_dim if layer == 0 else hidden[layer - 1]
-            rows = slice(None) if layer == 0 or fused else slice(position * previous, (position + 1) * previous)
-            cols = slice(None) if head else slice(position * hidden[layer], (position + 1) * hidden[layer])
-            w_part, b_part = w_idx[:, rows, cols], b_idx[:, cols, :]
-            labels += [w_part.ravel(), b_part.ravel()]
-            weight = slice(start, start + w_part.size)
-            bias = slice(weight.stop, weight.stop + b_part.size)
-            start = bias.stop
-            self.segments.append(_Segment(layer, rows, cols, weight, bias, w_part.shape, b_part.shape))
-        log_std = label(policy.log_stds[task])
-        labels.append(log_std.ravel())
-        self.log_std = slice(start, start + log_std.size)
-        self.labels = np.concatenate(labels)
-        real = self.labels != self.zero
-        trainable = list(policy.trainable_parameters(task))
-        expected = np.concatenate([label(p).ravel() for p in trainable])
-        expected = expected[~absent[expected]]
-        if sorted(self.labels[real].tolist()) != sorted(expected.tolist()):
-            raise AssertionError("fused update layout does not cover the trainable parameters exactly once")
-        self.trainable = trainable
-        self.real = real
-        self.mask_main = real.astype(np.float32)
-        self.mask_jumpstart = (real & ~lateral[self.labels]).astype(np.float32)
-
-    def _layer_labels(
-        self,
-        nets: tuple[Any, Any],
-        order: list[int],
-        task: int,
-        layer: int,
-        label: Callable[[th.Tensor], np.ndarray],
-        index_type: type[np.integer],
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Label arrays of one stacked layer (the head: ``task``'s), modules in ``order``."""
-        hidden, in_dim = nets[0].hidden, self.in_dim
-        head = layer == len(hidden)
-        fused = nets[0].task_modules[task].fused[layer]
-        previous = in_dim if layer == 0 else hidden[layer - 1]
-        n_in = in_dim if layer == 0 else len(order) * previous
-        n_out = self.action_dim if head else len(order) * hidden[layer]
-        w_idx = np.full((2, n_in, n_out), self.zero, dtype=index_type)
-        b_idx = np.full((2, n_out, nets[0].n_tasks if fused else 1), self.zero, dtype=index_type)
-        for n, net in enumerate(nets):
-            for i, m in enumerate(order):
-                if head and m != task:
-                    continue
-                module = net.task_modules[m]
-                w, b = label(module.weights[layer]), label(module.biases[layer])
-                width = w.shape[0]
-                cols = slice(0, width) if head else slice(i * width, (i + 1) * width)
-                if layer == 0:
-                    w_idx[n, :, cols] = w.T
-                elif fused:
-                    for j, s in enumerate(order):
-                        if s == m or s in module.sources:  # other blocks stay structural zeros
-                            w_idx[n, j * previous : (j + 1) * previous, cols] = w[:, s * previous : (s + 1) * previous].T
-                else:
-                    w_idx[n, i * previous : (i + 1) * previous, cols] = w.T
-                b_idx[n, cols, :] = self._bias_rows(module, b) if fused else b[:, None]
-        return w_idx, b_idx
-
-    def _bias_rows(self, module: Any, b: np.ndarray) -> np.ndarray:
-        """A lateral layer's bias labels ``b`` ``(n_tasks, width)`` as ``(width, n_tasks)`` rows,
-        the rows of modules that send ``module`` no laterals as structural zeros."""
-        if not module.subset:
-            return b.T
-        rows = b.T.copy()
-        rows[:, [t for t in range(module.n_tasks) if t != module.index and t not in module.sources]] = self.zero
-        return rows
-
-    def _factored_segment(
-        self, layer: int, w_idx: Factored, b_idx: np.ndarray, position: int | None, labels: list[np.ndarray], start: int
-    ) -> int:
-        """Append the segment of a :class:`Factored` layer (the trained module's ``mix`` block, its
-        biases and ``down`` columns, in that order) and its labels; where the next one starts.
-
-        :param position: the trained module's column block (``None``: a head).
-        """
-        module = 0 if position is None else position
-        r = w_idx.down.shape[2] // w_idx.mix.shape[1]
-        width = w_idx.mix.shape[3]
-        cols = slice(None) if position is None else slice(position * width, (position + 1) * width)
-        down_cols = slice(module * r, (module + 1) * r)
-        m_part, b_part, d_part = w_idx.mix[:, module], b_idx[:, cols, :], w_idx.down[:, :, down_cols]
-        labels += [m_part.ravel(), b_part.ravel(), d_part.ravel()]
-        weight = slice(start, start + m_part.size)
-        bias = slice(weight.stop, weight.stop + b_part.size)
-        down = slice(bias.stop, bias.stop + d_part.size)
-        shapes = (m_part.shape, b_part.shape)
-        self.segments.append(_Segment(layer, slice(None), cols, weight, bias, *shapes, module, down, down_cols, d_part.shape))
-        return down.stop
-
-    def _factored_labels(
-        self,
-        nets: tuple[Any, Any],
-        order: list[int],
-        task: int,
-        layer: int,
-        label: Callable[[th.Tensor], np.ndarray],
-        index_type: type[np.integer],
-    ) -> tuple[Factored, np.ndarray]:
-        """Label arrays of one :class:`Factored` layer (the head: ``task``'s), modules in ``order``."""
-        hidden = nets[0].hidden
-        head = layer == len(hidden)
-        previous = hidden[layer - 1]
-        outputs = [task] if head else order
-        r = int(nets[0].lateral_rank)
-        width = self.action_dim if head else hidden[layer]
-        n_tasks = nets[0].n_tasks
-        down = np.full((2, len(order) * previous, len(outputs) * r), self.zero, dtype=index_type)
-        mix = np.full((2, len(outputs), previous + r, width), self.zero, dtype=index_type)
-        b_idx = np.full((2, len(outputs) * width, n_tasks), self.zero, dtype=index_type)
-        for n, net in enumerate(nets):
-            for i, m in enumerate(outputs):
-                module = net.task_modules[m]
-                d = label(module.downs[layer])
-                for j, s in enumerate(order):
-                    if s in module.sources:  # its own and absent blocks stay structural zeros
-                        block = d[:, module._block(layer, s)].T
-                        down[n, j * previous : (j + 1) * previous, i * r : (i + 1) * r] = block
-                own = label(module.weights[layer])
-                units = own.shape[0]  # the critic's head has one, the actor's the action's size
-                mix[n, i, :previous, :units] = own.T
-                mix[n, i, previous:, :units] = label(module.ups[layer]).T
-                b_idx[n, i * width : i * width + units, :] = self._bias_rows(module, label(module.biases[layer]))
-        return Factored(down, mix, order.index(task) if head else None), b_idx
-
-    def dense(self, values: np.ndarray) -> tuple[list[Any], list[np.ndarray]]:
-        """The stacked network's weights and biases from :meth:`gather`'s concatenation of the parameters."""
-        return [_take(values, w) for w in self.weights], [values[b].sum(axis=2) for b in self.biases]
-
-    def gather(self, tensors: list[th.Tensor | None]) -> np.ndarray:
-        """Concatenation of one tensor per parameter (``None``: zeros), plus the structural zero."""
-        parts = [
-            np.zeros(p.numel(), dtype=np.float32) if t is None else t.detach().numpy().reshape(-1)
-            for p, t in zip(self.params, tensors)
-        ]
-        return np.concatenate([*parts, np.zeros(1, dtype=np.float32)])
-
-    def scatter(self, flat: np.ndarray, into: list[th.Tensor]) -> None:
-        """Write the flat vector's entries into one tensor per trainable parameter."""
-        full = np.zeros(self.zero + 1, dtype=np.float32)
-        full[self.labels[self.real]] = flat[self.real]
-        with th.no_grad():
-            for p, tensor in zip(self.trainable, into):
-                i = self._where[id(p)]
-                tensor.copy_(th.from_numpy(full[self.offsets[i] : self.offsets[i + 1]]).view_as(tensor))
-
-
-def _tanh_slope(h: np.ndarray) -> np.ndarray:
-    """``1 - h * h``, tanh's derivative at the activations ``h``, in one new array."""
-    slope = np.multiply(h, h)
-    return np.subtract(1.0, slope, out=slope)
-
-
 class _FlatNet:
     """The stacked dense actor-critic of one update, its flat trainable vector and Adam's moments."""
 
-    def __init__(self, layout: _Layout, optimizer: th.optim.Optimizer, laterals_frozen: bool) -> None:
+    def __init__(self, layout: Layout, optimizer: th.optim.Optimizer, laterals_frozen: bool) -> None:
         self.layout = layout
         steps = {float(optimizer.state[p]["step"]) if "step" in optimizer.state[p] else 0.0 for p in layout.trainable}
         if len(steps) != 1:
@@ -598,11 +163,11 @@ class _FlatNet:
         for layer in range(n_layers - 1, -1, -1):
             seg = segments[layer]
             if layer == 0:
-                g_cols = grad * _tanh_slope(hs[1][:, :, first])
-                grads[0] = matmul(hs[0].T, g_cols)
+                g_cols = grad * tanh_slope(hs[1][:, :, first])
+                grads[0] = kernels.matmul(hs[0].T, g_cols)
             else:
                 if layer < n_layers - 1:
-                    grad *= _tanh_slope(hs[layer + 1])
+                    grad *= tanh_slope(hs[layer + 1])
                 g_cols = grad[:, :, seg.cols]
                 weights = self.weights[layer]
                 if isinstance(weights, Factored):
@@ -614,8 +179,8 @@ class _FlatNet:
                     if layer == 1:
                         grad = grad[:, :, first]
                     continue
-                grads[2 * layer] = matmul(hs[layer][:, :, seg.rows].transpose(0, 2, 1), g_cols)
-                grad = matmul(grad, self.transposed[layer])
+                grads[2 * layer] = kernels.matmul(hs[layer][:, :, seg.rows].transpose(0, 2, 1), g_cols)
+                grad = kernels.matmul(grad, self.transposed[layer])
             # Every bias row of a unit (own and per-lateral) gets the unit's gradient.
             grads[2 * layer + 1] = np.add.reduce(g_cols, axis=1)[:, :, None].repeat(seg.bias_shape[2], axis=2)
         return np.concatenate([part.reshape(-1) for part in grads]) * self.mask
@@ -663,7 +228,7 @@ class _FlatNet:
         layout.scatter(self.exp_avg_sq, [optimizer.state[p]["exp_avg_sq"] for p in layout.trainable])
 
 
-def _rollout_data(model: MultiTaskPPO) -> np.ndarray:
+def rollout_data(model: PPO) -> np.ndarray:
     """The rollout buffer as one float32 array: observations, actions, log-probs, advantages, returns."""
     buffer = model.rollout_buffer
     if not buffer.generator_ready:  # flattened in place, as RolloutBuffer.get does
@@ -704,7 +269,7 @@ Records = list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]]
 
 
 def ppo_epochs(
-    model: MultiTaskPPO,
+    model: PPO,
     data: np.ndarray,
     advantage_column: int,
     clip_range: float,
@@ -769,17 +334,17 @@ class FusedPPOUpdate:
     max_layout_bytes = 512 * 2**20
 
     def __init__(self) -> None:
-        self._layouts: OrderedDict[tuple[int, bool], _Layout] = OrderedDict()
+        self._layouts: OrderedDict[tuple[int, bool], Layout] = OrderedDict()
         #: Layouts evicted for the byte budget (a rebuild of one of them means the layouts thrash).
         self._evicted: set[tuple[int, bool]] = set()
         self._warned = False
 
-    def layout(self, policy: BPNNPolicy, task: int, canonical: bool = False) -> _Layout:
+    def layout(self, policy: BPNNPolicy, task: int, canonical: bool = False) -> Layout:
         """The index maps of ``task`` in ``policy`` (rebuilt if its parameters are other tensors).
 
         :param policy: the policy.
         :param task: the task.
-        :param canonical: modules in task order (see :class:`_Layout`) rather than ``task``'s first.
+        :param canonical: modules in task order (see :class:`Layout`) rather than ``task``'s first.
         """
         key = (task, canonical)
         layout = self._layouts.get(key)
@@ -801,7 +366,7 @@ class FusedPPOUpdate:
                     RuntimeWarning,
                     stacklevel=2,
                 )
-            layout = self._layouts[key] = _Layout(policy, task, canonical, shared)  # inserted last
+            layout = self._layouts[key] = Layout(policy, task, canonical, shared)  # inserted last
             # Only a new layout can take the maps over the budget: evict here, not at every call.
             while len(self._layouts) > 1 and self._layout_bytes() > self.max_layout_bytes:
                 self._evicted.add(self._layouts.popitem(last=False)[0])
@@ -820,7 +385,7 @@ class FusedPPOUpdate:
                     total += array.nbytes
         return total
 
-    def train(self, model: MultiTaskPPO) -> None:
+    def train(self, model: PPO) -> None:
         """One PPO update of ``model`` on its rollout buffer, as ``PPO.train`` does it.
 
         :param model: the algorithm (its policy passes :func:`unsupported_reason`).
@@ -834,10 +399,10 @@ class FusedPPOUpdate:
         group = optimizer.param_groups[0]
         lr, betas, eps = float(group["lr"]), tuple(group["betas"]), float(group["eps"])
         net = _FlatNet(layout, optimizer, policy.laterals_frozen)
-        data = _rollout_data(model)
+        data = rollout_data(model)
         d, a, ac = layout.in_dim, layout.action_dim, layout.action_columns
         ent_coef, vf_coef, max_norm = float(model.ent_coef), float(model.vf_coef), float(model.max_grad_norm)
-        entropy_const = a * (0.5 + _LOG_SQRT_2PI)
+        entropy_const = a * (0.5 + LOG_SQRT_2PI)
         d_out = [np.zeros((2, 0, 0), dtype=np.float32)]  # reused while the minibatch size stays
 
         def minibatch(rows: np.ndarray, advantages: np.ndarray) -> MinibatchTerms:
@@ -860,7 +425,7 @@ class FusedPPOUpdate:
                 diff = actions - out[0]
                 z2 = diff * diff * inv_var
                 log_std_sum = np.add.reduce(log_std)
-                log_ratio = -0.5 * np.add.reduce(z2, axis=1) - (log_std_sum + a * _LOG_SQRT_2PI) - old_log_prob
+                log_ratio = -0.5 * np.add.reduce(z2, axis=1) - (log_std_sum + a * LOG_SQRT_2PI) - old_log_prob
                 entropy_loss = -(entropy_const + float(log_std_sum))
             error = out[1, :, 0] - returns
 
@@ -890,7 +455,7 @@ class FusedPPOUpdate:
 
     @staticmethod
     def _log(
-        model: MultiTaskPPO,
+        model: PPO,
         records: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]],
         last_epoch: int,
         approx_kl_divs: list[float],

@@ -41,7 +41,7 @@ def cells(
 def run_cell(method: str, tasks: int, width: int, iterations: int, warmup: int, timeout: float) -> dict[str, Any]:
     """One cell's ``sb3-erp bench`` in a fresh process: its JSON figures, or an ``error``."""
     command = [
-        sys.executable, "-m", "sb3_erp.cli", "bench",
+        sys.executable, "-m", "sb3_erp.experiments.cli", "bench",
         "--method", method, "--tasks", str(tasks), "--width", str(width),
         "--iterations", str(iterations), "--warmup", str(warmup),
     ]  # fmt: skip
@@ -94,7 +94,7 @@ def table(results: list[dict[str, Any]]) -> str:
 
 def plot(results: list[dict[str, Any]], path: Path) -> None:
     """Milliseconds per task against tasks, a line per method and width (log scales)."""
-    from sb3_erp.report import _pyplot
+    from sb3_erp.experiments.report import _pyplot
 
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.5))

@@ -23,7 +23,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from sb3_erp.run_folder import LOCK
+from sb3_erp.experiments.errors import MissingExtraError
+from sb3_erp.experiments.run_folder import LOCK, run_command
 
 #: Attempts after the first when a run's worker or training process dies.
 MAX_RETRIES = 3
@@ -31,10 +32,6 @@ MAX_RETRIES = 3
 
 class RunKilled(RuntimeError):
     """A training process ended by a signal (killed, or its node lost): Ray retries the task."""
-
-
-class MissingExtraError(ImportError):
-    """An optional dependency is not installed; the message says how to install it."""
 
 
 def require_ray() -> Any:
@@ -65,8 +62,6 @@ def run_task(method: str, seed: int, run_dir: str, config: str, episodes: int | 
     :param config: hyperparameter file (a path every node can read).
     :param episodes: episode budget of a run that starts now.
     """
-    from sb3_erp.reproduce import run_command
-
     folder = Path(run_dir)
     folder.mkdir(parents=True, exist_ok=True)
     cmd = run_command(method, seed, folder, config, episodes)  # at every attempt: resumes after a crash

@@ -473,8 +473,8 @@ def evaluation_envs(run: Path, n_envs: int, seed: int) -> list[Any]:
     :param n_envs: copies per task.
     :param seed: the envs' seed.
     """
-    from sb3_erp.config import read_run_config, resolve_goal
-    from sb3_erp.run import make_envs
+    from sb3_erp.experiments.config import read_run_config, resolve_goal
+    from sb3_erp.experiments.run import make_envs
 
     config = read_run_config(run / "config.yml")
     goal = resolve_goal(config)

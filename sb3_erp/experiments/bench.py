@@ -23,11 +23,12 @@ import numpy as np
 import torch as th
 from threadpoolctl import threadpool_limits
 
-from sb3_erp.common import fused_rollout, fused_update
 from sb3_erp.common.callbacks import MultiTaskCallback
-from sb3_erp.config import DEFAULT_CONFIG, load_config, policy_kwargs
+from sb3_erp.experiments.config import DEFAULT_CONFIG, load_config, policy_kwargs
+from sb3_erp.experiments.run import make_envs, make_selector, model_kwargs
 from sb3_erp.mt_ppo import MultiTaskPPO
-from sb3_erp.run import make_envs, make_selector, model_kwargs
+from sb3_erp.mt_ppo.fused import kernels
+from sb3_erp.mt_ppo.fused import rollout as fused_rollout
 
 
 class _StopAfter(MultiTaskCallback):
@@ -146,19 +147,19 @@ class _Ours:
 
 def matmul_shapes(ours: _Ours, iterations: int = 1) -> Counter[tuple[tuple[int, ...], tuple[int, ...]]]:
     """The fused path's matrix products over ``iterations`` more (untimed) iterations of ``ours``:
-    ``{(a.shape, b.shape): calls per iteration}``, counted at :func:`fused_update.matmul`."""
+    ``{(a.shape, b.shape): calls per iteration}``, counted at :func:`kernels.matmul`."""
     shapes: Counter[tuple[tuple[int, ...], tuple[int, ...]]] = Counter()
-    original = fused_update.matmul
+    original = kernels.matmul
 
     def counting(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         shapes[(a.shape, b.shape)] += 1
         return original(a, b)
 
-    fused_update.matmul = counting  # type: ignore[assignment]
+    kernels.matmul = counting  # type: ignore[assignment]
     try:
         ours.run(iterations)
     finally:
-        fused_update.matmul = original  # type: ignore[assignment]
+        kernels.matmul = original  # type: ignore[assignment]
     return Counter({k: v / iterations for k, v in shapes.items()})  # type: ignore[misc]
 
 
@@ -177,7 +178,7 @@ def arithmetic_floor(shapes: Counter[tuple[tuple[int, ...], tuple[int, ...]]], r
     for (a_shape, b_shape), calls in shapes.items():
         a = rng.standard_normal(a_shape, dtype=np.float32)
         b = rng.standard_normal(b_shape, dtype=np.float32)
-        for name, product in (("numpy", np.matmul), ("dispatch", fused_update.matmul)):
+        for name, product in (("numpy", np.matmul), ("dispatch", kernels.matmul)):
             product(a, b)
             start = time.perf_counter()
             for _ in range(repeats):
@@ -187,13 +188,13 @@ def arithmetic_floor(shapes: Counter[tuple[tuple[int, ...], tuple[int, ...]]], r
     return {
         "matmul_gflop_per_iteration": flops / 1e9,
         "numpy_matmul_seconds_per_iteration": seconds["numpy"],
-        # The same products through fused_update.matmul (torch's GEMM for the large ones), alone.
+        # The same products through kernels.matmul (torch's GEMM for the large ones), alone.
         "dispatch_matmul_seconds_per_iteration": seconds["dispatch"],
     }
 
 
 class _Naive:
-    """The naive stock-SB3 loop of ``benchmarks/naive.py`` for the same task set: one PPO per
+    """The naive stock-SB3 loop of ``sb3_erp/experiments/naive.py`` for the same task set: one PPO per
     task, or for MTPPO (``SharedMlpPolicy``) one PPO over every task's envs."""
 
     def __init__(
@@ -205,7 +206,7 @@ class _Naive:
         width: int | None = None,
     ) -> None:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-        from benchmarks.naive import NaiveMTPPO, NaiveMultiTask
+        from sb3_erp.experiments.naive import NaiveMTPPO, NaiveMultiTask
 
         config = scaled_config(method, config_path, tasks, width)
         envs = scaled_envs(config, vectorized=False)[0]
@@ -259,7 +260,7 @@ def bench(
     :param lateral_rank: our side's BPNN with low-rank laterals (``lateral_rank=r``).
     """
     th.set_num_threads(1)
-    threadpool_limits(1)  # numpy's BLAS as torch: one thread, as runs train (sb3_erp.run.train)
+    threadpool_limits(1)  # numpy's BLAS as torch: one thread, as runs train (sb3_erp.experiments.run.train)
     result: dict[str, Any] = {"method": method, "config": Path(config).name, "iterations": iterations}
     if tasks is not None or width is not None:
         result.update(tasks=tasks, width=width)
@@ -298,7 +299,7 @@ def bench(
             side.run(size)
     for prefix, side in sides.items():
         result.update({f"{prefix}{k}": v for k, v in side.result().items()})
-    if ours.model._use_fused():
+    if ours.model.uses_fused_path:
         # The forward and update time against the arithmetic they do, and against numpy's float32
         # matmul doing that arithmetic alone: how close the fused path is to its floor.
         floor = arithmetic_floor(matmul_shapes(ours))

@@ -18,8 +18,8 @@ from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-from sb3_erp.config import DEFAULT_CONFIG, TrainConfig, load_config, policy_kwargs
-from sb3_erp.run import make_envs, model_kwargs
+from sb3_erp.experiments.config import DEFAULT_CONFIG, TrainConfig, load_config, policy_kwargs
+from sb3_erp.experiments.run import make_envs, model_kwargs
 
 
 class NaiveMultiTask:
@@ -28,7 +28,7 @@ class NaiveMultiTask:
 
     :param seed: seed of the envs and models.
     :param n_envs: copies per task (the config's when a config is given).
-    :param config: a :class:`sb3_erp.config.TrainConfig` (any shipped task set); default the paper's.
+    :param config: a :class:`sb3_erp.experiments.config.TrainConfig` (any shipped task set); default the paper's.
     :param envs: the tasks' envs, if not the config's (gymnasium stacks, as a user would make them).
     """
 
@@ -166,7 +166,7 @@ class NaiveMTPPO:
     Each iteration is one ``learn`` of a rollout of every task and one PPO update on them all:
     the work of one ``MultiTaskPPO("SharedMlpPolicy")`` iteration.
 
-    :param config: a :class:`sb3_erp.config.TrainConfig` whose policy is ``SharedMlpPolicy``.
+    :param config: a :class:`sb3_erp.experiments.config.TrainConfig` whose policy is ``SharedMlpPolicy``.
     :param envs: the tasks' envs, if not the config's (gymnasium stacks, as a user would make them).
     """
 

@@ -1,0 +1,347 @@
+"""Saving and loading a :class:`~sb3_erp.MultiTaskPPO`: SB3 model archives (``save``/``load``,
+with or without envs) and run checkpoints (``save_checkpoint``/``load_checkpoint``), each holding
+the attributes SB3 saves, the state dicts and the run state (history, every task's normalisation,
+random states, where the envs stand)."""
+
+from __future__ import annotations
+
+import io
+import pathlib
+import pickle
+import random
+from collections.abc import Iterable, Sequence
+from typing import Any, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3 import PPO
+from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
+
+from sb3_erp.common.checkpoint import (
+    CheckpointError,
+    check_model_file,
+    read_checkpoint,
+    to_arrays,
+    to_tensors,
+    write_checkpoint,
+)
+from sb3_erp.common.normalization import SETTINGS, NormalizationStatistics
+from sb3_erp.common.vec_env import VecEpisodeReturn, fast_statistics, get_env_state, set_env_state
+
+SelfPersistent = TypeVar("SelfPersistent", bound="MultiTaskPersistence")
+
+
+class MultiTaskPersistence(PPO):
+    """The persistence half of :class:`~sb3_erp.MultiTaskPPO` (its base class): everything that
+    writes a model or a checkpoint and builds a model back from one."""
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """Save the model: every module, the optimizer, each task's normalisation statistics, the
+        history and the random states (python, numpy, torch, task choice).
+
+        :param path: where to save (a ``.zip`` is added if missing, as SB3 does).
+        :param exclude: attributes not to save.
+        :param include: attributes to save that would be excluded.
+        """
+        # One pickled blob rather than attributes: SB3 writes every attribute as indented JSON
+        # (plus the repr of every array in it), which made a save's cost grow with the history.
+        self._run_state = pickle.dumps(self._collect_run_state(), protocol=pickle.HIGHEST_PROTOCOL)
+        try:
+            super().save(path, exclude=exclude, include=include)
+        finally:
+            del self._run_state
+
+    def _collect_run_state(self) -> dict[str, Any]:
+        """What a save holds beyond SB3's attributes and state dicts: the history, every task's
+        normalisation statistics, the global random states and where every task's envs stand."""
+        task_normalization: list[dict[str, Any] | None] = []
+        for k in range(self.n_tasks):
+            n = self.task_normalization(k)
+            state = None if n is None else {"obs_rms": n.obs_rms, "ret_rms": n.ret_rms, **{s: getattr(n, s) for s in SETTINGS}}
+            if state is not None and isinstance(n, VecNormalize):
+                state["returns"] = n.returns.copy()
+            task_normalization.append(state)
+        global_rng_state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": th.get_rng_state()}
+        if not self._task_envs:  # loaded without envs: nothing stands anywhere
+            return {
+                "history": self.history,
+                "task_normalization": task_normalization,
+                "global_rng_state": global_rng_state,
+                "task_envs_state": None,
+            }
+        # Where every task's envs stand, so that a checkpoint continues exactly (see ``load``).
+        last = [
+            (self._last_obs, self._last_episode_starts) if k == self._active_task else (s.last_obs, s.last_episode_starts)
+            for k, s in enumerate(self._slots)
+        ]
+        task_envs_state = {
+            "last_obs": [o for o, _ in last],
+            "last_episode_starts": [e for _, e in last],
+            "episode_sums": [env._sums.copy() if isinstance(env, VecEpisodeReturn) else None for env in self._task_envs],
+            "envs": [get_env_state(env) for env in self._task_envs],
+        }
+        return {
+            "history": self.history,
+            "task_normalization": task_normalization,
+            "global_rng_state": global_rng_state,
+            "task_envs_state": task_envs_state,
+        }
+
+    def save_checkpoint(self, path: str | pathlib.Path) -> None:
+        """Write a run checkpoint: what :meth:`save` writes (the attributes SB3 saves, the state
+        dicts, the run state), as one checksummed pickle instead of SB3's archive, atomically.
+
+        It takes a few milliseconds where :meth:`save` takes about 15, so it can be written after
+        every iteration. Continue from it with :meth:`load_checkpoint`; for a model to share or
+        evaluate, use :meth:`save`.
+
+        :param path: the checkpoint file (written as given, no suffix added).
+        """
+        state_dicts, torch_variables = self._get_torch_save_params()
+        if torch_variables:
+            raise NotImplementedError(f"checkpoints do not hold torch variables {torch_variables}")
+        # The attributes BaseAlgorithm.save writes to its "data" member, with the same exclusions.
+        excluded = set(self._excluded_save_params()) | {name.split(".")[0] for name in state_dicts}
+        write_checkpoint(
+            path,
+            {
+                "data": {key: value for key, value in self.__dict__.items() if key not in excluded},
+                "params": to_arrays(self.get_parameters()),
+                "run_state": self._collect_run_state(),
+            },
+        )
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfPersistent],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        envs: Sequence[VecEnv | str] | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        restore_rng: bool = True,
+        restore_envs: bool = False,
+        **kwargs: Any,
+    ) -> SelfPersistent:
+        """Load a model saved with :meth:`save`, onto ``envs`` (one per task, as at training) to
+        train or evaluate it, or without envs to :meth:`predict`: the task names, spaces and every
+        task's normalisation statistics are in the file.
+
+        SB3 model files hold pickles: load only files from a trusted source.
+
+        :param path: the saved model.
+        :param envs: the tasks' environments, in the saved order and with the saved spaces; ``None``
+            for a model that predicts (every task, raw observations in) but cannot ``learn``.
+        :param device: torch device.
+        :param custom_objects: objects to use instead of the saved ones (see SB3).
+        :param print_system_info: print the saving and loading systems' info.
+        :param restore_rng: restore the random states saved with the model, to continue training.
+        :param restore_envs: put ``envs`` back where the saved ones stood (physics, random
+            generators, last observations), to continue a run exactly; needs envs that can save
+            their state (the ``BatchedVecEnv`` subclasses: reachers, pendulums, CartPole, Acrobot). Otherwise every
+            env is reset before training.
+        :param kwargs: attributes to change on the loaded model; ``env`` (SB3's keyword) is taken
+            as ``envs``.
+        """
+        if "env" in kwargs:
+            env = kwargs.pop("env")
+            if envs is not None:
+                raise TypeError("give the tasks' envs once: envs=[...] (env= is SB3's name for the same argument)")
+            envs = env
+        if not isinstance(path, io.BufferedIOBase):
+            check_model_file(path if str(path).endswith(".zip") or pathlib.Path(path).exists() else f"{path}.zip")
+        data, params, _ = load_from_zip_file(
+            path, device=device, custom_objects=custom_objects, print_system_info=print_system_info
+        )
+        if data is None or params is None or "task_action_spaces" not in data:
+            raise CheckpointError(f"{path} is not a MultiTaskPPO model file")
+        if "_run_state" in data:
+            run_state = pickle.loads(data.pop("_run_state"))
+        else:  # files saved before the run state was one blob
+            run_state = {
+                "history": data.pop("history", []),
+                "task_normalization": data.pop("_task_normalization"),
+                "global_rng_state": data.pop("_global_rng_state"),
+                "task_envs_state": data.pop("_task_envs_state", None),
+            }
+        return cls._restore(path, data, params, run_state, envs, device, restore_rng, restore_envs, kwargs)
+
+    @classmethod
+    def load_checkpoint(
+        cls: type[SelfPersistent],
+        path: str | pathlib.Path,
+        envs: Sequence[VecEnv | str],
+        device: th.device | str = "auto",
+        restore_envs: bool = True,
+        **kwargs: Any,
+    ) -> SelfPersistent:
+        """Load a checkpoint written by :meth:`save_checkpoint`, to continue the run exactly.
+
+        Like :meth:`load` with ``restore_rng=True``. Checkpoints hold pickles: load only files
+        from a trusted source.
+
+        :param path: the checkpoint file.
+        :param envs: the tasks' environments, in the saved order and with the saved spaces.
+        :param device: torch device.
+        :param restore_envs: put ``envs`` back where the saved ones stood (see :meth:`load`).
+        :param kwargs: attributes to change on the loaded model.
+        """
+        state = read_checkpoint(path)
+        if not {"data", "params", "run_state"} <= state.keys() or "task_action_spaces" not in state["data"]:
+            raise CheckpointError(f"{path}: not a MultiTaskPPO checkpoint")
+        return cls._restore(
+            path, state["data"], to_tensors(state["params"]), state["run_state"], envs, device, True, restore_envs, kwargs
+        )
+
+    @classmethod
+    def _restore(
+        cls: type[SelfPersistent],
+        path: Any,
+        data: dict[str, Any],
+        params: dict[str, Any],
+        run_state: dict[str, Any],
+        envs: Sequence[VecEnv | str],
+        device: th.device | str,
+        restore_rng: bool,
+        restore_envs: bool,
+        kwargs: dict[str, Any],
+    ) -> SelfPersistent:
+        """A model on ``envs`` from saved attributes, state dicts and run state (see :meth:`load`)."""
+        if envs is None:
+            return cls._restore_without_envs(path, data, params, run_state, device, kwargs)
+        saved_spaces = data["task_action_spaces"]
+        if isinstance(envs, (VecEnv, str)):
+            if len(saved_spaces) != 1:
+                raise TypeError(
+                    f"{path} holds {len(saved_spaces)} tasks ({data.get('task_names')}): load it with one env per task, "
+                    "in this order, as a list: MultiTaskPPO.load(path, envs=[...])"
+                )
+            envs = [envs]
+        kwargs = dict(kwargs)
+        model = cls(
+            policy=data["policy_class"],
+            envs=envs,
+            # Env ids become as many copies as at training (the active task's count was saved).
+            n_envs=kwargs.pop("n_envs", data.get("n_envs", 8)),
+            normalize=data["normalize"],
+            normalize_kwargs=data["normalize_kwargs"],
+            gamma=data["gamma"],
+            n_steps=data["n_steps"],
+            batch_size=data["batch_size"],
+            device=device,
+            _init_setup_model=False,
+        )
+        if model.n_tasks != len(saved_spaces):
+            raise ValueError(f"{path} was saved with {len(saved_spaces)} tasks, got {model.n_tasks} envs")
+        for k, (saved, env) in enumerate(zip(saved_spaces, model._task_envs)):
+            if saved != env.action_space:
+                raise ValueError(f"task {k}: saved action space {saved}, env has {env.action_space}")
+        if data["task_observation_space"].shape != model.task_observation_space.shape:
+            raise ValueError(
+                f"saved observation shape {data['task_observation_space'].shape}, "
+                f"envs have {model.task_observation_space.shape}"
+            )
+        task_normalization = run_state["task_normalization"]
+        global_rng_state = run_state["global_rng_state"]
+        envs_state = run_state["task_envs_state"]
+        if restore_envs and envs_state is None:
+            raise ValueError(f"{path} holds no env state to restore")
+        for k, (saved, space) in enumerate(zip(data.get("task_observation_spaces", []), model.task_observation_spaces)):
+            if saved != space:
+                raise ValueError(f"task {k} ({model.task_names[k]}): saved observation space {saved}, env has {space}")
+        data = dict(data)
+        for key in (
+            "task_names",
+            "observation_space",
+            "action_space",
+            "n_envs",
+            "task_observation_spaces",
+            "observation_layout",
+        ):
+            data.pop(key, None)
+        model.__dict__.update(data)
+        model.history = run_state["history"]
+        model.__dict__.update(kwargs)
+        task_rng = model.task_rng  # _setup_model reseeds everything from the seed: keep the saved state
+        model._setup_model()
+        model.task_rng = task_rng
+        model.set_parameters(params, exact_match=True, device=device)
+        model._restore_task_state(path, task_normalization, envs_state if restore_envs else None)
+        if restore_rng:
+            random.setstate(global_rng_state["python"])
+            np.random.set_state(global_rng_state["numpy"])
+            th.set_rng_state(global_rng_state["torch"])
+        return model
+
+    @classmethod
+    def _restore_without_envs(
+        cls: type[SelfPersistent],
+        path: Any,
+        data: dict[str, Any],
+        params: dict[str, Any],
+        run_state: dict[str, Any],
+        device: th.device | str,
+        kwargs: dict[str, Any],
+    ) -> SelfPersistent:
+        """A model for inference from saved attributes: no envs, every task's statistics detached."""
+        model = cls(policy=data["policy_class"], envs=None, device=device, _init_setup_model=False)
+        model.__dict__.update(data)
+        # Files from before per-task observation spaces: every task observed the shared space.
+        model.task_observation_spaces = data.get("task_observation_spaces", [model.task_observation_space] * model.n_tasks)
+        layout = data.get("observation_layout")  # SB3's JSON made its pairs lists
+        model.observation_layout = None if layout is None else {name: tuple(span) for name, span in layout.items()}
+        model.history = run_state["history"]
+        model.__dict__.update(kwargs)
+        # No training loop to continue: the policy is built on task 0 (predict names its task).
+        model._active_task, model.action_space = 0, model.task_action_spaces[0]
+        model._setup_model()
+        model.set_parameters(params, exact_match=True, device=device)
+        defaults = {"gamma": model.gamma, **model.normalize_kwargs}
+        model._detached_normalization = [
+            None
+            if stats is None
+            else NormalizationStatistics(
+                stats["obs_rms"],
+                stats["ret_rms"],
+                # Files of earlier versions hold the statistics only: the settings are the model's.
+                **{s: stats[s] if s in stats else defaults[s] for s in SETTINGS if s in stats or s in defaults},
+            )
+            for stats in run_state["task_normalization"]
+        ]
+        return model
+
+    def _restore_task_state(self, path: Any, task_normalization: list[Any], envs_state: dict[str, Any] | None) -> None:
+        """Per-task normalisation statistics and, given ``envs_state``, where the envs stood."""
+        for env, stats in zip(self._task_envs, task_normalization):
+            normalizer = unwrap_vec_normalize(env)
+            if (normalizer is None) != (stats is None):
+                raise ValueError("normalisation of the envs does not match the saved model's")
+            if normalizer is not None:
+                normalizer.obs_rms, normalizer.ret_rms = stats["obs_rms"], stats["ret_rms"]
+                fast_statistics(normalizer)
+                if envs_state is not None:
+                    normalizer.returns = stats["returns"].copy()
+        for slot in self._slots:
+            slot.last_obs = None
+        if envs_state is None:
+            self._last_obs = None  # type: ignore[assignment]
+            return
+        for k, (env, slot) in enumerate(zip(self._task_envs, self._slots)):
+            if envs_state["envs"][k] is None:
+                # An env that cannot save its state (any but a BatchedVecEnv) starts its episodes
+                # afresh: reset when training starts, so the run continues, though not bit for bit.
+                slot.last_obs = None
+                continue
+            set_env_state(env, envs_state["envs"][k])
+            if isinstance(env, VecEpisodeReturn) and envs_state["episode_sums"][k] is not None:
+                env._sums[:] = envs_state["episode_sums"][k]
+            slot.last_obs = envs_state["last_obs"][k]
+            slot.last_episode_starts = envs_state["last_episode_starts"][k]
+        self._last_obs = self._slots[self._active_task].last_obs
+        self._last_episode_starts = self._slots[self._active_task].last_episode_starts
