@@ -5,7 +5,7 @@ python examples/quickstart.py
 
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 
-from sb3_erp import ERPCallback, MultiTaskPPO, StopTrainingOnEpisodes
+from sb3_erp import PAPER_HYPERPARAMS, ERPCallback, MultiTaskPPO, StopTrainingOnEpisodes
 from sb3_erp.envs import make_reacher_tasks
 
 
@@ -26,7 +26,7 @@ class PrintSwitches(BaseCallback):
 
 
 envs = make_reacher_tasks(n_envs=8, seed=0)  # 2-, 3- and 4-DoF arms, observations padded to 16 values
-model = MultiTaskPPO("BPNNPolicy", envs, seed=0)
+model = MultiTaskPPO("BPNNPolicy", envs, seed=0, **PAPER_HYPERPARAMS)  # the paper's reacher settings
 model.learn(
     total_timesteps=10**9,
     callback=[

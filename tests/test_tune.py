@@ -51,6 +51,8 @@ def test_two_trials_write_a_config_entry_that_trains(tmp_path):
                 str(tmp_path / "s"),
                 "--report-every",
                 "5",
+                "--episodes",
+                "40",
             ]
         )
         == 0
@@ -59,8 +61,11 @@ def test_two_trials_write_a_config_entry_that_trains(tmp_path):
     assert [t.state.name for t in study.trials] == ["COMPLETE", "COMPLETE"]
     for name in ("best.yml", "trials.csv", "history.png"):
         assert (tmp_path / "s" / name).is_file(), name
-    best = yaml.safe_load((tmp_path / "s" / "best.yml").read_text())["erp-bpnn"]
+    text = (tmp_path / "s" / "best.yml").read_text()
+    best = yaml.safe_load(text)["erp-bpnn"]
     assert best["learning_rate"] == study.best_trial.params["learning_rate"]
+    # The trials' budget was 40 episodes; the entry is for a full run: the config's own 66.
+    assert best["n_episodes"] == 66 and "The trials ran with n_episodes 40" in text
     assert (
         main(
             [
