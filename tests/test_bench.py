@@ -43,7 +43,7 @@ def test_bench_counts_the_fused_arithmetic():
 
 
 def test_scaling_sweep_writes_table_plot_and_document_and_resumes(tmp_path, monkeypatch):
-    from sb3_erp import scaling
+    from sb3_erp.experiments import scaling
 
     doc = tmp_path / "PERF.md"
     doc.write_text(f"before\n{scaling.START}\nold table\n{scaling.END}\nafter\n")

@@ -98,7 +98,7 @@ def test_report_writes_table_and_figures(protocol, tmp_path):
     # The toy runs stop at 66 episodes, so no column of the paper's thresholds is reached...
     assert "n/a" in table
     # ...but the CSV and IQM machinery work at thresholds that are.
-    from sb3_erp import report as rpt
+    from sb3_erp.experiments import report as rpt
 
     runs = rpt.find_runs(protocol)
     metrics = {(m, s): read_metrics(d / "metrics.csv") for m, seeds in runs.items() for s, d in seeds.items()}

@@ -28,7 +28,7 @@ Subset laterals (``lateral_sources=k``, off by default): module ``m`` receives l
 ``k`` modules before it in task order, cyclically (``m-1, ..., m-k`` mod ``n_tasks``), instead of
 from every other module. The other blocks stay in the tensors as exact zeros whose gradients are
 masked for good, so the storage and the SB3 (torch) path are unchanged; what shrinks is what a
-task's output depends on, which the fused path exploits (:mod:`sb3_erp.common.fused_update`
+task's output depends on, which the fused path exploits (:mod:`sb3_erp.mt_ppo.fused.update`
 stacks only those modules): with ``L`` layers that have laterals, task ``m`` reads at most
 ``1 + L k`` modules whatever ``n_tasks`` is.
 

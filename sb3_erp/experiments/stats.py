@@ -1,0 +1,134 @@
+"""The statistics the reports state: sample standard deviations, rliable's interquartile mean,
+stratified-bootstrap confidence intervals and probability of improvement, and exact paired tests.
+
+rliable (Agarwal et al. 2021, the field's library for these) computes the IQM, its intervals and
+the probability of improvement, over a ``runs x tasks`` score matrix per method; the intervals
+are percentile intervals of a bootstrap stratified by task (runs resampled within each task).
+Where two methods share a seed's task sequence their runs are paired, and the exact sign-flip
+(permutation) test on the paired differences says how surprising the mean difference would be if
+the two were exchangeable; the sign test beside it uses only the signs.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+
+#: Bootstrap replications of every interval (rliable's default is 50,000; 2,000 keeps a report
+#: fast and its intervals stable to about 0.01 at our sizes).
+BOOTSTRAP_REPS = 2000
+
+
+def sample_std(values: Sequence[float]) -> float:
+    """The sample standard deviation (``ddof=1``) of ``values``; NaN for fewer than two.
+
+    :param values: the per-seed values.
+    """
+    array = np.asarray(values, dtype=np.float64)
+    return float(np.std(array, ddof=1)) if array.size > 1 else math.nan
+
+
+def _rliable():  # imported only when a report asks for intervals (it brings pandas, seaborn, arch)
+    from rliable import library, metrics
+
+    return library, metrics
+
+
+def _bootstrap(library, *args, **kwargs):
+    """rliable's ``get_interval_estimates``, without arch's notice that rliable passes its
+    ``RandomState`` by a deprecated keyword (the draws are the same)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
+        return library.get_interval_estimates(*args, **kwargs)
+
+
+def iqm(scores: np.ndarray) -> float:
+    """rliable's interquartile mean of a ``runs x tasks`` score matrix (the mean of the middle
+    50% of all run x task scores).
+
+    :param scores: the scores, ``(runs, tasks)``.
+    """
+    _, metrics = _rliable()
+    return float(metrics.aggregate_iqm(np.asarray(scores, dtype=np.float64)))
+
+
+def iqm_interval(scores: np.ndarray, reps: int = BOOTSTRAP_REPS, seed: int = 0) -> tuple[float, float, float]:
+    """The IQM of ``scores`` and its 95% stratified-bootstrap interval (rliable's).
+
+    :param scores: the scores, ``(runs, tasks)``.
+    :param reps: bootstrap replications.
+    :param seed: seed of the bootstrap.
+    :return: ``(iqm, low, high)``.
+    """
+    library, metrics = _rliable()
+    matrix = np.asarray(scores, dtype=np.float64)
+    points, intervals = _bootstrap(
+        library,
+        {"x": matrix},
+        lambda x: np.array([metrics.aggregate_iqm(x)]),
+        reps=reps,
+        random_state=np.random.RandomState(seed),
+    )
+    return float(points["x"][0]), float(intervals["x"][0, 0]), float(intervals["x"][1, 0])
+
+
+def probability_of_improvement(
+    x: np.ndarray, y: np.ndarray, reps: int = BOOTSTRAP_REPS, seed: int = 0
+) -> tuple[float, float, float]:
+    """P(X > Y): the probability that a run of X beats a run of Y on a task, averaged over tasks
+    (rliable's, from the Mann-Whitney U statistic), with its 95% stratified-bootstrap interval.
+
+    :param x: X's scores, ``(runs, tasks)`` (higher is better; negate a cost first).
+    :param y: Y's scores, ``(runs, tasks)``.
+    :param reps: bootstrap replications.
+    :param seed: seed of the bootstrap.
+    :return: ``(probability, low, high)``.
+    """
+    library, metrics = _rliable()
+    pair = (np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
+    points, intervals = _bootstrap(
+        library, {"x,y": pair}, metrics.probability_of_improvement, reps=reps, random_state=np.random.RandomState(seed)
+    )
+    low, high = np.ravel(intervals["x,y"])
+    return float(points["x,y"]), float(low), float(high)
+
+
+def paired_permutation_test(x: Sequence[float], y: Sequence[float]) -> float:
+    """The exact two-sided sign-flip test of paired values: the share of the ``2**n`` ways of
+    swapping each pair whose mean difference is at least as far from 0 as the observed one.
+
+    :param x: one method's value per seed.
+    :param y: the other's, for the same seeds in the same order.
+    :return: the p value (1.0 when every difference is 0).
+    """
+    d = np.asarray(x, dtype=np.float64) - np.asarray(y, dtype=np.float64)
+    if d.ndim != 1 or d.size == 0:
+        raise ValueError(f"paired values must be two equal, non-empty 1-D sequences, got {len(x)} and {len(y)}")
+    if d.size > 20:
+        raise ValueError(f"the exact test enumerates 2**n sign flips; n = {d.size} is too many")
+    observed = abs(d.sum())
+    signs = np.array(list(itertools.product((1.0, -1.0), repeat=d.size)))
+    # A tolerance so that flips equal to the observed sum in exact arithmetic count as "as extreme".
+    extreme = np.abs(signs @ d) >= observed - 1e-12 * max(1.0, np.abs(d).sum())
+    return float(extreme.mean())
+
+
+def sign_test(x: Sequence[float], y: Sequence[float]) -> float:
+    """The exact two-sided sign test of paired values (ties left out).
+
+    :param x: one method's value per seed.
+    :param y: the other's, for the same seeds.
+    :return: the p value (1.0 when every pair ties).
+    """
+    d = np.asarray(x, dtype=np.float64) - np.asarray(y, dtype=np.float64)
+    wins, losses = int((d > 0).sum()), int((d < 0).sum())
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    k = min(wins, losses)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2**n
+    return float(min(1.0, 2 * tail))

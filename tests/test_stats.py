@@ -1,0 +1,56 @@
+"""The reports' statistics against values worked out by hand."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sb3_erp.experiments.stats import (
+    iqm,
+    iqm_interval,
+    paired_permutation_test,
+    probability_of_improvement,
+    sample_std,
+    sign_test,
+)
+
+
+def test_sample_std_is_ddof_1():
+    assert sample_std([1.0, 2.0, 3.0, 4.0]) == pytest.approx(math.sqrt(5 / 3))  # population std: sqrt(5/4)
+    assert math.isnan(sample_std([1.0]))
+
+
+def test_iqm_is_the_mean_of_the_middle_half_of_all_scores():
+    # 2 runs x 4 tasks: sorted 1..8, the middle half is 3, 4, 5, 6.
+    scores = np.array([[1.0, 8.0, 3.0, 6.0], [2.0, 7.0, 4.0, 5.0]])
+    assert iqm(scores) == pytest.approx(4.5)
+    point, low, high = iqm_interval(scores, reps=500)
+    assert point == pytest.approx(4.5) and low <= point <= high
+
+
+def test_probability_of_improvement():
+    x = np.array([[3.0], [4.0], [5.0]])
+    y = np.array([[1.0], [2.0], [3.5]])
+    # Pairs (x_i > y_j): 3 > 1, 2; 4 > all; 5 > all: 8 of 9.
+    point, low, high = probability_of_improvement(x, y, reps=500)
+    assert point == pytest.approx(8 / 9) and low <= point <= high <= 1.0
+    assert probability_of_improvement(y, y, reps=50)[0] == 0.5
+
+
+def test_paired_permutation_test_exact_values():
+    # Every difference positive with 5 pairs: only the all-positive and all-negative flips are as
+    # extreme, 2 of 32.
+    assert paired_permutation_test([2, 3, 4, 5, 6], [1, 1, 1, 1, 1]) == pytest.approx(2 / 32)
+    # Differences 1, 1, -1: |sum| 1; flips with |sum| >= 1 are all 8 (sums are odd).
+    assert paired_permutation_test([1, 1, 0], [0, 0, 1]) == 1.0
+    # Differences 3, 1: flips (3+1, 3-1, -3+1, -3-1) -> |4| twice of 4: p = 0.5.
+    assert paired_permutation_test([3, 1], [0, 0]) == pytest.approx(0.5)
+    assert paired_permutation_test([1, 2], [1, 2]) == 1.0
+    with pytest.raises(ValueError, match="too many"):
+        paired_permutation_test(range(21), range(21))
+
+
+def test_sign_test_exact_values():
+    assert sign_test([1] * 5, [0] * 5) == pytest.approx(2 / 32)  # 5 of 5 wins, two-sided
+    assert sign_test([1, 1, 1, 0], [0, 0, 0, 1]) == pytest.approx(2 * 5 / 16)  # 3 wins of 4
+    assert sign_test([1, 1], [1, 1]) == 1.0
