@@ -107,15 +107,14 @@ def test_report_writes_table_and_figures(protocol, tmp_path):
     assert "Traceback" not in result.stderr and "every cell is n/a" in result.stderr  # it says why
 
 
-def test_iqm_and_bootstrap():
+def test_iqm_over_run_by_task_scores():
+    """rliable's IQM over the run x task matrix (not an interpolated mean of per-run means)."""
     import numpy as np
 
-    from sb3_erp.experiments.report import bootstrap_ci, iqm
+    from sb3_erp.experiments.stats import iqm
 
-    assert iqm(np.array([1.0, 2.0, 3.0, 4.0])) == pytest.approx(2.5)
-    assert iqm(np.array([0.0, 1.0, 1.0, 1.0, 100.0, -100.0, 1.0, 1.0])) == pytest.approx(1.0)
-    lo, hi = bootstrap_ci(np.array([1.0, 2.0, 3.0, 4.0, 5.0]))
-    assert lo <= 3.0 <= hi
+    assert iqm(np.array([[1.0, 2.0], [3.0, 4.0]])) == pytest.approx(2.5)
+    assert iqm(np.array([[0.0, 1.0, 1.0, 1.0], [100.0, -100.0, 1.0, 1.0]])) == pytest.approx(1.0)
 
 
 def test_rl_zoo3_trains_a_single_reacher(tmp_path):

@@ -1,13 +1,14 @@
-"""Table I's readings and the probability of improvement, on small hand-made metrics (issue 4/7)."""
+"""Table I's readings and the probability of improvement, on small hand-made metrics."""
 
 import csv
 import gzip
 import shutil
 
+import numpy as np
 import pytest
 
 from sb3_erp.common.metrics import MetricRows, read_metrics
-from sb3_erp.experiments.report import find_runs, probability_of_improvement, report, value_at
+from sb3_erp.experiments.report import find_runs, report, score_matrix, value_at
 
 
 def _record(iteration, episodes, phase, task, returns, distances, deviations):
@@ -68,19 +69,22 @@ def test_best_of_task_mean(rows):
         value_at(rows, 40, "return", "median")
 
 
-def test_probability_of_improvement():
-    assert probability_of_improvement([1.0, 3.0, 4.0], [2.0]) == pytest.approx(2 / 3)
-    assert probability_of_improvement([1.0, 3.0, 4.0], [2.0], higher_is_better=False) == pytest.approx(1 / 3)
-    assert probability_of_improvement([1.0, 2.0, 3.0], [2.0, 2.0]) == pytest.approx(0.5)  # ties count one half
+def test_score_matrix_is_runs_by_tasks_at_the_paper_scale(rows):
+    """rliable's input: each run's per-task best so far at the threshold, in cm for distances."""
+    metrics = {("m", 0): rows, ("m", 1): rows}
+    np.testing.assert_allclose(score_matrix(metrics, "m", [0, 1], 40, "distance"), [[5.0, 4.0], [5.0, 4.0]])
+    np.testing.assert_allclose(score_matrix(metrics, "m", [0], 30, "return"), [[-6.0, -8.0]])
+    assert score_matrix(metrics, "m", [0, 1], 50, "return").shape == (0, 0)
 
 
 def test_report_reads_records_from_several_folders(tmp_path):
     # Two committed records (gzipped metrics), in two folders, as the ablations are reported.
     for method, root in (("erp-bpnn", "a"), ("random-bpnn", "b")):
-        dest = tmp_path / root / method / "seed0"
-        dest.mkdir(parents=True)
-        shutil.copy(f"docs/results/runs/{method}/seed0/metrics.csv.gz", dest)
-        (dest / "STATUS").write_text("finished\n")
+        for seed in (0, 1):
+            dest = tmp_path / root / method / f"seed{seed}"
+            dest.mkdir(parents=True)
+            shutil.copy(f"docs/results/runs/{method}/seed{seed}/metrics.csv.gz", dest)
+            (dest / "STATUS").write_text("finished\n")
     assert list(find_runs(tmp_path / "a", finished_only=True)) == ["erp-bpnn"]
     out = report([tmp_path / "a", tmp_path / "b"], tmp_path / "out", readings=("best-task",), baseline="random-bpnn")
     assert (out / "table1_best-task.md").read_text().startswith("Reading: best-task.")
@@ -88,6 +92,7 @@ def test_report_reads_records_from_several_folders(tmp_path):
     assert "| best-task | " in gap and " of 8 |" in gap  # 2 methods with a paper column x 4 thresholds
     improvement = (out / "improvement.md").read_text()
     assert "| Episodic Return | 100,000 | " in improvement and "random-bpnn" in improvement
+    assert "(n=2 vs 2); paired " in improvement and "(2 seeds)" in improvement  # rliable's P, then the paired test
     with gzip.open(tmp_path / "a" / "erp-bpnn" / "seed0" / "metrics.csv.gz", "rt") as f:
         assert f.readline().startswith("iteration,episodes")
     with pytest.raises(ValueError, match="more than one"):

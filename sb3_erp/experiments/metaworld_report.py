@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from sb3_erp.common.metrics import read_metrics
-from sb3_erp.experiments.report import _pyplot, _save, bootstrap_ci, find_runs, iqm, metrics_file
+from sb3_erp.experiments.report import _pyplot, _save, find_runs, metrics_file
+from sb3_erp.experiments.stats import iqm_interval, sample_std
 
 EVAL_FILE = "metaworld_eval.json"
 ORDER = ("erp-bpnn", "random-bpnn", "random-mlp", "mtppo")
@@ -82,11 +83,13 @@ def training_share(run: Path) -> float | None:
     return len(rows) * config["n_envs"] * config["n_steps"] / rows[-1]["timesteps"]
 
 
-def _cell(values: Sequence[float], percent: bool = True) -> str:
-    scale = 100.0 if percent else 1.0
-    v = np.asarray(values, dtype=np.float64) * scale
-    lo, hi = bootstrap_ci(v)
-    return f"{v.mean():.1f} ± {v.std():.1f} | {iqm(v):.1f} [{lo:.1f}, {hi:.1f}]"
+def _cells(by_seed: dict[int, dict[str, Any]], names: Sequence[str]) -> tuple[str, str]:
+    """The mean over tasks, mean ± sample std over seeds, and rliable's IQM over the run x task
+    success scores with its 95% stratified-bootstrap interval (percent)."""
+    means = 100 * np.array([r["mean_success"] for r in by_seed.values()], dtype=np.float64)
+    scores = 100 * np.array([[r["success"][n] for n in names] for r in by_seed.values()], dtype=np.float64)
+    point, lo, hi = iqm_interval(scores)
+    return f"{means.mean():.1f} ± {sample_std(means):.1f}", f"{point:.1f} [{lo:.1f}, {hi:.1f}]"
 
 
 def success_curves(rows: list[dict[str, Any]], names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -129,7 +132,8 @@ def write_metaworld_report(root: str | Path, out: str | Path | None = None, eval
     names = list(next(iter(next(iter(results.values())).values()))["success"])
     lines = [
         f"Success rate (%) of the final policies, Meta-World's protocol ({episodes} mean-action episodes per task), "
-        "per method: mean ± std over seeds | IQM [95% bootstrap interval].",
+        "per method: mean over tasks, mean ± sample std (ddof 1) over seeds; IQM over run x task scores [95% "
+        "stratified-bootstrap interval] (rliable).",
         "",
         "| method | seeds | " + " | ".join(names) + " | mean over tasks | mean over tasks, IQM [95% CI] | wall time (min) "
         "| steps training (%) |",
@@ -137,8 +141,7 @@ def write_metaworld_report(root: str | Path, out: str | Path | None = None, eval
     ]
     for method, by_seed in results.items():
         per_task = [f"{100 * np.mean([r['success'][n] for r in by_seed.values()]):.0f}" for n in names]
-        means = [r["mean_success"] for r in by_seed.values()]
-        mean_cell, iqm_cell = _cell(means).split(" | ")
+        mean_cell, iqm_cell = _cells(by_seed, names)
         walls = [r["wall_time_s"] / 60 for r in by_seed.values() if r.get("wall_time_s") is not None]
         wall = f"{np.mean(walls):.1f}" if walls else "n/a"
         shares = [x for x in (training_share(runs[method][s]) for s in by_seed) if x is not None]

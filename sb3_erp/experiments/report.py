@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from sb3_erp.common.metrics import HIGHER_IS_BETTER, METRICS, read_metrics
+from sb3_erp.experiments.stats import iqm_interval, paired_permutation_test, probability_of_improvement, sample_std
 
 THRESHOLDS = (60_000, 75_000, 80_000, 100_000)
 #: How a run's value at a threshold aggregates the tasks (the paper: "achieved across all tasks",
@@ -175,28 +176,44 @@ def value_at(rows: Sequence[dict[str, Any]], episodes: int, metric: str, reading
     return best(means) if means else None
 
 
-def iqm(values: np.ndarray) -> float:
-    """Interquartile mean: the mean of the middle 50% (rliable's aggregate; linear interpolation)."""
-    values = np.sort(np.asarray(values, dtype=np.float64))
-    n = len(values)
-    lo, hi = 0.25 * n, 0.75 * n
-    # Weighted mean over [lo, hi): whole samples inside, fractions at the edges.
-    weights = np.clip(np.minimum(np.arange(1, n + 1), hi) - np.maximum(np.arange(n), lo), 0, None)
-    return float(np.sum(weights * values) / np.sum(weights))
+def task_values_at(rows: Sequence[dict[str, Any]], episodes: int, metric: str) -> list[float] | None:
+    """Each task's best ``metric`` so far at the first row with at least ``episodes`` episodes
+    (the run's scores on each task, for rliable's run x task statistics); ``None`` if the run did
+    not get there or a task has none yet.
+
+    :param rows: the run's ``metrics.csv`` rows.
+    :param episodes: the threshold.
+    :param metric: a metric of :data:`METRICS`.
+    """
+    end = next((i for i, row in enumerate(rows) if row["episodes"] >= episodes), None)
+    if end is None:
+        return None
+    values = [rows[end].get(f"{name}/best_{metric}") for name in _task_names(rows[end])]
+    return None if any(v is None for v in values) else [float(v) for v in values]
 
 
-def bootstrap_ci(values: np.ndarray, stat: Any = iqm, n: int = 2000, seed: int = 0) -> tuple[float, float]:
-    """95% percentile bootstrap interval of ``stat`` over runs."""
-    rng = np.random.default_rng(seed)
-    values = np.asarray(values, dtype=np.float64)
-    samples = [stat(rng.choice(values, size=len(values), replace=True)) for _ in range(n)]
-    return float(np.percentile(samples, 2.5)), float(np.percentile(samples, 97.5))
+def score_matrix(
+    metrics: dict[tuple[str, int], list[dict[str, Any]]], method: str, seeds: Sequence[int], episodes: int, metric: str
+) -> np.ndarray:
+    """The ``runs x tasks`` matrix of each run's per-task best at ``episodes`` (the paper's scale),
+    runs that did not get there left out.
+
+    :param metrics: every run's rows, by ``(method, seed)``.
+    :param method: the method.
+    :param seeds: its seeds.
+    :param episodes: the threshold.
+    :param metric: a metric of :data:`METRICS`.
+    """
+    found = [v for s in seeds if (v := task_values_at(metrics[(method, s)], episodes, metric)) is not None]
+    if not found:
+        return np.zeros((0, 0))
+    return np.array(found, dtype=np.float64) * SCALE[metric]
 
 
 def table(
     runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], list[dict[str, Any]]], reading: str = READINGS[0]
 ) -> list[dict[str, Any]]:
-    """Rows of Table I: one per metric and threshold, with mean, std and n per method."""
+    """Rows of Table I: one per metric and threshold, with mean, sample std (ddof 1) and n per method."""
     rows = []
     for metric in METRICS:
         for threshold in THRESHOLDS:
@@ -204,7 +221,7 @@ def table(
             for method, seeds in runs.items():
                 values = [value_at(metrics[(method, s)], threshold, metric, reading) for s in seeds]
                 values = [v * SCALE[metric] for v in values if v is not None]
-                row[method] = (float(np.mean(values)), float(np.std(values)), len(values)) if values else None
+                row[method] = (float(np.mean(values)), sample_std(values), len(values)) if values else None
             rows.append(row)
     return rows
 
@@ -220,7 +237,7 @@ def write_table(rows: list[dict[str, Any]], runs: dict[str, dict[int, Path]], ou
     """Table I as ``table1.md`` and ``table1.csv`` (``table1_<reading>.*`` for the other readings)."""
     methods = list(runs)
     stem = "table1" if reading == READINGS[0] else f"table1_{reading}"
-    lines = [f"Reading: {reading}. Mean ± std over seeds (n).", ""]
+    lines = [f"Reading: {reading}. Mean ± sample standard deviation (ddof 1) over seeds (n seeds).", ""]
     for metric in METRICS:
         lines += [
             f"| {LABELS[metric]} | "
@@ -302,46 +319,29 @@ def write_paper_gap(tables: dict[str, list[dict[str, Any]]], out: Path) -> str |
 
 
 def write_iqm(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], list[dict[str, Any]]], out: Path) -> str:
-    """IQM with 95% bootstrap CIs over seeds at each threshold (at the paper's scale)."""
-    lines = ["| metric | episodes | " + " | ".join(runs) + " |", "|---" * (2 + len(runs)) + "|"]
+    """``iqm.md``: rliable's IQM over every run x task score (each task's best so far at the
+    threshold, the paper's scale) with its 95% stratified-bootstrap interval, per method."""
+    lines = [
+        "IQM over run x task scores (each task's best so far at the threshold; rliable), 95% stratified-bootstrap "
+        "interval over runs, n runs.",
+        "",
+        "| metric | episodes | " + " | ".join(runs) + " |",
+        "|---" * (2 + len(runs)) + "|",
+    ]
     for metric in METRICS:
         for threshold in THRESHOLDS:
             cells = []
             for method, seeds in runs.items():
-                values = np.array(
-                    [v * SCALE[metric] for s in seeds if (v := value_at(metrics[(method, s)], threshold, metric)) is not None]
-                )
-                if len(values) == 0:
+                scores = score_matrix(metrics, method, list(seeds), threshold, metric)
+                if len(scores) == 0:
                     cells.append("n/a")
                     continue
-                lo, hi = bootstrap_ci(values)
-                cells.append(f"{iqm(values):.2f} [{lo:.2f}, {hi:.2f}] (n={len(values)})")
+                point, lo, hi = iqm_interval(scores)
+                cells.append(f"{point:.2f} [{lo:.2f}, {hi:.2f}] (n={len(scores)})")
             lines.append(f"| {LABELS[metric]} | {threshold:,} | " + " | ".join(cells) + " |")
     markdown = "\n".join(lines) + "\n"
     (out / "iqm.md").write_text(markdown)
     return markdown
-
-
-def probability_of_improvement(x: np.ndarray, y: np.ndarray, higher_is_better: bool = True) -> float:
-    """P(X > Y) for a run X of one method and a run Y of another (rliable's definition: the
-    Mann-Whitney U statistic over all pairs, ties counting one half).
-
-    :param x: one value per run of the first method.
-    :param y: one value per run of the second.
-    :param higher_is_better: whether larger values are better (else ``X < Y`` is the improvement).
-    """
-    x, y = np.asarray(x, dtype=np.float64)[:, None], np.asarray(y, dtype=np.float64)[None, :]
-    better = x > y if higher_is_better else x < y
-    return float(np.mean(better + 0.5 * (x == y)))
-
-
-def improvement_ci(x: np.ndarray, y: np.ndarray, higher_is_better: bool, n: int = 2000, seed: int = 0) -> tuple[float, float]:
-    """95% stratified bootstrap interval of :func:`probability_of_improvement` (runs resampled
-    within each method, as rliable does)."""
-    rng = np.random.default_rng(seed)
-    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
-    samples = [probability_of_improvement(rng.choice(x, len(x)), rng.choice(y, len(y)), higher_is_better) for _ in range(n)]
-    return float(np.percentile(samples, 2.5)), float(np.percentile(samples, 97.5))
 
 
 def write_improvement(
@@ -351,35 +351,45 @@ def write_improvement(
     baseline: str,
     reading: str = READINGS[0],
 ) -> str | None:
-    """``improvement.md``: for every method, the probability of improvement over ``baseline``
-    at each threshold and metric, with its 95% interval (above 0.5: better than the baseline)."""
+    """``improvement.md``: for every method against ``baseline``, at each threshold and metric,
+    rliable's probability of improvement over run x task scores with its 95% interval, and, on
+    the seeds both have (a seed's task sequence is shared where the methods draw alike), the mean
+    paired difference of the reading's value with the exact sign-flip test's p value."""
     if baseline not in runs:
         return None
     others = [m for m in runs if m != baseline]
     lines = [
-        f"Probability of improvement over {baseline} (rliable's P(X > Y) over runs, 95% stratified bootstrap interval; "
-        f"reading: {reading}). Above 0.5 means better than {baseline}.",
+        f"Against {baseline}: P(X > {baseline}) over run x task scores (rliable; 95% stratified-bootstrap interval; "
+        f"above 0.5 is better), then on the shared seeds the mean paired difference of the {reading} value "
+        "(X minus baseline, the paper's scale; better is higher for the return, lower for distances) and the exact "
+        "two-sided sign-flip test's p.",
         "",
         "| metric | episodes | " + " | ".join(others) + " |",
         "|---" * (2 + len(others)) + "|",
     ]
-
-    def values(method: str, threshold: int, metric: str) -> np.ndarray:
-        found = [value_at(metrics[(method, s)], threshold, metric, reading) for s in runs[method]]
-        return np.array([v for v in found if v is not None])
-
     for metric in METRICS:
+        sign = 1.0 if HIGHER_IS_BETTER[metric] else -1.0  # rliable ranks higher as better
         for threshold in THRESHOLDS:
-            base = values(baseline, threshold, metric)
+            base = score_matrix(metrics, baseline, list(runs[baseline]), threshold, metric)
             cells = []
             for method in others:
-                mine = values(method, threshold, metric)
+                mine = score_matrix(metrics, method, list(runs[method]), threshold, metric)
                 if len(mine) == 0 or len(base) == 0:
                     cells.append("n/a")
                     continue
-                p = probability_of_improvement(mine, base, HIGHER_IS_BETTER[metric])
-                lo, hi = improvement_ci(mine, base, HIGHER_IS_BETTER[metric])
-                cells.append(f"{p:.2f} [{lo:.2f}, {hi:.2f}] (n={len(mine)})")
+                p, lo, hi = probability_of_improvement(sign * mine, sign * base)
+                cell = f"{p:.2f} [{lo:.2f}, {hi:.2f}] (n={len(mine)} vs {len(base)})"
+                shared = [s for s in runs[method] if s in runs[baseline]]
+                pairs = [
+                    (x, y)
+                    for s in shared
+                    if (x := value_at(metrics[(method, s)], threshold, metric, reading)) is not None
+                    and (y := value_at(metrics[(baseline, s)], threshold, metric, reading)) is not None
+                ]
+                if len(pairs) >= 2:
+                    x, y = (np.array(v) * SCALE[metric] for v in zip(*pairs))
+                    cell += f"; paired {np.mean(x - y):+.2f}, p = {paired_permutation_test(x, y):.3f} ({len(pairs)} seeds)"
+                cells.append(cell)
             lines.append(f"| {LABELS[metric]} | {threshold:,} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
     (out / "improvement.md").write_text(text)
@@ -652,7 +662,7 @@ def write_final_eval(runs: dict[str, dict[int, Path]], out: Path, episodes: int 
     tasks = sorted({t for r in results.values() for run in r for t in run})
     lines = [
         f"Final policies, mean action, {episodes} episodes per task and seed (SB3's evaluate_policy on each task's view): "
-        "mean ± std over seeds, IQM [95% bootstrap interval], n seeds.",
+        "mean ± sample std (ddof 1) over seeds, IQM [95% bootstrap interval] (rliable), n seeds.",
         "",
         "| task | " + " | ".join(results) + " |",
         "|---" * (1 + len(results)) + "|",
@@ -661,9 +671,9 @@ def write_final_eval(runs: dict[str, dict[int, Path]], out: Path, episodes: int 
         cells = []
         for per_seed in results.values():
             values = np.array([run[task] for run in per_seed if task in run])
-            lo, hi = bootstrap_ci(values)
+            point, lo, hi = iqm_interval(values[:, None])
             cells.append(
-                f"{values.mean():.1f} ± {values.std():.1f}, IQM {iqm(values):.1f} [{lo:.1f}, {hi:.1f}] (n={len(values)})"
+                f"{values.mean():.1f} ± {sample_std(values):.1f}, IQM {point:.1f} [{lo:.1f}, {hi:.1f}] (n={len(values)})"
             )
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
