@@ -18,8 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-#: Bootstrap replications of every interval (rliable's default is 50,000; 2,000 keeps a report
-#: fast and its intervals stable to about 0.01 at our sizes).
+#: Bootstrap replications of every interval (rliable's default is 50,000; 2,000 keeps a report fast).
 BOOTSTRAP_REPS = 2000
 
 
