@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Run a list of protocol runs one after another, resumable from what is committed: a run whose
+# record (docs/results/.../STATUS) says "finished" is skipped, a run whose local folder holds a
+# checkpoint is resumed, and each finished run's small record is copied into docs/results and
+# committed on its own.
+#   bash docs/results/sweep.sh LIST RUNS_DIR [CODE_DIR]
+# LIST: lines "CONFIG METHOD SEED RECORD_DIR" (RECORD_DIR relative to the repository root, e.g.
+# docs/results/runs); CODE_DIR: a checkout to import sb3_erp from (a frozen copy, so that editing
+# this one does not change a run under way; default: this checkout).
+set -euo pipefail
+here=$(cd "$(dirname "$0")/../.." && pwd)
+list=$1
+runs=$(mkdir -p "$2" && cd "$2" && pwd)
+code=${3:-$here}
+while read -r config method seed record; do
+  [ -z "$config" ] || [ "${config:0:1}" = "#" ] && continue
+  dest="$here/$record/$method/seed$seed"
+  if [ "$(cat "$dest/STATUS" 2>/dev/null)" = "finished" ]; then continue; fi
+  out="$runs/$method/seed$seed"
+  if [ -f "$out/checkpoint.ckpt" ] || [ -f "$out/config.yml" ]; then
+    args=(--resume "$out")
+  else
+    args=(--config "$config" --method "$method" --seed "$seed" --out "$out")
+  fi
+  echo "$(date -u '+%F %T') $method seed $seed: ${args[*]}"
+  (cd "$code" && PYTHONPATH="$code" python -m sb3_erp.experiments.cli train "${args[@]}" --no-progress)
+  [ -f "$out/final_model.zip" ] || { echo "$method seed $seed did not finish"; exit 1; }
+  mkdir -p "$dest"
+  gzip -9 -c "$out/metrics.csv" > "$dest/metrics.csv.gz"
+  cp "$out/config.yml" "$out/run_info.json" "$dest/"
+  echo finished > "$dest/STATUS"
+  for _ in 1 2 3 4 5 6 7 8 9 10; do
+    if (cd "$here" && git add "$dest" && git commit -q -m "Protocol record: $method seed $seed ($record)" -- "$dest"); then break; fi
+    sleep 5
+  done
+  echo "$(date -u '+%F %T') $method seed $seed: recorded"
+done < "$list"
