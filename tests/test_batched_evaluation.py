@@ -89,9 +89,9 @@ def test_canonical_layout_update_equals_autograd():
     """With batched evaluation the modules stack in task order: the fused update is still SB3's."""
     model = _model("BPNNPolicy")
     model.batched_evaluation = True
-    model.set_task(1)
-    moved = _compare(model, False)
-    assert "actor.task_modules.1.layer1_weight" in moved
+    with model.task_context(1):
+        moved = _compare(model, False)
+        assert "actor.task_modules.1.layer1_weight" in moved
 
 
 def test_a_callback_stopping_mid_evaluation_ends_the_run():

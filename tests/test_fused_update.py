@@ -113,25 +113,25 @@ def _compare(model, phase_laterals_frozen, atol=2e-6, moment_atol=1e-9):
 def test_fused_equals_autograd(policy, laterals_frozen):
     # Frozen: mid-jumpstart (task 1 trained once, laterals never); else in the main loop.
     model = _model(policy, jumpstart=2, iterations=3) if laterals_frozen else _model(policy)
-    model.set_task(1)
-    moved = _compare(model, laterals_frozen)
-    assert "actor.task_modules.1.layer1_weight" in moved
-    assert "log_stds.1" in moved
+    with model.task_context(1):
+        moved = _compare(model, laterals_frozen)
+        assert "actor.task_modules.1.layer1_weight" in moved
+        assert "log_stds.1" in moved
 
 
 def test_fused_laterals_frozen_do_not_move():
     model = _model("BPNNPolicy", iterations=3)  # still in the jumpstart: laterals never trained
-    model.set_task(2)
-    model.policy.freeze_laterals(True)
-    module = model.policy.actor.task_modules[2]
-    before = [module.lateral_weight(layer, 0).detach().clone() for layer in (1, 2, 3)]
-    own_before = module.own_weight(1).detach().clone()
-    model.fused = True
-    model.set_logger(_Capture())
-    model.train()
-    for layer, b in zip((1, 2, 3), before):
-        assert th.equal(module.lateral_weight(layer, 0), b)
-    assert not th.equal(module.own_weight(1), own_before)
+    with model.task_context(2):
+        model.policy.freeze_laterals(True)
+        module = model.policy.actor.task_modules[2]
+        before = [module.lateral_weight(layer, 0).detach().clone() for layer in (1, 2, 3)]
+        own_before = module.own_weight(1).detach().clone()
+        model.fused = True
+        model.set_logger(_Capture())
+        model.train()
+        for layer, b in zip((1, 2, 3), before):
+            assert th.equal(module.lateral_weight(layer, 0), b)
+        assert not th.equal(module.own_weight(1), own_before)
 
 
 @pytest.mark.parametrize(
@@ -147,8 +147,8 @@ def test_fused_laterals_frozen_do_not_move():
 def test_fused_equals_autograd_settings(settings):
     policy_kwargs = settings.pop("policy_kwargs", None)
     model = _model("BPNNPolicy", policy_kwargs=policy_kwargs, **settings)
-    model.set_task(0)
-    _compare(model, False)
+    with model.task_context(0):
+        _compare(model, False)
 
 
 def test_fused_equals_autograd_through_torchs_blas(monkeypatch):
@@ -160,11 +160,11 @@ def test_fused_equals_autograd_through_torchs_blas(monkeypatch):
     monkeypatch.setattr(kernels, "TORCH_MATMUL_MIN", 0)
     monkeypatch.setattr(kernels.th, "matmul", lambda a, b: calls.append(1) or original(a, b))
     model = _model("BPNNPolicy")
-    model.set_task(2)
-    _compare(model, False)
-    calls.clear()
-    _update(model, True, _snapshot(model))
-    assert calls  # the fused update went through torch
+    with model.task_context(2):
+        _compare(model, False)
+        calls.clear()
+        _update(model, True, _snapshot(model))
+        assert calls  # the fused update went through torch
 
 
 def test_unsupported_falls_back():
@@ -348,10 +348,10 @@ def _discrete_model(fused=True, iterations=5, seed=3):
 @pytest.mark.parametrize("task", [0, 1])
 def test_fused_equals_autograd_for_categorical_heads(task):
     model = _discrete_model()
-    model.set_task(task)
-    moved = _compare(model, phase_laterals_frozen=False)
-    assert f"actor.task_modules.{task}.head_weight" in moved
-    assert "train/std" not in _update(model, True, _snapshot(model))[2]  # no Gaussian: SB3 logs no std
+    with model.task_context(task):
+        moved = _compare(model, phase_laterals_frozen=False)
+        assert f"actor.task_modules.{task}.head_weight" in moved
+        assert "train/std" not in _update(model, True, _snapshot(model))[2]  # no Gaussian: SB3 logs no std
 
 
 def test_fused_categorical_training_equals_sb3():

@@ -131,14 +131,14 @@ def test_fused_update_equals_autograd(kwargs, laterals_frozen, canonical):
     steps = dict(jumpstart=2, iterations=3) if laterals_frozen else {}
     model = _fused_model(policy_kwargs=kwargs, **steps)
     model.batched_evaluation = canonical  # modules stacked in task order
-    model.set_task(1)
-    # Moments to 1e-8 absolute: an entry that sums to ~3e-5 from terms of ~1e-2 (a head bias)
-    # differs by a few float32 ulps of its terms between the two summation orders.
-    moved = _compare(model, laterals_frozen, moment_atol=1e-8)
-    assert "actor.task_modules.1.layer0_weight" in moved and "log_stds.1" in moved
-    factors = {n for n in moved if n.endswith(("_down", "_up"))}
-    assert bool(factors) != laterals_frozen
-    assert isinstance(model._fused.layout(model.policy, 1, canonical).weights[1], Factored)
+    with model.task_context(1):
+        # Moments to 1e-8 absolute: an entry that sums to ~3e-5 from terms of ~1e-2 (a head bias)
+        # differs by a few float32 ulps of its terms between the two summation orders.
+        moved = _compare(model, laterals_frozen, moment_atol=1e-8)
+        assert "actor.task_modules.1.layer0_weight" in moved and "log_stds.1" in moved
+        factors = {n for n in moved if n.endswith(("_down", "_up"))}
+        assert bool(factors) != laterals_frozen
+        assert isinstance(model._fused.layout(model.policy, 1, canonical).weights[1], Factored)
 
 
 def test_fused_training_run_equals_sb3():

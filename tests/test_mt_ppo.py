@@ -337,12 +337,13 @@ def test_random_mlp_tasks_never_influence_each_other():
     def outputs():
         out = []
         for task in range(3):
-            model.policy.set_task(task)
             with th.no_grad():
                 out.append(
-                    (model.policy.get_distribution(obs).distribution.mean.clone(), model.policy.predict_values(obs).clone())
+                    (
+                        model.policy.get_distribution(obs, task=task).distribution.mean.clone(),
+                        model.policy.predict_values(obs, task=task).clone(),
+                    )
                 )
-        model.policy.set_task(model.active_task)
         return out
 
     class Check(MultiTaskCallback):

@@ -246,12 +246,12 @@ def test_save_load_predict_roundtrip(tmp_path, policy):
     model.learn(total_timesteps=10**9, callback=[ScriptedTaskCallback([1]), _stop_after(4)])
     obs = np.random.default_rng(0).normal(size=(6, 16))
     expected = [model.predict(obs, deterministic=True, task=task)[0] for task in range(3)]
-    model.set_task(1)
     model.save(tmp_path / "model.zip")
     loaded = MultiTaskPPO.load(tmp_path / "model.zip", envs=make_reacher_tasks(n_envs=2, seed=0))
-    assert loaded.active_task == 1 and loaded.policy.active_task == 1
-    # Freezing is re-applied after load: only task 1's parameters are trainable.
-    assert {n for n, p in loaded.policy.named_parameters() if p.requires_grad} == _expected_trainable(loaded, 1)
+    assert loaded.active_task is None  # no task context is open outside the training loop's calls
+    # Freezing follows a task context: inside task 1's, only task 1's parameters are trainable.
+    with loaded.task_context(1):
+        assert {n for n, p in loaded.policy.named_parameters() if p.requires_grad} == _expected_trainable(loaded, 1)
     for task in range(3):
         actions = loaded.predict(obs, deterministic=True, task=task)[0]
         assert actions.shape == (6, task + 2)
@@ -275,3 +275,55 @@ def test_policy_rejects_bad_spaces():
         BPNNPolicy(OBS, ACTS[1], lambda _: 1e-3, action_spaces=ACTS)
     with pytest.raises(NotImplementedError, match="gSDE"):
         make_policy(use_sde=True)
+
+
+@pytest.mark.parametrize("policy_class", [BPNNPolicy, IndependentMlpPolicy])
+def test_sb3_methods_take_the_task_as_an_argument(policy_class):
+    """Naming the task gives what selecting it would, and selects nothing."""
+    th.manual_seed(0)
+    obs = th.randn(7, 16)
+    policy = make_policy(policy_class)
+    policy.set_task(0)
+    for task in range(3):
+        with th.no_grad():
+            named = (
+                policy.get_distribution(obs, task=task).distribution.mean,
+                policy.predict_values(obs, task=task),
+                policy.forward(obs, deterministic=True, task=task)[0],
+            )
+        assert policy.active_task == 0
+        policy.set_task(task)
+        with th.no_grad():
+            selected = (
+                policy.get_distribution(obs).distribution.mean,
+                policy.predict_values(obs),
+                policy.forward(obs, deterministic=True)[0],
+            )
+        policy.set_task(0)
+        assert named[2].shape == (7, task + 2)
+        for a, b in zip(named, selected):
+            assert th.equal(a, b)
+    with pytest.raises(ValueError, match="task must be an index in 0..2"):
+        policy.predict_values(obs, task=3)
+
+
+def test_task_context_lends_a_tasks_state_and_takes_it_back():
+    model = MultiTaskPPO(
+        "BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0), n_steps=10, batch_size=20, jumpstart_iterations=1, seed=0
+    )
+    model.learn(60)  # one jumpstart iteration per task: every slot has run
+    assert model.active_task is None
+    slot = model._slots[2]
+    with model.task_context("Reacher4DoF-v0"):
+        assert model.active_task == 2 and model.policy.active_task == 2
+        assert model.env is slot.env and model.rollout_buffer is slot.rollout_buffer
+        with pytest.raises(RuntimeError, match="do not nest"):
+            with model.task_context(0):
+                pass
+        model.collect_rollouts(model.env, model._init_callback(None), model.rollout_buffer, n_rollout_steps=3)
+        advanced = model._last_obs
+    assert model.active_task is None
+    assert slot.last_obs is advanced  # what the call advanced went back to the task's slot
+    with pytest.raises(ValueError):
+        with model.task_context("no-such-task"):
+            pass

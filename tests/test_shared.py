@@ -33,17 +33,17 @@ def test_every_iteration_updates_once_on_every_tasks_rollout(monkeypatch):
     seen = []
     original, original_fused = PPO.train, FusedSharedUpdate.train
 
-    def note(algorithm):
-        ids = algorithm.rollout_buffer.observations[:, 0, -3:]
-        seen.append((algorithm.rollout_buffer.buffer_size, ids.sum(axis=0).tolist()))
+    def note(buffer):
+        ids = buffer.observations[:, 0, -3:]
+        seen.append((buffer.buffer_size, ids.sum(axis=0).tolist()))
 
     def spy(self):
-        note(self)
+        note(self.rollout_buffer)
         original(self)
 
-    def spy_fused(self, algorithm):
-        note(algorithm)
-        original_fused(self, algorithm)
+    def spy_fused(self, policy, buffer, *args, **kwargs):
+        note(buffer)
+        return original_fused(self, policy, buffer, *args, **kwargs)
 
     # SB3's update, or the fused one (the default) that computes the same.
     monkeypatch.setattr(PPO, "train", spy)

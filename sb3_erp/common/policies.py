@@ -345,31 +345,69 @@ class BPNNPolicy(ActorCriticPolicy):
             return distribution.proba_distribution(head, self.log_stds[task])
         return distribution.proba_distribution(action_logits=head)  # type: ignore[call-arg]
 
-    def _distribution(self, pi_features: th.Tensor) -> Distribution:
-        return self._task_distribution(self.action_dist, pi_features, self.active_task)
+    def _distribution(self, pi_features: th.Tensor, task: int | None = None) -> Distribution:
+        if task is None or task == self.active_task:
+            return self._task_distribution(self.action_dist, pi_features, self.active_task)
+        return self._task_distribution(make_proba_distribution(self.action_spaces[task]), pi_features, task)
+
+    def _task_or_active(self, task: int | None) -> int:
+        """``task`` checked, or SB3's (the one :meth:`set_task` selected) when ``None``."""
+        return self.active_task if task is None else self.check_task(task)
 
     def _features(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         features = self.extract_features(obs)
         return (features, features) if self.share_features_extractor else features
 
-    def forward(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    # SB3's interface: SB3 calls these without a task (the one set_task selected); a caller may name it.
+
+    def forward(
+        self, obs: th.Tensor, deterministic: bool = False, task: int | None = None
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """SB3's ``forward``: actions, values and log-probabilities of ``task``'s head.
+
+        :param obs: observations.
+        :param deterministic: the distribution's mean instead of a sample.
+        :param task: task index (default: the task :meth:`set_task` selected, as SB3 calls it).
+        """
+        task = self._task_or_active(task)
         pi_features, vf_features = self._features(obs)
-        values = self.critic(vf_features, self.active_task)
-        distribution = self._distribution(pi_features)
+        values = self.critic(vf_features, task)
+        distribution = self._distribution(pi_features, task)
         actions = distribution.get_actions(deterministic=deterministic)
         log_prob = distribution.log_prob(actions)
-        return actions.reshape((-1, *self.action_space.shape)), values, log_prob
+        return actions.reshape((-1, *self.action_spaces[task].shape)), values, log_prob
 
-    def evaluate_actions(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+    def evaluate_actions(
+        self, obs: PyTorchObs, actions: th.Tensor, task: int | None = None
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        """SB3's ``evaluate_actions``: values, log-probabilities of ``actions`` and entropy.
+
+        :param obs: observations.
+        :param actions: actions in ``task``'s space.
+        :param task: task index (default: the task :meth:`set_task` selected, as SB3 calls it).
+        """
+        task = self._task_or_active(task)
         pi_features, vf_features = self._features(obs)
-        distribution = self._distribution(pi_features)
-        return self.critic(vf_features, self.active_task), distribution.log_prob(actions), distribution.entropy()
+        distribution = self._distribution(pi_features, task)
+        return self.critic(vf_features, task), distribution.log_prob(actions), distribution.entropy()
 
-    def get_distribution(self, obs: PyTorchObs) -> Distribution:
-        return self._distribution(super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor))
+    def get_distribution(self, obs: PyTorchObs, task: int | None = None) -> Distribution:
+        """SB3's ``get_distribution`` for ``task``'s head.
 
-    def predict_values(self, obs: PyTorchObs) -> th.Tensor:
-        return self.critic(super(ActorCriticPolicy, self).extract_features(obs, self.vf_features_extractor), self.active_task)
+        :param obs: observations.
+        :param task: task index (default: the task :meth:`set_task` selected, as SB3 calls it).
+        """
+        task = self._task_or_active(task)
+        return self._distribution(super(ActorCriticPolicy, self).extract_features(obs, self.pi_features_extractor), task)
+
+    def predict_values(self, obs: PyTorchObs, task: int | None = None) -> th.Tensor:
+        """SB3's ``predict_values`` by ``task``'s critic.
+
+        :param obs: observations.
+        :param task: task index (default: the task :meth:`set_task` selected, as SB3 calls it).
+        """
+        task = self._task_or_active(task)
+        return self.critic(super(ActorCriticPolicy, self).extract_features(obs, self.vf_features_extractor), task)
 
 
 class IndependentMlpPolicy(BPNNPolicy):

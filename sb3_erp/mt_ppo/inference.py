@@ -22,10 +22,9 @@ class TaskInference(PPO):
         return len(self.task_action_spaces)
 
     @property
-    def active_task(self) -> int:
-        """Index of the task whose env, buffer and policy head the training loop is using (the
-        algorithm's state, which no public call that concerns one task depends on)."""
-        return self._active_task
+    def active_task(self) -> int | None:
+        """The task whose :meth:`task_context` is open (its state in SB3's attributes), else ``None``."""
+        return self._bound_task
 
     @property
     def task_envs(self) -> list[VecEnv]:

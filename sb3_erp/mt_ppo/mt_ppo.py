@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import warnings
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
-import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
@@ -35,8 +36,8 @@ from sb3_erp.common.vec_env import (
 )
 from sb3_erp.envs import TASK_SEED_STRIDE
 from sb3_erp.mt_ppo.fused import shared_update as fused_shared
-from sb3_erp.mt_ppo.fused.rollout import FusedRollout
-from sb3_erp.mt_ppo.fused.update import FusedPPOUpdate, unsupported_reason
+from sb3_erp.mt_ppo.fused.rollout import FusedRollout, TaskStream
+from sb3_erp.mt_ppo.fused.update import FusedPPOUpdate, PPOSettings, unsupported_reason
 from sb3_erp.mt_ppo.inference import TaskInference
 from sb3_erp.mt_ppo.persistence import MultiTaskPersistence
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
@@ -58,7 +59,7 @@ SelfMultiTaskPPO = TypeVar("SelfMultiTaskPPO", bound="MultiTaskPPO")
 
 @dataclass
 class _TaskSlot:
-    """What ``set_task`` swaps in and out of the algorithm for one task."""
+    """One task's training state: the only place it is kept (``task_context`` lends it to SB3's attributes for a call)."""
 
     env: VecEnv
     rollout_buffer: RolloutBuffer
@@ -277,7 +278,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         self.history: list[dict[str, Any]] = []
         self.iteration = 0
         self.num_episodes = 0
-        self._active_task = 0
+        self._bound_task: int | None = None
         self._requested_task: int | None = None
         self._iteration_episodes: list[dict[str, Any]] = []
         self._iteration_successes: list[float] = []
@@ -325,10 +326,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
                 )
             )
             self._slots.append(_TaskSlot(env=env, rollout_buffer=buffer))
-        if self._slots:
-            self._load_slot(self._active_task)
-        else:  # loaded without envs: inference only
-            self.policy.set_task(self._active_task)
+        self.policy.set_task(0)
 
     def set_random_seed(self, seed: int | None = None) -> None:
         if seed is None:
@@ -339,13 +337,6 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
             env.action_space.seed(seed + k * TASK_SEED_STRIDE)
         self.task_rng = np.random.default_rng(seed)
 
-    def set_parameters(
-        self, load_path_or_dict: str | dict[str, Any], exact_match: bool = True, device: th.device | str = "auto"
-    ) -> None:
-        super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
-        # The loaded policy state carries the saving model's active task: follow this model's.
-        self.policy.set_task(self._active_task)
-
     def _excluded_save_params(self) -> list[str]:
         return [
             *super()._excluded_save_params(),
@@ -353,6 +344,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
             "_raw_envs",
             "_detached_normalization",
             "_slots",
+            "_bound_task",
             "_iteration_episodes",
             "_iteration_successes",
             "_iteration_callbacks",
@@ -386,9 +378,17 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
     def train(self) -> None:
         """One PPO update on the active task's rollout buffer (fused when possible, see ``fused``)."""
         if self._use_fused() and not self.shared:
-            self._fused.train(self)
+            self._fused_train(self._fused.train, self.rollout_buffer, canonical=self.batched_evaluation)
         else:
             super().train()
+
+    def _fused_train(self, update: Callable[..., int], buffer: RolloutBuffer, **kwargs: Any) -> None:
+        """``PPO.train``'s bookkeeping around a fused ``update`` of ``buffer``: the learning rate
+        and clip range of this point of the schedule in, the update count and its log entry out."""
+        self._update_learning_rate(self.policy.optimizer)
+        settings = PPOSettings.of(self, self.clip_range(self._current_progress_remaining))  # type: ignore[operator]
+        self._n_updates += update(self.policy, buffer, settings, self.logger, **kwargs)
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
 
     def collect_rollouts(
         self, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
@@ -400,9 +400,13 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         :param rollout_buffer: buffer to fill.
         :param n_rollout_steps: steps per env.
         """
-        if self._use_fused():
-            return self._fused_rollout.collect(self, env, callback, rollout_buffer, n_rollout_steps)
-        return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+        if not self._use_fused():
+            return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+        stream = TaskStream(env, rollout_buffer, self._last_obs, self._last_episode_starts, self._update_info_buffer)
+        try:
+            return self._fused_rollout.collect(self, stream, callback, n_rollout_steps, self.batched_evaluation)
+        finally:
+            self._last_obs, self._last_episode_starts = stream.last_obs, stream.last_episode_starts
 
     # --- tasks -----------------------------------------------------------------------------
 
@@ -422,32 +426,36 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
             raise ValueError(f"requested task {task} out of range for {self.n_tasks} tasks")
         self._requested_task = int(task)
 
-    def set_task(self, task: int) -> None:
-        """Swap in ``task``'s env, rollout buffer, last observations, episode buffers and policy head.
+    @contextmanager
+    def task_context(self, task: int | str) -> Iterator[None]:
+        """Lend ``task``'s state to SB3's attributes for the calls inside: its env (``env``,
+        ``n_envs``, ``action_space``), its rollout buffer, its last observations and episode
+        buffers, and the policy's head and trainable parameters; what those calls advance goes
+        back to the task's slot at the end. This is how the training loop calls SB3's own
+        ``collect_rollouts`` and ``train``; to call them yourself::
 
-        :param task: task index.
+            with model.task_context("Reacher3DoF-v0"):
+                model.train()
+
+        :param task: task index or name.
         """
-        if not 0 <= task < self.n_tasks:
-            raise ValueError(f"task {task} out of range for {self.n_tasks} tasks")
-        if task == self._active_task:
-            self.policy.set_task(task)
-            return
-        slot = self._slots[self._active_task]
-        slot.last_obs, slot.last_episode_starts = self._last_obs, self._last_episode_starts  # type: ignore[assignment]
-        slot.ep_info_buffer, slot.ep_success_buffer = self.ep_info_buffer, self.ep_success_buffer  # type: ignore[assignment]
-        self._load_slot(task)
-
-    def _load_slot(self, task: int) -> None:
-        slot = self._slots[task]
-        self._active_task = task
-        self.env = slot.env
-        self._vec_normalize_env = unwrap_vec_normalize(slot.env)
+        index = self.task_index(task)
+        if self._bound_task is not None:
+            raise RuntimeError(f"task {self._bound_task}'s context is open: task contexts do not nest")
+        slot = self._slots[index]
+        self._bound_task = index
+        self.env, self._vec_normalize_env = slot.env, unwrap_vec_normalize(slot.env)
         self.rollout_buffer = slot.rollout_buffer
         self._last_obs, self._last_episode_starts = slot.last_obs, slot.last_episode_starts  # type: ignore[assignment]
         self.ep_info_buffer, self.ep_success_buffer = slot.ep_info_buffer, slot.ep_success_buffer
-        self.action_space = slot.env.action_space
-        self.n_envs = slot.env.num_envs
-        self.policy.set_task(task)
+        self.action_space, self.n_envs = slot.env.action_space, slot.env.num_envs
+        self.policy.set_task(index)
+        try:
+            yield
+        finally:
+            slot.last_obs, slot.last_episode_starts = self._last_obs, self._last_episode_starts  # type: ignore[assignment]
+            slot.ep_info_buffer, slot.ep_success_buffer = self.ep_info_buffer, self.ep_success_buffer  # type: ignore[assignment]
+            self._bound_task = None
 
     # --- learning --------------------------------------------------------------------------
 
@@ -466,18 +474,18 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
             )
         # The schedule (iteration, history, requested task) is the model's: never reset here.
         self._fused_checked = False
-        total_timesteps, callback = super()._setup_learn(
-            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
-        )
+        with self.task_context(0):
+            total_timesteps, callback = super()._setup_learn(
+                total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+            )
         self._warn_short_jumpstart(total_timesteps - self.num_timesteps)
         if self.observation_layout is not None:
             size = self._input_size()
             self.logger.log(f"MultiTaskPPO: {layout_description(self.observation_layout, size)}")
-        active = self._active_task
         for k, slot in enumerate(self._slots):
-            if k == active:
-                continue
-            # As SB3 does for the active env: reset when starting over or when never reset.
+            if k == 0:
+                continue  # SB3's _setup_learn above, in task 0's context
+            # As SB3 does for its env: reset when starting over or when never reset.
             if reset_num_timesteps or slot.last_obs is None:
                 slot.last_obs = slot.env.reset()  # type: ignore[assignment]
                 slot.last_episode_starts = np.ones((slot.env.num_envs,), dtype=bool)
@@ -543,24 +551,38 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         return callback
 
     def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
-        """SB3's episode and success buffers, and this iteration's finished episodes.
+        """SB3's episode and success buffers, and this iteration's finished episodes (the active task's)."""
+        assert self.ep_info_buffer is not None and self.ep_success_buffer is not None
+        self._record_episodes(
+            self.ep_info_buffer, self.ep_success_buffer, self._iteration_episodes, self._iteration_successes, infos, dones
+        )
+
+    def _record_episodes(
+        self,
+        ep_info_buffer: deque,
+        ep_success_buffer: deque,
+        episodes: list[dict[str, Any]],
+        successes: list[float],
+        infos: list[dict[str, Any]],
+        dones: np.ndarray | None = None,
+    ) -> None:
+        """A step's finished episodes into one task's SB3 buffers and its iteration's lists.
 
         Given ``dones``, only the finished envs' infos are read: SB3 records a success only at
         an episode's end (never without ``dones``), and Monitor (and ``BatchedVecEnv``) report
         ``episode`` only there, so the result is SB3's without two dict lookups per env and step.
         """
-        assert self.ep_info_buffer is not None and self.ep_success_buffer is not None
         for i in range(len(infos)) if dones is None else np.asarray(dones).nonzero()[0]:
             info = infos[i]
             episode = info.get("episode")
             if episode is not None:
-                self.ep_info_buffer.append(episode)
-                self._iteration_episodes.append(episode)
+                ep_info_buffer.append(episode)
+                episodes.append(episode)
                 self.num_episodes += 1
             success = info.get("is_success")
             if success is not None and dones is not None:
-                self.ep_success_buffer.append(success)
-                self._iteration_successes.append(float(success))
+                ep_success_buffer.append(success)
+                successes.append(float(success))
 
     def _phase_and_task(self) -> tuple[str, int]:
         """Phase and task of the iteration about to run (Algorithm 1)."""
@@ -576,11 +598,11 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
 
     def _rollout(self, task: int, callback: BaseCallback, rollouts: int = 1) -> dict[str, float | None] | None:
         """``rollouts`` rollouts of ``n_steps`` on ``task`` into its buffer; the mean of their finished episodes."""
-        self.set_task(task)
         self._iteration_episodes, self._iteration_successes = [], []
-        for _ in range(rollouts):
-            if not self.collect_rollouts(self.env, callback, self.rollout_buffer, n_rollout_steps=self.n_steps):
-                return None
+        with self.task_context(task):
+            for _ in range(rollouts):
+                if not self.collect_rollouts(self.env, callback, self.rollout_buffer, n_rollout_steps=self.n_steps):
+                    return None
         return self._episode_stats(self._iteration_episodes, self._iteration_successes)
 
     def _episode_stats(self, episodes: list[dict[str, Any]], successes: list[float]) -> dict[str, float | None]:
@@ -604,8 +626,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
                 normalizer.training = False
         try:
             if len(tasks) > 1 and self._batches_evaluation():
-                results = self._fused_rollout.collect_lockstep(self, tasks, callback, self.n_steps, self.eval_rollouts)
-                return None if results is None else [self._episode_stats(*r) for r in results]
+                return self._evaluate_side_by_side(tasks, callback)
             stats = []
             for task in tasks:
                 record = self._rollout(task, callback, self.eval_rollouts)
@@ -617,6 +638,27 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
             for normalizer, was_training in zip(normalizers, training):
                 if normalizer is not None:
                     normalizer.training = was_training
+
+    def _evaluate_side_by_side(self, tasks: list[int], callback: BaseCallback) -> list[dict[str, float | None]] | None:
+        """:meth:`_evaluate` by :meth:`FusedRollout.collect_lockstep`, each task's state from and back to its slot."""
+        slots = [self._slots[task] for task in tasks]
+        results: list[tuple[list[dict[str, Any]], list[float]]] = [([], []) for _ in tasks]
+        streams = [
+            TaskStream(
+                slot.env,
+                slot.rollout_buffer,
+                slot.last_obs,
+                slot.last_episode_starts,
+                partial(self._record_episodes, slot.ep_info_buffer, slot.ep_success_buffer, *result),
+            )
+            for slot, result in zip(slots, results)
+        ]
+        try:
+            finished = self._fused_rollout.collect_lockstep(self, tasks, streams, callback, self.n_steps, self.eval_rollouts)
+        finally:
+            for slot, stream in zip(slots, streams):
+                slot.last_obs, slot.last_episode_starts = stream.last_obs, stream.last_episode_starts
+        return [self._episode_stats(*r) for r in results] if finished else None
 
     def _batches_evaluation(self) -> bool:
         """Whether evaluations run side by side: asked for, on the fused path, and a BPNN whose
@@ -635,7 +677,8 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         if stats[task] is None:
             return None
         self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
-        self.train()
+        with self.task_context(task):
+            self.train()
         main_iteration = self.iteration - self.jumpstart_iterations * self.n_tasks
         if phase == MAIN and main_iteration % self.eval_every == 0:
             others = [other for other in range(self.n_tasks) if other != task]
@@ -644,7 +687,6 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
                 return None
             for other, record in zip(others, evaluated):
                 stats[other] = record
-            self.set_task(task)
         # Consumed only now: an iteration a callback stopped midway runs again on the next learn().
         self._requested_task = None
         self.iteration += 1
@@ -703,7 +745,8 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
             keep_going = [c.on_iteration_end(record) for c in self._iteration_callbacks]
             self._log_record(record)
             if log_interval is not None and self.iteration % log_interval == 0:
-                self.dump_logs(self.iteration)
+                with self.task_context(0 if record["task"] is None else record["task"]):
+                    self.dump_logs(self.iteration)  # SB3's rollout/ entries: the trained task's episodes
             stopped_by_episodes = any(
                 not go and isinstance(c, StopTrainingOnEpisodes) for c, go in zip(self._iteration_callbacks, keep_going)
             )

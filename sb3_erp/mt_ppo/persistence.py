@@ -77,7 +77,7 @@ class MultiTaskPersistence(PPO):
             }
         # Where every task's envs stand, so that a checkpoint continues exactly (see ``load``).
         last = [
-            (self._last_obs, self._last_episode_starts) if k == self._active_task else (s.last_obs, s.last_episode_starts)
+            (self._last_obs, self._last_episode_starts) if k == self._bound_task else (s.last_obs, s.last_episode_starts)
             for k, s in enumerate(self._slots)
         ]
         task_envs_state = {
@@ -299,7 +299,7 @@ class MultiTaskPersistence(PPO):
         model.history = run_state["history"]
         model.__dict__.update(kwargs)
         # No training loop to continue: the policy is built on task 0 (predict names its task).
-        model._active_task, model.action_space = 0, model.task_action_spaces[0]
+        model.action_space = model.task_action_spaces[0]
         model._setup_model()
         model.set_parameters(params, exact_match=True, device=device)
         defaults = {"gamma": model.gamma, **model.normalize_kwargs}
@@ -330,7 +330,6 @@ class MultiTaskPersistence(PPO):
         for slot in self._slots:
             slot.last_obs = None
         if envs_state is None:
-            self._last_obs = None  # type: ignore[assignment]
             return
         for k, (env, slot) in enumerate(zip(self._task_envs, self._slots)):
             if envs_state["envs"][k] is None:
@@ -343,5 +342,3 @@ class MultiTaskPersistence(PPO):
                 env._sums[:] = envs_state["episode_sums"][k]
             slot.last_obs = envs_state["last_obs"][k]
             slot.last_episode_starts = envs_state["last_episode_starts"][k]
-        self._last_obs = self._slots[self._active_task].last_obs
-        self._last_episode_starts = self._slots[self._active_task].last_episode_starts

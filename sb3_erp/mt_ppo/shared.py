@@ -3,6 +3,7 @@ union of their buffers, as garage's and Meta-World's multi-task PPO baseline."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,7 @@ class JointUpdate(PPO):
     policy has a one-hot task id in its input (``SharedMlpPolicy``)."""
 
     _fused_shared: FusedSharedUpdate
+    _fused_train: Callable[..., None]
 
     def _run_shared_iteration(self, callback: BaseCallback) -> dict[str, Any] | None:
         """MTPPO's iteration: a rollout of every task, then one PPO update on all of them."""
@@ -32,7 +34,6 @@ class JointUpdate(PPO):
                 return None
         self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
         self._train_on_every_task()
-        self.set_task(0)
         self.iteration += 1
         return new_record(self, MAIN, None, stats)  # task None: every task
 
@@ -59,11 +60,12 @@ class JointUpdate(PPO):
                 getattr(joint, name)[part, 0] = getattr(buffer, name).reshape(n)
             start += n
         joint.pos, joint.full = rows, True
-        self.rollout_buffer, self.action_space = joint, padded
+        if self._use_fused():
+            self._fused_train(self._fused_shared.train, joint)
+            return
+        bound = self.rollout_buffer, self.action_space
+        self.rollout_buffer, self.action_space = joint, padded  # what SB3's PPO.train reads, for this call
         try:
-            if self._use_fused():
-                self._fused_shared.train(self)
-            else:
-                PPO.train(self)
+            PPO.train(self)
         finally:
-            self._load_slot(self._active_task)
+            self.rollout_buffer, self.action_space = bound

@@ -19,6 +19,8 @@ with one large product per layer instead of one small product per task.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -29,6 +31,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_erp.common.callbacks import locals_updater
+from sb3_erp.common.policies import SharedMlpPolicy
 from sb3_erp.common.vec_env import clip_ufunc
 from sb3_erp.mt_ppo.fused import shared_update
 from sb3_erp.mt_ppo.fused.kernels import dense_forward, head_forward, hidden_forward, take
@@ -38,6 +41,7 @@ if TYPE_CHECKING:
     # The algorithm these serve (MultiTaskPPO, an SB3 PPO), named by SB3's class: the fused
     # path does not import the algorithm that owns it.
     from stable_baselines3 import PPO
+    from stable_baselines3.common.policies import BasePolicy
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # as torch's Normal.log_prob computes it
 
@@ -107,6 +111,25 @@ def _bootstrap_truncated(
         rewards[truncated] += gamma * dense_forward(weights, biases, terminal)[1, :, 0]
 
 
+@dataclass
+class TaskStream:
+    """One task's rollout state, passed to :class:`FusedRollout` explicitly and advanced in place.
+
+    :param env: the task's env.
+    :param rollout_buffer: the task's buffer, filled by the rollout.
+    :param last_obs: the observations the next step acts on (SB3's ``_last_obs``).
+    :param last_episode_starts: whether each env's last step began an episode.
+    :param record_episodes: called with each step's ``infos`` and ``dones`` (after the callbacks),
+        to record the task's finished episodes (SB3's ``_update_info_buffer``).
+    """
+
+    env: VecEnv
+    rollout_buffer: RolloutBuffer
+    last_obs: Any
+    last_episode_starts: Any
+    record_episodes: Callable[[list[dict[str, Any]], np.ndarray], None]
+
+
 class FusedRollout:
     """Fills a rollout buffer as ``OnPolicyAlgorithm.collect_rollouts`` does, with a numpy forward.
 
@@ -121,13 +144,12 @@ class FusedRollout:
         self._hidden: dict[int | None, tuple[list[np.ndarray], list[np.ndarray]]] = {}
         self._heads: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
-    def _network(self, model: PPO, task: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    def _network(self, policy: BasePolicy, task: int, canonical: bool) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """``task``'s stacked weights and biases (hidden layers, then its head), rebuilt whenever a
         parameter has changed; the hidden layers are shared by every task with canonical layouts."""
-        policy = model.policy
-        if getattr(model, "shared", False):
-            return self._shared_network(model, task)
-        layout = self.layouts.layout(policy, task, model.batched_evaluation)
+        if isinstance(policy, SharedMlpPolicy):
+            return self._shared_network(policy, task)
+        layout = self.layouts.layout(policy, task, canonical)  # type: ignore[arg-type]
         key = tuple(p._version for p in layout.params)
         if key != self._key or self._values is None:
             self._key, self._hidden, self._heads = key, {}, {}
@@ -147,45 +169,48 @@ class FusedRollout:
             head = self._heads[task] = (take(values, layout.weights[-1]), values[layout.biases[-1]].sum(axis=2))
         return [*hidden[0], head[0]], [*hidden[1], head[1]]
 
-    def _shared_network(self, model: PPO, task: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    def _shared_network(self, policy: SharedMlpPolicy, task: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
         """A ``SharedMlpPolicy``'s network for ``task``: the shared hidden layers, its head."""
-        policy = model.policy
         key = tuple(p._version for p in policy.parameters())
         if key != self._key:
             self._key, self._hidden, self._heads, self._values = key, {}, {}, None
         hidden = self._hidden.get(None)
         if hidden is None:
-            hidden = self._hidden[None] = shared_update.stacked_hidden(policy)  # type: ignore[arg-type]
+            hidden = self._hidden[None] = shared_update.stacked_hidden(policy)
         head = self._heads.get(task)
         if head is None:
-            head = self._heads[task] = shared_update.stacked_head(policy, task)  # type: ignore[arg-type]
+            head = self._heads[task] = shared_update.stacked_head(policy, task)
         return [*hidden[0], head[0]], [*hidden[1], head[1]]
 
     def collect(
-        self, model: PPO, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
+        self, algorithm: PPO, stream: TaskStream, callback: BaseCallback, n_rollout_steps: int, canonical: bool = False
     ) -> bool:
-        """``collect_rollouts`` of ``model``: ``n_rollout_steps`` steps of ``env`` into ``rollout_buffer``.
+        """``collect_rollouts``: ``n_rollout_steps`` steps of ``stream``'s env into its buffer, with
+        ``algorithm``'s policy on its active task.
 
-        :param model: the algorithm (its policy passes ``unsupported_reason``).
-        :param env: the active task's env.
+        :param algorithm: what callbacks see as ``self`` (its ``num_timesteps`` counts the steps;
+            its ``policy`` passes ``unsupported_reason``; its ``gamma`` bootstraps truncations).
+        :param stream: the active task's env, buffer and last observations (advanced in place).
         :param callback: the callbacks, called as SB3 calls them.
-        :param rollout_buffer: the active task's buffer.
         :param n_rollout_steps: steps per env.
+        :param canonical: the layouts shared by every task (``batched_evaluation``).
         :return: ``False`` if a callback stopped the rollout.
         """
-        assert model._last_obs is not None, "No previous observation was provided"
-        policy = model.policy
+        assert stream.last_obs is not None, "No previous observation was provided"
+        policy = algorithm.policy
         policy.set_training_mode(False)
-        weights, biases = self._network(model, policy.active_task)
-        n_envs, gamma = env.num_envs, model.gamma
-        discrete = isinstance(model.action_space, spaces.Discrete)
+        weights, biases = self._network(policy, policy.active_task, canonical)
+        env, rollout_buffer = stream.env, stream.rollout_buffer
+        n_envs, gamma = env.num_envs, algorithm.gamma
+        space = env.action_space
+        discrete = isinstance(space, spaces.Discrete)
         if not discrete:
             with th.no_grad():
                 scale_t = policy.log_std.exp()
                 log_scale = scale_t.log().numpy()
             scale = scale_t.numpy()
             two_var = 2 * (scale * scale)
-            low, high = model.action_space.low, model.action_space.high  # type: ignore[union-attr]
+            low, high = space.low, space.high  # type: ignore[attr-defined]
             # Drawn in place at every step: the same draws as Normal.rsample's fresh tensor of this shape.
             noise_tensor = th.empty((n_envs, scale.shape[0]))
             noise = noise_tensor.numpy()
@@ -197,14 +222,14 @@ class FusedRollout:
         # (this function's own helpers would only make every callback's dict.update longer).
         update_locals = locals_updater(callback)
         step_locals: dict[str, Any] = {
-            "self": model,
+            "self": algorithm,
             "env": env,
             "callback": callback,
             "rollout_buffer": rollout_buffer,
             "n_rollout_steps": n_rollout_steps,
         }
         while n_steps < n_rollout_steps:
-            obs = np.asarray(model._last_obs, dtype=np.float32)
+            obs = np.asarray(stream.last_obs, dtype=np.float32)
             out = dense_forward(weights, biases, obs)
             if discrete:
                 actions, log_prob = _categorical(out[0], n_envs)
@@ -214,18 +239,17 @@ class FusedRollout:
                 actions, log_prob, clipped_actions = _gaussian(out[0], noise, scale, two_var, log_scale, low, high)
             value = out[1, :, :1]
             new_obs, rewards, dones, infos = env.step(clipped_actions)
-            model.num_timesteps += n_envs
+            algorithm.num_timesteps += n_envs
             _step_locals(step_locals, n_steps, obs, actions, value, log_prob, clipped_actions, new_obs, rewards, dones, infos)
             update_locals(step_locals)
             if not callback.on_step():
                 return False
-            model._update_info_buffer(infos, dones)
+            stream.record_episodes(infos, dones)
             n_steps += 1
             _bootstrap_truncated(rewards, dones, infos, weights, biases, gamma)
             stored = actions.reshape(-1, 1) if discrete else actions  # as SB3 stores Discrete actions
-            self._add(rollout_buffer, model._last_obs, stored, rewards, model._last_episode_starts, value, log_prob)
-            model._last_obs = new_obs  # type: ignore[assignment]
-            model._last_episode_starts = dones
+            self._add(rollout_buffer, stream.last_obs, stored, rewards, stream.last_episode_starts, value, log_prob)
+            stream.last_obs, stream.last_episode_starts = new_obs, dones
         last = dense_forward(weights, biases, np.asarray(new_obs, dtype=np.float32))[1, :, :1]
         values = th.from_numpy(last)
         rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)  # type: ignore[arg-type]
@@ -235,8 +259,14 @@ class FusedRollout:
         return True
 
     def collect_lockstep(
-        self, model: PPO, tasks: list[int], callback: BaseCallback, n_rollout_steps: int, rollouts: int = 1
-    ) -> list[tuple[list[dict[str, Any]], list[float]]] | None:
+        self,
+        algorithm: PPO,
+        tasks: list[int],
+        streams: list[TaskStream],
+        callback: BaseCallback,
+        n_rollout_steps: int,
+        rollouts: int = 1,
+    ) -> bool:
         """``rollouts`` rollouts of ``n_rollout_steps`` of each of ``tasks`` (not the active one), in
         lockstep: each step one forward of the hidden layers over every task's envs, then per task
         (in order) its head, its draws, its env step, the callbacks' ``on_step`` with that task's
@@ -247,104 +277,100 @@ class FusedRollout:
         (categorical draws depend on the step's probabilities and are made at the step).
         ``on_rollout_start`` and ``on_rollout_end`` are called once per round, for all tasks.
 
-        :param model: the algorithm, with canonical layouts (``batched_evaluation``).
-        :param tasks: the tasks to run (their slots' envs, buffers and last observations).
+        :param algorithm: what callbacks see as ``self``, its policy with canonical layouts.
+        :param tasks: the tasks to run.
+        :param streams: each task's env, buffer and last observations (advanced in place); each
+            stream's ``record_episodes`` records that task's episodes.
         :param callback: the callbacks.
         :param n_rollout_steps: steps per env and rollout.
         :param rollouts: rounds of ``n_rollout_steps``.
-        :return: per task, its finished episodes' infos and its successes; ``None`` if a callback stopped.
+        :return: ``False`` if a callback stopped.
         """
-        policy = model.policy
+        policy = algorithm.policy
         policy.set_training_mode(False)
-        slots = [model._slots[t] for t in tasks]
-        networks = [self._network(model, t) for t in tasks]
+        networks = [self._network(policy, t, True) for t in tasks]
         hidden_w, hidden_b = networks[0][0][:-1], networks[0][1][:-1]
-        gamma = model.gamma
-        heads: list[dict[str, Any]] = []
-        for task, slot in zip(tasks, slots):
-            space = slot.env.action_space
-            head: dict[str, Any] = {"discrete": isinstance(space, spaces.Discrete), "n_envs": slot.env.num_envs}
-            if not head["discrete"]:
-                with th.no_grad():
-                    scale_t = policy.log_stds[task].exp()
-                    head["log_scale"] = scale_t.log().numpy()
-                head["scale"] = scale = scale_t.numpy()
-                head["two_var"] = 2 * (scale * scale)
-                head["low"], head["high"] = space.low, space.high  # type: ignore[union-attr]
-                noise_tensor = th.empty((slot.env.num_envs, scale.shape[0]))
-                draws = []
-                for _ in range(rollouts * n_rollout_steps):
-                    noise_tensor.normal_()
-                    draws.append(noise_tensor.numpy().copy())
-                head["noise"] = draws
-            heads.append(head)
+        gamma = algorithm.gamma
+        heads = [
+            self._head_constants(policy, task, stream.env, rollouts * n_rollout_steps) for task, stream in zip(tasks, streams)
+        ]
         rows = np.cumsum([0] + [h["n_envs"] for h in heads])
-        results: list[tuple[list[dict[str, Any]], list[float]]] = [([], []) for _ in tasks]
         update_locals = locals_updater(callback)
-        active = (model.ep_info_buffer, model.ep_success_buffer, model._iteration_episodes, model._iteration_successes)
-        try:
-            for round_ in range(rollouts):
-                for slot in slots:
-                    slot.rollout_buffer.reset()
-                callback.on_rollout_start()
-                step_locals: dict[str, Any] = {"self": model, "callback": callback, "n_rollout_steps": n_rollout_steps}
-                for n_steps in range(n_rollout_steps):
-                    obs = np.concatenate([np.asarray(slot.last_obs, dtype=np.float32) for slot in slots])
-                    features = hidden_forward(hidden_w, hidden_b, obs)
-                    for i, (slot, head, (weights, biases)) in enumerate(zip(slots, heads, networks)):
-                        out = head_forward(features[:, rows[i] : rows[i + 1]], weights[-1], biases[-1])
-                        n_envs = head["n_envs"]
-                        if head["discrete"]:
-                            actions, log_prob = _categorical(out[0], n_envs)
-                            clipped_actions = actions
-                        else:
-                            noise = head["noise"][round_ * n_rollout_steps + n_steps]
-                            actions, log_prob, clipped_actions = _gaussian(
-                                out[0], noise, head["scale"], head["two_var"], head["log_scale"], head["low"], head["high"]
-                            )
-                        value = out[1, :, :1]
-                        env = slot.env
-                        new_obs, rewards, dones, infos = env.step(clipped_actions)
-                        model.num_timesteps += n_envs
-                        step_locals.update(env=env, rollout_buffer=slot.rollout_buffer)
-                        task_obs = obs[rows[i] : rows[i + 1]]
-                        _step_locals(
-                            step_locals,
-                            n_steps,
-                            task_obs,
-                            actions,
-                            value,
-                            log_prob,
-                            clipped_actions,
-                            new_obs,
-                            rewards,
-                            dones,
-                            infos,
-                        )
-                        update_locals(step_locals)
-                        if not callback.on_step():
-                            return None
-                        model.ep_info_buffer, model.ep_success_buffer = slot.ep_info_buffer, slot.ep_success_buffer
-                        model._iteration_episodes, model._iteration_successes = results[i]
-                        model._update_info_buffer(infos, dones)
-                        _bootstrap_truncated(rewards, dones, infos, weights, biases, gamma)
-                        stored = actions.reshape(-1, 1) if head["discrete"] else actions
-                        buffer = slot.rollout_buffer
-                        self._add(buffer, slot.last_obs, stored, rewards, slot.last_episode_starts, value, log_prob)
-                        slot.last_obs, slot.last_episode_starts = new_obs, dones
-                        model.ep_info_buffer, model.ep_success_buffer = active[0], active[1]
-                        model._iteration_episodes, model._iteration_successes = active[2], active[3]
-                last = np.concatenate([np.asarray(slot.last_obs, dtype=np.float32) for slot in slots])
-                features = hidden_forward(hidden_w, hidden_b, last)
-                for i, (slot, (weights, biases)) in enumerate(zip(slots, networks)):
+        for round_ in range(rollouts):
+            for stream in streams:
+                stream.rollout_buffer.reset()
+            callback.on_rollout_start()
+            step_locals: dict[str, Any] = {"self": algorithm, "callback": callback, "n_rollout_steps": n_rollout_steps}
+            for n_steps in range(n_rollout_steps):
+                obs = np.concatenate([np.asarray(stream.last_obs, dtype=np.float32) for stream in streams])
+                features = hidden_forward(hidden_w, hidden_b, obs)
+                for i, (stream, head, (weights, biases)) in enumerate(zip(streams, heads, networks)):
                     out = head_forward(features[:, rows[i] : rows[i + 1]], weights[-1], biases[-1])
-                    values = th.from_numpy(out[1, :, :1])
-                    slot.rollout_buffer.compute_returns_and_advantage(last_values=values, dones=slot.last_episode_starts)  # type: ignore[arg-type]
-                callback.on_rollout_end()
-        finally:
-            model.ep_info_buffer, model.ep_success_buffer = active[0], active[1]
-            model._iteration_episodes, model._iteration_successes = active[2], active[3]
-        return results
+                    if head["discrete"]:
+                        actions, log_prob = _categorical(out[0], head["n_envs"])
+                        clipped_actions = actions
+                    else:
+                        noise = head["noise"][round_ * n_rollout_steps + n_steps]
+                        actions, log_prob, clipped_actions = _gaussian(
+                            out[0], noise, head["scale"], head["two_var"], head["log_scale"], head["low"], head["high"]
+                        )
+                    value = out[1, :, :1]
+                    new_obs, rewards, dones, infos = stream.env.step(clipped_actions)
+                    algorithm.num_timesteps += head["n_envs"]
+                    step_locals.update(env=stream.env, rollout_buffer=stream.rollout_buffer)
+                    task_obs = obs[rows[i] : rows[i + 1]]
+                    _step_locals(
+                        step_locals,
+                        n_steps,
+                        task_obs,
+                        actions,
+                        value,
+                        log_prob,
+                        clipped_actions,
+                        new_obs,
+                        rewards,
+                        dones,
+                        infos,
+                    )
+                    update_locals(step_locals)
+                    if not callback.on_step():
+                        return False
+                    stream.record_episodes(infos, dones)
+                    _bootstrap_truncated(rewards, dones, infos, weights, biases, gamma)
+                    stored = actions.reshape(-1, 1) if head["discrete"] else actions
+                    self._add(
+                        stream.rollout_buffer, stream.last_obs, stored, rewards, stream.last_episode_starts, value, log_prob
+                    )
+                    stream.last_obs, stream.last_episode_starts = new_obs, dones
+            last = np.concatenate([np.asarray(stream.last_obs, dtype=np.float32) for stream in streams])
+            features = hidden_forward(hidden_w, hidden_b, last)
+            for i, (stream, (weights, biases)) in enumerate(zip(streams, networks)):
+                out = head_forward(features[:, rows[i] : rows[i + 1]], weights[-1], biases[-1])
+                values = th.from_numpy(out[1, :, :1])
+                stream.rollout_buffer.compute_returns_and_advantage(last_values=values, dones=stream.last_episode_starts)  # type: ignore[arg-type]
+            callback.on_rollout_end()
+        return True
+
+    @staticmethod
+    def _head_constants(policy: BasePolicy, task: int, env: VecEnv, steps: int) -> dict[str, Any]:
+        """What :meth:`collect_lockstep` keeps of ``task``'s head: its action distribution's
+        constants and, for a Gaussian, the ``steps`` standard-noise draws :meth:`collect` would make."""
+        space = env.action_space
+        head: dict[str, Any] = {"discrete": isinstance(space, spaces.Discrete), "n_envs": env.num_envs}
+        if not head["discrete"]:
+            with th.no_grad():
+                scale_t = policy.log_stds[task].exp()  # type: ignore[index]
+                head["log_scale"] = scale_t.log().numpy()
+            head["scale"] = scale = scale_t.numpy()
+            head["two_var"] = 2 * (scale * scale)
+            head["low"], head["high"] = space.low, space.high  # type: ignore[attr-defined]
+            noise_tensor = th.empty((env.num_envs, scale.shape[0]))
+            draws = []
+            for _ in range(steps):
+                noise_tensor.normal_()
+                draws.append(noise_tensor.numpy().copy())
+            head["noise"] = draws
+        return head
 
     @staticmethod
     def _add(buffer: RolloutBuffer, obs: Any, action: Any, reward: Any, start: Any, value: Any, log_prob: Any) -> None:

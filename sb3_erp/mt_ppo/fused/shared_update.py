@@ -30,8 +30,9 @@ from torch import nn
 from sb3_erp.mt_ppo.fused import kernels
 from sb3_erp.mt_ppo.fused.kernels import hidden_forward, tanh_slope
 from sb3_erp.mt_ppo.fused.update import (
-    FusedPPOUpdate,
     MinibatchTerms,
+    PPOSettings,
+    log_update,
     ppo_epochs,
     rollout_data,
     training_unsupported_reason,
@@ -41,6 +42,8 @@ if TYPE_CHECKING:
     # The algorithm these serve (MultiTaskPPO, an SB3 PPO), named by SB3's class: the fused
     # path does not import the algorithm that owns it.
     from stable_baselines3 import PPO
+    from stable_baselines3.common.buffers import RolloutBuffer
+    from stable_baselines3.common.logger import Logger
 
     from sb3_erp.common.policies import SharedMlpPolicy
 
@@ -332,28 +335,29 @@ class FusedSharedUpdate:
     """Runs ``PPO.train`` for a :class:`~sb3_erp.common.policies.SharedMlpPolicy` on the model's
     (joint) rollout buffer, in numpy."""
 
-    def train(self, model: PPO) -> None:
-        """One PPO update of ``model`` on its rollout buffer, as ``PPO.train`` does it.
+    def train(self, policy: SharedMlpPolicy, buffer: RolloutBuffer, settings: PPOSettings, logger: Logger) -> int:
+        """One PPO update of ``policy`` on the (joint) ``buffer``, as ``PPO.train`` does it.
 
-        :param model: the algorithm (its policy passes :func:`unsupported_reason`).
+        :param policy: the policy (it passes :func:`unsupported_reason`), its learning rate already set.
+        :param buffer: the full rollout buffer, every task's rows.
+        :param settings: the update's settings.
+        :param logger: where the ``train/`` entries are recorded.
+        :return: the updates made (what ``PPO.train`` adds to ``_n_updates``).
         """
-        policy = model.policy
         policy.set_training_mode(True)
-        model._update_learning_rate(policy.optimizer)
-        clip_range = float(model.clip_range(model._current_progress_remaining))  # type: ignore[operator]
         optimizer = policy.optimizer
         group = optimizer.param_groups[0]
         lr, (beta1, beta2), eps = float(group["lr"]), tuple(group["betas"]), float(group["eps"])
         net = _SharedNet(policy)
         net.load_adam(optimizer)
-        data = rollout_data(model)
+        data = rollout_data(buffer)
         d = policy.observation_space.shape[0]
         width = data.shape[1] - d - 3
         # Each row's head, from its one-hot task id (the last n_tasks inputs), as a last column.
         task_of_row = data[:, d - policy.n_tasks : d].argmax(axis=1)
         head_col = np.asarray(policy.head_of_task, dtype=np.float32)[task_of_row]
         data = np.concatenate([data, head_col[:, None]], axis=1)
-        ent_coef, vf_coef, max_norm = float(model.ent_coef), float(model.vf_coef), float(model.max_grad_norm)
+        ent_coef, vf_coef, max_norm = settings.ent_coef, settings.vf_coef, settings.max_grad_norm
 
         def minibatch(rows: np.ndarray, advantages: np.ndarray) -> MinibatchTerms:
             size = rows.shape[0]
@@ -367,6 +371,7 @@ class FusedSharedUpdate:
 
             return batch.log_prob - old_log_prob, error, -float(np.mean(batch.entropy)), step
 
-        records, last_epoch, approx_kl_divs = ppo_epochs(model, data, d + width + 1, clip_range, minibatch)
+        records, last_epoch, approx_kl_divs, n_updates = ppo_epochs(settings, data, d + width + 1, minibatch)
         net.write_back(optimizer)
-        FusedPPOUpdate._log(model, records, last_epoch, approx_kl_divs, clip_range, vf_coef, ent_coef)
+        log_update(logger, policy, buffer, settings, records, last_epoch, approx_kl_divs)
+        return n_updates

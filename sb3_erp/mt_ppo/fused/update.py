@@ -33,6 +33,7 @@ import math
 import warnings
 from collections import OrderedDict
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -53,6 +54,8 @@ if TYPE_CHECKING:
     # The algorithm these serve (MultiTaskPPO, an SB3 PPO), named by SB3's class: the fused
     # path does not import the algorithm that owns it.
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
+    from stable_baselines3.common.policies import BasePolicy
 
     from sb3_erp.common.policies import BPNNPolicy
 
@@ -228,9 +231,56 @@ class _FlatNet:
         layout.scatter(self.exp_avg_sq, [optimizer.state[p]["exp_avg_sq"] for p in layout.trainable])
 
 
-def rollout_data(model: PPO) -> np.ndarray:
-    """The rollout buffer as one float32 array: observations, actions, log-probs, advantages, returns."""
-    buffer = model.rollout_buffer
+@dataclass(frozen=True)
+class PPOSettings:
+    """What an update reads of the algorithm, passed to it explicitly (``PPO``'s names).
+
+    :param n_epochs: epochs over the rollout.
+    :param batch_size: minibatch size.
+    :param normalize_advantage: advantages normalised per minibatch.
+    :param target_kl: the early stop's KL limit, or ``None``.
+    :param ent_coef: entropy coefficient.
+    :param vf_coef: value-loss coefficient.
+    :param max_grad_norm: gradient-norm clip.
+    :param clip_range: PPO's clip range for this update (the schedule already evaluated).
+    :param verbose: 1 prints the early stop, as ``PPO.train``.
+    """
+
+    n_epochs: int
+    batch_size: int
+    normalize_advantage: bool
+    target_kl: float | None
+    ent_coef: float
+    vf_coef: float
+    max_grad_norm: float
+    clip_range: float
+    verbose: int = 0
+
+    @classmethod
+    def of(cls, algorithm: PPO, clip_range: float) -> PPOSettings:
+        """The settings of ``algorithm`` (its public attributes) with this update's ``clip_range``.
+
+        :param algorithm: the PPO whose update this is.
+        :param clip_range: the clip range for the update.
+        """
+        return cls(
+            n_epochs=algorithm.n_epochs,
+            batch_size=algorithm.batch_size,
+            normalize_advantage=algorithm.normalize_advantage,
+            target_kl=algorithm.target_kl,
+            ent_coef=float(algorithm.ent_coef),
+            vf_coef=float(algorithm.vf_coef),
+            max_grad_norm=float(algorithm.max_grad_norm),
+            clip_range=float(clip_range),
+            verbose=algorithm.verbose,
+        )
+
+
+def rollout_data(buffer: RolloutBuffer) -> np.ndarray:
+    """The rollout buffer as one float32 array: observations, actions, log-probs, advantages, returns.
+
+    :param buffer: a full rollout buffer (flattened in place, as ``RolloutBuffer.get`` does).
+    """
     if not buffer.generator_ready:  # flattened in place, as RolloutBuffer.get does
         for name in ("observations", "actions", "values", "log_probs", "advantages", "returns"):
             buffer.__dict__[name] = buffer.swap_and_flatten(buffer.__dict__[name])
@@ -269,53 +319,51 @@ Records = list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]]
 
 
 def ppo_epochs(
-    model: PPO,
+    settings: PPOSettings,
     data: np.ndarray,
     advantage_column: int,
-    clip_range: float,
     minibatch: Callable[[np.ndarray, np.ndarray], MinibatchTerms],
-) -> tuple[Records, int, list[float]]:
+) -> tuple[Records, int, list[float], int]:
     """``PPO.train``'s epochs and minibatches over the rollout rows ``data``: one permutation per
     epoch (as ``RolloutBuffer.get``), advantages normalised per minibatch, the clipped surrogate,
     ``target_kl``'s early stop; the network's part is ``minibatch``.
 
-    :param model: the algorithm (its ``n_epochs``, ``batch_size``, ``normalize_advantage``,
-        ``target_kl``; its ``_n_updates`` is counted).
+    :param settings: the update's settings.
     :param data: one row per sample, the advantages in ``advantage_column``.
-    :param clip_range: PPO's clip range.
+    :param advantage_column: the column of ``data`` holding the advantages.
     :param minibatch: given a minibatch's rows and normalised advantages, its terms (the forward).
-    :return: the records of every minibatch, where the last epoch's start, its KL estimates.
+    :return: the records of every minibatch, where the last epoch's start, its KL estimates, and
+        the updates made (what ``PPO.train`` adds to ``_n_updates``).
     """
     n = data.shape[0]
     records: Records = []
     approx_kl_divs: list[float] = []
     last_epoch = 0
-    for epoch in range(model.n_epochs):
+    clip_range, batch_size, target_kl = settings.clip_range, settings.batch_size, settings.target_kl
+    for epoch in range(settings.n_epochs):
         approx_kl_divs, last_epoch = [], len(records)
         epoch_rows = data[np.random.permutation(n)]
         epoch_advantages = epoch_rows[:, advantage_column]
-        if model.normalize_advantage:
-            epoch_advantages = _normalized_per_minibatch(epoch_advantages, model.batch_size)
-        for start in range(0, n, model.batch_size):
-            rows = epoch_rows[start : start + model.batch_size]
-            advantages = epoch_advantages[start : start + model.batch_size]
+        if settings.normalize_advantage:
+            epoch_advantages = _normalized_per_minibatch(epoch_advantages, batch_size)
+        for start in range(0, n, batch_size):
+            rows = epoch_rows[start : start + batch_size]
+            advantages = epoch_advantages[start : start + batch_size]
             size = rows.shape[0]
             log_ratio, error, entropy_loss, step = minibatch(rows, advantages)
             ratio = np.exp(log_ratio)
             pg1 = advantages * ratio
             pg2 = advantages * clip_ufunc(ratio, 1 - clip_range, 1 + clip_range)
             records.append((np.minimum(pg1, pg2), ratio, error, log_ratio, entropy_loss))
-            if model.target_kl is not None:
+            if target_kl is not None:
                 approx_kl_divs.append(float(np.mean((ratio - 1) - log_ratio)))
-                if approx_kl_divs[-1] > 1.5 * model.target_kl:
-                    if model.verbose >= 1:
+                if approx_kl_divs[-1] > 1.5 * target_kl:
+                    if settings.verbose >= 1:
                         print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_divs[-1]:.2f}")
-                    model._n_updates += 1
-                    return records, last_epoch, approx_kl_divs
+                    return records, last_epoch, approx_kl_divs, epoch + 1
             # min() passes the gradient of the unclipped term where it is the smaller one (ties included).
             step((-1.0 / size) * advantages * (pg1 <= pg2) * ratio)
-        model._n_updates += 1
-    return records, last_epoch, approx_kl_divs
+    return records, last_epoch, approx_kl_divs, settings.n_epochs
 
 
 def _same_tensors(a: list[th.Tensor], b: list[th.Tensor]) -> bool:
@@ -385,23 +433,27 @@ class FusedPPOUpdate:
                     total += array.nbytes
         return total
 
-    def train(self, model: PPO) -> None:
-        """One PPO update of ``model`` on its rollout buffer, as ``PPO.train`` does it.
+    def train(
+        self, policy: BPNNPolicy, buffer: RolloutBuffer, settings: PPOSettings, logger: Logger, canonical: bool = False
+    ) -> int:
+        """One PPO update of ``policy``'s active task on ``buffer``, as ``PPO.train`` does it.
 
-        :param model: the algorithm (its policy passes :func:`unsupported_reason`).
+        :param policy: the policy (it passes :func:`unsupported_reason`), its learning rate already set.
+        :param buffer: the task's full rollout buffer.
+        :param settings: the update's settings.
+        :param logger: where the ``train/`` entries are recorded, as ``PPO.train`` records them.
+        :param canonical: the layouts shared by every task (``batched_evaluation``).
+        :return: the updates made (what ``PPO.train`` adds to ``_n_updates``).
         """
-        policy = model.policy
         policy.set_training_mode(True)
-        model._update_learning_rate(policy.optimizer)
-        clip_range = float(model.clip_range(model._current_progress_remaining))  # type: ignore[operator]
-        layout = self.layout(policy, policy.active_task, model.batched_evaluation)
+        layout = self.layout(policy, policy.active_task, canonical)
         optimizer = policy.optimizer
         group = optimizer.param_groups[0]
         lr, betas, eps = float(group["lr"]), tuple(group["betas"]), float(group["eps"])
         net = _FlatNet(layout, optimizer, policy.laterals_frozen)
-        data = rollout_data(model)
+        data = rollout_data(buffer)
         d, a, ac = layout.in_dim, layout.action_dim, layout.action_columns
-        ent_coef, vf_coef, max_norm = float(model.ent_coef), float(model.vf_coef), float(model.max_grad_norm)
+        ent_coef, vf_coef, max_norm = settings.ent_coef, settings.vf_coef, settings.max_grad_norm
         entropy_const = a * (0.5 + LOG_SQRT_2PI)
         d_out = [np.zeros((2, 0, 0), dtype=np.float32)]  # reused while the minibatch size stays
 
@@ -449,48 +501,59 @@ class FusedPPOUpdate:
 
             return log_ratio, error, entropy_loss, step
 
-        records, last_epoch, approx_kl_divs = ppo_epochs(model, data, d + ac + 1, clip_range, minibatch)
+        records, last_epoch, approx_kl_divs, n_updates = ppo_epochs(settings, data, d + ac + 1, minibatch)
         net.write_back(optimizer)
-        self._log(model, records, last_epoch, approx_kl_divs, clip_range, vf_coef, ent_coef)
+        log_update(logger, policy, buffer, settings, records, last_epoch, approx_kl_divs)
+        return n_updates
 
-    @staticmethod
-    def _log(
-        model: PPO,
-        records: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]],
-        last_epoch: int,
-        approx_kl_divs: list[float],
-        clip_range: float,
-        vf_coef: float,
-        ent_coef: float,
-    ) -> None:
-        sizes = np.array([len(r[1]) for r in records])
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
 
-        def per_minibatch(values: np.ndarray) -> np.ndarray:
-            """Means over each minibatch's samples of ``values`` (all minibatches concatenated)."""
-            return np.add.reduceat(values, starts) / sizes
+def log_update(
+    logger: Logger,
+    policy: BasePolicy,
+    buffer: RolloutBuffer,
+    settings: PPOSettings,
+    records: Records,
+    last_epoch: int,
+    approx_kl_divs: list[float],
+) -> None:
+    """The ``train/`` entries ``PPO.train`` records (``n_updates`` is the algorithm's), from
+    :func:`ppo_epochs`' records.
 
-        ratio = np.concatenate([r[1] for r in records])
-        error = np.concatenate([r[2] for r in records])
-        pg_losses = -per_minibatch(np.concatenate([r[0] for r in records]))
-        clip_fractions = per_minibatch((np.abs(ratio - 1) > clip_range).astype(np.float32))
-        value_losses = per_minibatch(error * error)
-        if model.target_kl is None:
-            # SB3 logs the mean over the last epoch's minibatches.
-            log_ratio = np.concatenate([r[3] for r in records])
-            approx_kl_divs = list(per_minibatch((ratio - 1) - log_ratio)[last_epoch:])
-        entropy_losses = [r[4] for r in records]
-        loss = pg_losses[-1] + ent_coef * entropy_losses[-1] + vf_coef * value_losses[-1]
-        buffer = model.rollout_buffer
-        explained_var = explained_variance(buffer.values.flatten(), buffer.returns.flatten())
-        model.logger.record("train/entropy_loss", np.mean(entropy_losses))
-        model.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
-        model.logger.record("train/value_loss", np.mean(value_losses))
-        model.logger.record("train/approx_kl", np.mean(approx_kl_divs))
-        model.logger.record("train/clip_fraction", np.mean(clip_fractions))
-        model.logger.record("train/loss", loss)
-        model.logger.record("train/explained_variance", explained_var)
-        if hasattr(model.policy, "log_std"):  # Gaussian heads, as SB3 logs it
-            model.logger.record("train/std", th.exp(model.policy.log_std).mean().item())
-        model.logger.record("train/n_updates", model._n_updates, exclude="tensorboard")
-        model.logger.record("train/clip_range", clip_range)
+    :param logger: the algorithm's logger.
+    :param policy: the policy updated (its ``log_std``, for Gaussian heads).
+    :param buffer: the rollout buffer updated on (explained variance).
+    :param settings: the update's settings.
+    :param records: :func:`ppo_epochs`' records.
+    :param last_epoch: where the last epoch's records start.
+    :param approx_kl_divs: the last epoch's KL estimates (under ``target_kl``).
+    """
+    clip_range, vf_coef, ent_coef = settings.clip_range, settings.vf_coef, settings.ent_coef
+    sizes = np.array([len(r[1]) for r in records])
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+
+    def per_minibatch(values: np.ndarray) -> np.ndarray:
+        """Means over each minibatch's samples of ``values`` (all minibatches concatenated)."""
+        return np.add.reduceat(values, starts) / sizes
+
+    ratio = np.concatenate([r[1] for r in records])
+    error = np.concatenate([r[2] for r in records])
+    pg_losses = -per_minibatch(np.concatenate([r[0] for r in records]))
+    clip_fractions = per_minibatch((np.abs(ratio - 1) > clip_range).astype(np.float32))
+    value_losses = per_minibatch(error * error)
+    if settings.target_kl is None:
+        # SB3 logs the mean over the last epoch's minibatches.
+        log_ratio = np.concatenate([r[3] for r in records])
+        approx_kl_divs = list(per_minibatch((ratio - 1) - log_ratio)[last_epoch:])
+    entropy_losses = [r[4] for r in records]
+    loss = pg_losses[-1] + ent_coef * entropy_losses[-1] + vf_coef * value_losses[-1]
+    explained_var = explained_variance(buffer.values.flatten(), buffer.returns.flatten())
+    logger.record("train/entropy_loss", np.mean(entropy_losses))
+    logger.record("train/policy_gradient_loss", np.mean(pg_losses))
+    logger.record("train/value_loss", np.mean(value_losses))
+    logger.record("train/approx_kl", np.mean(approx_kl_divs))
+    logger.record("train/clip_fraction", np.mean(clip_fractions))
+    logger.record("train/loss", loss)
+    logger.record("train/explained_variance", explained_var)
+    if hasattr(policy, "log_std"):  # Gaussian heads, as SB3 logs it
+        logger.record("train/std", th.exp(policy.log_std).mean().item())
+    logger.record("train/clip_range", clip_range)
