@@ -1,4 +1,4 @@
-"""Fixed reacher goals (the "single goal" protocol of issue 4/7)."""
+"""Fixed reacher goals (the "single goal" protocol)."""
 
 import gymnasium as gym
 import numpy as np

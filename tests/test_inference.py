@@ -1,5 +1,5 @@
 """Using a trained model: per-task predict, SB3's evaluation tools on a task view, loading without
-envs, per-task monitoring (issue 1/7)."""
+envs, per-task monitoring."""
 
 import csv
 

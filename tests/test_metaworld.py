@@ -1,4 +1,4 @@
-"""Meta-World adapter (issue 6/7): spaces, episodes, is_success, seeding, a short run, the protocol.
+"""Meta-World adapter: spaces, episodes, is_success, seeding, a short run, the protocol.
 
 Most tests need metaworld (``pip install "sb3-erp[metaworld]"``; CI installs it in its own
 environment, as it pins MuJoCo) and skip without it; the config checks run either way.

@@ -303,7 +303,7 @@ def test_sb3_methods_take_the_task_as_an_argument(policy_class):
         assert named[2].shape == (7, task + 2)
         for a, b in zip(named, selected):
             assert th.equal(a, b)
-    with pytest.raises(ValueError, match="task must be an index in 0..2"):
+    with pytest.raises(ValueError, match=r"task must be an index in 0\.\.2"):
         policy.predict_values(obs, task=3)
 
 

@@ -1,4 +1,4 @@
-"""sb3-erp record: videos of a run's policies, per task (issue 5/7)."""
+"""sb3-erp record: videos of a run's policies, per task."""
 
 import imageio.v2 as imageio
 import numpy as np

@@ -1,4 +1,4 @@
-"""Run folders: resume that never surprises, one run per folder, locks, TensorBoard (issue 1/7)."""
+"""Run folders: resume that never surprises, one run per folder, locks, TensorBoard."""
 
 import json
 import os

@@ -1,4 +1,4 @@
-"""Task selection callbacks beyond ERP (issue 4/7): each picks what its definition says on a
+"""Task selection callbacks beyond ERP: each picks what its definition says on a
 scripted history."""
 
 from types import SimpleNamespace

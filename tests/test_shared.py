@@ -1,4 +1,4 @@
-"""MTPPO: SharedMlpPolicy, one network for every task, one update on every task's rollouts (issue 2/7)."""
+"""MTPPO: SharedMlpPolicy, one network for every task, one update on every task's rollouts."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,8 @@ import torch as th
 from stable_baselines3 import PPO
 
 from sb3_erp import MultiTaskPPO, StopTrainingOnEpisodes
-from sb3_erp.common.policies import SharedMlpPolicy
+from sb3_erp.common.shared_policy import SharedMlpPolicy
+from sb3_erp.envs import make_reacher_tasks
 from tests.test_mt_ppo import StopAfter
 from tests.test_task_sets import _toy
 
@@ -113,3 +114,24 @@ def test_checkpoint_with_env_ids_continues_with_as_many_copies(tmp_path):
     assert [env.num_envs for env in resumed.task_envs] == [2, 2]
     resumed.learn(10**9, callback=StopAfter(4), reset_num_timesteps=False)
     assert [r["iteration"] for r in resumed.history] == [1, 2, 3, 4] and resumed.shared
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_every_task_continues_from_the_observation_its_env_last_gave(fused):
+    """After the joint update every task's next rollout starts where its env stands (the last
+    task's slot once kept the observation from before its rollout)."""
+    model = MultiTaskPPO(
+        "SharedMlpPolicy", make_reacher_tasks(n_envs=2, seed=0), n_steps=20, batch_size=40, seed=0, fused=fused
+    )
+    last = {}
+    for k, env in enumerate(model.task_envs):
+
+        def step_wait(original=env.step_wait, k=k):
+            out = original()
+            last[k] = out[0].copy()
+            return out
+
+        env.step_wait = step_wait
+    model.learn(10**9, callback=StopAfter(2))
+    for k, slot in enumerate(model._slots):
+        np.testing.assert_array_equal(slot.last_obs, last[k], err_msg=f"task {k}")

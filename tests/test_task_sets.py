@@ -1,4 +1,4 @@
-"""Any task set (issue 2/7): observations of other sizes and kinds, every SB3 action space, success."""
+"""Any task set: observations of other sizes and kinds, every SB3 action space, success."""
 
 import gymnasium as gym
 import numpy as np

@@ -1,4 +1,4 @@
-"""sb3-erp tune: Optuna studies of MultiTaskPPO (issue 5/7)."""
+"""sb3-erp tune: Optuna studies of MultiTaskPPO."""
 
 import signal
 import subprocess

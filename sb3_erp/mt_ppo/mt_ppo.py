@@ -30,7 +30,7 @@ from sb3_erp.common.normalization import NormalizationStatistics
 from sb3_erp.common.observations import (
     input_layout,
 )
-from sb3_erp.common.policies import SharedMlpPolicy
+from sb3_erp.common.shared_policy import SharedMlpPolicy
 from sb3_erp.common.vec_env import (
     declared_info_keys,
 )
@@ -108,7 +108,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         head). Give them without ``VecNormalize``: ``normalize`` adds one per task. ``None`` only
         when loading (see :meth:`load`).
     :param jumpstart_iterations: iterations per task in the jumpstart (the paper's K_init = 20);
-        default 20, and 0 for :class:`~sb3_erp.common.policies.SharedMlpPolicy` (MTPPO has none).
+        default 20, and 0 for :class:`~sb3_erp.common.shared_policy.SharedMlpPolicy` (MTPPO has none).
         ``learn`` warns when its budget ends before every task has had its jumpstart.
     :param normalize: wrap every task in its own ``VecNormalize`` (rl-zoo3's ``normalize: true``),
         unless it already has one; the stats of each task travel with ``save``. Default ``True``:

@@ -72,48 +72,21 @@ class Layout:
         self.offsets = offsets
         self.zero = int(offsets[-1])
         # Labels index the concatenation; int32 halves the index maps of many wide modules.
-        index_type = np.int32 if self.zero < 2**31 - 1 else np.int64
-        where = {id(p): i for i, p in enumerate(params)}
-        self._where = where
-
-        def label(p: th.Tensor) -> np.ndarray:
-            i = where[id(p)]
-            return np.arange(offsets[i], offsets[i + 1], dtype=index_type).reshape(tuple(p.shape))
-
+        self._index_type = np.int32 if self.zero < 2**31 - 1 else np.int64
+        self._where = {id(p): i for i, p in enumerate(params)}
+        label, index_type = self._label, self._index_type
         nets = (policy.actor, policy.critic)
-        n_tasks = policy.n_tasks
-        # Without laterals only the task's own module reaches its outputs: the other modules are
-        # left out of the stacked network instead of sitting in it as blocks of zeros.
-        if not nets[0].lateral:
-            order = [task]
-        elif canonical:
-            order = list(range(n_tasks))
-        else:
-            # Every other module, or with subset laterals those the task's outputs read (BPNN.reads).
-            order = nets[0].reads(task)
+        order = self._stack_order(nets[0], task, canonical)
         #: The task's column block in the stacked hidden layers.
         position = order.index(task)
         self.canonical = canonical and nets[0].lateral
         hidden = nets[0].hidden
-        in_dim = nets[0].task_modules[0].weights[0].shape[1]
         self.task = task
         self.action_dim = nets[0].out_dims[task]  # the head's width: means, or logits
         #: A categorical head (Discrete actions, stored as one column) rather than a Gaussian one.
         self.discrete = isinstance(policy.action_spaces[task], spaces.Discrete)
         self.action_columns = 1 if self.discrete else self.action_dim
-        self.in_dim = in_dim
-        lateral = np.zeros(self.zero + 1, dtype=bool)
-        #: Entries of lateral blocks from modules outside a module's sources (subset laterals):
-        #: masked zeros that are neither stacked nor trained.
-        absent = np.zeros(self.zero + 1, dtype=bool)
-        for net in nets:
-            for module in net.task_modules:
-                for layer in range(len(module.fused)):
-                    for p, own, present in module.lateral_parts(layer):
-                        entries = label(p)
-                        lateral[entries[own.numpy() == 0]] = True
-                        if present is not None:
-                            absent[entries[present.numpy() == 0]] = True
+        self.in_dim = nets[0].task_modules[0].weights[0].shape[1]
         self.weights: list[np.ndarray] = []
         self.biases: list[np.ndarray] = []
         for layer in range(len(hidden) + 1):
@@ -128,7 +101,34 @@ class Layout:
                 w_idx, b_idx = self._layer_labels(nets, order, task, layer, label, index_type)
             self.weights.append(w_idx)
             self.biases.append(b_idx)
-        # The trained module is column block ``position``; its inputs are every row where it has laterals.
+        labels, start = self._trained_segments(hidden, position)
+        log_std = label(policy.log_stds[task])
+        labels.append(log_std.ravel())
+        self.log_std = slice(start, start + log_std.size)
+        self.labels = np.concatenate(labels)
+        self._check_coverage(policy, task, nets)
+
+    def _label(self, p: th.Tensor) -> np.ndarray:
+        """``p``'s entries as indices into the concatenation of every parameter, in ``p``'s shape."""
+        i = self._where[id(p)]
+        return np.arange(self.offsets[i], self.offsets[i + 1], dtype=self._index_type).reshape(tuple(p.shape))
+
+    @staticmethod
+    def _stack_order(actor: Any, task: int, canonical: bool) -> list[int]:
+        """The modules stacked for ``task``, in column-block order."""
+        # Without laterals only the task's own module reaches its outputs: the other modules are
+        # left out of the stacked network instead of sitting in it as blocks of zeros.
+        if not actor.lateral:
+            return [task]
+        if canonical:
+            return list(range(actor.n_tasks))
+        # Every other module, or with subset laterals those the task's outputs read (BPNN.reads).
+        return actor.reads(task)
+
+    def _trained_segments(self, hidden: list[int], position: int) -> tuple[list[np.ndarray], int]:
+        """The trained module's entries of every stacked layer, as :class:`Segment` s (column block
+        ``position``; its inputs are every row where it has laterals); their labels, and where the
+        log-std's entries start."""
         labels: list[np.ndarray] = []
         self.segments: list[Segment] = []
         start = 0
@@ -138,7 +138,7 @@ class Layout:
                 start = self._factored_segment(layer, w_idx, b_idx, None if head else position, labels, start)
                 continue
             fused = b_idx.shape[2] > 1
-            previous = in_dim if layer == 0 else hidden[layer - 1]
+            previous = self.in_dim if layer == 0 else hidden[layer - 1]
             rows = slice(None) if layer == 0 or fused else slice(position * previous, (position + 1) * previous)
             cols = slice(None) if head else slice(position * hidden[layer], (position + 1) * hidden[layer])
             w_part, b_part = w_idx[:, rows, cols], b_idx[:, cols, :]
@@ -147,13 +147,26 @@ class Layout:
             bias = slice(weight.stop, weight.stop + b_part.size)
             start = bias.stop
             self.segments.append(Segment(layer, rows, cols, weight, bias, w_part.shape, b_part.shape))
-        log_std = label(policy.log_stds[task])
-        labels.append(log_std.ravel())
-        self.log_std = slice(start, start + log_std.size)
-        self.labels = np.concatenate(labels)
+        return labels, start
+
+    def _check_coverage(self, policy: BPNNPolicy, task: int, nets: tuple[Any, Any]) -> None:
+        """Check that the segments cover ``task``'s trainable entries exactly once, and build the
+        masks of what trains in the main loop and in the jumpstart (laterals frozen)."""
+        lateral = np.zeros(self.zero + 1, dtype=bool)
+        #: Entries of lateral blocks from modules outside a module's sources (subset laterals):
+        #: masked zeros that are neither stacked nor trained.
+        absent = np.zeros(self.zero + 1, dtype=bool)
+        for net in nets:
+            for module in net.task_modules:
+                for layer in range(len(module.fused)):
+                    for p, own, present in module.lateral_parts(layer):
+                        entries = self._label(p)
+                        lateral[entries[own.numpy() == 0]] = True
+                        if present is not None:
+                            absent[entries[present.numpy() == 0]] = True
         real = self.labels != self.zero
         trainable = list(policy.trainable_parameters(task))
-        expected = np.concatenate([label(p).ravel() for p in trainable])
+        expected = np.concatenate([self._label(p).ravel() for p in trainable])
         expected = expected[~absent[expected]]
         if sorted(self.labels[real].tolist()) != sorted(expected.tolist()):
             raise AssertionError("fused update layout does not cover the trainable parameters exactly once")

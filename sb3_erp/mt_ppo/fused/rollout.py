@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -31,7 +31,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_erp.common.callbacks import locals_updater
-from sb3_erp.common.policies import SharedMlpPolicy
+from sb3_erp.common.shared_policy import SharedMlpPolicy
 from sb3_erp.common.vec_env import clip_ufunc
 from sb3_erp.mt_ppo.fused import shared_update
 from sb3_erp.mt_ppo.fused.kernels import dense_forward, head_forward, hidden_forward, take
@@ -130,6 +130,91 @@ class TaskStream:
     record_episodes: Callable[[list[dict[str, Any]], np.ndarray], None]
 
 
+@dataclass
+class _Head:
+    """A task's action head during a rollout: its distribution's constants and, for the side-by-side
+    evaluation, its standard-noise draws made up front."""
+
+    discrete: bool
+    n_envs: int
+    scale: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.float32))
+    two_var: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.float32))
+    log_scale: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.float32))
+    low: Any = None
+    high: Any = None
+    noise: list[np.ndarray] = field(default_factory=list)
+
+    @classmethod
+    def of(cls, env: VecEnv, log_std: th.Tensor | None) -> _Head:
+        """The head for ``env``'s action space, Gaussian with ``log_std`` (``None``: categorical)."""
+        if log_std is None:
+            return cls(discrete=True, n_envs=env.num_envs)
+        with th.no_grad():
+            scale_t = log_std.exp()
+            log_scale = scale_t.log().numpy()
+        scale = scale_t.numpy()
+        space = env.action_space
+        return cls(False, env.num_envs, scale, 2 * (scale * scale), log_scale, space.low, space.high)  # type: ignore[attr-defined]
+
+    def draw_noise(self, steps: int) -> None:
+        """``steps`` standard-normal draws of the shape :meth:`FusedRollout.collect` draws, in its order."""
+        if self.discrete:
+            return
+        noise_tensor = th.empty((self.n_envs, self.scale.shape[0]))
+        for _ in range(steps):
+            noise_tensor.normal_()
+            self.noise.append(noise_tensor.numpy().copy())
+
+
+class _Step:
+    """One env step of one task from its network's output, as ``collect_rollouts``' loop body
+    makes it: the draws, the env step, the callbacks, the task's episodes, the truncation
+    bootstrap and the buffer row."""
+
+    def __init__(
+        self,
+        algorithm: PPO,
+        callback: BaseCallback,
+        update_locals: Callable[[dict[str, Any]], None],
+        step_locals: dict[str, Any],
+    ) -> None:
+        self.algorithm, self.callback, self.update_locals, self.step_locals = algorithm, callback, update_locals, step_locals
+        self.gamma = algorithm.gamma
+
+    def __call__(
+        self,
+        stream: TaskStream,
+        head: _Head,
+        n_steps: int,
+        obs: np.ndarray,
+        out: np.ndarray,
+        noise: np.ndarray | None,
+        weights: list[np.ndarray],
+        biases: list[np.ndarray],
+    ) -> bool:
+        """:return: ``False`` if a callback stopped the rollout."""
+        if head.discrete:
+            actions, log_prob = _categorical(out[0], head.n_envs)
+            clipped_actions = actions
+        else:
+            actions, log_prob, clipped_actions = _gaussian(
+                out[0], noise, head.scale, head.two_var, head.log_scale, head.low, head.high
+            )
+        value = out[1, :, :1]
+        new_obs, rewards, dones, infos = stream.env.step(clipped_actions)
+        self.algorithm.num_timesteps += head.n_envs
+        _step_locals(self.step_locals, n_steps, obs, actions, value, log_prob, clipped_actions, new_obs, rewards, dones, infos)
+        self.update_locals(self.step_locals)
+        if not self.callback.on_step():
+            return False
+        stream.record_episodes(infos, dones)
+        _bootstrap_truncated(rewards, dones, infos, weights, biases, self.gamma)
+        stored = actions.reshape(-1, 1) if head.discrete else actions  # as SB3 stores Discrete actions
+        _add(stream.rollout_buffer, stream.last_obs, stored, rewards, stream.last_episode_starts, value, log_prob)
+        stream.last_obs, stream.last_episode_starts = new_obs, dones
+        return True
+
+
 class FusedRollout:
     """Fills a rollout buffer as ``OnPolicyAlgorithm.collect_rollouts`` does, with a numpy forward.
 
@@ -201,18 +286,10 @@ class FusedRollout:
         policy.set_training_mode(False)
         weights, biases = self._network(policy, policy.active_task, canonical)
         env, rollout_buffer = stream.env, stream.rollout_buffer
-        n_envs, gamma = env.num_envs, algorithm.gamma
-        space = env.action_space
-        discrete = isinstance(space, spaces.Discrete)
-        if not discrete:
-            with th.no_grad():
-                scale_t = policy.log_std.exp()
-                log_scale = scale_t.log().numpy()
-            scale = scale_t.numpy()
-            two_var = 2 * (scale * scale)
-            low, high = space.low, space.high  # type: ignore[attr-defined]
+        head = _Head.of(env, None if isinstance(env.action_space, spaces.Discrete) else policy.log_std)
+        if not head.discrete:
             # Drawn in place at every step: the same draws as Normal.rsample's fresh tensor of this shape.
-            noise_tensor = th.empty((n_envs, scale.shape[0]))
+            noise_tensor = th.empty((head.n_envs, head.scale.shape[0]))
             noise = noise_tensor.numpy()
         n_steps = 0
         rollout_buffer.reset()
@@ -228,28 +305,16 @@ class FusedRollout:
             "rollout_buffer": rollout_buffer,
             "n_rollout_steps": n_rollout_steps,
         }
+        step = _Step(algorithm, callback, update_locals, step_locals)
         while n_steps < n_rollout_steps:
             obs = np.asarray(stream.last_obs, dtype=np.float32)
             out = dense_forward(weights, biases, obs)
-            if discrete:
-                actions, log_prob = _categorical(out[0], n_envs)
-                clipped_actions = actions
-            else:
+            if not head.discrete:
                 noise_tensor.normal_()
-                actions, log_prob, clipped_actions = _gaussian(out[0], noise, scale, two_var, log_scale, low, high)
-            value = out[1, :, :1]
-            new_obs, rewards, dones, infos = env.step(clipped_actions)
-            algorithm.num_timesteps += n_envs
-            _step_locals(step_locals, n_steps, obs, actions, value, log_prob, clipped_actions, new_obs, rewards, dones, infos)
-            update_locals(step_locals)
-            if not callback.on_step():
+            if not step(stream, head, n_steps, obs, out, None if head.discrete else noise, weights, biases):
                 return False
-            stream.record_episodes(infos, dones)
             n_steps += 1
-            _bootstrap_truncated(rewards, dones, infos, weights, biases, gamma)
-            stored = actions.reshape(-1, 1) if discrete else actions  # as SB3 stores Discrete actions
-            self._add(rollout_buffer, stream.last_obs, stored, rewards, stream.last_episode_starts, value, log_prob)
-            stream.last_obs, stream.last_episode_starts = new_obs, dones
+        new_obs, dones = stream.last_obs, stream.last_episode_starts
         last = dense_forward(weights, biases, np.asarray(new_obs, dtype=np.float32))[1, :, :1]
         values = th.from_numpy(last)
         rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)  # type: ignore[arg-type]
@@ -290,58 +355,29 @@ class FusedRollout:
         policy.set_training_mode(False)
         networks = [self._network(policy, t, True) for t in tasks]
         hidden_w, hidden_b = networks[0][0][:-1], networks[0][1][:-1]
-        gamma = algorithm.gamma
         heads = [
-            self._head_constants(policy, task, stream.env, rollouts * n_rollout_steps) for task, stream in zip(tasks, streams)
+            _Head.of(stream.env, None if isinstance(stream.env.action_space, spaces.Discrete) else policy.log_stds[task])
+            for task, stream in zip(tasks, streams)
         ]
-        rows = np.cumsum([0] + [h["n_envs"] for h in heads])
+        for head in heads:  # task after task, as sequential evaluations would draw them
+            head.draw_noise(rollouts * n_rollout_steps)
+        rows = np.cumsum([0] + [h.n_envs for h in heads])
         update_locals = locals_updater(callback)
         for round_ in range(rollouts):
             for stream in streams:
                 stream.rollout_buffer.reset()
             callback.on_rollout_start()
             step_locals: dict[str, Any] = {"self": algorithm, "callback": callback, "n_rollout_steps": n_rollout_steps}
+            step = _Step(algorithm, callback, update_locals, step_locals)
             for n_steps in range(n_rollout_steps):
                 obs = np.concatenate([np.asarray(stream.last_obs, dtype=np.float32) for stream in streams])
                 features = hidden_forward(hidden_w, hidden_b, obs)
                 for i, (stream, head, (weights, biases)) in enumerate(zip(streams, heads, networks)):
                     out = head_forward(features[:, rows[i] : rows[i + 1]], weights[-1], biases[-1])
-                    if head["discrete"]:
-                        actions, log_prob = _categorical(out[0], head["n_envs"])
-                        clipped_actions = actions
-                    else:
-                        noise = head["noise"][round_ * n_rollout_steps + n_steps]
-                        actions, log_prob, clipped_actions = _gaussian(
-                            out[0], noise, head["scale"], head["two_var"], head["log_scale"], head["low"], head["high"]
-                        )
-                    value = out[1, :, :1]
-                    new_obs, rewards, dones, infos = stream.env.step(clipped_actions)
-                    algorithm.num_timesteps += head["n_envs"]
+                    noise = None if head.discrete else head.noise[round_ * n_rollout_steps + n_steps]
                     step_locals.update(env=stream.env, rollout_buffer=stream.rollout_buffer)
-                    task_obs = obs[rows[i] : rows[i + 1]]
-                    _step_locals(
-                        step_locals,
-                        n_steps,
-                        task_obs,
-                        actions,
-                        value,
-                        log_prob,
-                        clipped_actions,
-                        new_obs,
-                        rewards,
-                        dones,
-                        infos,
-                    )
-                    update_locals(step_locals)
-                    if not callback.on_step():
+                    if not step(stream, head, n_steps, obs[rows[i] : rows[i + 1]], out, noise, weights, biases):
                         return False
-                    stream.record_episodes(infos, dones)
-                    _bootstrap_truncated(rewards, dones, infos, weights, biases, gamma)
-                    stored = actions.reshape(-1, 1) if head["discrete"] else actions
-                    self._add(
-                        stream.rollout_buffer, stream.last_obs, stored, rewards, stream.last_episode_starts, value, log_prob
-                    )
-                    stream.last_obs, stream.last_episode_starts = new_obs, dones
             last = np.concatenate([np.asarray(stream.last_obs, dtype=np.float32) for stream in streams])
             features = hidden_forward(hidden_w, hidden_b, last)
             for i, (stream, (weights, biases)) in enumerate(zip(streams, networks)):
@@ -351,37 +387,16 @@ class FusedRollout:
             callback.on_rollout_end()
         return True
 
-    @staticmethod
-    def _head_constants(policy: BasePolicy, task: int, env: VecEnv, steps: int) -> dict[str, Any]:
-        """What :meth:`collect_lockstep` keeps of ``task``'s head: its action distribution's
-        constants and, for a Gaussian, the ``steps`` standard-noise draws :meth:`collect` would make."""
-        space = env.action_space
-        head: dict[str, Any] = {"discrete": isinstance(space, spaces.Discrete), "n_envs": env.num_envs}
-        if not head["discrete"]:
-            with th.no_grad():
-                scale_t = policy.log_stds[task].exp()  # type: ignore[index]
-                head["log_scale"] = scale_t.log().numpy()
-            head["scale"] = scale = scale_t.numpy()
-            head["two_var"] = 2 * (scale * scale)
-            head["low"], head["high"] = space.low, space.high  # type: ignore[attr-defined]
-            noise_tensor = th.empty((env.num_envs, scale.shape[0]))
-            draws = []
-            for _ in range(steps):
-                noise_tensor.normal_()
-                draws.append(noise_tensor.numpy().copy())
-            head["noise"] = draws
-        return head
 
-    @staticmethod
-    def _add(buffer: RolloutBuffer, obs: Any, action: Any, reward: Any, start: Any, value: Any, log_prob: Any) -> None:
-        """``RolloutBuffer.add`` for flat Box spaces, without its tensor round trips."""
-        pos = buffer.pos
-        buffer.observations[pos] = obs
-        buffer.actions[pos] = action
-        buffer.rewards[pos] = reward
-        buffer.episode_starts[pos] = start
-        buffer.values[pos] = value[:, 0]
-        buffer.log_probs[pos] = log_prob
-        buffer.pos += 1
-        if buffer.pos == buffer.buffer_size:
-            buffer.full = True
+def _add(buffer: RolloutBuffer, obs: Any, action: Any, reward: Any, start: Any, value: Any, log_prob: Any) -> None:
+    """``RolloutBuffer.add`` for flat Box spaces, without its tensor round trips."""
+    pos = buffer.pos
+    buffer.observations[pos] = obs
+    buffer.actions[pos] = action
+    buffer.rewards[pos] = reward
+    buffer.episode_starts[pos] = start
+    buffer.values[pos] = value[:, 0]
+    buffer.log_probs[pos] = log_prob
+    buffer.pos += 1
+    if buffer.pos == buffer.buffer_size:
+        buffer.full = True
