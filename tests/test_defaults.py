@@ -89,3 +89,28 @@ def test_config_defaults_are_multitask_ppo_defaults():
         assert default == value, key
     assert config.n_envs == parameters["n_envs"].default
     assert kwargs["policy_kwargs"] == {}
+
+
+def test_the_configs_model_keys_are_multitaskppos_arguments_with_its_defaults():
+    """Each option is declared once: a config key passed to MultiTaskPPO is one of its arguments,
+    and leaving it out gives MultiTaskPPO's default."""
+    import dataclasses
+
+    from sb3_erp.experiments.config import MODEL_KEYS
+
+    parameters = inspect.signature(MultiTaskPPO.__init__).parameters
+    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+    assert set(MODEL_KEYS) <= set(parameters)
+    for key in MODEL_KEYS:
+        expected = parameters[key].default
+        if key == "jumpstart_iterations":  # None: 20, or 0 for SharedMlpPolicy (the config refuses 20 there)
+            expected = 20
+        elif key == "seed":  # a run is always seeded (CleanRL's strict seeding); the class, as SB3's, not
+            assert defaults[key] == 0 and expected is None
+            continue
+        elif key == "policy_kwargs":  # None: the policy's defaults, as the config's "dict()"
+            assert defaults[key] == "dict()" and expected is None
+            continue
+        assert defaults[key] == expected, key
+    # What a config gives MultiTaskPPO is exactly its model keys (schedules and policy_kwargs parsed).
+    assert set(model_kwargs(TrainConfig(n_episodes=1))) == set(MODEL_KEYS)

@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,26 +42,26 @@ class TrainConfig:
         default_factory=lambda: ["sb3_erp/Reacher2DoF-v0", "sb3_erp/Reacher3DoF-v0", "sb3_erp/Reacher4DoF-v0"]
     )
     n_envs: int = 1
-    normalize: bool = True
+    normalize: bool = field(default=True, metadata={"model": True})
     policy: str = "BPNNPolicy"
     #: The policy's keyword arguments, a Python expression (rl-zoo3's); ``dict()``: its defaults.
-    policy_kwargs: str = "dict()"
+    policy_kwargs: str | dict[str, Any] = field(default="dict()", metadata={"model": True})
     #: Episode budget across tasks (training and evaluation); ``null`` for none. At least one of
     #: ``n_episodes`` and ``n_timesteps`` is set; the run stops at the first one reached.
     n_episodes: int | None = None
     #: Step budget across tasks (rl-zoo3's key), checked at iteration ends; ``null`` for none.
     n_timesteps: int | None = None
-    n_steps: int = 2048
-    batch_size: int = 64
-    n_epochs: int = 10
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    learning_rate: float | str = 3e-4
-    clip_range: float | str = 0.2
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    jumpstart_iterations: int = 20
+    n_steps: int = field(default=2048, metadata={"model": True})
+    batch_size: int = field(default=64, metadata={"model": True})
+    n_epochs: int = field(default=10, metadata={"model": True})
+    gamma: float = field(default=0.99, metadata={"model": True})
+    gae_lambda: float = field(default=0.95, metadata={"model": True})
+    learning_rate: float | str = field(default=3e-4, metadata={"model": True})
+    clip_range: float | str = field(default=0.2, metadata={"model": True})
+    ent_coef: float = field(default=0.0, metadata={"model": True})
+    vf_coef: float = field(default=0.5, metadata={"model": True})
+    max_grad_norm: float = field(default=0.5, metadata={"model": True})
+    jumpstart_iterations: int = field(default=20, metadata={"model": True})
     task_selection: str = "erp"
     window: int = 5
     selection: str = "argmax"
@@ -67,24 +69,24 @@ class TrainConfig:
     epsilon: float = 0.1
     erp_returns: str = "normalized"
     erp_absolute: bool = False
-    eval_updates_normalization: bool = True
+    eval_updates_normalization: bool = field(default=True, metadata={"model": True})
     #: Rollouts of n_steps per evaluated task and main-loop iteration (1: the paper).
-    eval_rollouts: int = 1
+    eval_rollouts: int = field(default=1, metadata={"model": True})
     #: Evaluate the other tasks every ``eval_every`` main-loop iterations (1: the paper).
-    eval_every: int = 1
+    eval_every: int = field(default=1, metadata={"model": True})
     #: Evaluate the other tasks side by side, one forward per step (``MultiTaskPPO``'s
     #: ``batched_evaluation``: faster with many tasks or wide modules, equal to float32 rounding).
-    batched_evaluation: bool = False
+    batched_evaluation: bool = field(default=False, metadata={"model": True})
     #: Step of TSCL's Online teacher (task_selection: tscl-online).
     teacher_alpha: float = 0.1
-    fused: bool = True
-    seed: int = 0
+    fused: bool = field(default=True, metadata={"model": True})
+    seed: int = field(default=0, metadata={"model": True})
     checkpoint_every: int = 1
-    callback: Any = None
+    callback: str | list[Any] | dict[str, Any] | None = None
     #: Reacher goal: ``null`` (a new one every episode, Reacher-v5), ``[x, y]`` (fixed), or
     #: ``seed`` (the "single goal" protocol: one goal drawn from Reacher-v5's distribution with
     #: the run's seed, the same for every arm, kept for the whole run).
-    goal: Any = None
+    goal: str | list[float] | None = None
     #: SB3's ``tensorboard_log``: a folder for TensorBoard event files (``null``: none). Each run
     #: writes to ``<tensorboard_log>/<method>_<seed folder>_<N>``, as SB3 names its runs.
     tensorboard_log: str | None = None
@@ -94,45 +96,25 @@ class TrainConfig:
 
 
 _FIELDS = {f.name: f for f in dataclasses.fields(TrainConfig)}
-_TYPES: dict[str, tuple[type, ...]] = {
-    "envs": (list,),
-    "n_envs": (int,),
-    "normalize": (bool,),
-    "policy": (str,),
-    "policy_kwargs": (str, dict),
-    "n_episodes": (int, type(None)),
-    "n_timesteps": (int, type(None)),
-    "n_steps": (int,),
-    "batch_size": (int,),
-    "n_epochs": (int,),
-    "gamma": (float, int),
-    "gae_lambda": (float, int),
-    "learning_rate": (float, int, str),
-    "clip_range": (float, int, str),
-    "ent_coef": (float, int),
-    "vf_coef": (float, int),
-    "max_grad_norm": (float, int),
-    "jumpstart_iterations": (int,),
-    "task_selection": (str,),
-    "window": (int,),
-    "selection": (str,),
-    "temperature": (float, int),
-    "epsilon": (float, int),
-    "erp_returns": (str,),
-    "erp_absolute": (bool,),
-    "eval_updates_normalization": (bool,),
-    "eval_rollouts": (int,),
-    "eval_every": (int,),
-    "batched_evaluation": (bool,),
-    "teacher_alpha": (float, int),
-    "fused": (bool,),
-    "seed": (int,),
-    "checkpoint_every": (int,),
-    "callback": (str, list, dict, type(None)),
-    "goal": (str, list, type(None)),
-    "tensorboard_log": (str, type(None)),
-}
-assert set(_TYPES) == set(_FIELDS)
+#: The keys passed to ``MultiTaskPPO`` under their own name (``tests/test_defaults.py`` checks
+#: them, and their defaults, against its signature).
+MODEL_KEYS = tuple(name for name, f in _FIELDS.items() if f.metadata.get("model"))
+
+
+def _accepted(hint: Any) -> tuple[type, ...]:
+    """The YAML value types a field's annotation accepts (an int where a float is expected too)."""
+    if hint is Any:
+        return (object,)
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+        return tuple(t for arg in typing.get_args(hint) for t in _accepted(arg))
+    origin = typing.get_origin(hint) or hint
+    if origin is type(None):
+        return (type(None),)
+    return (float, int) if origin is float else (origin,)
+
+
+#: Each key's accepted types, from :class:`TrainConfig`'s annotations.
+_TYPES: dict[str, tuple[type, ...]] = {name: _accepted(hint) for name, hint in typing.get_type_hints(TrainConfig).items()}
 
 
 def _type_name(types: tuple[type, ...]) -> str:
@@ -189,18 +171,12 @@ def validate(raw: Any, where: str = "config") -> TrainConfig:
         if env_id not in gym.registry and not metaworld.is_metaworld_id(env_id):
             hint = difflib.get_close_matches(env_id, list(gym.registry), n=1)
             raise ConfigError(f"{where}: envs: unknown env id {env_id!r}" + (f" (did you mean {hint[0]!r}?)" if hint else ""))
-    require(0 < config.teacher_alpha <= 1, "teacher_alpha", "must be in (0, 1]")
-    for key in ("n_envs", "n_steps", "n_epochs", "checkpoint_every", "eval_rollouts", "eval_every"):
+    for key in ("n_envs", "n_steps", "n_epochs", "checkpoint_every"):
         require(getattr(config, key) >= 1, key, "must be >= 1")
     for key in ("n_episodes", "n_timesteps"):
         require(getattr(config, key) is None or getattr(config, key) >= 1, key, "must be >= 1 or null")
     require(config.n_episodes is not None or config.n_timesteps is not None, "n_episodes", "or n_timesteps must be set")
     require(config.batch_size >= 2, "batch_size", "must be >= 2")
-    require(
-        config.batch_size <= config.n_steps * config.n_envs,
-        "batch_size",
-        f"must be at most a rollout (n_steps x n_envs = {config.n_steps * config.n_envs})",
-    )
     require(0 < config.gamma <= 1, "gamma", "must be in (0, 1]")
     require(0 <= config.gae_lambda <= 1, "gae_lambda", "must be in [0, 1]")
     require(_schedule_ok(config.learning_rate), "learning_rate", "must be > 0 or 'lin_<value>'")
@@ -210,22 +186,42 @@ def validate(raw: Any, where: str = "config") -> TrainConfig:
     require(config.max_grad_norm > 0, "max_grad_norm", "must be > 0")
     require(config.policy in POLICIES, "policy", f"must be one of {POLICIES}")
     require(config.task_selection in TASK_SELECTIONS, "task_selection", f"must be one of {TASK_SELECTIONS}")
-    require(config.selection in ("argmax", "softmax", "epsilon"), "selection", "must be argmax, softmax or epsilon")
-    require(config.erp_returns in ("normalized", "raw"), "erp_returns", "must be normalized or raw")
-    require(config.window >= 2, "window", "must be >= 2 (a slope needs two points)")
+    require(config.seed >= 0, "seed", "must be >= 0")
+    _check_with_the_library(config, where)
     shared = config.policy == "SharedMlpPolicy"
     require(
         shared or config.jumpstart_iterations >= config.window,
         "jumpstart_iterations",
         f"must be at least the ERP window ({config.window}) so every task has an ERP when the main loop starts",
     )
-    require(not shared or config.jumpstart_iterations == 0, "jumpstart_iterations", "must be 0 with SharedMlpPolicy")
-    require(config.temperature > 0, "temperature", "must be > 0")
-    require(0 <= config.epsilon <= 1, "epsilon", "must be in [0, 1]")
-    require(config.seed >= 0, "seed", "must be >= 0")
     policy_kwargs(config, where)
     _check_goal(config, where)
     return config
+
+
+#: The config's key for a library argument whose name differs.
+_CONFIG_KEY = {"returns": "erp_returns", "alpha": "teacher_alpha"}
+
+
+def _check_with_the_library(config: TrainConfig, where: str) -> None:
+    """The checks ``MultiTaskPPO`` and the task selectors make when they are built, made here
+    before anything is (the same functions, so each is written once), as :class:`ConfigError`."""
+    from sb3_erp.mt_ppo import settings, task_selection
+
+    checks = [
+        lambda: settings.resolve_jumpstart(config.jumpstart_iterations, config.policy == "SharedMlpPolicy"),
+        lambda: settings.check_evaluation(config.eval_rollouts, config.eval_every),
+        lambda: settings.check_batch_size(config.batch_size, config.n_steps, config.n_envs),
+        lambda: task_selection.check_progress_signal(config.window, config.erp_returns),
+        lambda: task_selection.check_selection(config.selection, config.temperature, config.epsilon),
+        lambda: task_selection.check_teacher_alpha(config.teacher_alpha),
+    ]
+    for check in checks:
+        try:
+            check()
+        except ValueError as exc:
+            name, _, rest = str(exc).partition(" ")
+            raise ConfigError(f"{where}: {_CONFIG_KEY.get(name, name)} {rest}") from None
 
 
 def _expand_metaworld(config: TrainConfig, where: str) -> None:

@@ -34,6 +34,7 @@ from sb3_erp.common.checkpoint import CheckpointEvery, StopOnSignal, atomic_save
 from sb3_erp.common.metrics import MetricsCallback
 from sb3_erp.envs import EPISODE_STEPS, REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, make_task_vec_env, reacher_id
 from sb3_erp.experiments.config import (
+    MODEL_KEYS,
     ConfigError,
     TrainConfig,
     budget_dependent_keys,
@@ -132,26 +133,8 @@ def model_kwargs(config: TrainConfig) -> dict[str, Any]:
         from rl_zoo3.exp_manager import ExperimentManager
 
         hyperparams.update(ExperimentManager._preprocess_schedules(schedules))
-    return dict(
-        jumpstart_iterations=config.jumpstart_iterations,
-        normalize=config.normalize,
-        eval_updates_normalization=config.eval_updates_normalization,
-        eval_rollouts=config.eval_rollouts,
-        eval_every=config.eval_every,
-        batched_evaluation=config.batched_evaluation,
-        fused=config.fused,
-        n_steps=config.n_steps,
-        batch_size=config.batch_size,
-        n_epochs=config.n_epochs,
-        gamma=config.gamma,
-        gae_lambda=config.gae_lambda,
-        ent_coef=config.ent_coef,
-        vf_coef=config.vf_coef,
-        max_grad_norm=config.max_grad_norm,
-        policy_kwargs=policy_kwargs(config),
-        seed=config.seed,
-        **hyperparams,
-    )
+    kwargs: dict[str, Any] = {key: getattr(config, key) for key in MODEL_KEYS}
+    return {**kwargs, "policy_kwargs": policy_kwargs(config), **hyperparams}
 
 
 def _user_callbacks(config: TrainConfig) -> list[Any]:

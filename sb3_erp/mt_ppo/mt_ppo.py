@@ -42,6 +42,7 @@ from sb3_erp.mt_ppo.inference import TaskInference
 from sb3_erp.mt_ppo.persistence import MultiTaskPersistence
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
 from sb3_erp.mt_ppo.record import JUMPSTART, MAIN, new_record
+from sb3_erp.mt_ppo.settings import check_batch_size, check_evaluation, resolve_jumpstart
 from sb3_erp.mt_ppo.shared import JointUpdate
 from sb3_erp.mt_ppo.task_envs import (
     as_vec_env,
@@ -210,21 +211,12 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         policy_class = self.policy_aliases.get(policy, policy) if isinstance(policy, str) else policy
         #: MTPPO: one network for every task, a one-hot task id in its input, one update on all tasks.
         self.shared = bool(getattr(policy_class, "task_id_inputs", False))
-        if jumpstart_iterations is None:
-            jumpstart_iterations = 0 if self.shared else 20
-        if jumpstart_iterations < 0:
-            raise ValueError(f"jumpstart_iterations must be >= 0, got {jumpstart_iterations}")
-        if self.shared and jumpstart_iterations:
-            raise ValueError("SharedMlpPolicy trains every task every iteration: jumpstart_iterations must be 0")
-        self.jumpstart_iterations = jumpstart_iterations
+        self.jumpstart_iterations = resolve_jumpstart(jumpstart_iterations, self.shared)
+        check_evaluation(eval_rollouts, eval_every)
         self.normalize = normalize
         self.normalize_kwargs = dict(normalize_kwargs or {})
         self.eval_updates_normalization = eval_updates_normalization
-        if eval_rollouts < 1:
-            raise ValueError(f"eval_rollouts must be >= 1, got {eval_rollouts}")
         self.eval_rollouts = eval_rollouts
-        if eval_every < 1:
-            raise ValueError(f"eval_every must be >= 1, got {eval_every}")
         self.eval_every = eval_every
         self.batched_evaluation = batched_evaluation
         self.fused = fused
@@ -270,10 +262,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         self.task_action_spaces = [e.action_space for e in self._task_envs]
 
         for k, env in enumerate(self._task_envs):
-            if batch_size > n_steps * env.num_envs:
-                raise ValueError(
-                    f"batch_size={batch_size} is larger than a rollout of task {k} ({n_steps} steps x {env.num_envs} envs)"
-                )
+            check_batch_size(batch_size, n_steps, env.num_envs, k)
         self.task_rng = np.random.default_rng(seed)
         self.history: list[dict[str, Any]] = []
         self.iteration = 0

@@ -58,13 +58,43 @@ def choose(values: Sequence[float], selection: str, rng: np.random.Generator, te
     return int(np.argmax(values_arr))
 
 
-def _check_policy(selection: str, temperature: float, epsilon: float) -> None:
+def check_selection(selection: str, temperature: float, epsilon: float) -> None:
+    """How scores become a choice: ``selection`` and its parameters.
+
+    :param selection: argmax, softmax or epsilon.
+    :param temperature: softmax temperature.
+    :param epsilon: the epsilon-greedy probability of a uniform choice.
+    :raises ValueError: an unknown selection or a parameter out of range.
+    """
     if selection not in SELECTIONS:
         raise ValueError(f"selection must be one of {SELECTIONS}, got {selection!r}")
     if temperature <= 0:
         raise ValueError(f"temperature must be > 0, got {temperature}")
     if not 0 <= epsilon <= 1:
         raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
+
+
+def check_progress_signal(window: int, returns: str) -> None:
+    """The ERP signal's settings: a slope over ``window`` iterations of ``returns`` returns.
+
+    :param window: iterations in the least-squares slope.
+    :param returns: ``"normalized"`` or ``"raw"``.
+    :raises ValueError: a window of fewer than two points, or an unknown kind of return.
+    """
+    if window < 2:
+        raise ValueError(f"window must be >= 2 (a slope needs two points), got {window}")
+    if returns not in RETURN_KINDS:
+        raise ValueError(f"returns must be one of {RETURN_KINDS}, got {returns!r}")
+
+
+def check_teacher_alpha(alpha: float) -> None:
+    """TSCL Online's step size.
+
+    :param alpha: the step.
+    :raises ValueError: outside (0, 1].
+    """
+    if not 0 < alpha <= 1:
+        raise ValueError(f"alpha must be in (0, 1], got {alpha}")
 
 
 def main_loop_scores(model: Any, key: str) -> tuple[list[int], np.ndarray, np.ndarray]:
@@ -105,10 +135,7 @@ class TaskSelectionCallback(MultiTaskCallback):
 
     def __init__(self, window: int = 5, returns: str = "normalized", absolute: bool = False, verbose: int = 0) -> None:
         super().__init__(verbose)
-        if window < 2:
-            raise ValueError(f"window must be >= 2 (a slope needs two points), got {window}")
-        if returns not in RETURN_KINDS:
-            raise ValueError(f"returns must be one of {RETURN_KINDS}, got {returns!r}")
+        check_progress_signal(window, returns)
         self.window = window
         self.returns = returns
         self.absolute = absolute
@@ -170,7 +197,7 @@ class ERPCallback(TaskSelectionCallback):
         verbose: int = 0,
     ) -> None:
         super().__init__(window=window, returns=returns, absolute=absolute, verbose=verbose)
-        _check_policy(selection, temperature, epsilon)
+        check_selection(selection, temperature, epsilon)
         self.selection = selection
         self.temperature = temperature
         self.epsilon = epsilon
@@ -258,7 +285,7 @@ class _TeacherCallback(TaskSelectionCallback):
         super().__init__(window=5, returns=returns, verbose=verbose)  # the logged ERP is the paper's
         if window < 1:
             raise ValueError(f"window must be >= 1, got {window}")
-        _check_policy(selection, temperature, epsilon)
+        check_selection(selection, temperature, epsilon)
         self.teacher_window = window
         self.selection = selection
         self.temperature = temperature
@@ -314,8 +341,7 @@ class TSCLOnlineCallback(_TeacherCallback):
         verbose: int = 0,
     ) -> None:
         super().__init__(1, selection, temperature, epsilon, returns, absolute, verbose)
-        if not 0 < alpha <= 1:
-            raise ValueError(f"alpha must be in (0, 1], got {alpha}")
+        check_teacher_alpha(alpha)
         self.alpha = alpha
 
     def signal(self) -> np.ndarray:

@@ -1,0 +1,47 @@
+"""The checks of ``MultiTaskPPO``'s own settings, written once: the algorithm runs them when it is
+built, and the harness's config runs them before anything is built (naming the file and key)."""
+
+from __future__ import annotations
+
+
+def resolve_jumpstart(jumpstart_iterations: int | None, shared: bool) -> int:
+    """The jumpstart length: ``None`` is 20 (the paper), or 0 for a shared network (MTPPO has none).
+
+    :param jumpstart_iterations: iterations per task, or ``None`` for the default.
+    :param shared: the policy is one network for every task (``SharedMlpPolicy``).
+    :raises ValueError: negative, or non-zero for a shared network.
+    """
+    if jumpstart_iterations is None:
+        return 0 if shared else 20
+    if jumpstart_iterations < 0:
+        raise ValueError(f"jumpstart_iterations must be >= 0, got {jumpstart_iterations}")
+    if shared and jumpstart_iterations:
+        raise ValueError("SharedMlpPolicy trains every task every iteration: jumpstart_iterations must be 0")
+    return jumpstart_iterations
+
+
+def check_evaluation(eval_rollouts: int, eval_every: int) -> None:
+    """The main loop's evaluation settings.
+
+    :param eval_rollouts: rollouts per evaluated task.
+    :param eval_every: main-loop iterations between evaluations.
+    :raises ValueError: either below 1.
+    """
+    if eval_rollouts < 1:
+        raise ValueError(f"eval_rollouts must be >= 1, got {eval_rollouts}")
+    if eval_every < 1:
+        raise ValueError(f"eval_every must be >= 1, got {eval_every}")
+
+
+def check_batch_size(batch_size: int, n_steps: int, n_envs: int, task: int | str = "") -> None:
+    """A minibatch fits in one task's rollout.
+
+    :param batch_size: minibatch size.
+    :param n_steps: rollout steps per env.
+    :param n_envs: the task's envs.
+    :param task: the task, named in the message.
+    :raises ValueError: the minibatch is larger than the rollout.
+    """
+    if batch_size > n_steps * n_envs:
+        of = f" of task {task}" if task != "" else ""
+        raise ValueError(f"batch_size must be at most a rollout{of} (n_steps x n_envs = {n_steps * n_envs}), got {batch_size}")
