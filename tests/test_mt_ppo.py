@@ -1,3 +1,4 @@
+import copy
 import csv
 from types import SimpleNamespace
 
@@ -17,6 +18,7 @@ from sb3_erp import (
     ScriptedTaskCallback,
     StopTrainingOnEpisodes,
 )
+from sb3_erp.common.record import IterationRecord
 from sb3_erp.envs import make_reacher_tasks
 from sb3_erp.mt_ppo.task_selection import least_squares_slope
 
@@ -117,7 +119,8 @@ def test_erp_slope_and_selection():
     assert least_squares_slope(x, y) == pytest.approx(eq2) == pytest.approx(np.polyfit(x, y, 1)[0])
 
     def record(k, returns):
-        return {"iteration": k, "phase": "main", "return_norm": returns, "return": returns}
+        per_task = {"return_norm": returns, "return": returns, "erp": [None] * 3}
+        return IterationRecord(iteration=k, episodes=0, timesteps=0, phase="main", task=0, per_task=per_task)
 
     history = [record(k, [float(k), 2.0 * k, -float(k)]) for k in range(1, 8)]
     stub = SimpleNamespace(history=history, n_tasks=3, task_rng=np.random.default_rng(0))
@@ -125,7 +128,7 @@ def test_erp_slope_and_selection():
     erp = ERPCallback(window=5)
     erp.model = stub
     assert erp.erp() == pytest.approx([1.0, 2.0, -1.0])
-    erp._on_iteration_end(dict(history[-1]))
+    erp._on_iteration_end(copy.deepcopy(history[-1]))
     assert stub.requested == 1
     absolute = ERPCallback(window=5, absolute=True)
     absolute.model = stub

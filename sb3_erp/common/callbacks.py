@@ -18,6 +18,8 @@ from typing import Any, Protocol
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback, EventCallback, ProgressBarCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_erp.common.record import IterationRecord
+
 
 class MultiTaskModel(Protocol):
     """What these callbacks read of a multi-task algorithm (``sb3_erp.MultiTaskPPO``), named here
@@ -73,14 +75,14 @@ class MultiTaskCallback(BaseCallback):
 
     model: MultiTaskModel  # type: ignore[assignment]
 
-    def on_iteration_end(self, record: dict[str, Any]) -> bool:
+    def on_iteration_end(self, record: IterationRecord) -> bool:
         """Called by ``MultiTaskPPO`` after every iteration; returning ``False`` stops training.
 
         :param record: the iteration's record, which the callback may extend (e.g. with ERP values).
         """
         return self._on_iteration_end(record)
 
-    def _on_iteration_end(self, record: dict[str, Any]) -> bool:
+    def _on_iteration_end(self, record: IterationRecord) -> bool:
         return True
 
     def _on_step(self) -> bool:
@@ -101,7 +103,7 @@ class StopTrainingOnEpisodes(MultiTaskCallback):
             raise ValueError(f"max_episodes must be >= 1, got {max_episodes}")
         self.max_episodes = max_episodes
 
-    def _on_iteration_end(self, record: dict[str, Any]) -> bool:
+    def _on_iteration_end(self, record: IterationRecord) -> bool:
         if record["episodes"] >= self.max_episodes:
             if self.verbose:
                 print(f"Stopping training: {record['episodes']} episodes >= {self.max_episodes}")

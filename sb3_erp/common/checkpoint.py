@@ -29,6 +29,7 @@ import numpy as np
 import torch as th
 
 from sb3_erp.common.callbacks import MultiTaskCallback
+from sb3_erp.common.record import IterationRecord
 
 
 class CheckpointError(ValueError):
@@ -193,7 +194,7 @@ class CheckpointEvery(MultiTaskCallback):
         self.path = Path(path)
         self.every = every
 
-    def _on_iteration_end(self, record: dict[str, Any]) -> bool:
+    def _on_iteration_end(self, record: IterationRecord) -> bool:
         if record["iteration"] % self.every == 0:
             self.model.save_checkpoint(self.path)
         return True
@@ -230,7 +231,7 @@ class StopOnSignal(MultiTaskCallback):
         for sig in self.SIGNALS:
             self._previous[sig] = signal.signal(sig, self._handle)
 
-    def _on_iteration_end(self, record: dict[str, Any]) -> bool:
+    def _on_iteration_end(self, record: IterationRecord) -> bool:
         return self.received is None
 
     def _on_training_end(self) -> None:

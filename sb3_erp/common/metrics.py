@@ -26,6 +26,7 @@ import numpy as np
 
 from sb3_erp.common.callbacks import MultiTaskCallback
 from sb3_erp.common.checkpoint import atomic_save
+from sb3_erp.common.record import IterationRecord
 
 #: The reachers' metrics (the paper's), the columns of their ``metrics.csv`` files.
 METRICS = ("return", "distance", "path_deviation")
@@ -166,7 +167,7 @@ class MetricsCallback(MultiTaskCallback):
         self._writer.writerows(self._rows.row(record) for record in records)
         self._file.flush()
 
-    def _on_iteration_end(self, record: dict[str, Any]) -> bool:
+    def _on_iteration_end(self, record: IterationRecord) -> bool:
         assert self._writer is not None and self._rows is not None
         if not self._rows.success and has_success([record]):
             # The first success reported: the file gains its success columns (earlier rows rewritten once).

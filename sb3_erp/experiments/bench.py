@@ -24,6 +24,7 @@ import torch as th
 from threadpoolctl import threadpool_limits
 
 from sb3_erp.common.callbacks import MultiTaskCallback
+from sb3_erp.common.record import IterationRecord
 from sb3_erp.experiments.config import DEFAULT_CONFIG, load_config, policy_kwargs
 from sb3_erp.experiments.run import make_envs, make_selector, model_kwargs
 from sb3_erp.mt_ppo import MultiTaskPPO
@@ -36,7 +37,7 @@ class _StopAfter(MultiTaskCallback):
         super().__init__()
         self.iterations = iterations
 
-    def _on_iteration_end(self, record: dict[str, Any]) -> bool:
+    def _on_iteration_end(self, record: IterationRecord) -> bool:
         return record["iteration"] < self.iterations
 
 

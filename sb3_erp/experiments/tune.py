@@ -43,6 +43,7 @@ import numpy as np
 import yaml
 
 from sb3_erp.common.callbacks import MultiTaskCallback
+from sb3_erp.common.record import IterationRecord
 from sb3_erp.experiments.config import ConfigError, TrainConfig, load_config, validate
 
 ARCHITECTURES = {
@@ -107,7 +108,7 @@ class _Report(MultiTaskCallback):
         self.pruned = False
         self.best: dict[int, float] = {}
 
-    def _on_iteration_end(self, record: dict[str, Any]) -> bool:
+    def _on_iteration_end(self, record: IterationRecord) -> bool:
         for k, value in enumerate(record["return"]):
             if value is not None:
                 self.best[k] = max(value, self.best.get(k, -np.inf))

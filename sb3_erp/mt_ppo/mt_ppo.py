@@ -41,7 +41,7 @@ from sb3_erp.mt_ppo.fused.update import FusedPPOUpdate, PPOSettings, unsupported
 from sb3_erp.mt_ppo.inference import TaskInference
 from sb3_erp.mt_ppo.persistence import MultiTaskPersistence
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
-from sb3_erp.mt_ppo.record import JUMPSTART, MAIN, new_record
+from sb3_erp.mt_ppo.record import JUMPSTART, MAIN, IterationRecord, new_record
 from sb3_erp.mt_ppo.settings import check_batch_size, check_evaluation, resolve_jumpstart
 from sb3_erp.mt_ppo.shared import JointUpdate
 from sb3_erp.mt_ppo.task_envs import (
@@ -264,7 +264,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         for k, env in enumerate(self._task_envs):
             check_batch_size(batch_size, n_steps, env.num_envs, k)
         self.task_rng = np.random.default_rng(seed)
-        self.history: list[dict[str, Any]] = []
+        self.history: list[IterationRecord] = []
         self.iteration = 0
         self.num_episodes = 0
         self._bound_task: int | None = None
@@ -655,7 +655,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         actor = getattr(self.policy, "actor", None)  # a SharedMlpPolicy has none
         return self.batched_evaluation and self._use_fused() and bool(getattr(actor, "lateral", False))
 
-    def _run_iteration(self, callback: BaseCallback) -> dict[str, Any] | None:
+    def _run_iteration(self, callback: BaseCallback) -> IterationRecord | None:
         """One multi-task iteration; its record, or ``None`` if a callback stopped it midway."""
         if self.shared:
             return self._run_shared_iteration(callback)
@@ -681,7 +681,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         self.iteration += 1
         return new_record(self, phase, task, stats)
 
-    def _log_record(self, record: dict[str, Any]) -> None:
+    def _log_record(self, record: IterationRecord) -> None:
         self.logger.record("multitask/iteration", record["iteration"])
         self.logger.record("multitask/episodes", record["episodes"])
         self.logger.record("multitask/trained_task", -1 if record["task"] is None else record["task"])  # -1: all

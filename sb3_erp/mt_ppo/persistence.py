@@ -27,6 +27,7 @@ from sb3_erp.common.checkpoint import (
     write_checkpoint,
 )
 from sb3_erp.common.normalization import SETTINGS, NormalizationStatistics
+from sb3_erp.common.record import IterationRecord
 from sb3_erp.common.vec_env import VecEpisodeReturn, fast_statistics, get_env_state, set_env_state
 
 SelfPersistent = TypeVar("SelfPersistent", bound="MultiTaskPersistence")
@@ -266,7 +267,7 @@ class MultiTaskPersistence(PPO):
         ):
             data.pop(key, None)
         model.__dict__.update(data)
-        model.history = run_state["history"]
+        model.history = [IterationRecord.from_mapping(r) for r in run_state["history"]]
         model.__dict__.update(kwargs)
         task_rng = model.task_rng  # _setup_model reseeds everything from the seed: keep the saved state
         model._setup_model()
@@ -296,7 +297,7 @@ class MultiTaskPersistence(PPO):
         model.task_observation_spaces = data.get("task_observation_spaces", [model.task_observation_space] * model.n_tasks)
         layout = data.get("observation_layout")  # SB3's JSON made its pairs lists
         model.observation_layout = None if layout is None else {name: tuple(span) for name, span in layout.items()}
-        model.history = run_state["history"]
+        model.history = [IterationRecord.from_mapping(r) for r in run_state["history"]]
         model.__dict__.update(kwargs)
         # No training loop to continue: the policy is built on task 0 (predict names its task).
         model.action_space = model.task_action_spaces[0]

@@ -1,16 +1,17 @@
-"""The iteration record: what ``MultiTaskPPO.history`` holds for every iteration, and what every
-``MultiTaskCallback.on_iteration_end`` receives (a task selector adds each task's ERP to it)."""
+"""The iteration record of :class:`~sb3_erp.MultiTaskPPO` (the type is
+:class:`sb3_erp.common.record.IterationRecord`, which callbacks in ``common`` read too)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from typing import Any
 
-#: The two phases of Algorithm 1.
-JUMPSTART, MAIN = "jumpstart", "main"
+from sb3_erp.common.record import JUMPSTART, MAIN, IterationRecord
+
+__all__ = ["JUMPSTART", "MAIN", "IterationRecord", "new_record"]
 
 
-def new_record(model: Any, phase: str, task: int | None, stats: Sequence[dict[str, float | None] | None]) -> dict[str, Any]:
+def new_record(model: Any, phase: str, task: int | None, stats: Sequence[dict[str, float | None] | None]) -> IterationRecord:
     """The record of the iteration ``model`` has just completed.
 
     :param model: the algorithm, after its iteration count was advanced (its counters are read).
@@ -19,14 +20,5 @@ def new_record(model: Any, phase: str, task: int | None, stats: Sequence[dict[st
     :param stats: each task's episode statistics of the iteration, ``None`` where the task was
         not run.
     """
-    record: dict[str, Any] = {
-        "iteration": model.iteration,
-        "episodes": model.num_episodes,
-        "timesteps": model.num_timesteps,
-        "phase": phase,
-        "task": task,
-    }
-    for key in ("return", "return_norm", *model.episode_info_keys, "success_rate"):
-        record[key] = [s[key] if s is not None else None for s in stats]
-    record["erp"] = [None] * len(stats)
-    return record
+    metrics = ("return", "return_norm", *model.episode_info_keys, "success_rate")
+    return IterationRecord.from_stats(model.iteration, model.num_episodes, model.num_timesteps, phase, task, stats, metrics)

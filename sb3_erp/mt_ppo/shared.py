@@ -4,7 +4,6 @@ union of their buffers, as garage's and Meta-World's multi-task PPO baseline."""
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -14,7 +13,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.preprocessing import get_action_dim
 
 from sb3_erp.mt_ppo.fused.shared_update import FusedSharedUpdate
-from sb3_erp.mt_ppo.record import MAIN, new_record
+from sb3_erp.mt_ppo.record import MAIN, IterationRecord, new_record
 
 
 class JointUpdate(PPO):
@@ -24,7 +23,7 @@ class JointUpdate(PPO):
     _fused_shared: FusedSharedUpdate
     _fused_train: Callable[..., None]
 
-    def _run_shared_iteration(self, callback: BaseCallback) -> dict[str, Any] | None:
+    def _run_shared_iteration(self, callback: BaseCallback) -> IterationRecord | None:
         """MTPPO's iteration: a rollout of every task, then one PPO update on all of them."""
         self._requested_task = None
         stats: list[dict[str, float | None] | None] = [None] * self.n_tasks

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from sb3_erp.common.callbacks import MultiTaskCallback
+from sb3_erp.common.record import IterationRecord
 
 RETURN_KINDS = ("normalized", "raw")
 SELECTIONS = ("argmax", "softmax", "epsilon")
@@ -161,13 +162,13 @@ class TaskSelectionCallback(MultiTaskCallback):
             values.append(abs(slope) if self.absolute else slope)
         return values
 
-    def _on_iteration_end(self, record: dict[str, Any]) -> bool:
-        record["erp"] = self.erp()
-        if "task" not in record or record["task"] is not None:  # None: every task trained (MTPPO), no choice
+    def _on_iteration_end(self, record: IterationRecord) -> bool:
+        record.set_erp(self.erp())
+        if record["task"] is not None:  # None: every task trained (MTPPO), no choice
             self.model.request_task(self.select(record))
         return True
 
-    def select(self, record: dict[str, Any]) -> int:
+    def select(self, record: IterationRecord) -> int:
         """The next task to train, given the record of the iteration just finished (with ``erp``)."""
         raise NotImplementedError
 
@@ -202,7 +203,7 @@ class ERPCallback(TaskSelectionCallback):
         self.temperature = temperature
         self.epsilon = epsilon
 
-    def select(self, record: dict[str, Any]) -> int:
+    def select(self, record: IterationRecord) -> int:
         erp = record["erp"]
         missing = [task for task, value in enumerate(erp) if value is None]
         if missing:
@@ -222,7 +223,7 @@ class RandomTaskCallback(TaskSelectionCallback):
     def __init__(self, window: int = 5, returns: str = "normalized", verbose: int = 0) -> None:
         super().__init__(window=window, returns=returns, verbose=verbose)
 
-    def select(self, record: dict[str, Any]) -> int:
+    def select(self, record: IterationRecord) -> int:
         return int(self.model.task_rng.integers(self.model.n_tasks))
 
 
@@ -239,7 +240,7 @@ class ScriptedTaskCallback(TaskSelectionCallback):
             raise ValueError("tasks must not be empty")
         self.tasks = list(tasks)
 
-    def select(self, record: dict[str, Any]) -> int:
+    def select(self, record: IterationRecord) -> int:
         main_iterations_done = sum(r["phase"] == "main" for r in self.model.history)
         return self.tasks[main_iterations_done % len(self.tasks)]
 
@@ -256,7 +257,7 @@ class RoundRobinTaskCallback(TaskSelectionCallback):
     def __init__(self, window: int = 5, returns: str = "normalized", verbose: int = 0) -> None:
         super().__init__(window=window, returns=returns, verbose=verbose)
 
-    def select(self, record: dict[str, Any]) -> int:
+    def select(self, record: IterationRecord) -> int:
         return (record["task"] + 1) % self.model.n_tasks
 
 
@@ -297,7 +298,7 @@ class _TeacherCallback(TaskSelectionCallback):
         """The teacher's per-task progress signal after the last recorded iteration."""
         raise NotImplementedError
 
-    def select(self, record: dict[str, Any]) -> int:
+    def select(self, record: IterationRecord) -> int:
         values = self.signal()
         if self.teacher_absolute:
             values = np.abs(values)
