@@ -144,7 +144,7 @@ def test_rl_zoo3_trains_a_single_reacher(tmp_path):
 
 
 def test_report_evaluates_best_policies(protocol, tmp_path):
-    from sb3_erp.experiments.report import evaluate_best, write_policy_eval
+    from sb3_erp.experiments.policy_replay import evaluate_best, write_policy_eval
 
     run_dir = protocol / "erp-bpnn" / "seed0"
     mean_actions = evaluate_best(run_dir, None, deterministic=True, n_envs=2, per_env=1)
@@ -160,7 +160,8 @@ def test_report_evaluates_best_policies(protocol, tmp_path):
 
 
 def test_report_evaluates_final_policies(protocol, tmp_path):
-    from sb3_erp.experiments.report import evaluate_final, find_runs, write_final_eval
+    from sb3_erp.experiments.policy_replay import evaluate_final, write_final_eval
+    from sb3_erp.experiments.report import find_runs
 
     runs = find_runs(protocol)
     text = write_final_eval(runs, tmp_path, episodes=2)

@@ -269,28 +269,12 @@ def bench(
         result["batched_evaluation"] = True
     laterals = {k: v for k, v in (("lateral_sources", lateral_sources), ("lateral_rank", lateral_rank)) if v is not None}
     result.update(laterals)
-    ours = _Ours(
-        method,
-        config,
-        warmup=warmup,
-        tasks=tasks,
-        width=width,
-        batched_evaluation=batched_evaluation,
-        laterals=laterals,
-    )
+    scale = dict(warmup=warmup, tasks=tasks, width=width, batched_evaluation=batched_evaluation, laterals=laterals)
+    ours = _Ours(method, config, **scale)  # type: ignore[arg-type]
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     sides: dict[str, Any] = {"": ours}
     if unfused:
-        sides["unfused_"] = _Ours(
-            method,
-            config,
-            fused=False,
-            warmup=warmup,
-            tasks=tasks,
-            width=width,
-            batched_evaluation=batched_evaluation,
-            laterals=laterals,
-        )
+        sides["unfused_"] = _Ours(method, config, fused=False, **scale)  # type: ignore[arg-type]
     if naive:
         sides["naive_"] = _Naive(method, config, warmup=warmup, tasks=tasks, width=width)
     blocks = max(1, min(blocks, iterations))
@@ -301,15 +285,7 @@ def bench(
     for prefix, side in sides.items():
         result.update({f"{prefix}{k}": v for k, v in side.result().items()})
     if ours.model.uses_fused_path:
-        # The forward and update time against the arithmetic they do, and against numpy's float32
-        # matmul doing that arithmetic alone: how close the fused path is to its floor.
-        floor = arithmetic_floor(matmul_shapes(ours))
-        compute = result["forward_seconds_per_iteration"] + result["update_seconds_per_iteration"]
-        result.update(floor)
-        result["achieved_gflops"] = floor["matmul_gflop_per_iteration"] / compute
-        result["numpy_matmul_gflops"] = floor["matmul_gflop_per_iteration"] / floor["numpy_matmul_seconds_per_iteration"]
-        result["fraction_of_numpy_matmul"] = floor["numpy_matmul_seconds_per_iteration"] / compute
-        result["fraction_of_dispatch_matmul"] = floor["dispatch_matmul_seconds_per_iteration"] / compute
+        result.update(_floor_figures(ours, result))
     # Our side alone: its peak over the whole bench when nothing else ran in the process, else
     # the peak once it was built and warmed up (before the other sides were made).
     alone = len(sides) == 1
@@ -317,6 +293,20 @@ def bench(
     if naive:
         result["speedup"] = result["naive_seconds_per_iteration"] / result["seconds_per_iteration"]
     return result
+
+
+def _floor_figures(ours: _Ours, result: dict[str, Any]) -> dict[str, float]:
+    """The forward and update time against the arithmetic they do, and against numpy's float32
+    matmul doing that arithmetic alone: how close the fused path is to its floor."""
+    floor = arithmetic_floor(matmul_shapes(ours))
+    compute = result["forward_seconds_per_iteration"] + result["update_seconds_per_iteration"]
+    return {
+        **floor,
+        "achieved_gflops": floor["matmul_gflop_per_iteration"] / compute,
+        "numpy_matmul_gflops": floor["matmul_gflop_per_iteration"] / floor["numpy_matmul_seconds_per_iteration"],
+        "fraction_of_numpy_matmul": floor["numpy_matmul_seconds_per_iteration"] / compute,
+        "fraction_of_dispatch_matmul": floor["dispatch_matmul_seconds_per_iteration"] / compute,
+    }
 
 
 def main(

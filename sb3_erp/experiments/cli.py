@@ -222,10 +222,7 @@ def _metaworld(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sb3-erp", description="ERP-BPNN multi-task reinforcement learning on SB3")
-    commands = parser.add_subparsers(dest="command", required=True)
-
+def _add_train(commands: Any) -> None:
     train = commands.add_parser("train", help="train one method with one seed")
     train.add_argument("--method", default=None, help=f"top-level entry of the config (default: {DEFAULT_METHOD})")
     train.add_argument(
@@ -247,6 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("-v", "--verbose", type=int, default=0, help="1: print SB3's logs every iteration")
     train.set_defaults(func=_train)
 
+
+def _add_reproduce(commands: Any) -> None:
     rep = commands.add_parser("reproduce", help="every method x seed as separate processes, resumable")
     rep.add_argument("--methods", nargs="+", default=["erp-bpnn", "random-bpnn", "random-mlp"])
     rep.add_argument("--seeds", type=int, default=5, help="seeds 0 .. N-1 (default 5)")
@@ -262,6 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--cpus-per-run", type=float, default=1.0, help="with --backend ray: CPUs reserved per run (default 1)")
     rep.set_defaults(func=_reproduce)
 
+
+def _add_report(commands: Any) -> None:
     rpt = commands.add_parser("report", help="Table I, IQM table and Figures 4-6 from a folder of runs")
     rpt.add_argument("dir", nargs="+", help="folder(s) with <method>/seed<k>/metrics.csv (or records' metrics.csv.gz)")
     rpt.add_argument("--out", default=None, help="default: <dir>/report")
@@ -290,6 +291,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rpt.set_defaults(func=_report)
 
+
+def _add_record(commands: Any) -> None:
     rec = commands.add_parser("record", help="videos of a run's saved policies, one file per task (offscreen MuJoCo)")
     rec.add_argument("run", help="a run folder")
     rec.add_argument("--task", default="all", help="a task name, or all (default)")
@@ -302,6 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--size", type=int, default=320, help="frame size of the reachers in pixels (default 320)")
     rec.set_defaults(func=_record)
 
+
+def _add_tune(commands: Any) -> None:
     tn = commands.add_parser("tune", help="Optuna over MultiTaskPPO's hyperparameters (rl-zoo3's --optimize)")
     tn.add_argument("--method", default=DEFAULT_METHOD)
     tn.add_argument("--config", default=str(DEFAULT_CONFIG))
@@ -317,6 +322,8 @@ def build_parser() -> argparse.ArgumentParser:
     tn.add_argument("--out", default=None, help="the study's folder (default: runs/tune/<study name>)")
     tn.set_defaults(func=_tune)
 
+
+def _add_bench(commands: Any) -> None:
     bn = commands.add_parser("bench", help="seconds per iteration against the naive stock-SB3 loop (JSON last line)")
     bn.add_argument("--method", default="erp-bpnn")
     bn.add_argument("--config", default=str(DEFAULT_CONFIG), help="any shipped task set (default: the paper's reachers)")
@@ -335,6 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bn.set_defaults(func=_bench)
 
+
+def _add_metaworld(commands: Any) -> None:
     mw = commands.add_parser("metaworld", help="Meta-World's 50-episode evaluation of finished runs, tables and curves")
     mw.add_argument("dir", help="folder with <method>/seed<k>/ runs (or records with metaworld_eval.json)")
     mw.add_argument("--out", default=None, help="where metaworld.md and its figure go (default: DIR)")
@@ -342,6 +351,8 @@ def build_parser() -> argparse.ArgumentParser:
     mw.add_argument("--no-evaluate", action="store_true", help="only read the runs' metaworld_eval.json")
     mw.set_defaults(func=_metaworld)
 
+
+def _add_scaling(commands: Any) -> None:
     sc = commands.add_parser("scaling", help="bench over tasks x widths x methods: a table and a plot (resumable)")
     sc.add_argument("--out", default="docs/results/scaling", help="folder of scaling.jsonl/.md/.png")
     sc.add_argument("--tasks", type=int, nargs="+", default=[3, 10, 30, 50])
@@ -351,6 +362,13 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--warmup", type=int, default=1, help="untimed iterations per cell first (default 1)")
     sc.add_argument("--doc", default="docs/PERFORMANCE.md", help="Markdown file with scaling markers ('' for none)")
     sc.set_defaults(func=_scaling)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sb3-erp", description="ERP-BPNN multi-task reinforcement learning on SB3")
+    commands = parser.add_subparsers(dest="command", required=True)
+    for add in (_add_train, _add_reproduce, _add_report, _add_record, _add_tune, _add_bench, _add_metaworld, _add_scaling):
+        add(commands)
     return parser
 
 

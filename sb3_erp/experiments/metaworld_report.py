@@ -21,7 +21,9 @@ from typing import Any
 import numpy as np
 
 from sb3_erp.common.metrics import read_metrics
-from sb3_erp.experiments.report import _pyplot, _save, find_runs, metrics_file
+from sb3_erp.experiments.figures import pyplot as _pyplot
+from sb3_erp.experiments.figures import save_figure as _save
+from sb3_erp.experiments.report import find_runs, metrics_file
 from sb3_erp.experiments.stats import iqm_interval, sample_std
 
 EVAL_FILE = "metaworld_eval.json"

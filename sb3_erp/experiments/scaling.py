@@ -94,7 +94,7 @@ def table(results: list[dict[str, Any]]) -> str:
 
 def plot(results: list[dict[str, Any]], path: Path) -> None:
     """Milliseconds per task against tasks, a line per method and width (log scales)."""
-    from sb3_erp.experiments.report import _pyplot
+    from sb3_erp.experiments.figures import pyplot as _pyplot
 
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.5))

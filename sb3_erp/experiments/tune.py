@@ -224,17 +224,13 @@ def tune(
     orphans = _fail_orphans(study)
     if orphans:
         print(f"tune: {orphans} trial(s) of a process that is gone marked failed")
-    workers = []
+    workers: list[subprocess.Popen[bytes]] = []
     if jobs > 1:
         share = [trials // jobs + (1 if j < trials % jobs else 0) for j in range(jobs)]
         trials = share[0]
-        for j, n in enumerate(share[1:], start=1):
-            cmd = [sys.executable, "-m", "sb3_erp.experiments.cli", "tune", "--method", method, "--config", str(config)]
-            cmd += ["--trials", str(n), "--out", str(out), "--study-name", study_name, "--sampler", sampler]
-            cmd += ["--pruner", pruner, "--seed", str(seed + j), "--jobs", "1"]
-            cmd += ["--storage", storage or str(out / "study.journal")]
-            cmd += ["--episodes", str(episodes)] if episodes else []
-            workers.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL))
+        common = dict(method=method, config=config, out=out, study_name=study_name, sampler=sampler, pruner=pruner)
+        common.update(storage=storage or str(out / "study.journal"), episodes=episodes)
+        workers = [_worker(trials=n, seed=seed + j, **common) for j, n in enumerate(share[1:], start=1)]
 
     def objective(trial: Any) -> float:
         from sb3_erp.experiments.run_folder import _process_start
@@ -257,6 +253,26 @@ def tune(
         worker.wait()
     write_results(study, base, method, out, budget)
     return study
+
+
+def _worker(
+    method: str,
+    config: str | Path,
+    trials: int,
+    out: Path,
+    study_name: str,
+    sampler: str,
+    pruner: str,
+    seed: int,
+    storage: str,
+    episodes: int | None,
+) -> subprocess.Popen[bytes]:
+    """A ``tune`` process running ``trials`` more trials of the same study (``--jobs``' others)."""
+    cmd = [sys.executable, "-m", "sb3_erp.experiments.cli", "tune", "--method", method, "--config", str(config)]
+    cmd += ["--trials", str(trials), "--out", str(out), "--study-name", study_name, "--sampler", sampler]
+    cmd += ["--pruner", pruner, "--seed", str(seed), "--jobs", "1", "--storage", storage]
+    cmd += ["--episodes", str(episodes)] if episodes else []
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
 
 
 def write_results(study: Any, base: TrainConfig, method: str, out: Path, budget: dict[str, int | None] | None = None) -> None:
