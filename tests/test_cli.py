@@ -16,24 +16,28 @@ def run(cmd, **kwargs):
     return result
 
 
-@pytest.fixture(scope="module")
-def protocol(tmp_path_factory):
-    root = tmp_path_factory.mktemp("protocol")
-    config = tiny_config(root)
-    cmd = [
+def _reproduce(config, out, *extra):
+    """``sb3-erp reproduce`` of two seeds of every method of ``config`` into ``out``."""
+    return [
         sys.executable,
         "-m",
         "sb3_erp.experiments.cli",
         "reproduce",
         "--seeds",
         "2",
-        "--jobs",
-        "2",
         "--config",
         str(config),
         "--out",
-        str(root / "runs"),
+        str(out),
+        *extra,
     ]
+
+
+@pytest.fixture(scope="module")
+def protocol(tmp_path_factory):
+    root = tmp_path_factory.mktemp("protocol")
+    config = tiny_config(root)
+    cmd = _reproduce(config, root / "runs", "--jobs", "2")
     first = run(cmd)
     assert "0 of 6 runs already finished, 6 to run" in first.stdout
     again = run(cmd)
@@ -65,19 +69,7 @@ def test_reproduce_resumes_unfinished_runs(protocol, tmp_path):
     before = (run_dir / "metrics.csv").read_bytes()
     (run_dir / "final_model.zip").unlink()
     config = tiny_config(tmp_path)
-    cmd = [
-        sys.executable,
-        "-m",
-        "sb3_erp.experiments.cli",
-        "reproduce",
-        "--seeds",
-        "2",
-        "--config",
-        str(config),
-        "--out",
-        str(runs),
-    ]
-    result = run(cmd)
+    result = run(_reproduce(config, runs))
     assert "5 of 6 runs already finished, 1 to run" in result.stdout
     assert (run_dir / "final_model.zip").is_file() and (run_dir / "metrics.csv").read_bytes() == before
     from sb3_erp.experiments.run_folder import run_command

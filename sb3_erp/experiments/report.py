@@ -320,6 +320,11 @@ def write_paper_gap(tables: dict[str, list[dict[str, Any]]], out: Path) -> str |
     return text
 
 
+def _header(columns: list[str]) -> list[str]:
+    """A Markdown table's header rows: metric, episodes, then ``columns``."""
+    return ["| metric | episodes | " + " | ".join(columns) + " |", "|---" * (2 + len(columns)) + "|"]
+
+
 def write_iqm(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], list[dict[str, Any]]], out: Path) -> str:
     """``iqm.md``: rliable's IQM over every run x task score (each task's best so far at the
     threshold, the paper's scale) with its 95% stratified-bootstrap interval, per method."""
@@ -327,8 +332,7 @@ def write_iqm(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], l
         "IQM over run x task scores (each task's best so far at the threshold; rliable), 95% stratified-bootstrap "
         "interval over runs, n runs.",
         "",
-        "| metric | episodes | " + " | ".join(runs) + " |",
-        "|---" * (2 + len(runs)) + "|",
+        *_header(list(runs)),
     ]
     for metric in METRICS:
         for threshold in THRESHOLDS:
@@ -366,8 +370,7 @@ def write_improvement(
         "(X minus baseline, the paper's scale; better is higher for the return, lower for distances) and the exact "
         "two-sided sign-flip test's p.",
         "",
-        "| metric | episodes | " + " | ".join(others) + " |",
-        "|---" * (2 + len(others)) + "|",
+        *_header(others),
     ]
     for metric in METRICS:
         sign = 1.0 if HIGHER_IS_BETTER[metric] else -1.0  # rliable ranks higher as better
