@@ -54,3 +54,25 @@ def test_sign_test_exact_values():
     assert sign_test([1] * 5, [0] * 5) == pytest.approx(2 / 32)  # 5 of 5 wins, two-sided
     assert sign_test([1, 1, 1, 0], [0, 0, 0, 1]) == pytest.approx(2 * 5 / 16)  # 3 wins of 4
     assert sign_test([1, 1], [1, 1]) == 1.0
+
+
+def test_metaworld_comparisons_pair_methods_on_their_shared_seeds():
+    from sb3_erp.experiments.metaworld_report import comparisons
+
+    def run(a, b):
+        return {"success": {"t1": a, "t2": b}, "mean_success": (a + b) / 2}
+
+    results = {
+        "x": {0: run(1.0, 1.0), 1: run(1.0, 0.5), 2: run(1.0, 1.0)},
+        "y": {0: run(0.0, 0.5), 1: run(0.5, 0.5), 3: run(0.0, 0.0)},
+    }
+    lines = comparisons(results, ["t1", "t2"])
+    row_x = next(line for line in lines if line.startswith("| x |"))
+    # P(x > y) over run x task scores: x never loses a pairing and wins most; on the shared seeds
+    # 0 and 1 the paired differences are +75 and +25 points: every sign flip but the identity
+    # and its mirror gives a smaller |mean|, so p = 2/4.
+    assert "; +50.0, p 0.50 (n=2)" in row_x
+    p = float(row_x.split("|")[3].split()[0])
+    assert p > 0.5
+    row_y = next(line for line in lines if line.startswith("| y |"))
+    assert "; -50.0, p 0.50 (n=2)" in row_y and float(row_y.split("|")[2].split()[0]) == pytest.approx(1 - p)

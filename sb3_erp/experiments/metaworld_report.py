@@ -24,7 +24,7 @@ from sb3_erp.common.metrics import read_metrics
 from sb3_erp.experiments.figures import pyplot as _pyplot
 from sb3_erp.experiments.figures import save_figure as _save
 from sb3_erp.experiments.report import find_runs, metrics_file
-from sb3_erp.experiments.stats import iqm_interval, sample_std
+from sb3_erp.experiments.stats import iqm_interval, paired_permutation_test, probability_of_improvement, sample_std
 
 EVAL_FILE = "metaworld_eval.json"
 ORDER = ("erp-bpnn", "random-bpnn", "random-mlp", "mtppo")
@@ -94,6 +94,42 @@ def _cells(by_seed: dict[int, dict[str, Any]], names: Sequence[str]) -> tuple[st
     return f"{means.mean():.1f} ± {sample_std(means):.1f}", f"{point:.1f} [{lo:.1f}, {hi:.1f}]"
 
 
+def comparisons(results: dict[str, dict[int, dict[str, Any]]], names: Sequence[str]) -> list[str]:
+    """Every pair of methods: rliable's P(row > column) over run x task success scores with its
+    95% stratified-bootstrap interval, and on the seeds both ran the mean paired difference of the
+    mean success over tasks with the exact two-sided sign-flip test's p (Markdown lines)."""
+    methods = list(results)
+    lines = [
+        "P(row > column) over run x task success scores (rliable; 95% stratified-bootstrap interval; above 0.5: "
+        "row better); then, on the seeds both ran, the mean paired difference of the mean success over tasks "
+        "(row minus column, points) and the exact two-sided sign-flip test's p, n shared seeds.",
+        "",
+        "| row \\ column | " + " | ".join(methods) + " |",
+        "|---" * (1 + len(methods)) + "|",
+    ]
+
+    def scores(method: str, seeds: Sequence[int] | None = None) -> np.ndarray:
+        runs = [results[method][s] for s in (seeds if seeds is not None else sorted(results[method]))]
+        return 100 * np.array([[r["success"][n] for n in names] for r in runs], dtype=np.float64)
+
+    for row in methods:
+        cells = []
+        for column in methods:
+            if row == column:
+                cells.append("")
+                continue
+            p, lo, hi = probability_of_improvement(scores(row), scores(column))
+            shared = sorted(set(results[row]) & set(results[column]))
+            a = [100 * results[row][s]["mean_success"] for s in shared]
+            b = [100 * results[column][s]["mean_success"] for s in shared]
+            paired = ""
+            if shared:
+                paired = f"; {np.mean(np.subtract(a, b)):+.1f}, p {paired_permutation_test(a, b):.2f} (n={len(shared)})"
+            cells.append(f"{p:.2f} [{lo:.2f}, {hi:.2f}]{paired}")
+        lines.append(f"| {row} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def success_curves(rows: list[dict[str, Any]], names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     """Timesteps and the mean over tasks of each task's latest recorded success rate (training
     rollouts and evaluations, sampled actions), from the first row where every task has one."""
@@ -151,6 +187,8 @@ def write_metaworld_report(root: str | Path, out: str | Path | None = None, eval
         lines.append(
             f"| {method} | {len(by_seed)} | " + " | ".join(per_task) + f" | {mean_cell} | {iqm_cell} | {wall} | {share} |"
         )
+    if len(results) > 1:
+        lines += ["", *comparisons(results, names)]
     lines += ["", "Per seed (mean success over tasks, %; steps, all tasks):", ""]
     for method, by_seed in results.items():
         cells = ", ".join(f"seed {s}: {100 * r['mean_success']:.0f} ({r['timesteps']:,})" for s, r in sorted(by_seed.items()))

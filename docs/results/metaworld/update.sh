@@ -12,4 +12,4 @@ for run in "$1"/*/seed*; do
   [ -f "$run/metaworld_eval.json" ] || continue
   cp "$run/metaworld_eval.json" "$here/runs/$(basename "$(dirname "$run")")/$(basename "$run")/"
 done
-python -m sb3_erp.cli metaworld "$here/runs" --out "$here" --no-evaluate
+python -m sb3_erp.experiments.cli metaworld "$here/runs" --out "$here" --no-evaluate
