@@ -49,3 +49,13 @@ mtppo:                       # one shared network, one-hot task id, every task e
   <<: *base
   policy: 'SharedMlpPolicy'
   jumpstart_iterations: 0
+
+# The controlled study (docs/METAWORLD.md): {ERP, random} x {BPNN, independent MLP}, ERP-BPNN on
+# raw returns, and MTPPO, 10 seeds each, paired by seed (docs/results/sweep_metaworld.txt).
+erp-mlp:                     # ERP's choice without laterals: against random-mlp, the schedule's effect
+  <<: *base
+  policy: 'IndependentMlpPolicy'
+
+erp-bpnn-raw:                # ERP on raw returns: against erp-bpnn, the normalised signal's effect
+  <<: *base
+  erp_returns: raw
