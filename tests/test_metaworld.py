@@ -209,11 +209,14 @@ def test_report_reads_evaluations_and_aggregates_over_seeds(tmp_path):
             )
     text = write_metaworld_report(tmp_path, evaluate=False)
     erp = next(line for line in text.splitlines() if line.startswith("| erp-bpnn |"))
-    # a: 50%, b: 100% over seeds; mean over tasks per seed 75, 50, 100 -> mean 75.0, std 20.4, IQM 75.0.
-    assert erp.startswith("| erp-bpnn | 3 | 50 | 100 | 75.0 ± 20.4 | 75.0 [")
+    # a: 50%, b: 100% over seeds; mean over tasks per seed 75, 50, 100 -> mean 75.0, sample std 25.0;
+    # rliable's IQM over the 6 run x task scores 0, 50, 100, 100, 100, 100: the middle four, 87.5.
+    assert erp.startswith("| erp-bpnn | 3 | 50 | 100 | 75.0 ± 25.0 | 87.5 [")
     # 3 iterations of a 4 x 500-step training rollout in 8,000 steps (the last evaluated b too): 75%.
     assert erp.endswith("| 1.0 | 75 |")
-    assert "| mtppo | 1 | 0 | 50 | 25.0 ± 0.0 | 25.0 [25.0, 25.0] | 1.0 | 100 |" in text
+    assert "| mtppo | 1 | 0 | 50 | 25.0 ± n/a | 25.0 [25.0, 25.0] | 1.0 | 100 |" in text
+    # Every pair compared: P(erp-bpnn > mtppo) from the run x task scores; no shared seed but 0.
+    assert "| erp-bpnn |  | " in text and "(n=1)" in text
     assert (tmp_path / "fig_metaworld_success.png").is_file()
     rows = [
         {"timesteps": 2000.0, "a/success_rate": 0.0, "b/success_rate": None},

@@ -91,7 +91,8 @@ def _cells(by_seed: dict[int, dict[str, Any]], names: Sequence[str]) -> tuple[st
     means = 100 * np.array([r["mean_success"] for r in by_seed.values()], dtype=np.float64)
     scores = 100 * np.array([[r["success"][n] for n in names] for r in by_seed.values()], dtype=np.float64)
     point, lo, hi = iqm_interval(scores)
-    return f"{means.mean():.1f} ± {sample_std(means):.1f}", f"{point:.1f} [{lo:.1f}, {hi:.1f}]"
+    spread = f"{sample_std(means):.1f}" if len(means) > 1 else "n/a"  # one seed: no spread
+    return f"{means.mean():.1f} ± {spread}", f"{point:.1f} [{lo:.1f}, {hi:.1f}]"
 
 
 def comparisons(results: dict[str, dict[int, dict[str, Any]]], names: Sequence[str]) -> list[str]:
