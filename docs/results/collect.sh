@@ -22,10 +22,10 @@ done
 if [ -n "${SKIP_REPORT:-}" ]; then
   exit 0
 elif [ -n "$code" ]; then
-  cp "$code_root/sb3_erp/report.py" "$code/sb3_erp/report_now.py"
+  cp "$code_root/sb3_erp/experiments/report.py" "$code/sb3_erp/report_now.py"
   # From inside $code, so that its sb3_erp (not this checkout's) is the one imported.
   cd "$code" && PYTHONPATH="$code" python -c "import sys; from sb3_erp.report_now import report; report(sys.argv[1], sys.argv[2], finished_only=True)" "$runs" "$here"
 else
   # shellcheck disable=SC2086
-  python -m sb3_erp.cli report "$runs" --out "$here" --finished-only --evaluate-policies ${REPORT_ARGS:-}
+  python -m sb3_erp.experiments.cli report "$runs" --out "$here" --finished-only --evaluate-policies ${REPORT_ARGS:-}
 fi

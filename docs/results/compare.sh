@@ -11,4 +11,4 @@ mkdir -p "$dest/baselines"
 for m in erp-bpnn random-bpnn; do
   rm -rf "$dest/baselines/$m"; ln -s "../../runs/$m" "$dest/baselines/$m"
 done
-python -m sb3_erp.cli report "$dest/baselines" "$dest/runs" --out "$dest" --finished-only --reading all --baseline random-bpnn
+python -m sb3_erp.experiments.cli report "$dest/baselines" "$dest/runs" --out "$dest" --finished-only --reading all --baseline random-bpnn
