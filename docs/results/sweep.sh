@@ -4,15 +4,17 @@
 # checkpoint is resumed, and each finished run's small record is copied into docs/results and
 # committed on its own.
 #   bash docs/results/sweep.sh LIST RUNS_DIR [CODE_DIR]
-# LIST: lines "CONFIG METHOD SEED RECORD_DIR" (RECORD_DIR relative to the repository root, e.g.
-# docs/results/runs); CODE_DIR: a checkout to import sb3_erp from (a frozen copy, so that editing
-# this one does not change a run under way; default: this checkout).
+# LIST: lines "CONFIG METHOD SEED RECORD_DIR [metaworld-eval]" (RECORD_DIR relative to the
+# repository root, e.g. docs/results/runs; metaworld-eval: Meta-World's 50-episode evaluation of
+# the final model goes into the record too, as metaworld_eval.json); CODE_DIR: a checkout to
+# import sb3_erp from (a frozen copy, so that editing this one does not change a run under way;
+# default: this checkout).
 set -euo pipefail
 here=$(cd "$(dirname "$0")/../.." && pwd)
 list=$1
 runs=$(mkdir -p "$2" && cd "$2" && pwd)
 code=${3:-$here}
-while read -r config method seed record; do
+while read -r config method seed record extra; do
   [ -z "$config" ] || [ "${config:0:1}" = "#" ] && continue
   dest="$here/$record/$method/seed$seed"
   if [ "$(cat "$dest/STATUS" 2>/dev/null)" = "finished" ]; then continue; fi
@@ -28,6 +30,10 @@ while read -r config method seed record; do
   mkdir -p "$dest"
   gzip -9 -c "$out/metrics.csv" > "$dest/metrics.csv.gz"
   cp "$out/config.yml" "$out/run_info.json" "$dest/"
+  if [ "${extra:-}" = "metaworld-eval" ]; then
+    (cd "$code" && PYTHONPATH="$code" python -c "import sys, pathlib; from sb3_erp.experiments.metaworld_report import evaluate_run; evaluate_run(pathlib.Path(sys.argv[1]))" "$out")
+    cp "$out/metaworld_eval.json" "$dest/"
+  fi
   echo finished > "$dest/STATUS"
   for _ in 1 2 3 4 5 6 7 8 9 10; do
     if (cd "$here" && git add "$dest" && git commit -q -m "Protocol record: $method seed $seed ($record)" -- "$dest"); then break; fi
