@@ -157,7 +157,9 @@ def test_ids_everywhere():
     venv = make_task_vec_env("Meta-World/window-open-v3", 2, seed=0)
     assert venv.observation_space.shape == (39,)
     assert mw.task_names("MT10")[:2] == ["reach-v3", "push-v3"] and len(mw.task_names("MT50")) == 50
-    config = validate({"envs": ["Meta-World/MT10"], "policy": "SharedMlpPolicy", "jumpstart_iterations": 0})
+    config = validate(
+        {"envs": ["Meta-World/MT10"], "policy": "SharedMlpPolicy", "jumpstart_iterations": 0, "n_timesteps": 10**6}
+    )
     assert config.envs == ["Meta-World/" + n for n in mw.task_names("MT10")]
     with pytest.raises(ConfigError, match=r"reach-v2.*did you mean 'reach-v3'"):
         validate({"envs": ["Meta-World/reach-v2"]})
