@@ -387,3 +387,32 @@ def test_layouts_over_their_budget_say_so_once(batched):
     assert len(budget) == (0 if batched else 1)
     if not batched:
         assert "batched_evaluation=True" in str(budget[0].message)
+
+
+@pytest.mark.parametrize("fused", [True, False])
+@pytest.mark.parametrize("batched_evaluation", [False, True])
+def test_callbacks_see_the_algorithms_last_observations_advance_at_every_step(fused, batched_evaluation):
+    """As in SB3's collect_rollouts, at a step's on_step the algorithm's _last_obs (the trained
+    task's) or the task's slot (an evaluated one) holds the previous step's new_obs."""
+
+    class Watch(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.previous, self.seen = {}, 0
+
+        def _on_step(self):
+            env = self.locals["env"]
+            task = next(k for k, e in enumerate(self.model.task_envs) if e is env)
+            current = self.model._last_obs if self.model.active_task == task else self.model._slots[task].last_obs
+            if task in self.previous and self.locals["n_steps"] > 0:
+                np.testing.assert_array_equal(current, self.previous[task])
+                self.seen += 1
+            self.previous[task] = self.locals["new_obs"].copy()
+            return True
+
+    envs = make_reacher_tasks(n_envs=2, seed=0)
+    model = MultiTaskPPO("BPNNPolicy", envs, jumpstart_iterations=1, n_steps=10, batch_size=20, seed=0, fused=fused)
+    model.batched_evaluation = batched_evaluation
+    watch = Watch()
+    model.learn(10**9, callback=[ERPCallback(window=2), StopAfter(5), watch])
+    assert watch.seen == 9 * 9  # 3 jumpstart rollouts, then 2 main iterations of 3: 10 steps each, the first skipped

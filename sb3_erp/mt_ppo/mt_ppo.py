@@ -36,7 +36,7 @@ from sb3_erp.common.vec_env import (
 )
 from sb3_erp.envs import TASK_SEED_STRIDE
 from sb3_erp.mt_ppo.fused import shared_update as fused_shared
-from sb3_erp.mt_ppo.fused.rollout import FusedRollout, TaskStream
+from sb3_erp.mt_ppo.fused.rollout import FusedRollout
 from sb3_erp.mt_ppo.fused.update import FusedPPOUpdate, PPOSettings, unsupported_reason
 from sb3_erp.mt_ppo.inference import TaskInference
 from sb3_erp.mt_ppo.persistence import MultiTaskPersistence
@@ -68,6 +68,53 @@ class _TaskSlot:
     last_episode_starts: np.ndarray | None = None
     ep_info_buffer: deque = field(default_factory=deque)
     ep_success_buffer: deque = field(default_factory=deque)
+
+
+class _SlotStream:
+    """A task's slot as a :class:`TaskStream`: what a fused rollout advances is the slot's."""
+
+    def __init__(self, slot: _TaskSlot, record_episodes: Callable[[list[dict[str, Any]], np.ndarray], None]) -> None:
+        self.slot, self.env, self.rollout_buffer, self.record_episodes = slot, slot.env, slot.rollout_buffer, record_episodes
+
+    @property
+    def last_obs(self) -> Any:
+        return self.slot.last_obs
+
+    @last_obs.setter
+    def last_obs(self, value: Any) -> None:
+        self.slot.last_obs = value
+
+    @property
+    def last_episode_starts(self) -> Any:
+        return self.slot.last_episode_starts
+
+    @last_episode_starts.setter
+    def last_episode_starts(self, value: Any) -> None:
+        self.slot.last_episode_starts = value
+
+
+class _BoundStream:
+    """The task in context as a :class:`TaskStream`: its state is the algorithm's SB3 attributes."""
+
+    def __init__(self, algorithm: MultiTaskPPO, env: VecEnv, rollout_buffer: RolloutBuffer) -> None:
+        self.algorithm, self.env, self.rollout_buffer = algorithm, env, rollout_buffer
+        self.record_episodes = algorithm._update_info_buffer
+
+    @property
+    def last_obs(self) -> Any:
+        return self.algorithm._last_obs
+
+    @last_obs.setter
+    def last_obs(self, value: Any) -> None:
+        self.algorithm._last_obs = value
+
+    @property
+    def last_episode_starts(self) -> Any:
+        return self.algorithm._last_episode_starts
+
+    @last_episode_starts.setter
+    def last_episode_starts(self, value: Any) -> None:
+        self.algorithm._last_episode_starts = value
 
 
 class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
@@ -391,11 +438,8 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         """
         if not self._use_fused():
             return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
-        stream = TaskStream(env, rollout_buffer, self._last_obs, self._last_episode_starts, self._update_info_buffer)
-        try:
-            return self._fused_rollout.collect(self, stream, callback, n_rollout_steps, self.batched_evaluation)
-        finally:
-            self._last_obs, self._last_episode_starts = stream.last_obs, stream.last_episode_starts
+        stream = _BoundStream(self, env, rollout_buffer)
+        return self._fused_rollout.collect(self, stream, callback, n_rollout_steps, self.batched_evaluation)
 
     # --- tasks -----------------------------------------------------------------------------
 
@@ -633,20 +677,10 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         slots = [self._slots[task] for task in tasks]
         results: list[tuple[list[dict[str, Any]], list[float]]] = [([], []) for _ in tasks]
         streams = [
-            TaskStream(
-                slot.env,
-                slot.rollout_buffer,
-                slot.last_obs,
-                slot.last_episode_starts,
-                partial(self._record_episodes, slot.ep_info_buffer, slot.ep_success_buffer, *result),
-            )
+            _SlotStream(slot, partial(self._record_episodes, slot.ep_info_buffer, slot.ep_success_buffer, *result))
             for slot, result in zip(slots, results)
         ]
-        try:
-            finished = self._fused_rollout.collect_lockstep(self, tasks, streams, callback, self.n_steps, self.eval_rollouts)
-        finally:
-            for slot, stream in zip(slots, streams):
-                slot.last_obs, slot.last_episode_starts = stream.last_obs, stream.last_episode_starts
+        finished = self._fused_rollout.collect_lockstep(self, tasks, streams, callback, self.n_steps, self.eval_rollouts)
         return [self._episode_stats(*r) for r in results] if finished else None
 
     def _batches_evaluation(self) -> bool:

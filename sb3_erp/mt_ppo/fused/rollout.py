@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import torch as th
@@ -111,23 +111,23 @@ def _bootstrap_truncated(
         rewards[truncated] += gamma * dense_forward(weights, biases, terminal)[1, :, 0]
 
 
-@dataclass
-class TaskStream:
-    """One task's rollout state, passed to :class:`FusedRollout` explicitly and advanced in place.
+class TaskStream(Protocol):
+    """One task's rollout state as the fused rollouts read and advance it: a view on where the
+    algorithm keeps it (its own attributes for the task it is training, a task's slot for the
+    others), so that what a rollout advances is there at every step, as in SB3's own.
 
-    :param env: the task's env.
-    :param rollout_buffer: the task's buffer, filled by the rollout.
-    :param last_obs: the observations the next step acts on (SB3's ``_last_obs``).
-    :param last_episode_starts: whether each env's last step began an episode.
-    :param record_episodes: called with each step's ``infos`` and ``dones`` (after the callbacks),
-        to record the task's finished episodes (SB3's ``_update_info_buffer``).
+    ``env``: the task's env; ``rollout_buffer``: its buffer, filled by the rollout; ``last_obs``:
+    the observations the next step acts on (SB3's ``_last_obs``); ``last_episode_starts``: whether
+    each env's last step began an episode; ``record_episodes(infos, dones)``: called after the
+    callbacks at every step, to record the task's finished episodes (SB3's ``_update_info_buffer``).
     """
 
     env: VecEnv
     rollout_buffer: RolloutBuffer
     last_obs: Any
     last_episode_starts: Any
-    record_episodes: Callable[[list[dict[str, Any]], np.ndarray], None]
+
+    def record_episodes(self, infos: list[dict[str, Any]], dones: np.ndarray) -> None: ...
 
 
 @dataclass
