@@ -6,7 +6,6 @@ import warnings
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from functools import partial
 from typing import Any, ClassVar, TypeVar
 
@@ -54,67 +53,9 @@ from sb3_erp.mt_ppo.task_envs import (
     wrap_task_env,
 )
 from sb3_erp.mt_ppo.task_selection import ERPCallback, TaskSelectionCallback
+from sb3_erp.mt_ppo.task_state import BoundStream, SlotStream, TaskSlot
 
 SelfMultiTaskPPO = TypeVar("SelfMultiTaskPPO", bound="MultiTaskPPO")
-
-
-@dataclass
-class _TaskSlot:
-    """One task's training state: the only place it is kept (``task_context`` lends it to SB3's attributes for a call)."""
-
-    env: VecEnv
-    rollout_buffer: RolloutBuffer
-    last_obs: np.ndarray | None = None
-    last_episode_starts: np.ndarray | None = None
-    ep_info_buffer: deque = field(default_factory=deque)
-    ep_success_buffer: deque = field(default_factory=deque)
-
-
-class _SlotStream:
-    """A task's slot as a :class:`TaskStream`: what a fused rollout advances is the slot's."""
-
-    def __init__(self, slot: _TaskSlot, record_episodes: Callable[[list[dict[str, Any]], np.ndarray], None]) -> None:
-        self.slot, self.env, self.rollout_buffer, self.record_episodes = slot, slot.env, slot.rollout_buffer, record_episodes
-
-    @property
-    def last_obs(self) -> Any:
-        return self.slot.last_obs
-
-    @last_obs.setter
-    def last_obs(self, value: Any) -> None:
-        self.slot.last_obs = value
-
-    @property
-    def last_episode_starts(self) -> Any:
-        return self.slot.last_episode_starts
-
-    @last_episode_starts.setter
-    def last_episode_starts(self, value: Any) -> None:
-        self.slot.last_episode_starts = value
-
-
-class _BoundStream:
-    """The task in context as a :class:`TaskStream`: its state is the algorithm's SB3 attributes."""
-
-    def __init__(self, algorithm: MultiTaskPPO, env: VecEnv, rollout_buffer: RolloutBuffer) -> None:
-        self.algorithm, self.env, self.rollout_buffer = algorithm, env, rollout_buffer
-        self.record_episodes = algorithm._update_info_buffer
-
-    @property
-    def last_obs(self) -> Any:
-        return self.algorithm._last_obs
-
-    @last_obs.setter
-    def last_obs(self, value: Any) -> None:
-        self.algorithm._last_obs = value
-
-    @property
-    def last_episode_starts(self) -> Any:
-        return self.algorithm._last_episode_starts
-
-    @last_episode_starts.setter
-    def last_episode_starts(self, value: Any) -> None:
-        self.algorithm._last_episode_starts = value
 
 
 class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
@@ -318,7 +259,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         self._requested_task: int | None = None
         self._iteration_episodes: list[dict[str, Any]] = []
         self._iteration_successes: list[float] = []
-        self._slots: list[_TaskSlot] = []
+        self._slots: list[TaskSlot] = []
         super().__init__(
             policy,
             self._task_envs[0] if self._task_envs else None,  # type: ignore[arg-type]
@@ -361,7 +302,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
                     **self.rollout_buffer_kwargs,
                 )
             )
-            self._slots.append(_TaskSlot(env=env, rollout_buffer=buffer))
+            self._slots.append(TaskSlot(env=env, rollout_buffer=buffer))
         self.policy.set_task(0)
 
     def set_random_seed(self, seed: int | None = None) -> None:
@@ -438,7 +379,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         """
         if not self._use_fused():
             return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
-        stream = _BoundStream(self, env, rollout_buffer)
+        stream = BoundStream(self, env, rollout_buffer)
         return self._fused_rollout.collect(self, stream, callback, n_rollout_steps, self.batched_evaluation)
 
     # --- tasks -----------------------------------------------------------------------------
@@ -677,7 +618,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         slots = [self._slots[task] for task in tasks]
         results: list[tuple[list[dict[str, Any]], list[float]]] = [([], []) for _ in tasks]
         streams = [
-            _SlotStream(slot, partial(self._record_episodes, slot.ep_info_buffer, slot.ep_success_buffer, *result))
+            SlotStream(slot, partial(self._record_episodes, slot.ep_info_buffer, slot.ep_success_buffer, *result))
             for slot, result in zip(slots, results)
         ]
         finished = self._fused_rollout.collect_lockstep(self, tasks, streams, callback, self.n_steps, self.eval_rollouts)
