@@ -53,7 +53,7 @@ from sb3_erp.mt_ppo.task_envs import (
     wrap_task_env,
 )
 from sb3_erp.mt_ppo.task_selection import ERPCallback, TaskSelectionCallback
-from sb3_erp.mt_ppo.task_state import BoundStream, SlotStream, TaskSlot
+from sb3_erp.mt_ppo.task_state import StateView, TaskSlot
 
 SelfMultiTaskPPO = TypeVar("SelfMultiTaskPPO", bound="MultiTaskPPO")
 
@@ -379,7 +379,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         """
         if not self._use_fused():
             return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
-        stream = BoundStream(self, env, rollout_buffer)
+        stream = StateView.of_algorithm(self, env, rollout_buffer)
         return self._fused_rollout.collect(self, stream, callback, n_rollout_steps, self.batched_evaluation)
 
     # --- tasks -----------------------------------------------------------------------------
@@ -618,7 +618,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         slots = [self._slots[task] for task in tasks]
         results: list[tuple[list[dict[str, Any]], list[float]]] = [([], []) for _ in tasks]
         streams = [
-            SlotStream(slot, partial(self._record_episodes, slot.ep_info_buffer, slot.ep_success_buffer, *result))
+            StateView.of_slot(slot, partial(self._record_episodes, slot.ep_info_buffer, slot.ep_success_buffer, *result))
             for slot, result in zip(slots, results)
         ]
         finished = self._fused_rollout.collect_lockstep(self, tasks, streams, callback, self.n_steps, self.eval_rollouts)

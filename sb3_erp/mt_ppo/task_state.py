@@ -24,48 +24,53 @@ class TaskSlot:
     ep_success_buffer: deque = field(default_factory=deque)
 
 
-class SlotStream:
-    """A task's slot as a :class:`TaskStream`: what a fused rollout advances is the slot's."""
+class StateView:
+    """A :class:`~sb3_erp.mt_ppo.fused.rollout.TaskStream` whose last observations and episode
+    starts are two attributes of where the task's state is kept, so that what a fused rollout
+    advances is there at every step.
 
-    def __init__(self, slot: TaskSlot, record_episodes: Callable[[list[dict[str, Any]], np.ndarray], None]) -> None:
-        self.slot, self.env, self.rollout_buffer, self.record_episodes = slot, slot.env, slot.rollout_buffer, record_episodes
+    :param owner: the holder of the state (a :class:`TaskSlot`, or the algorithm for the task in context).
+    :param obs_attr: the owner's attribute of the last observations.
+    :param starts_attr: the owner's attribute of the last episode starts.
+    :param env: the task's env.
+    :param rollout_buffer: the task's buffer.
+    :param record_episodes: records a step's finished episodes for the task.
+    """
+
+    def __init__(
+        self,
+        owner: Any,
+        obs_attr: str,
+        starts_attr: str,
+        env: VecEnv,
+        rollout_buffer: RolloutBuffer,
+        record_episodes: Callable[[list[dict[str, Any]], np.ndarray], None],
+    ) -> None:
+        self._owner, self._obs_attr, self._starts_attr = owner, obs_attr, starts_attr
+        self.env, self.rollout_buffer, self.record_episodes = env, rollout_buffer, record_episodes
+
+    @classmethod
+    def of_slot(cls, slot: TaskSlot, record_episodes: Callable[[list[dict[str, Any]], np.ndarray], None]) -> StateView:
+        """An evaluated task's view: its slot."""
+        return cls(slot, "last_obs", "last_episode_starts", slot.env, slot.rollout_buffer, record_episodes)
+
+    @classmethod
+    def of_algorithm(cls, algorithm: Any, env: VecEnv, rollout_buffer: RolloutBuffer) -> StateView:
+        """The task in context's view: the algorithm's SB3 attributes."""
+        return cls(algorithm, "_last_obs", "_last_episode_starts", env, rollout_buffer, algorithm._update_info_buffer)
 
     @property
     def last_obs(self) -> Any:
-        return self.slot.last_obs
+        return getattr(self._owner, self._obs_attr)
 
     @last_obs.setter
     def last_obs(self, value: Any) -> None:
-        self.slot.last_obs = value
+        setattr(self._owner, self._obs_attr, value)
 
     @property
     def last_episode_starts(self) -> Any:
-        return self.slot.last_episode_starts
+        return getattr(self._owner, self._starts_attr)
 
     @last_episode_starts.setter
     def last_episode_starts(self, value: Any) -> None:
-        self.slot.last_episode_starts = value
-
-
-class BoundStream:
-    """The task in context as a :class:`TaskStream`: its state is the algorithm's SB3 attributes."""
-
-    def __init__(self, algorithm: Any, env: VecEnv, rollout_buffer: RolloutBuffer) -> None:
-        self.algorithm, self.env, self.rollout_buffer = algorithm, env, rollout_buffer
-        self.record_episodes = algorithm._update_info_buffer
-
-    @property
-    def last_obs(self) -> Any:
-        return self.algorithm._last_obs
-
-    @last_obs.setter
-    def last_obs(self, value: Any) -> None:
-        self.algorithm._last_obs = value
-
-    @property
-    def last_episode_starts(self) -> Any:
-        return self.algorithm._last_episode_starts
-
-    @last_episode_starts.setter
-    def last_episode_starts(self, value: Any) -> None:
-        self.algorithm._last_episode_starts = value
+        setattr(self._owner, self._starts_attr, value)
