@@ -138,18 +138,22 @@ def test_short_run_saves_loads_and_evaluates(tmp_path):
 
 
 @needs_metaworld
-def test_copies_share_the_benchmark_metaworld_would_build():
+@pytest.mark.parametrize("fast", [False, True])
+def test_copies_share_the_benchmark_metaworld_would_build(fast):
     """The copies of a task share one cached MT1 benchmark: the same 50 goals as metaworld's own
     gym.make with that seed, and metaworld's MT1 is left as it was."""
     import metaworld
 
     original = metaworld.MT1
-    venv = mw.make_metaworld_tasks(["window-open-v3"], n_envs=2, seed=0, benchmark_seed=4)[0]
+    venv = mw.make_metaworld_tasks(["window-open-v3"], n_envs=2, seed=0, benchmark_seed=4, fast=fast)[0]
     assert metaworld.MT1 is original
     plain = gym.make("Meta-World/MT1", env_name="window-open-v3", seed=4)
     expected = [t.data for t in plain.get_wrapper_attr("tasks")]
-    for env in venv.envs:
-        assert [t.data for t in env.get_wrapper_attr("tasks")] == expected
+    if fast:
+        assert [t.data for t in venv.tasks] == expected
+    else:
+        for env in venv.envs:
+            assert [t.data for t in env.get_wrapper_attr("tasks")] == expected
 
 
 @needs_metaworld

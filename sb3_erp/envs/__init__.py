@@ -116,6 +116,7 @@ def make_task_vec_env(
     seed: int | None = None,
     vectorized: bool = True,
     env_kwargs: dict[str, Any] | None = None,
+    metaworld_fast: bool = True,
 ) -> VecEnv:
     """One task's VecEnv from a gymnasium id, its copies seeded ``seed, seed + 1, ...``.
 
@@ -124,17 +125,22 @@ def make_task_vec_env(
     save their state in checkpoints, and any other id is SB3's ``make_vec_env`` in a
     :class:`~sb3_erp.common.vec_env.FastDummyVecEnv`; without it, SB3's ``make_vec_env`` stack in
     its own ``DummyVecEnv``, as a user without sb3-erp would build it (the naive baseline).
-    ``Meta-World/<task>`` ids are :func:`~sb3_erp.envs.metaworld.make_metaworld_tasks`'s envs.
+    ``Meta-World/<task>`` ids are :func:`~sb3_erp.envs.metaworld.make_metaworld_tasks`'s envs:
+    with ``vectorized`` and ``metaworld_fast`` its ``MetaWorldVecEnv``, else metaworld's own envs
+    (in SB3's ``DummyVecEnv`` without ``vectorized``).
 
     :param env_id: a registered gymnasium id.
     :param n_envs: copies.
     :param seed: base seed (``None``: random).
     :param vectorized: batched or fast VecEnvs rather than SB3's plain stack.
     :param env_kwargs: keyword arguments of ``gym.make``.
+    :param metaworld_fast: Meta-World ids on ``MetaWorldVecEnv`` (with ``vectorized``).
     """
     from sb3_erp.envs import metaworld
 
     if metaworld.is_metaworld_id(env_id):
+        if vectorized and metaworld_fast:
+            return metaworld.make_metaworld_tasks([env_id], n_envs, seed=seed, **(env_kwargs or {}))[0]
         return metaworld.make_metaworld_tasks(
             [env_id], n_envs, seed=seed, vec_env_cls=FastDummyVecEnv if vectorized else DummyVecEnv, **(env_kwargs or {})
         )[0]

@@ -17,9 +17,8 @@ policy's mean action; success rate per task and their mean.
 
 from __future__ import annotations
 
-import contextlib
 import functools
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -28,26 +27,18 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_erp.common.vec_env import FastDummyVecEnv
+from sb3_erp.envs.metaworld_build import FastUnavailable, import_metaworld, shared_benchmarks
 
 #: Config and ``MultiTaskPPO`` env ids of Meta-World tasks: ``Meta-World/<task>``, e.g.
 #: ``Meta-World/reach-v3``; ``Meta-World/MT10`` (or MT25, MT50) stands for its tasks.
 PREFIX = "Meta-World/"
 BENCHMARKS = ("MT10", "MT25", "MT50")
-INSTALL_HINT = 'install it with `pip install "sb3-erp[metaworld]"`'
-
-
-def _metaworld() -> Any:
-    try:
-        import metaworld
-    except ImportError as exc:
-        raise ImportError(f"Meta-World tasks need the metaworld package ({exc}): {INSTALL_HINT}") from None
-    return metaworld
 
 
 def available() -> bool:
     """Whether metaworld can be imported."""
     try:
-        _metaworld()
+        import_metaworld()
     except ImportError:
         return False
     return True
@@ -60,7 +51,7 @@ def task_names(tasks: str | Sequence[str] = "MT10") -> list[str]:
 
     :param tasks: a benchmark name or a list of tasks.
     """
-    env_dict = _metaworld().env_dict
+    env_dict = import_metaworld().env_dict
     items = [tasks] if isinstance(tasks, str) else list(tasks)
     names: list[str] = []
     for item in items:
@@ -118,30 +109,6 @@ class MetaWorldTask(gym.Wrapper):
 BENCHMARK_SEED = 0
 
 
-@functools.cache
-def _benchmark(mt1: type, name: str, seed: int) -> Any:
-    return mt1(name, seed=seed)
-
-
-@contextlib.contextmanager
-def _shared_benchmarks() -> Iterator[None]:
-    """While ``gym.make("Meta-World/MT1", ...)`` runs, metaworld's ``MT1(name, seed)`` comes from a
-    cache: building it draws the task's 50 goals by resetting an env 50 times (1.7 s a copy here),
-    and for a given seed it is always the same (metaworld seeds and restores numpy's global
-    generator around the draws), so every copy of a task can share one."""
-    metaworld = _metaworld()
-    original = metaworld.MT1
-
-    def cached(env_name: str, seed: int | None = None) -> Any:
-        return original(env_name, seed=seed) if seed is None else _benchmark(original, env_name, seed)
-
-    metaworld.MT1 = cached
-    try:
-        yield
-    finally:
-        metaworld.MT1 = original
-
-
 def make_metaworld_env(name: str, seed: int | None = None, benchmark_seed: int = BENCHMARK_SEED, **kwargs: Any) -> gym.Env:
     """One copy of Meta-World task ``name``, wrapped in :class:`MetaWorldTask` and SB3's ``Monitor``.
 
@@ -151,7 +118,7 @@ def make_metaworld_env(name: str, seed: int | None = None, benchmark_seed: int =
     :param kwargs: more keyword arguments of ``gym.make("Meta-World/MT1", ...)`` (e.g.
         ``reward_function_version``, ``max_episode_steps``, ``render_mode``).
     """
-    with _shared_benchmarks():
+    with shared_benchmarks():
         env = gym.make("Meta-World/MT1", env_name=name, seed=benchmark_seed, disable_env_checker=True, **kwargs)
     env = MetaWorldTask(env)
     if seed is not None:
@@ -164,7 +131,8 @@ def make_metaworld_tasks(
     n_envs: int = 8,
     seed: int | None = 0,
     benchmark_seed: int = BENCHMARK_SEED,
-    vec_env_cls: type[DummyVecEnv] = FastDummyVecEnv,
+    vec_env_cls: type[DummyVecEnv] | None = None,
+    fast: bool = True,
     **kwargs: Any,
 ) -> list[VecEnv]:
     """One SB3 VecEnv per Meta-World task, ready for ``MultiTaskPPO`` (observations 39 values,
@@ -173,33 +141,63 @@ def make_metaworld_tasks(
     Copy ``j`` of task ``k`` is seeded ``seed + k * TASK_SEED_STRIDE + j`` (``VecEnv.seed``
     re-seeds them as SB3 does); the goal variations of every task come from ``benchmark_seed``.
 
+    By default each task is a :class:`~sb3_erp.envs.vec_metaworld.MetaWorldVecEnv`: metaworld's
+    own results (observations, rewards, infos, goal draws, resets: the equality tests compare
+    them bit for bit) at two to five times the speed, and its state saved in checkpoints, so a
+    resumed run continues its episodes exactly. ``fast=False`` or a ``vec_env_cls`` gives
+    metaworld's own envs, each copy a :func:`make_metaworld_env` in the VecEnv class; so do
+    keyword arguments it does not reproduce (such as ``render_mode``), and a task it cannot build,
+    each said once in a warning.
+
     :param tasks: ``"MT10"``, ``"MT25"``, ``"MT50"`` or a list of task names (see :func:`task_names`).
     :param n_envs: copies per task.
     :param seed: base seed of the copies (``None``: random).
     :param benchmark_seed: seed of each task's goal variations (default :data:`BENCHMARK_SEED`).
-    :param vec_env_cls: SB3 VecEnv class (default sb3-erp's ``FastDummyVecEnv``).
+    :param vec_env_cls: an SB3 VecEnv class for metaworld's own envs (default sb3-erp's
+        ``FastDummyVecEnv``); giving one means ``fast=False``.
+    :param fast: :class:`~sb3_erp.envs.vec_metaworld.MetaWorldVecEnv` rather than metaworld's own envs.
     :param kwargs: keyword arguments of :func:`make_metaworld_env`.
     :return: the VecEnvs, in the order of :func:`task_names`.
     """
     from sb3_erp.envs import TASK_SEED_STRIDE
+    from sb3_erp.envs.vec_metaworld import SUPPORTED_KWARGS, MetaWorldVecEnv
 
     names = task_names(tasks)
     if seed is None:
         seed = int(np.random.default_rng().integers(2**31))
+    unsupported = sorted(set(kwargs) - set(SUPPORTED_KWARGS))
+    fast = fast and vec_env_cls is None
+    if fast and unsupported:
+        _say_once(
+            f"Meta-World tasks on metaworld's own envs ({', '.join(unsupported)} given): "
+            f"MetaWorldVecEnv reproduces only {', '.join(SUPPORTED_KWARGS)}"
+        )
+        fast = False
     envs: list[VecEnv] = []
     for k, name in enumerate(names):
-        fns = [
-            (
-                lambda name=name, copy_seed=seed + k * TASK_SEED_STRIDE + j: make_metaworld_env(
-                    name, copy_seed, benchmark_seed, **kwargs
-                )
-            )
-            for j in range(n_envs)
-        ]
-        venv = vec_env_cls(fns)
-        venv.seed(seed + k * TASK_SEED_STRIDE)
+        task_seed = seed + k * TASK_SEED_STRIDE
+        venv: VecEnv | None = None
+        if fast:
+            try:
+                venv = MetaWorldVecEnv(name, [task_seed + j for j in range(n_envs)], benchmark_seed, **kwargs)
+            except FastUnavailable as exc:
+                _say_once(f"Meta-World task {name} on metaworld's own env: {exc}")
+        if venv is None:
+            fns = [
+                (lambda name=name, copy_seed=task_seed + j: make_metaworld_env(name, copy_seed, benchmark_seed, **kwargs))
+                for j in range(n_envs)
+            ]
+            venv = (vec_env_cls or FastDummyVecEnv)(fns)
+        venv.seed(task_seed)
         envs.append(venv)
     return envs
+
+
+@functools.cache
+def _say_once(message: str) -> None:
+    import warnings
+
+    warnings.warn(message, stacklevel=3)
 
 
 def evaluate_success(

@@ -130,9 +130,13 @@ class BatchedVecEnv(VecEnv):
 
     # --- episodes ----------------------------------------------------------------------------
 
+    def _seed_copy(self, i: int, seed: int) -> None:
+        """Seed copy ``i`` as ``reset(seed=seed)`` seeds a gymnasium env: a fresh generator."""
+        self.np_randoms[i], _ = seeding.np_random(seed)
+
     def _reset_env(self, i: int, seed: int | None) -> None:
         if seed is not None:
-            self.np_randoms[i], _ = seeding.np_random(seed)
+            self._seed_copy(i, seed)
         self._reset_copy(i, self.np_randoms[i])
         self._steps[i] = 0
         self._returns[i] = 0.0

@@ -87,6 +87,10 @@ class TrainConfig:
     #: ``seed`` (the "single goal" protocol: one goal drawn from Reacher-v5's distribution with
     #: the run's seed, the same for every arm, kept for the whole run).
     goal: str | list[float] | None = None
+    #: Meta-World tasks on sb3-erp's ``MetaWorldVecEnv`` (metaworld's own results, bit for bit,
+    #: at two to five times the speed; its state saved in checkpoints) or, with ``false``, on
+    #: metaworld's own envs (docs/METAWORLD.md).
+    metaworld_fast: bool = True
     #: SB3's ``tensorboard_log``: a folder for TensorBoard event files (``null``: none). Each run
     #: writes to ``<tensorboard_log>/<method>_<seed folder>_<N>``, as SB3 names its runs.
     tensorboard_log: str | None = None

@@ -91,7 +91,13 @@ def make_envs(config: TrainConfig, vectorized: bool = True) -> list[VecEnv]:
             vectorized=vectorized,
         )
     return [
-        make_task_vec_env(env_id, config.n_envs, seed=config.seed + k * TASK_SEED_STRIDE, vectorized=vectorized)
+        make_task_vec_env(
+            env_id,
+            config.n_envs,
+            seed=config.seed + k * TASK_SEED_STRIDE,
+            vectorized=vectorized,
+            metaworld_fast=config.metaworld_fast,
+        )
         for k, env_id in enumerate(config.envs)
     ]
 

@@ -1,0 +1,474 @@
+"""Meta-World's own env classes with the Python of their step replaced by exact equivalents.
+
+A Meta-World step is mostly Python, not physics: ``SawyerXYZEnv.touching_object`` iterates over
+every contact twice, each object quaternion goes through scipy's ``Rotation.from_matrix`` (with
+an orthogonality check and a determinant), ``reward_utils.tolerance`` runs half a dozen numpy
+calls on one number, the observation is assembled with ``hstack`` and ``split``. :func:`fast_class`
+derives, from a metaworld env class, a subclass in which these give the same numbers by shorter
+ways; everything else (goals, resets, every task's reward arithmetic) is metaworld's own code.
+
+- the quaternion of a rotation matrix: scipy's algorithm (Markley's, then a 4-norm) written on
+  Python floats, same operations in the same order, so the same bits; matrices that are not
+  orthogonal to well within scipy's 1e-12 (never MuJoCo's) still go to scipy;
+- ``touching_object``: the contacts' geom pairs as arrays, the matching contacts' forces summed
+  in contact order as metaworld sums them;
+- ``tolerance`` for a scalar ``x`` with the ``long_tail`` or ``gaussian`` sigmoid: the same
+  operations on scalars (numpy's where a transcendental function is involved), anything else
+  through metaworld's own;
+- ``np.linalg.norm`` of a vector: numpy's own ``sqrt(x.dot(x))`` without the generic checks;
+- the observation: written into one array instead of stacked.
+
+The task methods keep their code; they are rebound (:func:`_rebound`) to globals in which
+``Rotation``, ``reward_utils`` and ``np`` are these equivalents. The equality tests compare every
+observation, reward and info entry with metaworld's own env, bit for bit.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import types
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from sb3_erp.common.vec_env import clip_ufunc
+
+# --- the quaternion of a rotation matrix ---------------------------------------------------------
+
+
+def quat_from_matrix(matrix: np.ndarray) -> np.ndarray | None:
+    """scipy's ``Rotation.from_matrix(matrix).as_quat()`` (x, y, z, w) of one 3x3 matrix, the same
+    bits; ``None`` if the matrix is not clearly a rotation (scipy would orthogonalise it or raise).
+
+    :param matrix: a 3x3 (or 9-element) float64 matrix.
+    """
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = matrix.ravel().tolist()
+    # scipy orthogonalises a matrix whose Gramian is off the identity by more than 1e-12 and
+    # rejects a non-positive determinant: only matrices far inside both limits are taken here.
+    if not (
+        abs(m00 * m00 + m01 * m01 + m02 * m02 - 1.0) < 1e-13
+        and abs(m10 * m10 + m11 * m11 + m12 * m12 - 1.0) < 1e-13
+        and abs(m20 * m20 + m21 * m21 + m22 * m22 - 1.0) < 1e-13
+        and abs(m00 * m10 + m01 * m11 + m02 * m12) < 1e-13
+        and abs(m00 * m20 + m01 * m21 + m02 * m22) < 1e-13
+        and abs(m10 * m20 + m11 * m21 + m12 * m22) < 1e-13
+        and m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) + m02 * (m10 * m21 - m11 * m20) > 0.5
+    ):
+        return None
+    trace = m00 + m11 + m22
+    choice, best = 0, m00
+    if m11 > best:
+        choice, best = 1, m11
+    if m22 > best:
+        choice, best = 2, m22
+    if trace > best:
+        choice = 3
+    if choice == 0:
+        x, y, z, w = 1 - trace + 2 * m00, m10 + m01, m20 + m02, m21 - m12
+    elif choice == 1:
+        x, y, z, w = m01 + m10, 1 - trace + 2 * m11, m21 + m12, m02 - m20
+    elif choice == 2:
+        x, y, z, w = m02 + m20, m12 + m21, 1 - trace + 2 * m22, m10 - m01
+    else:
+        x, y, z, w = m21 - m12, m02 - m20, m10 - m01, 1 + trace
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    return np.array([x / norm, y / norm, z / norm, w / norm])
+
+
+class _Quaternion:
+    """What ``Rotation.from_matrix(m)`` is used for in metaworld: ``as_quat()``."""
+
+    __slots__ = ("_quat",)
+
+    def __init__(self, quat: np.ndarray) -> None:
+        self._quat = quat
+
+    def as_quat(self) -> np.ndarray:
+        return self._quat
+
+
+class _Rotation:
+    """scipy's ``Rotation`` with a fast ``from_matrix`` for one rotation matrix."""
+
+    @staticmethod
+    def from_matrix(matrix: Any, **kwargs: Any) -> Any:
+        from scipy.spatial.transform import Rotation
+
+        if not kwargs and isinstance(matrix, np.ndarray) and matrix.shape == (3, 3) and matrix.dtype == np.float64:
+            quat = quat_from_matrix(matrix)
+            if quat is not None:
+                return _Quaternion(quat)
+        return Rotation.from_matrix(matrix, **kwargs)
+
+    def __getattr__(self, name: str) -> Any:
+        from scipy.spatial.transform import Rotation
+
+        return getattr(Rotation, name)
+
+
+# --- reward_utils and numpy as the task code calls them ------------------------------------------
+
+
+_SCALARS = (float, int, np.float64)
+
+
+def _reward_utils() -> types.ModuleType:
+    from metaworld.utils import reward_utils
+
+    fast = types.ModuleType(reward_utils.__name__)
+    fast.__dict__.update(vars(reward_utils))
+    original = reward_utils.tolerance
+    long_tail_scales: dict[float, Any] = {}
+    gaussian_scales: dict[float, Any] = {}
+
+    def tolerance(
+        x: Any,
+        bounds: tuple[float, float] = (0.0, 0.0),
+        margin: Any = 0.0,
+        sigmoid: str = "gaussian",
+        value_at_margin: float = 0.1,
+    ) -> Any:
+        # metaworld's tolerance for a Python or numpy float x, the same arithmetic in the same
+        # order: Python floats for what numpy does as IEEE double on a 0-d array, numpy's own
+        # functions for the transcendental ones (its exp is not the C library's everywhere).
+        if (
+            type(x) not in _SCALARS
+            or type(margin) not in _SCALARS
+            or sigmoid not in ("long_tail", "gaussian")
+            or not 0 < value_at_margin < 1
+        ):
+            return original(x, bounds, margin, sigmoid, value_at_margin)
+        lower, upper = bounds
+        if lower > upper or margin < 0:
+            return original(x, bounds, margin, sigmoid, value_at_margin)
+        if lower <= x <= upper:
+            return 1.0
+        if margin == 0:
+            return 0.0
+        d = float(lower - x if x < lower else x - upper) / float(margin)
+        if sigmoid == "long_tail":
+            scale = long_tail_scales.get(value_at_margin)
+            if scale is None:
+                scale = long_tail_scales[value_at_margin] = float(np.sqrt(1 / value_at_margin - 1))
+            # The power of a numpy scalar is C's pow(), not a product.
+            return 1 / (math.pow(d * scale, 2.0) + 1)
+        scale = gaussian_scales.get(value_at_margin)
+        if scale is None:
+            scale = gaussian_scales[value_at_margin] = float(np.sqrt(-2 * np.log(value_at_margin)))
+        return float(np.exp(-0.5 * math.pow(d * scale, 2.0)))
+
+    fast.tolerance = tolerance
+    return fast
+
+
+def _numpy() -> types.ModuleType:
+    fast_linalg = types.ModuleType(np.linalg.__name__)
+    fast_linalg.__dict__.update(vars(np.linalg))
+    norm = np.linalg.norm
+    sqrt = np.sqrt
+
+    def vector_norm(x: Any, ord: Any = None, axis: Any = None, keepdims: bool = False) -> Any:
+        # numpy's own path for a float64 array and the default norm: ravel, dot, sqrt.
+        if ord is None and axis is None and not keepdims and type(x) is np.ndarray and x.dtype == np.float64:
+            x = x.ravel(order="K")
+            return sqrt(x.dot(x))
+        return norm(x, ord=ord, axis=axis, keepdims=keepdims)
+
+    fast_linalg.norm = vector_norm
+    fast = types.ModuleType(np.__name__)
+    fast.__dict__.update(vars(np))
+    fast.linalg = fast_linalg
+    return fast
+
+
+@functools.cache
+def _replacements() -> dict[str, Any]:
+    return {"Rotation": _Rotation(), "reward_utils": _reward_utils(), "np": _numpy()}
+
+
+def _rebound(func: types.FunctionType) -> types.FunctionType:
+    """``func`` with the same code, defaults and closure, whose globals see :func:`_replacements`;
+    a function it wraps (a decorator's closure) rebound too."""
+    cells = func.__closure__ or ()
+    inner = [cell.cell_contents if _is_function(cell) else None for cell in cells]
+    rebound_inner = [_rebound(f) if f is not None else None for f in inner]
+    closure_changed = any(a is not b for a, b in zip(inner, rebound_inner))
+    replaced = {k: v for k, v in _replacements().items() if k in _names(func, closures=False) and k in func.__globals__}
+    if not replaced and not closure_changed:
+        return func
+    closure = (
+        tuple(types.CellType(new) if new is not None else cell for cell, new in zip(cells, rebound_inner))
+        if closure_changed
+        else func.__closure__
+    )
+    new_func = types.FunctionType(func.__code__, {**func.__globals__, **replaced}, func.__name__, func.__defaults__, closure)
+    new_func.__kwdefaults__ = func.__kwdefaults__
+    new_func.__qualname__ = func.__qualname__
+    new_func.__dict__.update(func.__dict__)
+    return new_func
+
+
+def _is_function(cell: Any) -> bool:
+    try:
+        return isinstance(cell.cell_contents, types.FunctionType)
+    except ValueError:  # an empty cell
+        return False
+
+
+def _names(func: Any, closures: bool = True) -> set[str]:
+    """The global and attribute names ``func``'s code (its nested code, and with ``closures`` the
+    functions in its closure) uses."""
+    if isinstance(func, property):
+        return set().union(*(_names(f) for f in (func.fget, func.fset) if f is not None))
+    if isinstance(func, (staticmethod, classmethod)):
+        func = func.__func__
+    code = getattr(func, "__code__", None)
+    if code is None:
+        return set()
+    names = set(code.co_names)
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):
+            names.update(const.co_names)
+    if closures:
+        for cell in func.__closure__ or ():
+            if _is_function(cell):
+                names |= _names(cell.cell_contents)
+    return names
+
+
+def _rebound_member(value: Any) -> Any:
+    if isinstance(value, types.FunctionType):
+        return _rebound(value)
+    if isinstance(value, property):
+        fget, fset = value.fget, value.fset
+        return property(
+            _rebound(fget) if isinstance(fget, types.FunctionType) else fget,
+            _rebound(fset) if isinstance(fset, types.FunctionType) else fset,
+            value.fdel,
+            value.__doc__,
+        )
+    if isinstance(value, staticmethod) and isinstance(value.__func__, types.FunctionType):
+        return staticmethod(_rebound(value.__func__))
+    return value
+
+
+# --- the base class's per-step methods ------------------------------------------------------------
+
+
+class _Views:
+    """One env's MjData arrays and name ids, looked up once: a named accessor (``data.body("hand")``)
+    or a fresh attribute view costs more than the few numbers read through it, and MuJoCo never
+    reallocates an ``MjData``'s arrays."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        self.model = model
+        self.xpos = data.xpos
+        self.site_xpos = data.site_xpos
+        self.mocap_pos = data.mocap_pos
+        self.mocap_quat = data.mocap_quat
+        self.ctrl = data.ctrl
+        self.ids: dict[tuple[int, str], int] = {}
+        body, site, geom = mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_SITE, mujoco.mjtObj.mjOBJ_GEOM
+        self.hand = self.id(body, "hand")
+        self.claws = (self.id(body, "rightclaw"), self.id(body, "leftclaw"))
+        self.fingers = (self.id(site, "rightEndEffector"), self.id(site, "leftEndEffector"))
+        self.pads = (self.id(geom, "leftpad_geom"), self.id(geom, "rightpad_geom"))
+        # Live rows: views of the positions the observation reads at every step.
+        self.hand_xpos = self.xpos[self.hand]
+        self.claw_xpos = (self.xpos[self.claws[0]], self.xpos[self.claws[1]])
+
+    def id(self, kind: mujoco.mjtObj, name: str) -> int:
+        key = (int(kind), name)
+        found = self.ids.get(key)
+        if found is None:
+            found = mujoco.mj_name2id(self.model, kind, name)
+            if found < 0:
+                raise KeyError(f"Invalid name '{name}'.")  # the accessors' error
+            self.ids[key] = found
+        return found
+
+
+class _FastSawyer:
+    """The per-step methods of ``SawyerXYZEnv`` (and gymnasium's ``MujocoEnv``), giving the same
+    results with less Python."""
+
+    #: Whether the task reads what ``mj_rnePostConstraint`` fills (accelerations, body forces).
+    _reads_body_forces = True
+
+    @property
+    def _views(self) -> _Views:
+        views = self.__dict__.get("_fast_views")
+        if views is None:
+            views = self.__dict__["_fast_views"] = _Views(self.model, self.data)  # type: ignore[attr-defined]
+        return views
+
+    def get_body_com(self, body_name: str) -> np.ndarray:
+        views = self._views
+        return views.xpos[views.id(mujoco.mjtObj.mjOBJ_BODY, body_name)]
+
+    def get_endeff_pos(self) -> np.ndarray:
+        return self._views.hand_xpos
+
+    @property
+    def tcp_center(self) -> np.ndarray:
+        views = self._views
+        right, left = views.fingers
+        return (views.site_xpos[right] + views.site_xpos[left]) / 2.0
+
+    def _get_site_pos(self, site_name: str) -> np.ndarray:
+        views = self._views
+        return views.site_xpos[views.id(mujoco.mjtObj.mjOBJ_SITE, site_name)].copy()
+
+    def _set_pos_site(self, name: str, pos: np.ndarray) -> None:
+        assert isinstance(pos, np.ndarray)
+        assert pos.ndim == 1
+        views = self._views
+        views.site_xpos[views.id(mujoco.mjtObj.mjOBJ_SITE, name)] = pos[:3]
+
+    def touching_object(self, object_geom_id: int) -> bool:
+        data = self.data  # type: ignore[attr-defined]
+        left_pad, right_pad = self._views.pads
+        contact = data.contact
+        geom1, geom2 = contact.geom1, contact.geom2
+        with_object = (geom1 == object_geom_id) | (geom2 == object_geom_id)
+        if not with_object.any():
+            return False
+        forces = data.efc_force
+        address = contact.efc_address
+        # Summed in contact order from 0, as metaworld's sum() of a generator does.
+        left = sum(forces[address[with_object & ((geom1 == left_pad) | (geom2 == left_pad))]].tolist())
+        right = sum(forces[address[with_object & ((geom1 == right_pad) | (geom2 == right_pad))]].tolist())
+        return 0 < left and 0 < right
+
+    def _get_curr_obs_combined_no_goal(self) -> np.ndarray:
+        views = self._views
+        obs = np.zeros(4 + self._obs_obj_max_len)  # type: ignore[attr-defined]
+        obs[:3] = self.get_endeff_pos()
+        between = views.claw_xpos[0] - views.claw_xpos[1]
+        obs[3] = clip_ufunc(np.sqrt(between.dot(between)) / 0.1, 0.0, 1.0)
+        obj_pos = self._get_pos_objects()  # type: ignore[attr-defined]
+        obj_quat = self._get_quat_objects()  # type: ignore[attr-defined]
+        n = len(obj_pos) // 3
+        if len(obj_pos) % 3 or len(obj_quat) != 4 * n:
+            raise ValueError(f"{type(self).__name__}: {len(obj_pos)} object positions and {len(obj_quat)} quaternion values")
+        if n == 1:
+            obs[4:7] = obj_pos
+            obs[7:11] = obj_quat
+        else:
+            for k in range(n):
+                obs[4 + 7 * k : 7 + 7 * k] = obj_pos[3 * k : 3 * k + 3]
+                obs[7 + 7 * k : 11 + 7 * k] = obj_quat[4 * k : 4 * k + 4]
+        return obs
+
+    def _get_obs(self) -> np.ndarray:
+        curr = self._get_curr_obs_combined_no_goal()
+        size = len(curr)
+        obs = np.zeros(2 * size + 3)
+        obs[:size] = curr
+        obs[size : 2 * size] = self._prev_obs  # type: ignore[attr-defined]
+        if not self._partially_observable:  # type: ignore[attr-defined]
+            obs[2 * size :] = self._get_pos_goal()  # type: ignore[attr-defined]
+        self._prev_obs = curr
+        return obs
+
+    def set_xyz_action(self, action: np.ndarray) -> None:
+        # SawyerXYZEnv.set_xyz_action's arithmetic: float32 action and scale, float64 mocap.
+        pos_delta = clip_ufunc(action, -1, 1) * self.action_scale  # type: ignore[attr-defined]
+        views = self._views
+        new_mocap_pos = views.mocap_pos + pos_delta[None]
+        new_mocap_pos[0, :] = clip_ufunc(new_mocap_pos[0, :], self.mocap_low, self.mocap_high)  # type: ignore[attr-defined]
+        views.mocap_pos[:] = new_mocap_pos
+        views.mocap_quat[:] = _MOCAP_QUAT
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, Any, bool, bool, dict[str, Any]]:
+        if not self._set_task_called:  # type: ignore[attr-defined]
+            raise RuntimeError("You must call env.set_task before using env.step")
+        assert len(action) == 4, f"Actions should be size 4, got {len(action)}"
+        self.set_xyz_action(action[:3])
+        return self._step_moved(action)
+
+    def _step_moved(self, action: np.ndarray) -> tuple[np.ndarray, Any, bool, bool, dict[str, Any]]:
+        """The rest of ``step`` once the mocap has moved (``set_xyz_action``): SawyerXYZEnv.step
+        with gymnasium's do_simulation inlined. Left out unless the task reads its results:
+        mj_rnePostConstraint, which fills only accelerations and body forces (the mj_forward
+        after it is physics: it writes the next step's warm start)."""
+        if self.curr_path_length >= self.max_path_length:  # type: ignore[attr-defined]
+            raise ValueError("You must reset the env manually once truncate==True")
+        model, data = self.model, self.data  # type: ignore[attr-defined]
+        ctrl = self._views.ctrl
+        ctrl[0] = action[-1]
+        ctrl[1] = -action[-1]
+        mujoco.mj_step(model, data, nstep=self.frame_skip)  # type: ignore[attr-defined]
+        if self._reads_body_forces:
+            mujoco.mj_rnePostConstraint(model, data)
+        self.curr_path_length += 1  # type: ignore[attr-defined]
+        for site in self._target_site_config:  # type: ignore[attr-defined]
+            self._set_pos_site(*site)
+        if self._did_see_sim_exception:  # type: ignore[attr-defined]
+            return self._last_stable_obs, 0.0, False, False, dict(_UNSTABLE_INFO)  # type: ignore[attr-defined]
+        mujoco.mj_forward(model, data)
+        space = self.sawyer_observation_space  # type: ignore[attr-defined]
+        obs = clip_ufunc(self._get_obs(), space.low, space.high)
+        self._last_stable_obs = obs
+        reward, info = self.evaluate_state(obs, action)  # type: ignore[attr-defined]
+        truncate = self.curr_path_length == self.max_path_length  # type: ignore[attr-defined]
+        return np.array(obs, dtype=np.float64), reward, False, truncate, info
+
+
+_MOCAP_QUAT = np.array([1, 0, 1, 0])
+#: metaworld's step info after the simulation went unstable.
+_UNSTABLE_INFO = {
+    "success": False,
+    "near_object": 0.0,
+    "grasp_success": False,
+    "grasp_reward": 0.0,
+    "in_place_reward": 0.0,
+    "obj_to_target": 0.0,
+    "unscaled_reward": 0.0,
+}
+#: MjData fields only ``mj_rnePostConstraint`` fills.
+_BODY_FORCE_NAMES = frozenset({"cacc", "cfrc_ext", "cfrc_int"})
+
+
+@functools.cache
+def fast_class(cls: type) -> type:
+    """A subclass of the metaworld env class ``cls`` whose step gives the same results faster.
+
+    Methods the task class (or a class between it and ``SawyerXYZEnv``) defines itself are kept,
+    rebound to the fast ``Rotation``, ``reward_utils`` and ``np``; ``SawyerXYZEnv``'s (and
+    ``MujocoEnv``'s) per-step methods are replaced by :class:`_FastSawyer`'s where the task does
+    not override them. ``mj_rnePostConstraint`` runs after each step only for a task whose code
+    reads what it fills.
+
+    :param cls: a subclass of metaworld's ``SawyerXYZEnv``.
+    """
+    from metaworld.sawyer_xyz_env import SawyerXYZEnv
+
+    if not (isinstance(cls, type) and issubclass(cls, SawyerXYZEnv)):
+        raise TypeError(f"{cls!r} is not a metaworld SawyerXYZEnv class")
+    bases = {SawyerXYZEnv, *SawyerXYZEnv.__mro__[1:]}
+    namespace: dict[str, Any] = {"__module__": __name__, "__doc__": f"{cls.__name__} with a faster, identical step."}
+    for name, value in vars(_FastSawyer).items():
+        if name.startswith("__") or name == "_reads_body_forces":
+            continue
+        defining = next((klass for klass in cls.__mro__ if name in vars(klass)), None)
+        if defining is None or defining in bases:  # not a task's own
+            namespace[name] = value
+    seen: set[str] = set(namespace)
+    reads_body_forces = False
+    for klass in cls.__mro__:
+        if not klass.__module__.startswith("metaworld."):
+            continue
+        for name, value in vars(klass).items():
+            if name in seen or name.startswith("__"):
+                continue
+            seen.add(name)
+            reads_body_forces = reads_body_forces or bool(_names(value) & _BODY_FORCE_NAMES)
+            if not isinstance(value, functools.cached_property):
+                rebound = _rebound_member(value)
+                if rebound is not value:
+                    namespace[name] = rebound
+    namespace["_reads_body_forces"] = reads_body_forces
+    return type(f"Fast{cls.__name__}", (cls,), namespace)

@@ -1,0 +1,207 @@
+"""MetaWorldVecEnv: metaworld's own results, bit for bit, and exact resume.
+
+Each task is stepped side by side with metaworld's own envs (``fast=False``) from the same
+seeds and actions: observations, rewards, dones and every info entry must be equal, not close.
+The quaternion conversion is checked against scipy on its own. Needs metaworld (CI runs these
+in its Meta-World environment); the quaternion test runs wherever scipy is.
+"""
+
+import pickle
+import warnings
+
+import numpy as np
+import pytest
+
+from sb3_erp import MultiTaskPPO, ScriptedTaskCallback
+from sb3_erp.envs import metaworld as mw
+from sb3_erp.envs.metaworld_fast import quat_from_matrix
+
+needs_metaworld = pytest.mark.skipif(not mw.available(), reason='needs metaworld: pip install "sb3-erp[metaworld]"')
+MT10 = [
+    "reach-v3",
+    "push-v3",
+    "pick-place-v3",
+    "door-open-v3",
+    "drawer-open-v3",
+    "drawer-close-v3",
+    "button-press-topdown-v3",
+    "peg-insert-side-v3",
+    "window-open-v3",
+    "window-close-v3",
+]
+#: Other MT50 tasks: contacts read by the reward (coffee-push, stick-pull, sweep-into), two
+#: objects (assembly, stick-push), joints (dial-turn, faucet-open, lever-pull), throws (basketball).
+MT50_SAMPLE = [
+    *("coffee-push-v3", "stick-pull-v3", "sweep-into-v3", "assembly-v3", "stick-push-v3"),
+    *("dial-turn-v3", "faucet-open-v3", "lever-pull-v3", "basketball-v3"),
+]
+
+
+def test_quaternion_is_scipys_to_the_bit():
+    rotation = pytest.importorskip("scipy.spatial.transform").Rotation
+    rng = np.random.default_rng(0)
+    matrices = list(rotation.random(3000, random_state=1).as_matrix())
+    # Near the branches of the algorithm: the identity, half turns about each axis, near-ties.
+    for q in [[0, 0, 0, 1], [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0.5, 0.5, 0.5, 0.5], [1e-9, 0, 0, 1]]:
+        matrices.append(rotation.from_quat(q).as_matrix())
+    for _ in range(1000):
+        q = rng.normal(size=4) * rng.choice([1e-6, 1.0], size=4)
+        matrices.append(rotation.from_quat(q).as_matrix())
+    for m in matrices:
+        np.testing.assert_array_equal(quat_from_matrix(m), rotation.from_matrix(m).as_quat())
+    assert quat_from_matrix(np.diag([1.0, 1.0, 1.001])) is None  # scipy would orthogonalise it
+    assert quat_from_matrix(np.diag([1.0, -1.0, 1.0])) is None  # and reject this
+
+
+def _expert_actions(name: str, n: int, rng: np.random.Generator):
+    """Metaworld's scripted policy, noised, sometimes replaced by actions out of bounds: episodes
+    that grasp, succeed and fail."""
+    from metaworld.policies import ENV_POLICY_MAP
+
+    expert = ENV_POLICY_MAP[name]()
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        actions = np.stack([expert.get_action(o) for o in obs]) + rng.normal(0, 0.3, (n, 4))
+        wild = rng.random(n) < 0.2
+        actions[wild] = rng.uniform(-1.5, 1.5, (int(wild.sum()), 4))
+        return actions.astype(np.float32)
+
+    return act
+
+
+def _assert_same_step(ref, fast, where):
+    (o1, r1, d1, i1), (o2, r2, d2, i2) = ref, fast
+    np.testing.assert_array_equal(o2, o1, err_msg=where)
+    np.testing.assert_array_equal(r2, r1, err_msg=where)
+    np.testing.assert_array_equal(d2, d1, err_msg=where)
+    for a, b in zip(i1, i2):
+        a, b = dict(a), dict(b)
+        if "terminal_observation" in a:
+            np.testing.assert_array_equal(b.pop("terminal_observation"), a.pop("terminal_observation"), err_msg=where)
+        if "episode" in a:
+            ea, eb = a.pop("episode"), b.pop("episode")
+            assert (eb["r"], eb["l"]) == (ea["r"], ea["l"]), where  # "t" is wall time
+        assert b == a, where
+        assert {k: type(v) for k, v in b.items()} == {k: type(v) for k, v in a.items()}, where
+
+
+@needs_metaworld
+@pytest.mark.parametrize("name", MT10 + MT50_SAMPLE)
+def test_equal_to_metaworld(name):
+    """1,000 steps of 3 copies (3,000 steps, 6 episodes, resets with new goals), two seeds' worth
+    of copies: every observation, reward, done and info entry equal to metaworld's own env."""
+    n = 3
+    seed = 11 + sum(map(ord, name))
+    ref = mw.make_metaworld_tasks([name], n_envs=n, seed=seed, fast=False)[0]
+    fast = mw.make_metaworld_tasks([name], n_envs=n, seed=seed)[0]
+    assert type(fast).__name__ == "MetaWorldVecEnv"
+    obs = ref.reset()
+    np.testing.assert_array_equal(fast.reset(), obs)
+    act = _expert_actions(name, n, np.random.default_rng(seed))
+    successes = 0
+    for t in range(1000):
+        actions = act(obs)
+        step = ref.step(actions)
+        _assert_same_step(step, fast.step(actions), f"{name}, step {t}")
+        obs = step[0]
+        successes += sum(info.get("is_success", 0.0) for info in step[3])
+    if name in ("reach-v3", "drawer-close-v3", "button-press-topdown-v3"):
+        assert successes > 0  # the comparison covered successful episodes too
+
+
+@needs_metaworld
+def test_state_round_trip_continues_exactly():
+    """A state saved mid-episode (pickled, as in a checkpoint) and set into a freshly built env
+    gives the same steps afterwards as the env that kept running, across a reset."""
+    name, n = "push-v3", 2
+    env = mw.make_metaworld_tasks([name], n_envs=n, seed=4)[0]
+    obs = env.reset()
+    act = _expert_actions(name, n, np.random.default_rng(0))
+    for _ in range(300):
+        obs = env.step(act(obs))[0]
+    state = pickle.loads(pickle.dumps(env.get_state()))
+    actions = [act(obs) for _ in range(400)]  # through the end of the episode at step 500
+    kept = [env.step(a) for a in actions]
+    other = mw.make_metaworld_tasks([name], n_envs=n, seed=99)[0]
+    other.reset()
+    other.set_state(state)
+    for t, (a, step) in enumerate(zip(actions, kept)):
+        _assert_same_step(step, other.step(a), f"step {t} after the restore")
+    with pytest.raises(ValueError, match="different task or number of envs"):
+        mw.make_metaworld_tasks([name], n_envs=3, seed=4)[0].set_state(state)
+
+
+@needs_metaworld
+def test_training_history_is_the_same_with_either_env():
+    """A short MultiTaskPPO run (jumpstart, evaluations, task switches) gives the same history
+    and parameters on MetaWorldVecEnv as on metaworld's own envs."""
+    tasks = ["reach-v3", "window-close-v3"]
+    results = []
+    for fast in (False, True):
+        envs = mw.make_metaworld_tasks(tasks, n_envs=2, seed=0, fast=fast)
+        model = MultiTaskPPO(
+            "BPNNPolicy",
+            envs,
+            jumpstart_iterations=1,
+            n_steps=250,
+            batch_size=250,
+            n_epochs=2,
+            policy_kwargs=dict(net_arch=[16, 16]),
+            seed=0,
+        )
+        model.learn(6_000, callback=[ScriptedTaskCallback([1, 0, 1])])
+        results.append((model.history, [p.detach().clone() for p in model.policy.parameters()]))
+    (history_ref, params_ref), (history_fast, params_fast) = results
+    assert len(history_ref) == len(history_fast) >= 5
+    for a, b in zip(history_ref, history_fast):
+        assert dict(a) == dict(b)
+    for a, b in zip(params_ref, params_fast):
+        assert bool((a == b).all())
+
+
+@needs_metaworld
+def test_options_metaworld_envs_and_fallbacks():
+    venv = mw.make_metaworld_tasks(["reach-v3"], n_envs=2, seed=0, fast=False)[0]
+    assert type(venv).__name__ == "FastDummyVecEnv"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        venv = mw.make_metaworld_tasks(["reach-v3"], n_envs=1, seed=0, render_mode="rgb_array")[0]
+    assert type(venv).__name__ == "FastDummyVecEnv"
+    assert any("render_mode" in str(w.message) for w in caught)
+    fast = mw.make_metaworld_tasks(["reach-v3"], n_envs=2, seed=0)[0]
+    assert fast.get_attr("spec")[0].kwargs["env_name"] == "reach-v3"
+    with pytest.raises(ValueError, match="expected actions of shape"):
+        fast.reset()
+        fast.step(np.zeros((2, 3), dtype=np.float32))
+
+
+@needs_metaworld
+def test_checkpoint_of_a_metaworld_run_continues_exactly(tmp_path):
+    """A run continued from a checkpoint taken mid-episode (250-step rollouts of 500-step
+    episodes) gives the uninterrupted run: the envs' states travel in the checkpoint."""
+    from sb3_erp import MultiTaskCallback
+
+    class StopAfter(MultiTaskCallback):
+        def __init__(self, iterations: int) -> None:
+            super().__init__()
+            self.iterations = iterations
+
+        def _on_iteration_end(self, record) -> bool:
+            return record["iteration"] < self.iterations
+
+    tasks = ["drawer-close-v3", "push-v3"]
+
+    def callbacks(stop):
+        return [ScriptedTaskCallback([1, 0, 1, 1]), StopAfter(stop)]
+
+    def model(envs):
+        kwargs = dict(jumpstart_iterations=1, n_steps=250, batch_size=250, n_epochs=1, seed=0)
+        return MultiTaskPPO("BPNNPolicy", envs, policy_kwargs=dict(net_arch=[8, 8]), **kwargs)
+
+    full = model(mw.make_metaworld_tasks(tasks, n_envs=2, seed=0))
+    full.learn(10**9, callback=callbacks(3))
+    full.save_checkpoint(tmp_path / "ckpt")
+    full.learn(10**9, callback=callbacks(6), reset_num_timesteps=False)
+    resumed = MultiTaskPPO.load_checkpoint(tmp_path / "ckpt", envs=mw.make_metaworld_tasks(tasks, n_envs=2, seed=7))
+    resumed.learn(10**9, callback=callbacks(6), reset_num_timesteps=False)
+    assert len(full.history) == 6 and resumed.history == full.history
