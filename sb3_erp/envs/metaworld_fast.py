@@ -170,10 +170,13 @@ def _numpy() -> types.ModuleType:
     sqrt = np.sqrt
 
     def vector_norm(x: Any, ord: Any = None, axis: Any = None, keepdims: bool = False) -> Any:
-        # numpy's own path for a float64 array and the default norm: ravel, dot, sqrt.
-        if ord is None and axis is None and not keepdims and type(x) is np.ndarray and x.dtype == np.float64:
-            x = x.ravel(order="K")
-            return sqrt(x.dot(x))
+        # numpy's own path for a float64 array (or number) and the default norm: ravel, dot, sqrt.
+        if ord is None and axis is None and not keepdims:
+            if type(x) is not np.ndarray:
+                x = np.asarray(x)
+            if x.dtype == np.float64:
+                x = x.ravel(order="K")
+                return sqrt(x.dot(x))
         return norm(x, ord=ord, axis=axis, keepdims=keepdims)
 
     fast_linalg.norm = vector_norm

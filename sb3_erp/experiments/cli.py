@@ -193,6 +193,13 @@ def _bench(args: argparse.Namespace) -> int:
     )
 
 
+def _bench_envs(args: argparse.Namespace) -> int:
+    from sb3_erp.experiments.bench_envs import main
+
+    tasks = args.tasks[0] if len(args.tasks) == 1 else args.tasks
+    return main(tasks, n_envs=args.n_envs, steps=args.steps, rounds=args.rounds)
+
+
 def _scaling(args: argparse.Namespace) -> int:
     from sb3_erp.experiments.scaling import sweep
 
@@ -343,6 +350,17 @@ def _add_bench(commands: Any) -> None:
     bn.set_defaults(func=_bench)
 
 
+def _add_bench_envs(commands: Any) -> None:
+    be = commands.add_parser(
+        "bench-envs", help="Meta-World steps per second: MetaWorldVecEnv against metaworld's own envs, and the physics floor"
+    )
+    be.add_argument("tasks", nargs="*", default=["MT10"], help="a benchmark (default MT10) or task names")
+    be.add_argument("--n-envs", type=int, default=8, help="copies per task (default 8)")
+    be.add_argument("--steps", type=int, default=1000, help="steps of every copy per timed round (default 1000)")
+    be.add_argument("--rounds", type=int, default=3, help="alternating timed rounds of each side (default 3)")
+    be.set_defaults(func=_bench_envs)
+
+
 def _add_metaworld(commands: Any) -> None:
     mw = commands.add_parser("metaworld", help="Meta-World's 50-episode evaluation of finished runs, tables and curves")
     mw.add_argument("dir", help="folder with <method>/seed<k>/ runs (or records with metaworld_eval.json)")
@@ -367,7 +385,8 @@ def _add_scaling(commands: Any) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-erp", description="ERP-BPNN multi-task reinforcement learning on SB3")
     commands = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_train, _add_reproduce, _add_report, _add_record, _add_tune, _add_bench, _add_metaworld, _add_scaling):
+    commands_in_order = (_add_train, _add_reproduce, _add_report, _add_record, _add_tune, _add_bench, _add_bench_envs)
+    for add in (*commands_in_order, _add_metaworld, _add_scaling):
         add(commands)
     return parser
 
