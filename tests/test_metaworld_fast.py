@@ -109,6 +109,26 @@ def test_equal_to_metaworld(name):
         assert successes > 0  # the comparison covered successful episodes too
 
 
+def _all_tasks():
+    return mw.task_names("MT50") if mw.available() else []
+
+
+@pytest.mark.slow
+@needs_metaworld
+@pytest.mark.parametrize("name", _all_tasks())
+def test_every_mt50_task_equal_to_metaworld(name):
+    """Every MT50 task, 2 copies for 520 steps (a reset each) with uniform random actions."""
+    seed = 3 + sum(map(ord, name))
+    ref = mw.make_metaworld_tasks([name], n_envs=2, seed=seed, fast=False)[0]
+    fast = mw.make_metaworld_tasks([name], n_envs=2, seed=seed)[0]
+    assert type(fast).__name__ == "MetaWorldVecEnv"
+    np.testing.assert_array_equal(fast.reset(), ref.reset())
+    rng = np.random.default_rng(seed)
+    for t in range(520):
+        actions = rng.uniform(-1.2, 1.2, (2, 4)).astype(np.float32)
+        _assert_same_step(ref.step(actions), fast.step(actions), f"{name}, step {t}")
+
+
 @needs_metaworld
 def test_state_round_trip_continues_exactly():
     """A state saved mid-episode (pickled, as in a checkpoint) and set into a freshly built env

@@ -300,39 +300,42 @@ class _FastSawyer:
     #: Whether the task reads what ``mj_rnePostConstraint`` fills (accelerations, body forces).
     _reads_body_forces = True
 
-    @property
-    def _views(self) -> _Views:
-        views = self.__dict__.get("_fast_views")
-        if views is None:
+    _fast_views: _Views
+
+    def __getattr__(self, name: str) -> Any:
+        # Only reached when the attribute is missing: the views of an env made some other way
+        # than fast_env (an unpickled copy), made at first use.
+        if name == "_fast_views":
             views = self.__dict__["_fast_views"] = _Views(self.model, self.data)  # type: ignore[attr-defined]
-        return views
+            return views
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def get_body_com(self, body_name: str) -> np.ndarray:
-        views = self._views
+        views = self._fast_views
         return views.xpos[views.id(mujoco.mjtObj.mjOBJ_BODY, body_name)]
 
     def get_endeff_pos(self) -> np.ndarray:
-        return self._views.hand_xpos
+        return self._fast_views.hand_xpos
 
     @property
     def tcp_center(self) -> np.ndarray:
-        views = self._views
+        views = self._fast_views
         right, left = views.fingers
         return (views.site_xpos[right] + views.site_xpos[left]) / 2.0
 
     def _get_site_pos(self, site_name: str) -> np.ndarray:
-        views = self._views
+        views = self._fast_views
         return views.site_xpos[views.id(mujoco.mjtObj.mjOBJ_SITE, site_name)].copy()
 
     def _set_pos_site(self, name: str, pos: np.ndarray) -> None:
         assert isinstance(pos, np.ndarray)
         assert pos.ndim == 1
-        views = self._views
+        views = self._fast_views
         views.site_xpos[views.id(mujoco.mjtObj.mjOBJ_SITE, name)] = pos[:3]
 
     def touching_object(self, object_geom_id: int) -> bool:
         data = self.data  # type: ignore[attr-defined]
-        left_pad, right_pad = self._views.pads
+        left_pad, right_pad = self._fast_views.pads
         contact = data.contact
         geom1, geom2 = contact.geom1, contact.geom2
         with_object = (geom1 == object_geom_id) | (geom2 == object_geom_id)
@@ -346,7 +349,7 @@ class _FastSawyer:
         return 0 < left and 0 < right
 
     def _get_curr_obs_combined_no_goal(self) -> np.ndarray:
-        views = self._views
+        views = self._fast_views
         obs = np.zeros(4 + self._obs_obj_max_len)  # type: ignore[attr-defined]
         obs[:3] = self.get_endeff_pos()
         between = views.claw_xpos[0] - views.claw_xpos[1]
@@ -379,7 +382,7 @@ class _FastSawyer:
     def set_xyz_action(self, action: np.ndarray) -> None:
         # SawyerXYZEnv.set_xyz_action's arithmetic: float32 action and scale, float64 mocap.
         pos_delta = clip_ufunc(action, -1, 1) * self.action_scale  # type: ignore[attr-defined]
-        views = self._views
+        views = self._fast_views
         new_mocap_pos = views.mocap_pos + pos_delta[None]
         new_mocap_pos[0, :] = clip_ufunc(new_mocap_pos[0, :], self.mocap_low, self.mocap_high)  # type: ignore[attr-defined]
         views.mocap_pos[:] = new_mocap_pos
@@ -400,7 +403,7 @@ class _FastSawyer:
         if self.curr_path_length >= self.max_path_length:  # type: ignore[attr-defined]
             raise ValueError("You must reset the env manually once truncate==True")
         model, data = self.model, self.data  # type: ignore[attr-defined]
-        ctrl = self._views.ctrl
+        ctrl = self._fast_views.ctrl
         ctrl[0] = action[-1]
         ctrl[1] = -action[-1]
         mujoco.mj_step(model, data, nstep=self.frame_skip)  # type: ignore[attr-defined]
@@ -454,7 +457,7 @@ def fast_class(cls: type) -> type:
     bases = {SawyerXYZEnv, *SawyerXYZEnv.__mro__[1:]}
     namespace: dict[str, Any] = {"__module__": __name__, "__doc__": f"{cls.__name__} with a faster, identical step."}
     for name, value in vars(_FastSawyer).items():
-        if name.startswith("__") or name == "_reads_body_forces":
+        if (name.startswith("__") and name != "__getattr__") or name in ("_reads_body_forces", "_fast_views"):
             continue
         defining = next((klass for klass in cls.__mro__ if name in vars(klass)), None)
         if defining is None or defining in bases:  # not a task's own
@@ -475,3 +478,11 @@ def fast_class(cls: type) -> type:
                     namespace[name] = rebound
     namespace["_reads_body_forces"] = reads_body_forces
     return type(f"Fast{cls.__name__}", (cls,), namespace)
+
+
+def fast_env(env: Any) -> Any:
+    """``env`` (an unwrapped metaworld env) with its class swapped for :func:`fast_class`'s and
+    its views looked up."""
+    env.__class__ = fast_class(type(env))
+    env._fast_views = _Views(env.model, env.data)
+    return env

@@ -28,7 +28,7 @@ import numpy as np
 
 from sb3_erp.common.vec_env import clip_ufunc
 from sb3_erp.envs.metaworld_build import FastUnavailable, shared_benchmarks
-from sb3_erp.envs.metaworld_fast import _MOCAP_QUAT, fast_class
+from sb3_erp.envs.metaworld_fast import _MOCAP_QUAT, fast_env
 from sb3_erp.envs.vec_batched import BatchedVecEnv
 
 #: Keyword arguments of ``gym.make("Meta-World/MT1", ...)`` this VecEnv reproduces; any other
@@ -79,7 +79,7 @@ class MetaWorldVecEnv(BatchedVecEnv):
                 stack = gym.make("Meta-World/MT1", env_name=name, seed=benchmark_seed, disable_env_checker=True, **kwargs)
             env = stack.unwrapped
             try:
-                env.__class__ = fast_class(type(env))
+                fast_env(env)
             except TypeError as exc:
                 raise FastUnavailable(str(exc)) from None
             env.seed(seed)
@@ -145,7 +145,7 @@ class MetaWorldVecEnv(BatchedVecEnv):
             for i, env in enumerate(envs):
                 if not env._set_task_called:
                     raise RuntimeError("You must call env.set_task before using env.step")
-                views = env._views
+                views = env._fast_views
                 views.mocap_pos[0] = moved[i]
                 views.mocap_quat[0] = _MOCAP_QUAT
         for i, env in enumerate(envs):
