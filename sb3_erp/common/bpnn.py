@@ -228,6 +228,36 @@ class BPNNModule(nn.Module):
         return True
 
 
+def init_module(module: BPNNModule, heads: int, ortho_init: bool, head_gain: float, lateral_gain: float) -> None:
+    """Initialise one module: its own layers orthogonal (hidden gain ``sqrt(2)``, head
+    ``head_gain``; else ``nn.Linear``'s), its laterals orthogonal of ``lateral_gain`` (the head's
+    on the head's scale, so a small initial actor output stays small), absent ones zero.
+
+    :param module: the module.
+    :param heads: the index of its head layer (its number of hidden layers).
+    :param ortho_init: orthogonal initialisation.
+    :param head_gain: gain of the head.
+    :param lateral_gain: gain of the laterals; 0 starts them at zero.
+    """
+    for layer in range(heads + 1):
+        own_gain = head_gain if layer == heads else math.sqrt(2)
+        if ortho_init:
+            nn.init.orthogonal_(module.own_weight(layer), gain=own_gain)
+        else:
+            nn.init.kaiming_uniform_(module.own_weight(layer), a=math.sqrt(5))  # nn.Linear's default
+        if not module.fused[layer]:
+            continue
+        gain = (head_gain if layer == heads else lateral_gain) if lateral_gain > 0 else 0.0
+        if module.low_rank(layer):
+            BPNN._init_low_rank(module, layer, gain)
+            continue
+        for source in range(module.n_tasks):
+            if source != module.index:
+                block = module.lateral_weight(layer, source)
+                present = source in module.sources
+                nn.init.orthogonal_(block, gain=gain) if gain > 0 and present else nn.init.zeros_(block)
+
+
 class BPNN(nn.Module):
     """A set of per-task MLP modules with bidirectional lateral connections.
 
@@ -311,27 +341,9 @@ class BPNN(nn.Module):
         return [(task - j) % n_tasks for j in range(1, k + 1)]
 
     def _init_weights(self, ortho_init: bool, head_gain: float, lateral_gain: float) -> None:
-        heads = len(self.hidden)
         with th.no_grad():
             for module in self.task_modules:
-                for layer in range(heads + 1):
-                    own_gain = head_gain if layer == heads else math.sqrt(2)
-                    if ortho_init:
-                        nn.init.orthogonal_(module.own_weight(layer), gain=own_gain)
-                    else:
-                        nn.init.kaiming_uniform_(module.own_weight(layer), a=math.sqrt(5))  # nn.Linear's default
-                    if not module.fused[layer]:
-                        continue
-                    # Head laterals on the head's scale, so a small initial actor output stays small.
-                    gain = (head_gain if layer == heads else lateral_gain) if lateral_gain > 0 else 0.0
-                    if module.low_rank(layer):
-                        self._init_low_rank(module, layer, gain)
-                        continue
-                    for source in range(self.n_tasks):
-                        if source != module.index:
-                            block = module.lateral_weight(layer, source)
-                            present = source in module.sources
-                            nn.init.orthogonal_(block, gain=gain) if gain > 0 and present else nn.init.zeros_(block)
+                init_module(module, len(self.hidden), ortho_init, head_gain, lateral_gain)
 
     @staticmethod
     def _init_low_rank(module: BPNNModule, layer: int, gain: float) -> None:

@@ -16,6 +16,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_erp.common.bpnn import BPNN
+from sb3_erp.common.progressive import ProgressiveBPNN
 
 #: The action spaces a task may have, each with SB3's distribution for it.
 ACTION_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
@@ -100,6 +101,10 @@ class BPNNPolicy(ActorCriticPolicy):
         module as one map ``A B`` of this rank (:mod:`sb3_erp.common.bpnn`), computed factored
         on both paths.
     :param task: the task active at construction.
+    :param growth: how the network grew by :meth:`with_task` (``MultiTaskPPO.add_task``):
+        ``{"initial_tasks": n0, "in_dims": [...], "backward": bool}``, the modules built with
+        the policy and the input size each later one reads (:mod:`sb3_erp.common.progressive`);
+        ``None``: not grown.
     """
 
     def __init__(
@@ -128,6 +133,7 @@ class BPNNPolicy(ActorCriticPolicy):
         lateral_sources: int | None = None,
         lateral_rank: int | None = None,
         task: int = 0,
+        growth: dict[str, Any] | None = None,
     ) -> None:
         if optimizer_kwargs is None and optimizer_class is th.optim.Adam:
             # SB3's default, plus foreach: one kernel per step for all of a task's small tensors.
@@ -149,6 +155,7 @@ class BPNNPolicy(ActorCriticPolicy):
         self.lateral_init_gain = lateral_init_gain
         self.lateral_sources = lateral_sources
         self.lateral_rank = lateral_rank
+        self.growth = None if growth is None else {**growth, "in_dims": list(growth["in_dims"])}
         super().__init__(
             observation_space,
             action_space,
@@ -183,9 +190,11 @@ class BPNNPolicy(ActorCriticPolicy):
 
     def _build(self, lr_schedule: Schedule) -> None:
         pi_hidden, vf_hidden = _hidden_sizes(self.net_arch)
+        initial = self.n_tasks if self.growth is None else int(self.growth["initial_tasks"])
+        in_dims = [self.features_dim] if self.growth is None else list(self.growth["in_dims"])
         common = dict(
-            n_tasks=self.n_tasks,
-            in_dim=self.features_dim,
+            n_tasks=initial,
+            in_dim=in_dims[0],
             activation_fn=self.activation_fn,
             lateral=self.lateral,
             lateral_output=self.lateral_output,
@@ -194,8 +203,20 @@ class BPNNPolicy(ActorCriticPolicy):
             lateral_sources=self.lateral_sources,
             lateral_rank=self.lateral_rank,
         )
-        self.actor = BPNN(hidden=pi_hidden, out_dims=[head_size(s) for s in self.action_spaces], head_gain=0.01, **common)
-        self.critic = BPNN(hidden=vf_hidden, out_dims=[1] * self.n_tasks, head_gain=1.0, **common)
+        heads = [head_size(s) for s in self.action_spaces]
+        self.actor = BPNN(hidden=pi_hidden, out_dims=heads[:initial], head_gain=0.01, **common)
+        self.critic = BPNN(hidden=vf_hidden, out_dims=[1] * initial, head_gain=1.0, **common)
+        if self.growth is not None:
+            grown = dict(
+                in_dims=in_dims,
+                lateral=self.lateral,
+                lateral_output=self.lateral_output,
+                backward=bool(self.growth.get("backward", False)),
+                lateral_gain=self.lateral_init_gain,
+                ortho_init=self.ortho_init,
+            )
+            self.actor = ProgressiveBPNN(self.actor, heads[initial:], head_gain=0.01, **grown)  # type: ignore[assignment]
+            self.critic = ProgressiveBPNN(self.critic, [1] * (self.n_tasks - initial), head_gain=1.0, **grown)  # type: ignore[assignment]
         # A log-std per Box task; tasks with categorical or Bernoulli heads hold an empty one, so
         # that index k is always task k's.
         self.log_stds = nn.ParameterList(
@@ -220,8 +241,66 @@ class BPNNPolicy(ActorCriticPolicy):
             lateral_sources=self.lateral_sources,
             lateral_rank=self.lateral_rank,
             task=self.active_task,
+            growth=self.growth,
         )
         return data
+
+    # --- growth ----------------------------------------------------------------------------
+
+    @property
+    def grown(self) -> bool:
+        """Whether tasks were added to the policy after it was built (:meth:`with_task`)."""
+        return self.growth is not None
+
+    def with_task(self, action_space: spaces.Space, input_size: int | None = None, backward: bool = False) -> BPNNPolicy:
+        """This policy with one more task: a new actor and critic module and head for
+        ``action_space``, reading the input's first ``input_size`` entries (default: the current
+        input; larger grows it), its log-std; every existing tensor and its Adam state carried
+        over as they are, so every existing task's outputs are unchanged bit for bit.
+
+        :param action_space: the new task's action space.
+        :param input_size: the input size the new module reads (at least the current one).
+        :param backward: laterals from the new module into the existing ones, zero at the start
+            and trained with the existing tasks (set once, at a model's first addition).
+        """
+        check_action_space(action_space, str(self.n_tasks))
+        size = self.features_dim if input_size is None else int(input_size)
+        if size < self.features_dim:
+            raise ValueError(f"the input only grows: {size} < {self.features_dim}")
+        if self.growth is not None and bool(self.growth.get("backward", False)) != bool(backward):
+            raise ValueError(f"this network's backward laterals were set to {self.growth['backward']} at its first addition")
+        growth = self.growth or {"initial_tasks": self.n_tasks, "in_dims": [self.features_dim], "backward": bool(backward)}
+        growth = {**growth, "in_dims": [*growth["in_dims"], size]}
+        kwargs = self._get_constructor_parameters()
+        kwargs.update(action_spaces=[*self.action_spaces, action_space], growth=growth, task=self.active_task)
+        if size != self.features_dim:
+            kwargs["observation_space"] = spaces.Box(-np.inf, np.inf, (size,), dtype=self.observation_space.dtype)
+        kwargs["lr_schedule"] = self._dummy_schedule
+        new = type(self)(**kwargs).to(self.device)
+        renamed = {} if self.growth is not None else {"actor.": "actor.base.", "critic.": "critic.base."}
+
+        def rename(key: str) -> str:
+            for old, to in renamed.items():
+                if key.startswith(old):
+                    return to + key[len(old) :]
+            return key
+
+        state = new.state_dict()
+        for key, value in self.state_dict().items():
+            if state[rename(key)].shape != value.shape:
+                raise RuntimeError(f"{key}: shape {tuple(value.shape)} became {tuple(state[rename(key)].shape)}")
+            state[rename(key)] = value.clone()
+        new.load_state_dict(state)
+        # Adam's state of every existing tensor, moved to the same tensor of the new policy.
+        params = dict(new.named_parameters())
+        for name, p in self.named_parameters():
+            if p in self.optimizer.state:
+                new.optimizer.state[params[rename(name)]] = {
+                    k: v.clone() if th.is_tensor(v) else v for k, v in self.optimizer.state[p].items()
+                }
+        for new_group, group in zip(new.optimizer.param_groups, self.optimizer.param_groups):
+            new_group["lr"] = group["lr"]
+        return new
 
     # --- task selection and freezing -------------------------------------------------------
 

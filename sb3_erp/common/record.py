@@ -12,8 +12,10 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-#: The two phases of Algorithm 1.
-JUMPSTART, MAIN = "jumpstart", "main"
+#: The two phases of Algorithm 1, and an added task trained alone (``MultiTaskPPO.add_task``'s
+#: progressive-network protocol).
+JUMPSTART, MAIN, ALONE = "jumpstart", "main", "alone"
+PHASES = (JUMPSTART, MAIN, ALONE)
 
 #: The per-iteration counters and choices, before the per-task entries.
 SCALAR_KEYS = ("iteration", "episodes", "timesteps", "phase", "task")
@@ -26,7 +28,7 @@ class IterationRecord(Mapping[str, Any]):
     :param iteration: iterations completed, this one included.
     :param episodes: episodes completed across tasks.
     :param timesteps: environment steps taken across tasks.
-    :param phase: :data:`JUMPSTART` or :data:`MAIN`.
+    :param phase: :data:`JUMPSTART`, :data:`MAIN` or :data:`ALONE`.
     :param task: the task trained; ``None`` when every task trained (MTPPO).
     :param per_task: for each metric (``return``, ``return_norm``, the task set's episode info
         keys, ``success_rate``, ``erp``), one value per task, ``None`` where a task has none.
@@ -40,8 +42,8 @@ class IterationRecord(Mapping[str, Any]):
     per_task: dict[str, list[float | None]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.phase not in (JUMPSTART, MAIN):
-            raise ValueError(f"phase must be {JUMPSTART!r} or {MAIN!r}, got {self.phase!r}")
+        if self.phase not in PHASES:
+            raise ValueError(f"phase must be one of {PHASES}, got {self.phase!r}")
         sizes = {len(values) for values in self.per_task.values()}
         if len(sizes) > 1:
             raise ValueError(f"every per-task entry needs one value per task, got lengths {sorted(sizes)}")
@@ -90,6 +92,17 @@ class IterationRecord(Mapping[str, Any]):
         if len(values) != len(self.per_task["erp"]):
             raise ValueError(f"one ERP per task: expected {len(self.per_task['erp'])}, got {len(values)}")
         self.per_task["erp"] = list(values)
+
+    def with_tasks(self, n_tasks: int) -> IterationRecord:
+        """This record for a model of ``n_tasks`` tasks: ``None`` for the tasks added since.
+
+        :param n_tasks: at least the record's number of tasks.
+        """
+        have = len(self.per_task["erp"]) if "erp" in self.per_task else 0
+        if n_tasks < have:
+            raise ValueError(f"a record of {have} tasks cannot shrink to {n_tasks}")
+        per_task = {k: [*v, *([None] * (n_tasks - have))] for k, v in self.per_task.items()}
+        return IterationRecord(self.iteration, self.episodes, self.timesteps, self.phase, self.task, per_task)
 
     def __getitem__(self, key: str) -> Any:
         if key in SCALAR_KEYS:

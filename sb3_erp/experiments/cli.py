@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_erp.common.checkpoint import CheckpointError
-from sb3_erp.experiments.config import DEFAULT_CONFIG, ConfigError, load_config
+from sb3_erp.experiments.config import DEFAULT_CONFIG, ConfigError, load_config, validate
 from sb3_erp.experiments.errors import MissingExtraError
 from sb3_erp.experiments.report import ReportError
 from sb3_erp.experiments.run_folder import RunFolderError
@@ -34,7 +34,15 @@ def _train(args: argparse.Namespace) -> int:
         _check_resume_flags(args, out, config)
         if args.episodes is not None:
             config = dataclasses.replace(config, n_episodes=args.episodes)
+        if args.add_task is not None:
+            if args.add_task in [*config.envs, *config.added_envs]:
+                raise RunFolderError(f"--add-task {args.add_task}: the run in {out} has that task already")
+            config = validate(
+                {**config.to_dict(), "added_envs": [*config.added_envs, args.add_task]}, f"--add-task {args.add_task}"
+            )
     else:
+        if args.add_task is not None:
+            raise RunFolderError("--add-task grows a run: use it with --resume DIR")
         overrides = {}
         if args.seed is not None:
             overrides["seed"] = args.seed
@@ -245,6 +253,12 @@ def _add_train(commands: Any) -> None:
     train.add_argument("--out", default=None, help="run folder (default: runs/<method>/seed<seed>); refused if it holds a run")
     train.add_argument(
         "--resume", metavar="DIR", default=None, help="continue the run in DIR from its last checkpoint, with its own config"
+    )
+    train.add_argument(
+        "--add-task",
+        metavar="ID",
+        default=None,
+        help="with --resume: add the task ID to the run (its module, a jumpstart, then the main loop), recorded in its config",
     )
     train.add_argument("--overwrite", action="store_true", help="replace the run found in the run folder")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -91,6 +91,16 @@ class TrainConfig:
     #: at two to five times the speed; its state saved in checkpoints) or, with ``false``, on
     #: metaworld's own envs (docs/METAWORLD.md).
     metaworld_fast: bool = True
+    #: Tasks added to the run after it started, in order (``sb3-erp train --resume DIR --add-task
+    #: ID`` appends one; ``MultiTaskPPO.add_task``): each gets its module, a jumpstart of
+    #: ``jumpstart_iterations`` alone, then the main loop goes on over every task.
+    added_envs: list[str] = field(default_factory=list)
+    #: After an added task's jumpstart, train it alone from then on (the progressive-network
+    #: protocol) instead of returning to the main loop.
+    added_alone: bool = False
+    #: Laterals from an added module into the existing ones too (zero at the addition, trained
+    #: with the existing tasks): backward transfer. Default off: the existing tasks stay as they were.
+    backward_transfer: bool = False
     #: SB3's ``tensorboard_log``: a folder for TensorBoard event files (``null``: none). Each run
     #: writes to ``<tensorboard_log>/<method>_<seed folder>_<N>``, as SB3 names its runs.
     tensorboard_log: str | None = None
@@ -171,7 +181,13 @@ def validate(raw: Any, where: str = "config") -> TrainConfig:
     from sb3_erp.envs import metaworld
 
     _expand_metaworld(config, where)
-    for env_id in config.envs:
+    require(
+        all(isinstance(e, str) and e for e in config.added_envs) and not set(config.added_envs) & set(config.envs),
+        "added_envs",
+        "must be env ids not among envs",
+    )
+    require(len(set(config.added_envs)) == len(config.added_envs), "added_envs", "must not repeat an env id")
+    for env_id in [*config.envs, *config.added_envs]:
         if env_id not in gym.registry and not metaworld.is_metaworld_id(env_id):
             hint = difflib.get_close_matches(env_id, list(gym.registry), n=1)
             raise ConfigError(f"{where}: envs: unknown env id {env_id!r}" + (f" (did you mean {hint[0]!r}?)" if hint else ""))

@@ -30,7 +30,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from threadpoolctl import threadpool_limits
 
 from sb3_erp.common.callbacks import StopTrainingOnEpisodes
-from sb3_erp.common.checkpoint import CheckpointEvery, StopOnSignal, atomic_save
+from sb3_erp.common.checkpoint import CheckpointEvery, StopOnSignal, atomic_save, read_checkpoint
 from sb3_erp.common.metrics import MetricsCallback
 from sb3_erp.envs import EPISODE_STEPS, REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, make_task_vec_env, reacher_id
 from sb3_erp.experiments.config import (
@@ -81,15 +81,15 @@ def make_envs(config: TrainConfig, vectorized: bool = True) -> list[VecEnv]:
         ids as :func:`~sb3_erp.envs.make_task_vec_env` builds them (else SB3's stack of gymnasium
         envs in its ``DummyVecEnv``, as a user without sb3-erp would build them).
     """
-    if all(env_id in _REACHER_IDS for env_id in config.envs):
+    ids = [*config.envs, *config.added_envs]
+    if all(env_id in _REACHER_IDS for env_id in ids):
         goal = resolve_goal(config)
-        return make_reacher_tasks(
-            n_envs=config.n_envs,
-            seed=config.seed,
-            dofs=[_REACHER_IDS[e] for e in config.envs],
-            env_kwargs=None if goal is None else {"goal": goal},
-            vectorized=vectorized,
-        )
+        kwargs = dict(n_envs=config.n_envs, env_kwargs=None if goal is None else {"goal": goal}, vectorized=vectorized)
+        envs = make_reacher_tasks(seed=config.seed, dofs=[_REACHER_IDS[e] for e in config.envs], **kwargs)  # type: ignore[arg-type]
+        # An added task k as if it had been task k of the first call (seed + k * TASK_SEED_STRIDE).
+        for k, env_id in enumerate(config.added_envs, start=len(config.envs)):
+            envs += make_reacher_tasks(seed=config.seed + k * TASK_SEED_STRIDE, dofs=[_REACHER_IDS[env_id]], **kwargs)  # type: ignore[arg-type]
+        return envs
     return [
         make_task_vec_env(
             env_id,
@@ -98,7 +98,7 @@ def make_envs(config: TrainConfig, vectorized: bool = True) -> list[VecEnv]:
             vectorized=vectorized,
             metaworld_fast=config.metaworld_fast,
         )
-        for k, env_id in enumerate(config.envs)
+        for k, env_id in enumerate(ids)
     ]
 
 
@@ -215,9 +215,15 @@ def _tensorboard_dir(tensorboard_log: str, out: Path, resume: bool) -> Path:
 
 
 def _check_extension(saved: TrainConfig, config: TrainConfig, out: Path) -> None:
-    """A resumed run may change its episode budget and nothing else (and only where no key depends on it)."""
+    """A resumed run may change its episode budget and add tasks, nothing else (and the budget
+    only where no key depends on it)."""
     old, new = saved.to_dict(), config.to_dict()
-    changed = [f"{key} (the run has {old[key]!r})" for key in new if key != "n_episodes" and old[key] != new[key]]
+    grows = new["added_envs"][: len(old["added_envs"])] == old["added_envs"]
+    changed = [
+        f"{key} (the run has {old[key]!r})"
+        for key in new
+        if key != "n_episodes" and old[key] != new[key] and not (key == "added_envs" and grows)
+    ]
     if changed:
         raise RunFolderError(f"{out}: resuming cannot change {', '.join(changed)}; start a new run with --out DIR")
     dependent = budget_dependent_keys(saved)
@@ -227,6 +233,19 @@ def _check_extension(saved: TrainConfig, config: TrainConfig, out: Path) -> None
             f"{out}: cannot change the episode budget of this run: {schedules} is a schedule over the budget, so its "
             "rows would differ from a run started with the new budget; start a new run with --out DIR and --episodes"
         )
+
+
+def _resumed(config: TrainConfig, envs: list[VecEnv], checkpoint: Path, legacy: Path, verbose: int) -> MultiTaskPPO:
+    """The run's model from its checkpoint, with every task the config lists: the checkpoint may
+    be from before the last addition (one just asked for, or a kill in between), so the tasks it
+    does not hold yet are added now."""
+    if not checkpoint.exists():
+        return MultiTaskPPO.load(legacy, envs=envs, restore_envs=True, verbose=verbose)
+    saved_tasks = len(read_checkpoint(checkpoint)["data"]["task_names"])
+    model = MultiTaskPPO.load_checkpoint(checkpoint, envs=envs[:saved_tasks], verbose=verbose)
+    for env in envs[saved_tasks:]:
+        model.add_task(env, alone=config.added_alone, backward_transfer=config.backward_transfer)
+    return model
 
 
 def train(
@@ -285,11 +304,13 @@ def _train_locked(
                 "start this one in another folder with --out DIR, or replace it with --overwrite"
             )
         clear_run(out)
+    if config.added_envs and not resume:
+        raise ConfigError(
+            "added_envs grows a run that exists: start it without them, then `sb3-erp train --resume DIR --add-task ID`"
+        )
     envs = make_envs(config)
-    if resume and checkpoint.exists():
-        model = MultiTaskPPO.load_checkpoint(checkpoint, envs=envs, verbose=verbose)
-    elif resume:
-        model = MultiTaskPPO.load(legacy, envs=envs, restore_envs=True, verbose=verbose)
+    if resume:
+        model = _resumed(config, envs, checkpoint, legacy, verbose)
     else:
         try:
             model = MultiTaskPPO(config.policy, envs, verbose=verbose, **model_kwargs(config))
@@ -299,6 +320,8 @@ def _train_locked(
         save_config(config, out / CONFIG)
         save_run_info(out / RUN_INFO)
     done = model.history[-1]["episodes"] if model.history else 0
+    if resume and config.added_envs != saved.added_envs:
+        save_config(config, out / CONFIG)  # the run's tasks are now these
     if resume and config.n_episodes != saved.n_episodes:
         if config.n_episodes is None or config.n_episodes < done:
             raise RunFolderError(f"{out}: the run has already done {done} episodes, more than --episodes {config.n_episodes}")

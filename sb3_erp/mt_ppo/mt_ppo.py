@@ -37,6 +37,7 @@ from sb3_erp.envs import TASK_SEED_STRIDE
 from sb3_erp.mt_ppo.fused import shared_update as fused_shared
 from sb3_erp.mt_ppo.fused.rollout import FusedRollout
 from sb3_erp.mt_ppo.fused.update import FusedPPOUpdate, PPOSettings, unsupported_reason
+from sb3_erp.mt_ppo.growth import TaskGrowth
 from sb3_erp.mt_ppo.inference import TaskInference
 from sb3_erp.mt_ppo.persistence import MultiTaskPersistence
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
@@ -58,7 +59,7 @@ from sb3_erp.mt_ppo.task_state import StateView, TaskSlot
 SelfMultiTaskPPO = TypeVar("SelfMultiTaskPPO", bound="MultiTaskPPO")
 
 
-class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
+class MultiTaskPPO(TaskGrowth, JointUpdate, TaskInference, MultiTaskPersistence):
     """PPO on several tasks that share one policy of per-task modules (ERP-BPNN and its baselines).
 
     An *iteration* is one PPO iteration on the selected task (``n_steps`` x ``n_envs`` transitions
@@ -260,6 +261,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         self._iteration_episodes: list[dict[str, Any]] = []
         self._iteration_successes: list[float] = []
         self._slots: list[TaskSlot] = []
+        self.task_additions: list[dict[str, Any]] = []
         super().__init__(
             policy,
             self._task_envs[0] if self._task_envs else None,  # type: ignore[arg-type]
@@ -475,7 +477,8 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         """
         size = self.jumpstart_iterations
         left = [
-            (i // size, self.n_steps * self._slots[i // size].env.num_envs) for i in range(self.iteration, size * self.n_tasks)
+            (i // size, self.n_steps * self._slots[i // size].env.num_envs)
+            for i in range(self.iteration, size * self.initial_n_tasks)
         ]
         needed = sum(steps for _, steps in left)
         reached, steps, started = set(), 0, 0
@@ -560,8 +563,11 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
 
     def _phase_and_task(self) -> tuple[str, int]:
         """Phase and task of the iteration about to run (Algorithm 1)."""
-        if self.iteration < self.jumpstart_iterations * self.n_tasks:
+        if self.iteration < self.jumpstart_iterations * self.initial_n_tasks:
             return JUMPSTART, self.iteration // self.jumpstart_iterations
+        grown = self._grown_phase_and_task()
+        if grown is not None:
+            return grown
         if self._requested_task is None and not self.history:
             return MAIN, 0  # no jumpstart: nothing to choose from yet
         if self._requested_task is None:
@@ -635,7 +641,8 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         if self.shared:
             return self._run_shared_iteration(callback)
         phase, task = self._phase_and_task()
-        self.policy.freeze_laterals(phase == JUMPSTART)
+        # The model's jumpstart freezes the laterals (the paper's); an added task's trains those into it.
+        self.policy.freeze_laterals(phase == JUMPSTART and task < self.initial_n_tasks)
         stats: list[dict[str, float | None] | None] = [None] * self.n_tasks
         stats[task] = self._rollout(task, callback)
         if stats[task] is None:
@@ -643,8 +650,7 @@ class MultiTaskPPO(JointUpdate, TaskInference, MultiTaskPersistence):
         self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
         with self.task_context(task):
             self.train()
-        main_iteration = self.iteration - self.jumpstart_iterations * self.n_tasks
-        if phase == MAIN and main_iteration % self.eval_every == 0:
+        if phase == MAIN and self._main_iteration() % self.eval_every == 0:
             others = [other for other in range(self.n_tasks) if other != task]
             evaluated = self._evaluate(others, callback)
             if evaluated is None:

@@ -235,6 +235,8 @@ class MultiTaskPersistence(PPO):
             gamma=data["gamma"],
             n_steps=data["n_steps"],
             batch_size=data["batch_size"],
+            # The saved names (an added task's may not be its env's id), if they fit the envs.
+            task_names=data["task_names"] if len(data.get("task_names") or []) == len(envs) else None,
             device=device,
             _init_setup_model=False,
         )

@@ -70,6 +70,8 @@ def unsupported_reason(model: PPO) -> str | None:
     policy = model.policy
     if not isinstance(policy, BPNNPolicy):
         return f"policy {type(policy).__name__} is not a BPNNPolicy"
+    if policy.grown:
+        return "a network grown by add_task (the fused path stacks the modules of one network as built)"
     others = [str(s) for s in policy.action_spaces if not isinstance(s, (spaces.Box, spaces.Discrete))]
     if others:
         return f"tasks with action spaces {others} (the fused path has Gaussian and categorical heads)"

@@ -1,0 +1,201 @@
+"""Adding a task to a trained model: nothing old changes, the new task trains, the grown model
+saves, loads and resumes exactly."""
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_erp import MultiTaskCallback, MultiTaskPPO, ScriptedTaskCallback
+from sb3_erp.envs import make_reacher_tasks, make_task_vec_env
+
+SMALL = dict(n_steps=50, batch_size=50, n_epochs=2, policy_kwargs=dict(net_arch=[8, 8]))
+
+
+class StopAfter(MultiTaskCallback):
+    def __init__(self, iterations):
+        super().__init__()
+        self.iterations = iterations
+
+    def _on_iteration_end(self, record):
+        return record["iteration"] < self.iterations
+
+
+def trained(policy="BPNNPolicy", dofs=(2, 3), iterations=6, seed=0):
+    model = MultiTaskPPO(
+        policy, make_reacher_tasks(n_envs=2, seed=seed, dofs=list(dofs)), jumpstart_iterations=2, seed=seed, **SMALL
+    )
+    model.learn(10**9, callback=[ScriptedTaskCallback([0, 1]), StopAfter(iterations)])
+    return model
+
+
+def outputs(model, tasks, obs):
+    """Each task's mean action and value on ``obs``, as tensors."""
+    result = []
+    for task in tasks:
+        x = model.policy.obs_to_tensor(model.task_normalization(task).normalize_obs(obs))[0]
+        with th.no_grad():
+            dist = model.policy.get_distribution(x, task=task)
+            result.append((dist.distribution.mean.clone(), model.policy.predict_values(x, task=task).clone()))
+    return result
+
+
+def snapshot(model, tasks):
+    """Every tensor that trains with ``tasks`` and its Adam state."""
+    policy = model.policy
+    out = {}
+    for task in tasks:
+        for i, p in enumerate(policy.trainable_parameters(task)):
+            state = policy.optimizer.state.get(p, {})
+            out[(task, i)] = (p.detach().clone(), {k: v.clone() for k, v in state.items() if th.is_tensor(v)})
+    return out
+
+
+def assert_same(a, b):
+    assert a.keys() == b.keys()
+    for key in a:
+        assert th.equal(a[key][0], b[key][0]), key
+        assert a[key][1].keys() == b[key][1].keys(), key
+        for name in a[key][1]:
+            assert th.equal(a[key][1][name], b[key][1][name]), (key, name)
+
+
+@pytest.mark.parametrize("policy", ["BPNNPolicy", "IndependentMlpPolicy"])
+@pytest.mark.parametrize("backward", [False, True])
+def test_adding_a_task_leaves_every_old_task_bit_identical(policy, backward):
+    model = trained(policy)
+    obs = make_reacher_tasks(n_envs=5, seed=9, dofs=[2])[0].reset()
+    before, predicted = outputs(model, [0, 1], obs), [model.predict(obs, task=k, deterministic=True)[0] for k in (0, 1)]
+    index = model.add_task(make_reacher_tasks(n_envs=2, seed=5, dofs=[4])[0], name="four", backward_transfer=backward)
+    assert index == 2 and model.task_names[-1] == "four" and model.policy.grown
+    for (mean_a, value_a), (mean_b, value_b) in zip(before, outputs(model, [0, 1], obs)):
+        assert th.equal(mean_a, mean_b) and th.equal(value_a, value_b)
+    for k in (0, 1):
+        np.testing.assert_array_equal(model.predict(obs, task=k, deterministic=True)[0], predicted[k])
+    assert model.predict(obs, task="four", deterministic=True)[0].shape == (5, 4)
+    assert all(len(record["return"]) == 3 and record["return"][2] is None for record in model.history)
+
+
+@pytest.mark.parametrize("policy", ["BPNNPolicy", "IndependentMlpPolicy"])
+def test_training_the_new_task_alone_moves_no_old_tensor(policy):
+    model = trained(policy)
+    old = snapshot(model, [0, 1])
+    model.add_task(make_reacher_tasks(n_envs=2, seed=5, dofs=[4])[0], jumpstart_iterations=2, alone=True)
+    new_before = snapshot(model, [2])
+    model.learn(10**9, callback=[StopAfter(model.iteration + 5)], reset_num_timesteps=False)
+    assert [(r["phase"], r["task"]) for r in model.history[-5:]] == [("jumpstart", 2)] * 2 + [("alone", 2)] * 3
+    assert_same(old, snapshot(model, [0, 1]))
+    moved = snapshot(model, [2])
+    assert any(not th.equal(new_before[k][0], moved[k][0]) for k in moved)  # the new task did train
+    if policy == "BPNNPolicy":
+        module = model.policy.actor.added[0]  # the laterals from the old modules into the new one trained
+        assert bool(module.weights[1][:, : 2 * 8].abs().sum() > 0)
+
+
+def test_backward_laterals_start_at_zero_and_train_only_with_their_old_task():
+    model = trained()
+    model.add_task(make_reacher_tasks(n_envs=2, seed=5, dofs=[4])[0], backward_transfer=True, jumpstart_iterations=2)
+    backs = dict(model.policy.actor.backs)
+    assert backs and all(bool((p == 0).all()) for p in backs.values())
+    model.learn(10**9, callback=[ScriptedTaskCallback([2] * 9), StopAfter(model.iteration + 3)], reset_num_timesteps=False)
+    assert [r["task"] for r in model.history[-3:]] == [2, 2, 2]
+    assert all(bool((p == 0).all()) for p in backs.values())  # only task 2 trained so far
+    model.learn(10**9, callback=[ScriptedTaskCallback([0] * 9), StopAfter(model.iteration + 2)], reset_num_timesteps=False)
+    assert model.history[-1]["task"] == 0  # (the first of the two was requested before)
+    into_zero = [p for key, p in model.policy.actor.backs.items() if key.startswith("0_")]
+    into_one = [p for key, p in model.policy.actor.backs.items() if key.startswith("1_")]
+    assert any(bool(p.abs().sum() > 0) for p in into_zero)  # task 0 trained: its backward laterals moved
+    assert all(bool((p == 0).all()) for p in into_one)
+
+
+def test_without_backward_transfer_no_lateral_reaches_an_old_module():
+    model = trained()
+    model.add_task(make_reacher_tasks(n_envs=2, seed=5, dofs=[4])[0])
+    assert len(model.policy.actor.backs) == 0
+    assert model.policy.actor.reads(0) == model.policy.actor.base.reads(0) == [0, 1]
+    assert model.policy.actor.reads(2) == [2, 0, 1]
+
+
+@pytest.mark.parametrize("kind", ["checkpoint", "save"])
+def test_a_grown_model_saves_loads_and_resumes_exactly(tmp_path, kind):
+    def run(model, until):
+        model.learn(10**9, callback=[ScriptedTaskCallback([2, 0, 1, 2]), StopAfter(until)], reset_num_timesteps=False)
+
+    full = trained()
+    full.add_task(make_reacher_tasks(n_envs=2, seed=5, dofs=[4])[0], name="four", jumpstart_iterations=1)
+    run(full, 9)
+    if kind == "checkpoint":
+        full.save_checkpoint(tmp_path / "ckpt")
+    else:
+        full.save(tmp_path / "grown.zip")
+    run(full, 13)
+    envs = [*make_reacher_tasks(n_envs=2, seed=123, dofs=[2, 3]), make_reacher_tasks(n_envs=2, seed=7, dofs=[4])[0]]
+    if kind == "checkpoint":
+        resumed = MultiTaskPPO.load_checkpoint(tmp_path / "ckpt", envs=envs)
+    else:
+        resumed = MultiTaskPPO.load(tmp_path / "grown.zip", envs=envs, restore_envs=True)
+    assert resumed.task_names == full.task_names and resumed.task_additions == full.task_additions
+    run(resumed, 13)
+    assert resumed.history == full.history
+    for a, b in zip(resumed.policy.parameters(), full.policy.parameters()):
+        assert th.equal(a, b)
+    if kind == "save":
+        alone = MultiTaskPPO.load(tmp_path / "grown.zip")  # for inference, without envs
+        obs = envs[2].reset()
+        np.testing.assert_array_equal(
+            alone.predict(obs, task="four", deterministic=True)[0],
+            MultiTaskPPO.load(tmp_path / "grown.zip", envs=envs).predict(obs, task="four", deterministic=True)[0],
+        )
+
+
+def test_other_spaces_and_errors():
+    pendulums = [make_task_vec_env(e, 2, seed=0) for e in ("InvertedPendulum-v5", "InvertedDoublePendulum-v5")]
+    model = MultiTaskPPO("BPNNPolicy", pendulums, jumpstart_iterations=1, seed=0, **SMALL)
+    model.learn(10**9, callback=[ScriptedTaskCallback([0, 1]), StopAfter(3)])
+    # CartPole: 4 observations (padded onto the 9 of the input) and discrete actions.
+    k = model.add_task(make_task_vec_env("CartPole-v1", 2, seed=0), jumpstart_iterations=1)
+    model.learn(10**9, callback=[ScriptedTaskCallback([k, 0]), StopAfter(model.iteration + 3)], reset_num_timesteps=False)
+    assert model.history[-1]["return"][k] is not None
+    assert model.predict(np.zeros(4, dtype=np.float32), task="CartPole-v1", deterministic=True)[0] in (0, 1)
+    with pytest.raises(ValueError, match="already in the model"):
+        model.add_task(make_task_vec_env("CartPole-v1", 2, seed=1))
+    with pytest.raises(NotImplementedError, match="growing the input"):
+        model.add_task(make_task_vec_env("HalfCheetah-v5", 2, seed=0))
+    shared = MultiTaskPPO("SharedMlpPolicy", make_reacher_tasks(n_envs=2, seed=0), seed=0, **SMALL)
+    with pytest.raises(TypeError, match="per-task modules"):
+        shared.add_task(make_reacher_tasks(n_envs=2, seed=1, dofs=[4])[0])
+    fresh = MultiTaskPPO("BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0), jumpstart_iterations=2, seed=0, **SMALL)
+    with pytest.raises(RuntimeError, match="inside a jumpstart"):
+        fresh.add_task(make_reacher_tasks(n_envs=2, seed=1, dofs=[4])[0])
+
+
+def test_train_grows_a_run_recorded_in_its_folder(tmp_path):
+    """`sb3-erp train --resume DIR --add-task ID`: the task is added, the config records it, the
+    metrics gain its columns (blank before), and a second resume keeps every task."""
+    import yaml
+
+    from sb3_erp.experiments.cli import main
+    from sb3_erp.experiments.config import DEFAULT_CONFIG, read_run_config
+    from sb3_erp.experiments.run_folder import CONFIG, METRICS
+
+    base = yaml.safe_load(DEFAULT_CONFIG.read_text())["erp-bpnn"]
+    tiny = {**base, "envs": ["sb3_erp/Reacher2DoF-v0"], "n_envs": 2, "n_steps": 50, "batch_size": 50, "n_epochs": 1}
+    tiny.update(jumpstart_iterations=5, n_episodes=28, policy_kwargs="dict(net_arch=[4, 4])")
+    config = tmp_path / "one.yml"
+    config.write_text(yaml.safe_dump({"erp-bpnn": tiny}))
+    out = tmp_path / "run"
+    assert main(["train", "--config", str(config), "--out", str(out), "--no-progress"]) == 0
+    rows = (out / METRICS).read_text().splitlines()
+    assert main(["train", "--resume", str(out), "--add-task", "sb3_erp/Reacher3DoF-v0", "--episodes", "60", "--no-progress"]) == 0
+    assert read_run_config(out / CONFIG).added_envs == ["sb3_erp/Reacher3DoF-v0"]
+    grown = (out / METRICS).read_text().splitlines()
+    header = grown[0].split(",")
+    assert "Reacher3DoF-v0/return" in header and len(grown) > len(rows)
+    column = header.index("Reacher3DoF-v0/return")
+    assert all(line.split(",")[column] == "" for line in grown[1 : len(rows)])  # before the addition
+    phases = [line.split(",")[header.index("phase")] for line in grown[len(rows) :]]
+    tasks = [line.split(",")[header.index("task")] for line in grown[len(rows) :]]
+    assert phases[:5] == ["jumpstart"] * 5 and set(tasks[:5]) == {"Reacher3DoF-v0"}
+    assert main(["train", "--resume", str(out), "--episodes", "80", "--no-progress"]) == 0
+    assert (out / METRICS).read_text().splitlines()[0].split(",") == header
+    other = ["train", "--config", str(config), "--out", str(tmp_path / "other"), "--add-task", "sb3_erp/Reacher3DoF-v0"]
+    assert main(other) != 0 and not (tmp_path / "other").exists()  # --add-task grows an existing run only
