@@ -158,14 +158,39 @@ def test_other_spaces_and_errors():
     assert model.predict(np.zeros(4, dtype=np.float32), task="CartPole-v1", deterministic=True)[0] in (0, 1)
     with pytest.raises(ValueError, match="already in the model"):
         model.add_task(make_task_vec_env("CartPole-v1", 2, seed=1))
-    with pytest.raises(NotImplementedError, match="growing the input"):
-        model.add_task(make_task_vec_env("HalfCheetah-v5", 2, seed=0))
     shared = MultiTaskPPO("SharedMlpPolicy", make_reacher_tasks(n_envs=2, seed=0), seed=0, **SMALL)
     with pytest.raises(TypeError, match="per-task modules"):
         shared.add_task(make_reacher_tasks(n_envs=2, seed=1, dofs=[4])[0])
     fresh = MultiTaskPPO("BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0), jumpstart_iterations=2, seed=0, **SMALL)
     with pytest.raises(RuntimeError, match="inside a jumpstart"):
         fresh.add_task(make_reacher_tasks(n_envs=2, seed=1, dofs=[4])[0])
+
+
+def test_larger_observations_grow_the_input(tmp_path):
+    """HalfCheetah (17 observations, 6 actions) added to pendulums (4 and 9): the input grows to
+    17, the pendulums act exactly as before, the grown model trains, saves and loads."""
+    names = ("InvertedPendulum-v5", "InvertedDoublePendulum-v5")
+    model = MultiTaskPPO(
+        "BPNNPolicy", [make_task_vec_env(e, 2, seed=0) for e in names], jumpstart_iterations=1, seed=0, **SMALL
+    )
+    model.learn(10**9, callback=[ScriptedTaskCallback([0, 1]), StopAfter(4)])
+    probes = [make_task_vec_env(e, 3, seed=4).reset() for e in names]
+    before = [model.predict(o, task=k, deterministic=True)[0] for k, o in enumerate(probes)]
+    k = model.add_task(make_task_vec_env("HalfCheetah-v5", 2, seed=0), jumpstart_iterations=1)
+    assert model.observation_space.shape == (17,) and model.policy.growth["in_dims"] == [9, 17]
+    for task, (o, a) in enumerate(zip(probes, before)):
+        np.testing.assert_array_equal(model.predict(o, task=task, deterministic=True)[0], a)
+    fresh = [p.detach().clone() for p in model.policy.trainable_parameters(k)]
+    model.learn(10**9, callback=[ScriptedTaskCallback([k, 0, 1]), StopAfter(model.iteration + 4)], reset_num_timesteps=False)
+    assert (model.history[-4]["phase"], model.history[-4]["task"]) == ("jumpstart", k)
+    assert any(not th.equal(a, b) for a, b in zip(fresh, model.policy.trainable_parameters(k)))  # it trained
+    model.save(tmp_path / "grown.zip")
+    loaded = MultiTaskPPO.load(tmp_path / "grown.zip")
+    cheetah = make_task_vec_env("HalfCheetah-v5", 3, seed=5).reset()
+    for task, o in [(0, probes[0]), (1, probes[1]), (k, cheetah)]:
+        np.testing.assert_array_equal(
+            loaded.predict(o, task=task, deterministic=True)[0], model.predict(o, task=task, deterministic=True)[0]
+        )
 
 
 def test_train_grows_a_run_recorded_in_its_folder(tmp_path):
@@ -185,7 +210,9 @@ def test_train_grows_a_run_recorded_in_its_folder(tmp_path):
     out = tmp_path / "run"
     assert main(["train", "--config", str(config), "--out", str(out), "--no-progress"]) == 0
     rows = (out / METRICS).read_text().splitlines()
-    assert main(["train", "--resume", str(out), "--add-task", "sb3_erp/Reacher3DoF-v0", "--episodes", "60", "--no-progress"]) == 0
+    assert (
+        main(["train", "--resume", str(out), "--add-task", "sb3_erp/Reacher3DoF-v0", "--episodes", "60", "--no-progress"]) == 0
+    )
     assert read_run_config(out / CONFIG).added_envs == ["sb3_erp/Reacher3DoF-v0"]
     grown = (out / METRICS).read_text().splitlines()
     header = grown[0].split(",")

@@ -11,11 +11,15 @@ progressive-network protocol.
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
-from stable_baselines3.common.vec_env import VecEnv
+import numpy as np
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
 
-from sb3_erp.common.observations import flat_size, input_layout
+from sb3_erp.common.observations import VecFlattenObservation, VecPadObservation, input_layout
+from sb3_erp.common.vec_env import FastRunningMeanStd, VecCheckFinite, VecEpisodeReturn
 from sb3_erp.envs import TASK_SEED_STRIDE
 from sb3_erp.mt_ppo.record import ALONE, JUMPSTART, MAIN
 from sb3_erp.mt_ppo.task_envs import as_vec_env, below_model_wrappers, check_task_spaces, task_name, wrap_task_env
@@ -105,11 +109,10 @@ class TaskGrowth:
         size = None if layout is None else max(stop for _, stop in layout.values())
         current = self.policy.features_dim  # type: ignore[attr-defined]
         if size is not None and size > current:
-            raise NotImplementedError(
-                f"task {name!r} observes {flat_size(user_env.observation_space)} values and the model's input has {current}: "
-                "growing the input of a trained model is not supported yet; pad its observations to the model's input"
-            )
-        if size is not None and self.observation_layout is None:  # type: ignore[attr-defined]
+            # Larger observations: the input grows at its end, every existing task is padded
+            # onto it (its modules keep reading their own first entries).
+            self._grow_input(size)
+        elif size is not None and self.observation_layout is None:  # type: ignore[attr-defined]
             # The existing tasks filled the input; the new one is padded onto it.
             size = current
         wrapped = wrap_task_env(
@@ -127,7 +130,9 @@ class TaskGrowth:
             )
         self.batched_evaluation = False  # type: ignore[attr-defined]
 
-        self.policy = policy.with_task(wrapped.action_space, backward=backward_transfer)  # type: ignore[attr-defined]
+        self.policy = policy.with_task(  # type: ignore[attr-defined]
+            wrapped.action_space, input_size=wrapped.observation_space.shape[0], backward=backward_transfer
+        )
         self.policy_kwargs = {**self.policy_kwargs, "growth": self.policy.growth}  # type: ignore[attr-defined]
         self.task_names = names  # type: ignore[attr-defined]
         self.task_observation_spaces = observation_spaces  # type: ignore[attr-defined]
@@ -153,6 +158,50 @@ class TaskGrowth:
         ]
         self._fused_checked = False
         return k
+
+    def _grow_input(self, size: int) -> None:
+        """Pad every existing task onto an input of ``size`` values: its env wrapped anew above
+        the user's env, its normalisation statistics grown (the new entries are always zero, so
+        they normalise to zero), its last observations padded, its buffer made for the new size."""
+        for k, (env, slot) in enumerate(zip(self._task_envs, self._slots)):  # type: ignore[attr-defined]
+            below, model_normalizer = _user_env(env)
+            grown = wrap_task_env(
+                below,
+                self.task_names[k],  # type: ignore[attr-defined]
+                size,
+                self.normalize,  # type: ignore[attr-defined]
+                self.normalize_kwargs,  # type: ignore[attr-defined]
+                self.gamma,  # type: ignore[attr-defined]
+                None,
+            )
+            if model_normalizer is not None:
+                normalizer = unwrap_vec_normalize(grown)
+                assert normalizer is not None and normalizer is not model_normalizer
+                normalizer.obs_rms = _grown_statistics(model_normalizer.obs_rms, size)
+                normalizer.ret_rms = copy.deepcopy(model_normalizer.ret_rms)
+                normalizer.returns = model_normalizer.returns.copy()
+                normalizer.training = model_normalizer.training
+            if isinstance(env, VecEpisodeReturn) and isinstance(grown, VecEpisodeReturn):
+                grown._sums[:] = env._sums
+            if slot.last_obs is not None:
+                padded = np.zeros((slot.last_obs.shape[0], size), dtype=slot.last_obs.dtype)
+                padded[:, : slot.last_obs.shape[1]] = slot.last_obs
+                slot.last_obs = padded
+            self._task_envs[k] = slot.env = grown  # type: ignore[attr-defined]
+        self.observation_space = self._task_envs[0].observation_space  # type: ignore[attr-defined]
+        self.task_observation_space = self.observation_space  # type: ignore[attr-defined]
+        for slot in self._slots:  # type: ignore[attr-defined]
+            slot.rollout_buffer = self.rollout_buffer_class(  # type: ignore[attr-defined]
+                self.n_steps,  # type: ignore[attr-defined]
+                self.observation_space,  # type: ignore[attr-defined]
+                slot.env.action_space,
+                device=self.device,  # type: ignore[attr-defined]
+                gamma=self.gamma,  # type: ignore[attr-defined]
+                gae_lambda=self.gae_lambda,  # type: ignore[attr-defined]
+                n_envs=slot.env.num_envs,
+                **self.rollout_buffer_kwargs,  # type: ignore[attr-defined]
+            )
+        self.rollout_buffer = self._slots[0].rollout_buffer  # type: ignore[attr-defined]
 
     # --- the schedule with added tasks --------------------------------------------------------
 
@@ -183,3 +232,26 @@ class TaskGrowth:
         if not getattr(self, "task_additions", []):
             return self.iteration - self.jumpstart_iterations * self.n_tasks  # type: ignore[attr-defined]
         return sum(record["phase"] == MAIN for record in self.history)  # type: ignore[attr-defined]
+
+
+def _user_env(env: VecEnv) -> tuple[VecEnv, VecNormalize | None]:
+    """A task's env as the user gave it (below the model's padding and finite check), and the
+    normaliser the model added above it (``None`` if it added none)."""
+    model_normalizer = None
+    while not isinstance(env, VecCheckFinite):
+        if isinstance(env, VecNormalize):
+            model_normalizer = env
+        env = env.venv  # type: ignore[attr-defined]
+    env = env.venv
+    while isinstance(env, (VecPadObservation, VecFlattenObservation)):
+        env = env.venv
+    return env, model_normalizer
+
+
+def _grown_statistics(rms: RunningMeanStd, size: int) -> RunningMeanStd:
+    """``rms`` for ``size`` entries: its own first, then mean 0 and variance 1 (entries that stay
+    zero; a zero normalises to zero whatever their variance becomes)."""
+    grown = RunningMeanStd(shape=(size,))
+    own = rms.mean.shape[0]
+    grown.mean[:own], grown.var[:own], grown.count = rms.mean, rms.var, rms.count
+    return FastRunningMeanStd.like(grown)
