@@ -201,6 +201,24 @@ def _bench(args: argparse.Namespace) -> int:
     )
 
 
+def _lifelong(args: argparse.Namespace) -> int:
+    import torch as th
+    from threadpoolctl import threadpool_limits
+
+    from sb3_erp.experiments import lifelong
+
+    th.set_num_threads(1)
+    threadpool_limits(1)
+    out = Path(args.out) if args.out else Path("runs") / "lifelong" / args.sequence
+    if not args.report_only:
+        for path in lifelong.run(args.sequence, args.methods, range(args.seeds), out, args.stage_timesteps):
+            print(f"recorded {path}")
+    table = lifelong.report(out)
+    (out / "lifelong.md").write_text(table)
+    print(table, end="")
+    return 0
+
+
 def _bench_envs(args: argparse.Namespace) -> int:
     from sb3_erp.experiments.bench_envs import main
 
@@ -375,6 +393,19 @@ def _add_bench_envs(commands: Any) -> None:
     be.set_defaults(func=_bench_envs)
 
 
+def _add_lifelong(commands: Any) -> None:
+    from sb3_erp.experiments.lifelong import METHODS, SEQUENCES
+
+    ll = commands.add_parser("lifelong", help="tasks one after another: Continual World's metrics per method (resumable)")
+    ll.add_argument("sequence", choices=sorted(SEQUENCES), help="the task sequence")
+    ll.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    ll.add_argument("--seeds", type=int, default=5, help="seeds 0 .. N-1 (default 5)")
+    ll.add_argument("--out", default=None, help="records' folder (default runs/lifelong/SEQUENCE): <method>/seed<k>.json")
+    ll.add_argument("--stage-timesteps", type=int, default=None, help="steps per task (default: the sequence's)")
+    ll.add_argument("--report-only", action="store_true", help="only the table of the records in --out")
+    ll.set_defaults(func=_lifelong)
+
+
 def _add_metaworld(commands: Any) -> None:
     mw = commands.add_parser("metaworld", help="Meta-World's 50-episode evaluation of finished runs, tables and curves")
     mw.add_argument("dir", help="folder with <method>/seed<k>/ runs (or records with metaworld_eval.json)")
@@ -400,7 +431,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-erp", description="ERP-BPNN multi-task reinforcement learning on SB3")
     commands = parser.add_subparsers(dest="command", required=True)
     commands_in_order = (_add_train, _add_reproduce, _add_report, _add_record, _add_tune, _add_bench, _add_bench_envs)
-    for add in (*commands_in_order, _add_metaworld, _add_scaling):
+    for add in (*commands_in_order, _add_lifelong, _add_metaworld, _add_scaling):
         add(commands)
     return parser
 
