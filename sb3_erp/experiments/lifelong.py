@@ -212,45 +212,33 @@ def run_sequence(name: str, method: str, seed: int, sequence: TaskSequence | Non
     def success(model: Any, k: int, index: int) -> float:
         return success_rate(model, index, env(k, 10, evaluation=True), seq.eval_episodes)
 
+    def stage(model: Any, k: int, index: int) -> list[float]:
+        """One stage of ``model`` on task ``k`` (its ``index`` in the model), with its curve."""
+        return _learn_stage(
+            model,
+            seq.stage_timesteps,
+            seq.curve_points,
+            lambda m: success_rate(m, index, env(k, 10, evaluation=True), seq.curve_episodes),
+        )
+
     p = np.full((n, n), np.nan)
     curves: list[list[float]] = []
     if method == "joint":
         model = MultiTaskPPO(config.policy, [env(k) for k in range(n)], **kwargs)
         for s in range(n):
-            curves.append(
-                _learn_stage(
-                    model,
-                    seq.stage_timesteps,
-                    seq.curve_points,
-                    lambda m, s=s: success_rate(m, s, env(s, 10, True), seq.curve_episodes),
-                )
-            )
+            curves.append(stage(model, s, s))
             p[s] = [success(model, k, k) for k in range(n)]
     elif method == "scratch":
         for s in range(n):
             model = MultiTaskPPO(config.policy, [env(s)], **kwargs)
-            curves.append(
-                _learn_stage(
-                    model,
-                    seq.stage_timesteps,
-                    seq.curve_points,
-                    lambda m, s=s: success_rate(m, 0, env(s, 10, True), seq.curve_episodes),
-                )
-            )
+            curves.append(stage(model, s, 0))
             p[s, s] = success(model, s, 0)
     elif method == "progressive":
         model = MultiTaskPPO(config.policy, [env(0)], **kwargs)
         for s in range(n):
             if s:
                 model.add_task(env(s), alone=True)
-            curves.append(
-                _learn_stage(
-                    model,
-                    seq.stage_timesteps,
-                    seq.curve_points,
-                    lambda m, s=s: success_rate(m, s, env(s, 10, True), seq.curve_episodes),
-                )
-            )
+            curves.append(stage(model, s, s))
             p[s, : s + 1] = [success(model, k, k) for k in range(s + 1)]
     else:  # finetune: one module, each task in turn
         import tempfile
@@ -261,14 +249,7 @@ def run_sequence(name: str, method: str, seed: int, sequence: TaskSequence | Non
                 with tempfile.TemporaryDirectory() as tmp:
                     model.save(Path(tmp) / "model.zip")
                     model = MultiTaskPPO.load(Path(tmp) / "model.zip", envs=[env(s)])
-            curves.append(
-                _learn_stage(
-                    model,
-                    seq.stage_timesteps,
-                    seq.curve_points,
-                    lambda m, s=s: success_rate(m, 0, env(s, 10, True), seq.curve_episodes),
-                )
-            )
+            curves.append(stage(model, s, 0))
             p[s, : s + 1] = [success(model, k, 0) for k in range(s + 1)]
     return {
         "sequence": name,

@@ -140,17 +140,7 @@ class TaskGrowth:
         self._raw_envs.append(below_model_wrappers(user_env))  # type: ignore[attr-defined]
         self._task_envs.append(wrapped)  # type: ignore[attr-defined]
         self.task_action_spaces = [*self.task_action_spaces, wrapped.action_space]  # type: ignore[attr-defined]
-        buffer = self.rollout_buffer_class(  # type: ignore[attr-defined]
-            self.n_steps,  # type: ignore[attr-defined]
-            self.observation_space,  # type: ignore[attr-defined]
-            wrapped.action_space,
-            device=self.device,  # type: ignore[attr-defined]
-            gamma=self.gamma,  # type: ignore[attr-defined]
-            gae_lambda=self.gae_lambda,  # type: ignore[attr-defined]
-            n_envs=wrapped.num_envs,
-            **self.rollout_buffer_kwargs,  # type: ignore[attr-defined]
-        )
-        self._slots.append(TaskSlot(env=wrapped, rollout_buffer=buffer))  # type: ignore[attr-defined]
+        self._slots.append(TaskSlot(env=wrapped, rollout_buffer=self._buffer_for(wrapped)))  # type: ignore[attr-defined]
         self.history = [record.with_tasks(k + 1) for record in self.history]  # type: ignore[attr-defined]
         self.task_additions = [
             *getattr(self, "task_additions", []),
@@ -191,17 +181,21 @@ class TaskGrowth:
         self.observation_space = self._task_envs[0].observation_space  # type: ignore[attr-defined]
         self.task_observation_space = self.observation_space  # type: ignore[attr-defined]
         for slot in self._slots:  # type: ignore[attr-defined]
-            slot.rollout_buffer = self.rollout_buffer_class(  # type: ignore[attr-defined]
-                self.n_steps,  # type: ignore[attr-defined]
-                self.observation_space,  # type: ignore[attr-defined]
-                slot.env.action_space,
-                device=self.device,  # type: ignore[attr-defined]
-                gamma=self.gamma,  # type: ignore[attr-defined]
-                gae_lambda=self.gae_lambda,  # type: ignore[attr-defined]
-                n_envs=slot.env.num_envs,
-                **self.rollout_buffer_kwargs,  # type: ignore[attr-defined]
-            )
+            slot.rollout_buffer = self._buffer_for(slot.env)
         self.rollout_buffer = self._slots[0].rollout_buffer  # type: ignore[attr-defined]
+
+    def _buffer_for(self, env: VecEnv) -> Any:
+        """A rollout buffer for one task's ``env`` on the model's input, as ``_setup_model`` makes them."""
+        return self.rollout_buffer_class(  # type: ignore[attr-defined]
+            self.n_steps,  # type: ignore[attr-defined]
+            self.observation_space,  # type: ignore[attr-defined]
+            env.action_space,
+            device=self.device,  # type: ignore[attr-defined]
+            gamma=self.gamma,  # type: ignore[attr-defined]
+            gae_lambda=self.gae_lambda,  # type: ignore[attr-defined]
+            n_envs=env.num_envs,
+            **self.rollout_buffer_kwargs,  # type: ignore[attr-defined]
+        )
 
     # --- the schedule with added tasks --------------------------------------------------------
 
