@@ -130,6 +130,23 @@ def test_every_mt50_task_equal_to_metaworld(name):
 
 
 @needs_metaworld
+@pytest.mark.parametrize("name", _all_tasks())
+def test_every_mt50_task_resets_as_metaworld(name):
+    """Every MT50 task, 2 copies reset 8 times with 15 random steps after each: the resets (whose
+    first reset_model skips the hand's settling physics) give metaworld's goals, observations and
+    the rewards that read what the reset stored."""
+    seed = 7 + sum(map(ord, name))
+    ref = mw.make_metaworld_tasks([name], n_envs=2, seed=seed, fast=False)[0]
+    fast = mw.make_metaworld_tasks([name], n_envs=2, seed=seed)[0]
+    rng = np.random.default_rng(seed)
+    for k in range(8):
+        np.testing.assert_array_equal(fast.reset(), ref.reset(), err_msg=f"{name}, reset {k}")
+        for t in range(15):
+            actions = rng.uniform(-1.2, 1.2, (2, 4)).astype(np.float32)
+            _assert_same_step(ref.step(actions), fast.step(actions), f"{name}, reset {k}, step {t}")
+
+
+@needs_metaworld
 def test_state_round_trip_continues_exactly():
     """A state saved mid-episode (pickled, as in a checkpoint) and set into a freshly built env
     gives the same steps afterwards as the env that kept running, across a reset."""

@@ -16,7 +16,12 @@ ways; everything else (goals, resets, every task's reward arithmetic) is metawor
   operations on scalars (numpy's where a transcendental function is involved), anything else
   through metaworld's own;
 - ``np.linalg.norm`` of a vector: numpy's own ``sqrt(x.dot(x))`` without the generic checks;
-- the observation: written into one array instead of stacked.
+- the observation: written into one array instead of stacked;
+- the reset: ``SawyerXYZEnv.reset`` calls ``reset_model`` twice, the second time after
+  ``mj_resetData``; the first call keeps its goal draws and model writes but leaves out the hand's
+  50 settling steps, whose physics ``mj_resetData`` wipes;
+- the goal sites metaworld writes into ``site_xpos`` after each step are written only where they
+  survive (an unstable simulation's early return): ``mj_forward`` recomputes them otherwise.
 
 The task methods keep their code; they are rebound (:func:`_rebound`) to globals in which
 ``Rotation``, ``reward_utils`` and ``np`` are these equivalents. The equality tests compare every
@@ -278,6 +283,7 @@ class _Views:
         self.claws = (self.id(body, "rightclaw"), self.id(body, "leftclaw"))
         self.fingers = (self.id(site, "rightEndEffector"), self.id(site, "leftEndEffector"))
         self.pads = (self.id(geom, "leftpad_geom"), self.id(geom, "rightpad_geom"))
+        self.mocap = int(model.body_mocapid[self.id(body, "mocap")])
         # Live rows: views of the positions the observation reads at every step.
         self.hand_xpos = self.xpos[self.hand]
         self.claw_xpos = (self.xpos[self.claws[0]], self.xpos[self.claws[1]])
@@ -388,6 +394,39 @@ class _FastSawyer:
         views.mocap_pos[:] = new_mocap_pos
         views.mocap_quat[:] = _MOCAP_QUAT
 
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        # SawyerXYZEnv.reset runs reset_model twice, the second time after MuJoCo's mj_resetData:
+        # the first call's goal draws and model writes count, its hand physics is wiped. So the
+        # first call leaves that physics out (_reset_hand), the second runs it.
+        from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
+
+        self.curr_path_length = 0
+        self._hand_physics = False
+        try:
+            self.reset_model()  # type: ignore[attr-defined]
+        finally:
+            self._hand_physics = True
+        obs, info = MujocoEnv.reset(self)  # type: ignore[arg-type]
+        self._prev_obs = obs[:18].copy()
+        obs[18:36] = self._prev_obs
+        return obs.astype(np.float64), info
+
+    def _reset_hand(self, steps: int = 50) -> None:
+        # SawyerXYZEnv._reset_hand: the mocap held at the hand's start for `steps` steps with the
+        # gripper open; mj_rnePostConstraint only for a task that reads what it fills.
+        views = self._fast_views
+        if self.__dict__.get("_hand_physics", True):
+            model, data = self.model, self.data  # type: ignore[attr-defined]
+            ctrl, frame_skip = views.ctrl, self.frame_skip  # type: ignore[attr-defined]
+            for _ in range(steps):
+                views.mocap_pos[views.mocap] = self.hand_init_pos  # type: ignore[attr-defined]
+                views.mocap_quat[views.mocap] = _MOCAP_QUAT
+                ctrl[0], ctrl[1] = -1.0, 1.0
+                mujoco.mj_step(model, data, nstep=frame_skip)
+                if self._reads_body_forces:
+                    mujoco.mj_rnePostConstraint(model, data)
+        self.init_tcp = self.tcp_center
+
     def step(self, action: np.ndarray) -> tuple[np.ndarray, Any, bool, bool, dict[str, Any]]:
         if not self._set_task_called:  # type: ignore[attr-defined]
             raise RuntimeError("You must call env.set_task before using env.step")
@@ -410,9 +449,11 @@ class _FastSawyer:
         if self._reads_body_forces:
             mujoco.mj_rnePostConstraint(model, data)
         self.curr_path_length += 1  # type: ignore[attr-defined]
-        for site in self._target_site_config:  # type: ignore[attr-defined]
-            self._set_pos_site(*site)
         if self._did_see_sim_exception:  # type: ignore[attr-defined]
+            # Only here do the goal sites written into site_xpos survive: mj_forward below
+            # recomputes every site's position from the model.
+            for site in self._target_site_config:  # type: ignore[attr-defined]
+                self._set_pos_site(*site)
             return self._last_stable_obs, 0.0, False, False, dict(_UNSTABLE_INFO)  # type: ignore[attr-defined]
         mujoco.mj_forward(model, data)
         space = self.sawyer_observation_space  # type: ignore[attr-defined]
