@@ -49,3 +49,55 @@ def test_records_and_report(tmp_path, monkeypatch):
     assert lifelong.run("tiny", ["scratch", "progressive"], [0], tmp_path) == []  # resumable: nothing left
     table = lifelong.report(tmp_path)
     assert "| progressive | 1 |" in table and "| scratch | 1 |" in table
+
+
+@pytest.mark.parametrize("method", ["progressive", "finetune"])
+def test_a_killed_run_continues_to_the_same_record(tmp_path, method, monkeypatch):
+    """Stopped after its first curve point and again at the second stage's start, the run started
+    again from its folder gives the record of an uninterrupted one. Each "success" here is the
+    sum of the model's parameters, so any difference in training shows."""
+
+    def parameter_sum(model, task, env, episodes, success_distance):
+        return float(sum(p.double().sum() for p in model.policy.parameters()))
+
+    monkeypatch.setattr(lifelong, "success_rate", parameter_sum)
+    whole = lifelong.run_sequence("tiny", method, 1, TINY)
+    calls = {"n": 0}
+    original = lifelong._learn_to
+
+    def stop_at(model, timesteps, stops=(2, 4)):
+        calls["n"] += 1
+        if calls["n"] in stops:
+            raise KeyboardInterrupt
+        original(model, timesteps)
+
+    work = tmp_path / "partial"
+    for _ in range(2):
+        with pytest.raises(KeyboardInterrupt):
+            with pytest.MonkeyPatch.context() as mp:
+                mp.setattr(lifelong, "_learn_to", stop_at)
+                lifelong.run_sequence("tiny", method, 1, TINY, work_dir=work)
+    assert (work / "progress.json").is_file() and len(list(work.glob("*.ckpt"))) == 1
+    resumed = lifelong.run_sequence("tiny", method, 1, TINY, work_dir=work)
+    np.testing.assert_array_equal(resumed["success"], whole["success"])
+    assert resumed["curves"] == whole["curves"]
+
+
+def test_commit_of_a_record_lands_in_the_repository_holding_it(tmp_path, monkeypatch):
+    import subprocess
+
+    from sb3_erp.experiments.cli import _git_commit
+
+    repo = tmp_path / "repo"
+    (repo / "progressive").mkdir(parents=True)
+    subprocess.run(["git", "init", "-q", str(repo)], check=True)
+    for key, value in (("user.email", "t@example.com"), ("user.name", "t")):
+        subprocess.run(["git", "-C", str(repo), "config", key, value], check=True)
+    (repo / "unrelated.txt").write_text("staged elsewhere, not committed with the record")
+    subprocess.run(["git", "-C", str(repo), "add", "unrelated.txt"], check=True)
+    record = repo / "progressive" / "seed0.json"
+    record.write_text("{}")
+    monkeypatch.chdir(tmp_path)  # the code runs outside the repository
+    _git_commit(record)
+    files = subprocess.run(["git", "-C", str(repo), "show", "--name-only", "--format="], capture_output=True, text=True)
+    assert files.stdout.split() == ["progressive/seed0.json"]

@@ -278,6 +278,25 @@ def test_shipped_configs_validate():
         assert config.n_envs * config.n_steps == 800 and config.jumpstart_iterations == 20 and config.window == 5
 
 
+def test_every_entry_of_every_shipped_config_loads():
+    import yaml
+
+    from sb3_erp.envs import metaworld
+    from sb3_erp.experiments.config import HYPERPARAMS_DIR
+
+    files = sorted(HYPERPARAMS_DIR.glob("*.yml"))
+    assert len(files) >= 10
+    for path in files:
+        if "Meta-World/" in path.read_text() and not metaworld.available():
+            continue  # checked in the environment with metaworld
+        entries = yaml.safe_load(path.read_text())
+        if not any("envs" in entry for entry in entries.values()):
+            continue  # rl-zoo3's own format (ppo.yml), for python -m rl_zoo3.train
+        for method in entries:
+            config = load_config(path, method)
+            assert config.n_timesteps or config.n_episodes, (path.name, method)
+
+
 def test_training_imports_rl_zoo3_only_when_needed(tmp_path):
     """A run of plain numbers and no config callback starts without rl-zoo3 (optuna, matplotlib)."""
     code = (

@@ -211,12 +211,28 @@ def _lifelong(args: argparse.Namespace) -> int:
     threadpool_limits(1)
     out = Path(args.out) if args.out else Path("runs") / "lifelong" / args.sequence
     if not args.report_only:
-        for path in lifelong.run(args.sequence, args.methods, range(args.seeds), out, args.stage_timesteps):
+        seeds = args.seed if args.seed else range(args.seeds)
+        on_record = _git_commit if args.commit else None
+        for path in lifelong.run(args.sequence, args.methods, seeds, out, args.stage_timesteps, on_record):
             print(f"recorded {path}")
     table = lifelong.report(out)
     (out / "lifelong.md").write_text(table)
     print(table, end="")
     return 0
+
+
+def _git_commit(path: Path) -> None:
+    import subprocess
+    import time
+
+    # Git runs in the record's folder: the repository holding it, wherever the code runs from.
+    add = ["git", "add", path.name]
+    commit = ["git", "commit", "-q", "-m", f"Lifelong record: {path.parent.name}/{path.name}", "--", path.name]
+    for _ in range(10):  # another sweep may hold the index lock for a moment
+        if all(subprocess.run(command, cwd=path.parent).returncode == 0 for command in (add, commit)):
+            return
+        time.sleep(5)
+    print(f"could not commit {path}", file=sys.stderr)
 
 
 def _bench_envs(args: argparse.Namespace) -> int:
@@ -400,6 +416,8 @@ def _add_lifelong(commands: Any) -> None:
     ll.add_argument("sequence", choices=sorted(SEQUENCES), help="the task sequence")
     ll.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ll.add_argument("--seeds", type=int, default=5, help="seeds 0 .. N-1 (default 5)")
+    ll.add_argument("--seed", type=int, action="append", default=None, help="this seed only (repeatable; instead of --seeds)")
+    ll.add_argument("--commit", action="store_true", help="git-commit each record when written")
     ll.add_argument("--out", default=None, help="records' folder (default runs/lifelong/SEQUENCE): <method>/seed<k>.json")
     ll.add_argument("--stage-timesteps", type=int, default=None, help="steps per task (default: the sequence's)")
     ll.add_argument("--report-only", action="store_true", help="only the table of the records in --out")

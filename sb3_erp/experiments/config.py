@@ -61,6 +61,7 @@ class TrainConfig:
     ent_coef: float = field(default=0.0, metadata={"model": True})
     vf_coef: float = field(default=0.5, metadata={"model": True})
     max_grad_norm: float = field(default=0.5, metadata={"model": True})
+    normalize_advantage: bool = field(default=True, metadata={"model": True})
     jumpstart_iterations: int = field(default=20, metadata={"model": True})
     task_selection: str = "erp"
     window: int = 5

@@ -23,7 +23,7 @@ the success curve of each task during its own stage: average performance at the 
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,7 +32,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-#: A reacher episode succeeds when its final fingertip-target distance is at most this (m).
+#: A reacher episode succeeds when its final fingertip-target distance is at most this (m), by default.
 REACHER_SUCCESS_DISTANCE = 0.02
 
 
@@ -49,6 +49,7 @@ class TaskSequence:
     eval_episodes: int = 50
     curve_points: int = 10
     curve_episodes: int = 10
+    success_distance: float = REACHER_SUCCESS_DISTANCE
     overrides: dict[str, Any] = field(default_factory=dict)
 
 
@@ -57,7 +58,10 @@ SEQUENCES = {
         ("sb3_erp/Reacher2DoF-v0", "sb3_erp/Reacher3DoF-v0", "sb3_erp/Reacher4DoF-v0"),
         "hyperparams/reacher.yml",
         "random-bpnn",
-        stage_timesteps=1_000_000,
+        stage_timesteps=500_000,
+        # SB3's default module size: the paper's 2-unit modules reach 2 cm in ~0% of episodes
+        # after 500K steps of one arm, 64 x 64 modules in 56% (2-DoF) and 24% (4-DoF, 300K).
+        overrides={"policy_kwargs": "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"},
     ),
     "metaworld": TaskSequence(
         (
@@ -108,8 +112,18 @@ def _env(task: str, n_envs: int, seed: int, pad_actions: int | None = None) -> V
     return env if pad_actions is None else VecPadActions(env, pad_actions)
 
 
-def success_rate(model: Any, task: int, env: VecEnv, episodes: int) -> float:
-    """Success over ``episodes`` deterministic episodes of ``model``'s ``task`` on ``env``."""
+def success_rate(
+    model: Any, task: int, env: VecEnv, episodes: int, success_distance: float = REACHER_SUCCESS_DISTANCE
+) -> float:
+    """Success over ``episodes`` deterministic episodes of ``model``'s ``task`` on ``env``: the
+    env's ``is_success``, or else a final ``distance`` of at most ``success_distance``.
+
+    :param model: a :class:`~sb3_erp.mt_ppo.MultiTaskPPO`.
+    :param task: the task's index in ``model``.
+    :param env: the evaluation env.
+    :param episodes: episodes in all (spread over the env's copies).
+    :param success_distance: for an env without ``is_success`` (the reachers), in metres.
+    """
     obs = env.reset()
     per_env = -(-episodes // env.num_envs)
     outcomes: list[list[float]] = [[] for _ in range(env.num_envs)]
@@ -121,7 +135,7 @@ def success_rate(model: Any, task: int, env: VecEnv, episodes: int) -> float:
             if "is_success" in info:
                 outcomes[i].append(float(info["is_success"]))
             else:
-                outcomes[i].append(float(info["distance"] <= REACHER_SUCCESS_DISTANCE))
+                outcomes[i].append(float(info["distance"] <= success_distance))
     return float(np.mean([o for env_outcomes in outcomes for o in env_outcomes[:per_env]]))
 
 
@@ -153,141 +167,197 @@ def continual_metrics(
 # --- running a sequence -------------------------------------------------------------------------
 
 
-class _Curve:
-    """Success of the stage's task at ``points`` evenly spaced step counts of the stage."""
-
-    def __init__(self, start: int, stage: int, points: int) -> None:
-        self.marks = [start + (i + 1) * stage // points for i in range(points)]
-        self.values: list[float] = []
-
-
-def _curve_callback(curve: _Curve, evaluate: Any) -> Any:
-    from sb3_erp.common.callbacks import MultiTaskCallback
-
-    class CurveCallback(MultiTaskCallback):
-        def _on_iteration_end(self, record: Any) -> bool:
-            while len(curve.values) < len(curve.marks) and self.model.num_timesteps >= curve.marks[len(curve.values)]:
-                curve.values.append(evaluate(self.model))
-            return True
-
-    return CurveCallback()
-
-
-def _learn_stage(model: Any, stage: int, points: int, evaluate: Any) -> list[float]:
+def _learn_to(model: Any, timesteps: int) -> None:
+    """Train ``model`` (random task choice among its tasks) until it has taken ``timesteps`` steps."""
     from sb3_erp.mt_ppo.task_selection import RandomTaskCallback
 
-    curve = _Curve(model.num_timesteps, stage, points)
-    model.learn(stage, callback=[RandomTaskCallback(), _curve_callback(curve, evaluate)], reset_num_timesteps=False)
-    while len(curve.values) < points:  # a stage that ended between marks
-        curve.values.append(evaluate(model))
-    return curve.values
+    model.learn(timesteps - model.num_timesteps, callback=RandomTaskCallback(), reset_num_timesteps=False)
 
 
-def run_sequence(name: str, method: str, seed: int, sequence: TaskSequence | None = None) -> dict[str, Any]:
+class _Progress:
+    """Where a method x seed run stands, kept in ``folder`` after every curve point: the success
+    matrix, the finished curves, the current stage's curve so far, the stage's starting step and
+    the model's checkpoint then. A killed run continues from it (exactly: the checkpoint restores
+    the model, its envs and generators; evaluations use fresh envs of fixed seeds)."""
+
+    def __init__(self, folder: Path | None, n: int) -> None:
+        self.folder = folder
+        self.stage, self.start = 0, 0
+        self.success = np.full((n, n), np.nan)
+        self.curves: list[list[float]] = []
+        self.curve: list[float] = []
+        self.checkpoint: str | None = None
+        if folder is not None and (folder / "progress.json").is_file():
+            saved = json.loads((folder / "progress.json").read_text())
+            self.stage, self.start, self.curves, self.curve = saved["stage"], saved["start"], saved["curves"], saved["curve"]
+            self.success = np.array(saved["success"], dtype=float)
+            self.checkpoint = saved["checkpoint"]
+
+    def save(self, model: Any) -> None:
+        if self.folder is None:
+            return
+        self.folder.mkdir(parents=True, exist_ok=True)
+        previous = self.checkpoint
+        self.checkpoint = f"model-{self.stage}-{len(self.curve)}.ckpt"
+        model.save_checkpoint(self.folder / self.checkpoint)
+        state = {
+            "stage": self.stage,
+            "start": self.start,
+            "success": self.success.tolist(),
+            "curves": self.curves,
+            "curve": self.curve,
+            "checkpoint": self.checkpoint,
+        }
+        tmp = self.folder / "progress.tmp"
+        tmp.write_text(json.dumps(state))
+        tmp.replace(self.folder / "progress.json")
+        if previous is not None and previous != self.checkpoint:
+            (self.folder / previous).unlink(missing_ok=True)
+
+
+class _MethodRun:
+    """One method's models on one sequence and seed: which tasks each stage's model holds, how a
+    stage's model comes from the last one's, which tasks are scored after a stage."""
+
+    def __init__(self, seq: TaskSequence, method: str, seed: int) -> None:
+        from sb3_erp.experiments.config import load_config
+        from sb3_erp.experiments.run import model_kwargs
+
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        self.seq, self.method, self.seed = seq, method, seed
+        self.config = load_config(seq.config, seq.method, {**seq.overrides, "seed": seed})
+        self.kwargs = model_kwargs(self.config)
+        self.n = len(seq.tasks)
+        self.pad = None
+        if method == "finetune":
+            sizes = {int(_env(t, 1, 0).action_space.shape[0]) for t in seq.tasks}
+            self.pad = max(sizes) if len(sizes) > 1 else None
+
+    def env(self, k: int, n_envs: int | None = None, evaluation: bool = False) -> VecEnv:
+        seed = (10**6 if evaluation else self.seed) + 10_000 * k
+        return _env(self.seq.tasks[k], n_envs or self.config.n_envs, seed, self.pad)
+
+    def success(self, model: Any, k: int, episodes: int) -> float:
+        index = 0 if self.method in ("scratch", "finetune") else k
+        return success_rate(model, index, self.env(k, 10, evaluation=True), episodes, self.seq.success_distance)
+
+    def envs_at(self, s: int) -> list[VecEnv]:
+        """The model's tasks during stage ``s``."""
+        if self.method == "joint":
+            return [self.env(k) for k in range(self.n)]
+        if self.method == "progressive":
+            return [self.env(k) for k in range(s + 1)]
+        return [self.env(s)]
+
+    def scored(self, s: int) -> list[int]:
+        """The tasks evaluated after stage ``s``."""
+        return [s] if self.method == "scratch" else list(range(self.n if self.method == "joint" else s + 1))
+
+    def stage_model(self, s: int, previous: Any) -> Any:
+        """The model stage ``s`` starts with, from the one stage ``s - 1`` ended with."""
+        from sb3_erp.mt_ppo import MultiTaskPPO
+
+        if self.method == "scratch" or previous is None:
+            policy = "IndependentMlpPolicy" if self.method == "finetune" else self.config.policy
+            return MultiTaskPPO(policy, self.envs_at(s), **self.kwargs)
+        if self.method == "progressive":
+            previous.add_task(self.env(s), alone=True)
+        elif self.method == "finetune":
+            import tempfile
+
+            with tempfile.TemporaryDirectory() as tmp:
+                previous.save(Path(tmp) / "model.zip")
+                return MultiTaskPPO.load(Path(tmp) / "model.zip", envs=[self.env(s)])
+        return previous
+
+
+def run_sequence(
+    name: str, method: str, seed: int, sequence: TaskSequence | None = None, work_dir: str | Path | None = None
+) -> dict[str, Any]:
     """One method on one sequence with one seed: the success matrix, the curves, the budget.
 
     :param name: the sequence (a key of :data:`SEQUENCES`, unless ``sequence`` is given).
     :param method: one of :data:`METHODS`.
     :param seed: the run's seed.
     :param sequence: the sequence itself (default ``SEQUENCES[name]``).
+    :param work_dir: a folder for the run's progress (a checkpoint and the results so far,
+        after every curve point); a run started again with the same folder continues from it.
+        ``None``: nothing kept, a killed run starts over.
     """
-    from sb3_erp.experiments.config import load_config
-    from sb3_erp.experiments.run import model_kwargs
     from sb3_erp.mt_ppo import MultiTaskPPO
 
     seq = sequence or SEQUENCES[name]
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    config = load_config(seq.config, seq.method, {**seq.overrides, "seed": seed})
-    kwargs = model_kwargs(config)
-    tasks, n = list(seq.tasks), len(seq.tasks)
-    pad = None
-    if method == "finetune":
-        sizes = {int(_env(t, 1, 0).action_space.shape[0]) for t in tasks}
-        pad = max(sizes) if len(sizes) > 1 else None
-
-    def env(k: int, n_envs: int = config.n_envs, evaluation: bool = False) -> VecEnv:
-        return _env(tasks[k], n_envs, (10**6 if evaluation else seed) + 10_000 * k, pad)
-
-    def success(model: Any, k: int, index: int) -> float:
-        return success_rate(model, index, env(k, 10, evaluation=True), seq.eval_episodes)
-
-    def stage(model: Any, k: int, index: int) -> list[float]:
-        """One stage of ``model`` on task ``k`` (its ``index`` in the model), with its curve."""
-        return _learn_stage(
-            model,
-            seq.stage_timesteps,
-            seq.curve_points,
-            lambda m: success_rate(m, index, env(k, 10, evaluation=True), seq.curve_episodes),
-        )
-
-    p = np.full((n, n), np.nan)
-    curves: list[list[float]] = []
-    if method == "joint":
-        model = MultiTaskPPO(config.policy, [env(k) for k in range(n)], **kwargs)
-        for s in range(n):
-            curves.append(stage(model, s, s))
-            p[s] = [success(model, k, k) for k in range(n)]
-    elif method == "scratch":
-        for s in range(n):
-            model = MultiTaskPPO(config.policy, [env(s)], **kwargs)
-            curves.append(stage(model, s, 0))
-            p[s, s] = success(model, s, 0)
-    elif method == "progressive":
-        model = MultiTaskPPO(config.policy, [env(0)], **kwargs)
-        for s in range(n):
-            if s:
-                model.add_task(env(s), alone=True)
-            curves.append(stage(model, s, s))
-            p[s, : s + 1] = [success(model, k, k) for k in range(s + 1)]
-    else:  # finetune: one module, each task in turn
-        import tempfile
-
-        model = MultiTaskPPO("IndependentMlpPolicy", [env(0)], **kwargs)
-        for s in range(n):
-            if s:
-                with tempfile.TemporaryDirectory() as tmp:
-                    model.save(Path(tmp) / "model.zip")
-                    model = MultiTaskPPO.load(Path(tmp) / "model.zip", envs=[env(s)])
-            curves.append(stage(model, s, 0))
-            p[s, : s + 1] = [success(model, k, 0) for k in range(s + 1)]
+    run = _MethodRun(seq, method, seed)
+    progress = _Progress(Path(work_dir) if work_dir is not None else None, run.n)
+    model = None
+    if progress.folder is not None and progress.checkpoint is not None:
+        # Mid-stage, the checkpoint is of this stage's model; at a stage's start, of the last one's.
+        at = progress.stage if progress.curve else progress.stage - 1
+        model = MultiTaskPPO.load_checkpoint(progress.folder / progress.checkpoint, run.envs_at(at))
+    for s in range(progress.stage, run.n):
+        if not progress.curve:
+            model = run.stage_model(s, model)
+            progress.start = model.num_timesteps
+        marks = [progress.start + (i + 1) * seq.stage_timesteps // seq.curve_points for i in range(seq.curve_points)]
+        for mark in marks[len(progress.curve) :]:
+            _learn_to(model, mark)
+            progress.curve.append(run.success(model, s, seq.curve_episodes))
+            if len(progress.curve) < len(marks):
+                progress.save(model)
+        for k in run.scored(s):
+            progress.success[s, k] = run.success(model, k, seq.eval_episodes)
+        progress.curves.append(progress.curve)
+        progress.stage, progress.curve = s + 1, []
+        progress.save(model)
     return {
         "sequence": name,
         "method": method,
         "seed": seed,
-        "tasks": tasks,
+        "tasks": list(seq.tasks),
         "stage_timesteps": seq.stage_timesteps,
         "eval_episodes": seq.eval_episodes,
-        "success": p.tolist(),
-        "curves": curves,
+        "success_distance": seq.success_distance,
+        "success": progress.success.tolist(),
+        "curves": progress.curves,
     }
 
 
 def run(
-    name: str, methods: Sequence[str], seeds: Sequence[int], out: str | Path, stage_timesteps: int | None = None
+    name: str,
+    methods: Sequence[str],
+    seeds: Sequence[int],
+    out: str | Path,
+    stage_timesteps: int | None = None,
+    on_record: Callable[[Path], Any] | None = None,
 ) -> list[Path]:
     """Every method x seed of sequence ``name`` not recorded yet under ``out``, one JSON record each
-    (``<out>/<method>/seed<k>.json``, with the commit and versions).
+    (``<out>/<method>/seed<k>.json``, with the commit and versions), seed by seed. A run in
+    progress keeps its checkpoint and results so far in ``<out>/<method>/seed<k>.partial/``; run
+    again, it continues from there.
 
     :param name: a key of :data:`SEQUENCES`.
     :param methods: methods to run.
     :param seeds: seeds.
     :param out: the records' folder.
     :param stage_timesteps: budget per task (default the sequence's).
+    :param on_record: called with each record's path once it is written (e.g. to commit it).
     """
     import dataclasses
+    import shutil
 
     from sb3_erp.experiments.run import save_run_info
 
     seq = SEQUENCES[name] if stage_timesteps is None else dataclasses.replace(SEQUENCES[name], stage_timesteps=stage_timesteps)
     written = []
-    for method in methods:
-        for seed in seeds:
+    for seed in seeds:  # seed by seed, so that an unfinished sweep leaves whole seeds of methods
+        for method in methods:
             path = Path(out) / method / f"seed{seed}.json"
             if path.is_file():
                 continue
             path.parent.mkdir(parents=True, exist_ok=True)
-            record = run_sequence(name, method, seed, seq)
+            work = path.with_suffix(".partial")
+            record = run_sequence(name, method, seed, seq, work_dir=work)
             info = path.with_suffix(".info.json")
             save_run_info(info)
             record["run_info"] = json.loads(info.read_text())
@@ -295,7 +365,10 @@ def run(
             tmp = path.with_suffix(".tmp")
             tmp.write_text(json.dumps(record, indent=1))
             tmp.replace(path)
+            shutil.rmtree(work, ignore_errors=True)
             written.append(path)
+            if on_record is not None:
+                on_record(path)
     return written
 
 

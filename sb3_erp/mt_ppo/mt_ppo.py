@@ -149,6 +149,8 @@ class MultiTaskPPO(TaskGrowth, JointUpdate, TaskInference, MultiTaskPersistence)
     :param ent_coef: entropy coefficient.
     :param vf_coef: value loss coefficient.
     :param max_grad_norm: gradient clipping norm.
+    :param normalize_advantage: advantages normalised per minibatch (SB3's default; Meta-World+'s
+        MTPPO leaves them as they are).
     :param policy_kwargs: keyword arguments of the policy (``action_spaces`` is filled in).
     :param seed: seed of python, numpy, torch, the task choice and env ``j`` of task ``k``
         (``seed + k * TASK_SEED_STRIDE + j``).
@@ -187,6 +189,7 @@ class MultiTaskPPO(TaskGrowth, JointUpdate, TaskInference, MultiTaskPersistence)
         ent_coef: float = 0.0,
         vf_coef: float = 0.5,
         max_grad_norm: float = 0.5,
+        normalize_advantage: bool = True,
         policy_kwargs: Mapping[str, Any] | None = None,
         seed: int | None = None,
         _init_setup_model: bool = True,
@@ -275,6 +278,7 @@ class MultiTaskPPO(TaskGrowth, JointUpdate, TaskInference, MultiTaskPersistence)
             ent_coef=ent_coef,
             vf_coef=vf_coef,
             max_grad_norm=max_grad_norm,
+            normalize_advantage=normalize_advantage,
             policy_kwargs=None if policy_kwargs is None else dict(policy_kwargs),
             seed=seed,
             _init_setup_model=_init_setup_model,
