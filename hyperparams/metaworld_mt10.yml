@@ -2,11 +2,17 @@
 # all, 2M per task. MTPPO's values are Meta-World+'s MT10 PPO (rainx0r/metaworld-algorithms,
 # examples/multi_task/ppo_mt10.py and the defaults of the configs it uses):
 #   one env per task, rollouts of 10,000 steps per task (n_envs 1 x n_steps 10000: 100,000 steps
-#     an update), 16 epochs x 32 gradient steps (batch_size 3125), gamma 0.99, gae_lambda 0.97,
+#     an update), 16 epochs x 32 gradient steps (batch_size 3125 of the 100,000: SB3 warns that
+#     3125 does not divide one task's 10,000, which only the joint update uses), gamma 0.99, gae_lambda 0.97,
 #     clip 0.2, entropy 5e-3, Adam 3e-4, max_grad_norm 1.0, advantages not normalised;
-#   policy 3 x 400 ReLU, one-hot task id in the input (Meta-World+'s use_one_hot).
+#   one-hot task id in the input (Meta-World+'s use_one_hot).
+# The network: 64 x 64 tanh (garage's MTPPO MT10 size, as hyperparams/metaworld.yml), not
+# Meta-World+'s 3 x 400 ReLU (entry mtppo-400): its first iteration here took 12.8 minutes with
+# the 2-core machine shared by two other runs (about 8.5 minutes of one core, mostly the update:
+# 16 epochs of 100,000 samples through two 3 x 400 networks), i.e. ~30 core-hours for the 200
+# iterations of a run; Meta-World+ trains on a GPU.
 # What differs, and cannot be set here: Meta-World+ fits a linear feature baseline instead of a
-# value network (SB3's PPO has a value network: 3 x 400 ReLU here, vf_coef 0.5, one optimizer
+# value network (SB3's PPO has a value network: the policy's size here, vf_coef 0.5, one optimizer
 # with the policy) and takes its log-std from a state-dependent head (SB3: one state-independent
 # log-std per action); its observations and rewards are not normalised (normalize: false here too).
 # Evaluation: Meta-World's 50 episodes per task of the final policy (sb3-erp metaworld).
@@ -16,7 +22,7 @@ mtppo: &base
   n_envs: 1
   normalize: false
   policy: 'SharedMlpPolicy'
-  policy_kwargs: "dict(net_arch=[400, 400, 400], activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
   n_episodes: null
   n_timesteps: 20000000
   n_steps: 10000
@@ -32,12 +38,18 @@ mtppo: &base
   normalize_advantage: false
   jumpstart_iterations: 0
 
-# Per-task modules at the same budget and PPO settings, 64 x 64 tanh modules as in
-# hyperparams/metaworld.yml (ten 3 x 400 modules with laterals would be ~40 times the arithmetic).
+mtppo-400:                   # Meta-World+'s network: 3 x 400 ReLU policy (and value network)
+  <<: *base
+  policy_kwargs: "dict(net_arch=[400, 400, 400], activation_fn=nn.ReLU)"
+
+# Per-task modules at the same budget and PPO settings, 64 x 64 tanh modules.
+# Each module trains on its own task's 10,000 steps: batch_size 313 gives it Meta-World+'s 32
+# gradient steps an epoch (31 of 313 and one of 297).
 random-mlp:
   <<: *base
   policy: 'IndependentMlpPolicy'
   policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
+  batch_size: 313
   task_selection: random
   jumpstart_iterations: 5
 
@@ -45,6 +57,7 @@ erp-bpnn:
   <<: *base
   policy: 'BPNNPolicy'
   policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
+  batch_size: 313
   task_selection: erp
   jumpstart_iterations: 5
   eval_every: 10
