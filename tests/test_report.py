@@ -97,3 +97,27 @@ def test_report_reads_records_from_several_folders(tmp_path):
         assert f.readline().startswith("iteration,episodes")
     with pytest.raises(ValueError, match="more than one"):
         report([tmp_path / "a", tmp_path / "a"], tmp_path / "out2")
+
+
+def test_selection_signals_on_rows_with_known_slopes():
+    from sb3_erp.experiments.metaworld_report import selection_signals
+
+    rows = []
+    for it in range(1, 21):  # 4 jumpstart iterations, then a trained 3 times in 4, b every 4th
+        phase = "jumpstart" if it <= 4 else "main"
+        task = "b" if it % 4 == 0 else "a"
+        rows.append(
+            {
+                "iteration": it,
+                "phase": phase,
+                "task": task,
+                "a/return": 2.0 * it,  # recorded every iteration
+                "b/return": -1.0 * it if it % 2 == 0 else None,  # every other one
+                "a/erp": 0.5 if phase == "main" else None,
+                "b/erp": -0.25 if phase == "main" else None,
+            }
+        )
+    signals = selection_signals(rows, ["a", "b"], window=3)
+    assert signals["a"]["trained"] == 12 / 16 and signals["b"]["trained"] == 4 / 16
+    assert signals["a"]["median_raw_slope"] == 2.0 and signals["b"]["median_raw_slope"] == -1.0
+    assert signals["a"]["median_erp"] == 0.5 and signals["b"]["median_erp"] == -0.25

@@ -85,6 +85,61 @@ def training_share(run: Path) -> float | None:
     return len(rows) * config["n_envs"] * config["n_steps"] / rows[-1]["timesteps"]
 
 
+def selection_signals(rows: Sequence[dict[str, Any]], names: Sequence[str], window: int = 5) -> dict[str, dict[str, float]]:
+    """Per task, from one run's ``metrics.csv`` rows: the share of main-loop iterations that
+    trained it, the median of its logged ERP (the slope the selector read: of normalised returns,
+    or raw ones with ``erp_returns: raw``) and the median least-squares slope of its *raw* returns
+    over its last ``window`` recorded values, both over the main loop's iterations.
+
+    :param rows: the run's rows (:func:`~sb3_erp.common.metrics.read_metrics`).
+    :param names: task names.
+    :param window: points per raw slope (ERP's window).
+    """
+    from sb3_erp.mt_ppo.task_selection import least_squares_slope
+
+    main = [r for r in rows if r["phase"] == "main"]
+    signals = {}
+    for name in names:
+        recorded = [(r["iteration"], r[f"{name}/return"]) for r in rows if r.get(f"{name}/return") is not None]
+        first_main = main[0]["iteration"] if main else None
+        slopes = []
+        for k in range(window, len(recorded) + 1):
+            xs, ys = zip(*recorded[k - window : k])
+            if first_main is not None and xs[-1] >= first_main:
+                slopes.append(least_squares_slope(list(xs), list(ys)))
+        erps = [r[f"{name}/erp"] for r in main if r.get(f"{name}/erp") is not None]
+        signals[name] = {
+            "trained": float(np.mean([r["task"] == name for r in main])) if main else float("nan"),
+            "median_erp": float(np.median(erps)) if erps else float("nan"),
+            "median_raw_slope": float(np.median(slopes)) if slopes else float("nan"),
+        }
+    return signals
+
+
+def signals_table(runs: dict[str, dict[int, Path]], names: Sequence[str]) -> list[str]:
+    """Markdown: :func:`selection_signals` per method that chooses a task per iteration (mean over
+    its seeds), one row per method and task."""
+    lines = [
+        "What the task choice saw (main loop; mean over seeds of each run's value): share of iterations "
+        "that trained the task, median logged ERP (the slope the selector read), median 5-point slope of "
+        "the raw return.",
+        "",
+        "| method | task | trained (%) | median ERP | median raw-return slope |",
+        "|---|---|---|---|---|",
+    ]
+    for method, seeds in runs.items():
+        rows = [read_metrics(metrics_file(run)) for run in seeds.values()]  # type: ignore[arg-type]
+        if any(r["task"] == "all" for run_rows in rows for r in run_rows):
+            continue  # MTPPO: every task every iteration, no choice
+        per_run = [selection_signals(run_rows, names) for run_rows in rows]
+        for name in names:
+            trained, erp, raw = (
+                np.nanmean([p[name][key] for p in per_run]) for key in ("trained", "median_erp", "median_raw_slope")
+            )
+            lines.append(f"| {method} | {name} | {100 * trained:.0f} | {erp:.3g} | {raw:.3g} |")
+    return lines
+
+
 def _cells(by_seed: dict[int, dict[str, Any]], names: Sequence[str]) -> tuple[str, str]:
     """The mean over tasks, mean ± sample std over seeds, and rliable's IQM over the run x task
     success scores with its 95% stratified-bootstrap interval (percent)."""
@@ -190,6 +245,7 @@ def write_metaworld_report(root: str | Path, out: str | Path | None = None, eval
         )
     if len(results) > 1:
         lines += ["", *comparisons(results, names)]
+    lines += ["", *signals_table(runs, names)]
     lines += ["", "Per seed (mean success over tasks, %; steps, all tasks):", ""]
     for method, by_seed in results.items():
         cells = ", ".join(f"seed {s}: {100 * r['mean_success']:.0f} ({r['timesteps']:,})" for s, r in sorted(by_seed.items()))
