@@ -59,3 +59,11 @@ erp-mlp:                     # ERP's choice without laterals: against random-mlp
 erp-bpnn-raw:                # ERP on raw returns: against erp-bpnn, the normalised signal's effect
   <<: *base
   erp_returns: raw
+
+erp-bpnn-scaled:             # ERP on scale-free progress (raw slope over the task's own recent spread)
+  <<: *base
+  erp_returns: scaled
+
+erp-bpnn-success:            # ERP on the success rate's slope
+  <<: *base
+  erp_returns: success

@@ -150,7 +150,7 @@ def test_erp_callback_validates():
     with pytest.raises(ValueError, match="selection"):
         ERPCallback(selection="greedy")
     with pytest.raises(ValueError, match="returns"):
-        ERPCallback(returns="scaled")
+        ERPCallback(returns="rescaled")
 
 
 def test_default_selection_is_erp_and_only_one_selector():

@@ -123,3 +123,46 @@ def test_choose_policies():
         TSCLOnlineCallback(alpha=0.0)
     with pytest.raises(ValueError, match="selection"):
         TSCLWindowCallback(selection="thompson")
+
+
+def _erp_of(history, returns, n_tasks=2, window=3, task_names=("a", "b")):
+    from sb3_erp.mt_ppo.task_selection import ERPCallback
+
+    callback = ERPCallback(window=window, returns=returns)
+    callback.model = SimpleNamespace(history=history, n_tasks=n_tasks, task_names=list(task_names))
+    return callback.erp()
+
+
+def test_scaled_progress_is_the_same_for_a_task_at_any_reward_scale():
+    """Task b's raw returns are task a's times 100: the raw slopes differ 100-fold, the scaled
+    ones (slope over the task's own recent spread) are equal, and equal slope / sample std."""
+    rng = np.random.default_rng(0)
+    a = np.cumsum(rng.normal(1.0, 2.0, 40))
+    history = [
+        {"iteration": i + 1, "phase": "main", "task": 0, "return": [a[i], 100 * a[i]], "return_norm": [0.0, 0.0]}
+        for i in range(40)
+    ]
+    raw = _erp_of(history, "raw")
+    scaled = _erp_of(history, "scaled")
+    assert raw[1] == pytest.approx(100 * raw[0])
+    assert scaled[0] == pytest.approx(scaled[1])
+    recent = a[-30:]  # window 3 x SPREAD_WINDOWS 10
+    expected = np.polyfit(np.arange(38, 41), a[-3:], 1)[0] / np.std(recent, ddof=1)
+    assert scaled[0] == pytest.approx(expected)
+
+
+def test_success_progress_reads_the_success_rate_and_names_a_task_without_one():
+    history = [
+        {"iteration": i, "phase": "main", "task": 0, "success_rate": [0.1 * i, None], "return": [0.0, 0.0]}
+        for i in range(1, 6)
+    ]
+    with pytest.raises(ValueError, match="'b' records no success rate"):
+        _erp_of(history, "success")
+    for record in history:
+        record["success_rate"][1] = 0.5
+    assert _erp_of(history, "success") == pytest.approx([0.1, 0.0])
+
+
+def test_the_teachers_refuse_the_scaled_signal():
+    with pytest.raises(ValueError, match="'scaled' is ERP's signal"):
+        TSCLWindowCallback(returns="scaled")

@@ -17,7 +17,20 @@ import numpy as np
 from sb3_erp.common.callbacks import MultiTaskCallback
 from sb3_erp.common.record import IterationRecord
 
-RETURN_KINDS = ("normalized", "raw")
+#: What a progress signal is fitted to: the normalised returns (the paper), the raw ones, the raw
+#: ones in units of each task's own recent spread (scale-free across tasks and against a growing
+#: reward normaliser), or the success rate (for envs that report ``is_success``).
+RETURN_KINDS = ("normalized", "raw", "scaled", "success")
+#: Recorded values per task whose sample std is the ``"scaled"`` signal's unit, in ERP windows.
+SPREAD_WINDOWS = 10
+_SCORE_KEYS = {"normalized": "return_norm", "raw": "return", "scaled": "return", "success": "success_rate"}
+
+
+def score_key(returns: str) -> str:
+    """The record key a progress signal of kind ``returns`` (:data:`RETURN_KINDS`) reads."""
+    return _SCORE_KEYS[returns]
+
+
 SELECTIONS = ("argmax", "softmax", "epsilon")
 
 
@@ -79,7 +92,7 @@ def check_progress_signal(window: int, returns: str) -> None:
     """The ERP signal's settings: a slope over ``window`` iterations of ``returns`` returns.
 
     :param window: iterations in the least-squares slope.
-    :param returns: ``"normalized"`` or ``"raw"``.
+    :param returns: one of :data:`RETURN_KINDS`.
     :raises ValueError: a window of fewer than two points, or an unknown kind of return.
     """
     if window < 2:
@@ -117,6 +130,11 @@ def main_loop_scores(model: Any, key: str) -> tuple[list[int], np.ndarray, np.nd
     return iterations, np.array(scores, dtype=np.float64).reshape(-1, model.n_tasks), np.array(last, dtype=np.float64)
 
 
+def record_has_no(history: Sequence[IterationRecord], key: str, task: int) -> bool:
+    """Whether a main-loop iteration has started and ``task`` has no ``key`` value anywhere."""
+    return any(r["phase"] == "main" for r in history) and all(r[key][task] is None for r in history)
+
+
 class TaskSelectionCallback(MultiTaskCallback):
     """Base class of task choosers. Computes every task's ERP (for the record and the logs) and
     requests the task returned by :meth:`select`. One per ``learn`` call.
@@ -128,7 +146,10 @@ class TaskSelectionCallback(MultiTaskCallback):
 
     :param window: number of recent returns the slope is fitted to (the paper: 5); at least 2.
     :param returns: fit to ``"normalized"`` returns (sum of the normalised, clipped rewards, as the
-        paper) or ``"raw"`` ones.
+        paper), ``"raw"`` ones, ``"scaled"`` (the raw slope over the sample std of the task's last
+        ``10 * window`` recorded raw returns: scale-free across tasks and unmoved by a reward
+        normaliser's growing scale) or ``"success"`` (the success rate, for envs reporting
+        ``is_success``).
     :param absolute: use the absolute value of the slope (a "soft" reading of the paper's ERP that
         also favours tasks whose return falls); default ``False``, the plain slope.
     :param verbose: verbosity.
@@ -143,7 +164,10 @@ class TaskSelectionCallback(MultiTaskCallback):
 
     def erp(self) -> list[float | None]:
         """Every task's ERP from the model's history."""
-        key = "return_norm" if self.returns == "normalized" else "return"
+        key = score_key(self.returns)
+        # "scaled": the slope in units of the sample std of the task's last SPREAD_WINDOWS windows
+        # of recorded raw returns (its own recent spread, whatever its reward scale).
+        keep = self.window * SPREAD_WINDOWS if self.returns == "scaled" else self.window
         values: list[float | None] = []
         for task in range(self.model.n_tasks):
             xs: list[int] = []
@@ -153,12 +177,20 @@ class TaskSelectionCallback(MultiTaskCallback):
                 if value is not None:
                     xs.append(record["iteration"])
                     ys.append(value)
-                    if len(xs) == self.window:
+                    if len(xs) == keep:
                         break
             if len(xs) < self.window:
+                if self.returns == "success" and record_has_no(self.model.history, key, task):
+                    raise ValueError(
+                        f"erp_returns 'success': task {self.model.task_names[task]!r} records no success rate "
+                        "(its env reports no is_success)"
+                    )
                 values.append(None)
                 continue
-            slope = least_squares_slope(xs[::-1], ys[::-1])
+            slope = least_squares_slope(xs[self.window - 1 :: -1], ys[self.window - 1 :: -1])
+            if self.returns == "scaled":
+                spread = float(np.std(ys, ddof=1))
+                slope = slope / spread if spread > 0 else 0.0
             values.append(abs(slope) if self.absolute else slope)
         return values
 
@@ -182,7 +214,7 @@ class ERPCallback(TaskSelectionCallback):
         task with probability ``epsilon``).
     :param temperature: softmax temperature, in return units per iteration.
     :param epsilon: exploration probability of ``"epsilon"``.
-    :param returns: ``"normalized"`` (the paper) or ``"raw"`` returns.
+    :param returns: what the slope is fitted to, one of :data:`RETURN_KINDS` (the paper: ``"normalized"``).
     :param absolute: use ``|slope|``.
     :param verbose: verbosity.
     """
@@ -284,6 +316,8 @@ class _TeacherCallback(TaskSelectionCallback):
         verbose: int,
     ) -> None:
         super().__init__(window=5, returns=returns, verbose=verbose)  # the logged ERP is the paper's
+        if returns == "scaled":
+            raise ValueError("returns 'scaled' is ERP's signal; the TSCL teachers take 'normalized', 'raw' or 'success'")
         if window < 1:
             raise ValueError(f"window must be >= 1, got {window}")
         check_selection(selection, temperature, epsilon)
@@ -309,8 +343,7 @@ class _TeacherCallback(TaskSelectionCallback):
         """Score changes ``r_t^(m) - r_{t-1}^(m)`` of every main-loop iteration (the first one
         relative to each task's last jumpstart score: TSCL's start from 0 would count a task's
         whole return as progress)."""
-        key = "return_norm" if self.returns == "normalized" else "return"
-        _, scores, before = main_loop_scores(self.model, key)
+        _, scores, before = main_loop_scores(self.model, score_key(self.returns))
         if len(scores) == 0:
             return np.zeros((0, self.model.n_tasks))
         previous = np.vstack([before[None, :], scores[:-1]])
@@ -326,7 +359,7 @@ class TSCLOnlineCallback(_TeacherCallback):
     :param selection: the policy on ``Q`` (TSCL: epsilon-greedy).
     :param temperature: softmax temperature.
     :param epsilon: epsilon-greedy's exploration probability (TSCL: 0.1).
-    :param returns: ``"normalized"`` (as ERP) or ``"raw"`` returns as scores.
+    :param returns: ``"normalized"`` (as ERP), ``"raw"`` returns or ``"success"`` rates as scores.
     :param absolute: choose from ``|Q|`` (TSCL's ``--abs``: forgetting counts as progress).
     :param verbose: verbosity.
     """
@@ -362,7 +395,7 @@ class TSCLWindowCallback(_TeacherCallback):
     :param selection: the policy on the slopes (TSCL: epsilon-greedy).
     :param temperature: softmax temperature.
     :param epsilon: epsilon-greedy's exploration probability (TSCL: 0.1).
-    :param returns: ``"normalized"`` or ``"raw"`` returns as scores.
+    :param returns: ``"normalized"``, ``"raw"`` returns or ``"success"`` rates as scores.
     :param absolute: choose from ``|slope|``.
     :param verbose: verbosity.
     """
@@ -380,7 +413,7 @@ class TSCLWindowCallback(_TeacherCallback):
         super().__init__(window, selection, temperature, epsilon, returns, absolute, verbose)
 
     def signal(self) -> np.ndarray:
-        key = "return_norm" if self.returns == "normalized" else "return"
+        key = score_key(self.returns)
         slopes = []
         for task in range(self.model.n_tasks):
             points: list[tuple[int, float]] = []
@@ -401,7 +434,7 @@ class TSCLSamplingCallback(_TeacherCallback):
 
     :param window: changes kept per task (TSCL: 10).
     :param epsilon: exploration probability (TSCL: 0.1).
-    :param returns: ``"normalized"`` or ``"raw"`` returns as scores.
+    :param returns: ``"normalized"``, ``"raw"`` returns or ``"success"`` rates as scores.
     :param absolute: compare ``|draw|``.
     :param verbose: verbosity.
     """
