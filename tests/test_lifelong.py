@@ -101,3 +101,24 @@ def test_commit_of_a_record_lands_in_the_repository_holding_it(tmp_path, monkeyp
     _git_commit(record)
     files = subprocess.run(["git", "-C", str(repo), "show", "--name-only", "--format="], capture_output=True, text=True)
     assert files.stdout.split() == ["progressive/seed0.json"]
+
+
+def test_report_on_records_with_and_without_a_scratch_reference(tmp_path):
+    import json
+
+    nan = float("nan")
+
+    def write(method, seed, success, curves):
+        (tmp_path / method).mkdir(exist_ok=True)
+        record = {"method": method, "seed": seed, "success": success, "curves": curves}
+        (tmp_path / method / f"seed{seed}.json").write_text(json.dumps(record))
+
+    write("scratch", 0, [[0.4, nan], [nan, 0.6]], [[0.2, 0.4], [0.2, 0.6]])
+    write("progressive", 0, [[0.4, nan], [0.4, 0.8]], [[0.2, 0.4], [0.6, 1.0]])
+    write("progressive", 1, [[0.5, nan], [0.5, 0.7]], [[0.1, 0.5], [0.5, 0.9]])  # no scratch seed 1
+    table = lifelong.report(tmp_path)
+    rows = {line.split(" | ")[0].strip("| "): line for line in table.splitlines()[2:]}
+    # progressive: average performance over both seeds (0.6, 0.6), forgetting 0; forward transfer
+    # on seed 0 only: task 0 (0.3 - 0.3) / 0.7 = 0, task 1 (0.8 - 0.4) / 0.6 = 2/3, mean 1/3.
+    assert rows["progressive"] == "| progressive | 2 | 0.60 ± 0.00 | 0.00 ± 0.00 | 0.33 [0.33, 0.33] (1) |"
+    assert rows["scratch"] == "| scratch | 1 | 0.50 | n/a | n/a |"

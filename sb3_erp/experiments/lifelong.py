@@ -375,34 +375,41 @@ def run(
 def report(root: str | Path) -> str:
     """The table of every sequence's records under ``root``: per method, average performance and
     forgetting (mean ± sample std over seeds) and forward transfer against the same seed's
-    scratch runs (mean [95% bootstrap interval over seeds])."""
+    scratch run (mean [95% bootstrap interval over seeds]), on the seeds that have one. For
+    ``scratch`` itself, average performance is each task's success at the end of its own stage.
+    """
     from sb3_erp.experiments.stats import sample_std
+
+    def spread(values: Sequence[float]) -> str:
+        values = [v for v in values if not np.isnan(v)]
+        if not values:
+            return "n/a"
+        return f"{np.mean(values):.2f} ± {sample_std(values):.2f}" if len(values) > 1 else f"{values[0]:.2f}"
 
     records = [json.loads(p.read_text()) for p in sorted(Path(root).glob("*/seed*.json"))]
     scratch = {r["seed"]: r for r in records if r["method"] == "scratch"}
     lines = [
-        "| method | seeds | average performance | forgetting | forward transfer [95% CI] |",
+        "| method | seeds | average performance | forgetting | forward transfer [95% CI] (seeds) |",
         "|---|---|---|---|---|",
     ]
     for method in METHODS:
         mine = [r for r in records if r["method"] == method]
         if not mine:
             continue
-        metrics = [
-            continual_metrics(np.asarray(r["success"]), r["curves"], scratch[r["seed"]]["curves"])
-            for r in mine
-            if r["seed"] in scratch
-        ]
-        if not metrics:
-            continue
-        avg = [m["average_performance"] for m in metrics]
-        forg = [m["forgetting"] for m in metrics]
-        ft = np.array([m["forward_transfer"] for m in metrics])
-        rng = np.random.default_rng(0)
-        boot = [float(np.nanmean(rng.choice(ft, len(ft)))) for _ in range(2000)]
-        low, high = np.nanpercentile(boot, [2.5, 97.5])
-        lines.append(
-            f"| {method} | {len(metrics)} | {np.mean(avg):.2f} ± {sample_std(avg):.2f} "
-            f"| {np.mean(forg):.2f} ± {sample_std(forg):.2f} | {np.nanmean(ft):.2f} [{low:.2f}, {high:.2f}] |"
-        )
+        avg, forg, ft = [], [], []
+        for r in mine:
+            p = np.asarray(r["success"], dtype=float)
+            reference = scratch.get(r["seed"])
+            m = continual_metrics(p, r["curves"], reference["curves"] if reference else r["curves"])
+            avg.append(float(np.mean(np.diag(p))) if method == "scratch" else m["average_performance"])
+            forg.append(float("nan") if method == "scratch" else m["forgetting"])
+            if reference is not None and method != "scratch":
+                ft.append(m["forward_transfer"])
+        transfer = "n/a"
+        if ft:
+            rng = np.random.default_rng(0)
+            boot = [float(np.nanmean(rng.choice(ft, len(ft)))) for _ in range(2000)]
+            low, high = np.nanpercentile(boot, [2.5, 97.5])
+            transfer = f"{np.nanmean(ft):.2f} [{low:.2f}, {high:.2f}] ({len(ft)})"
+        lines.append(f"| {method} | {len(mine)} | {spread(avg)} | {spread(forg)} | {transfer} |")
     return "\n".join(lines) + "\n"
