@@ -89,7 +89,8 @@ def selection_signals(rows: Sequence[dict[str, Any]], names: Sequence[str], wind
     """Per task, from one run's ``metrics.csv`` rows: the share of main-loop iterations that
     trained it, the median of its logged ERP (the slope the selector read: of normalised returns,
     or raw ones with ``erp_returns: raw``) and the median least-squares slope of its *raw* returns
-    over its last ``window`` recorded values, both over the main loop's iterations.
+    over its last ``window`` recorded values as of each iteration, both over the main loop's
+    iterations (so with ``erp_returns: raw`` the two medians are the same).
 
     :param rows: the run's rows (:func:`~sb3_erp.common.metrics.read_metrics`).
     :param names: task names.
@@ -100,12 +101,15 @@ def selection_signals(rows: Sequence[dict[str, Any]], names: Sequence[str], wind
     main = [r for r in rows if r["phase"] == "main"]
     signals = {}
     for name in names:
-        recorded = [(r["iteration"], r[f"{name}/return"]) for r in rows if r.get(f"{name}/return") is not None]
-        first_main = main[0]["iteration"] if main else None
+        # At every main-loop iteration, the slope of the task's last `window` recorded raw returns
+        # as of that iteration: the same points, and the same weighting, as the ERP logged there.
+        recorded: list[tuple[int, float]] = []
         slopes = []
-        for k in range(window, len(recorded) + 1):
-            xs, ys = zip(*recorded[k - window : k])
-            if first_main is not None and xs[-1] >= first_main:
+        for r in rows:
+            if r.get(f"{name}/return") is not None:
+                recorded.append((r["iteration"], r[f"{name}/return"]))
+            if r["phase"] == "main" and len(recorded) >= window:
+                xs, ys = zip(*recorded[-window:])
                 slopes.append(least_squares_slope(list(xs), list(ys)))
         erps = [r[f"{name}/erp"] for r in main if r.get(f"{name}/erp") is not None]
         signals[name] = {
