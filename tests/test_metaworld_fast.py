@@ -242,3 +242,34 @@ def test_checkpoint_of_a_metaworld_run_continues_exactly(tmp_path):
     resumed = MultiTaskPPO.load_checkpoint(tmp_path / "ckpt", envs=mw.make_metaworld_tasks(tasks, n_envs=2, seed=7))
     resumed.learn(10**9, callback=callbacks(6), reset_num_timesteps=False)
     assert len(full.history) == 6 and resumed.history == full.history
+
+
+@needs_metaworld
+@pytest.mark.parametrize("name", ["door-open-v3", "hammer-v3", "box-close-v3"])
+def test_static_reward_helpers_called_by_class_name_are_the_fast_ones(name, monkeypatch):
+    # compute_reward calls e.g. SawyerDoorEnvV3._reward_pos(...) by the class's name: that call
+    # must reach the rebound copy, so metaworld's own tolerance is never called for a scalar.
+    from metaworld.utils import reward_utils
+
+    from sb3_erp.envs.metaworld_fast import _replacements
+
+    _replacements()  # made before the patch: the fast tolerance's own fallback is not counted
+    calls = []
+    original = reward_utils.tolerance
+    monkeypatch.setattr(reward_utils, "tolerance", lambda *a, **k: calls.append(a) or original(*a, **k))
+    venv = mw.make_metaworld_tasks([name], n_envs=2, seed=0)[0]
+    venv.reset()
+    for action in np.random.default_rng(0).uniform(-1, 1, (20, 2, 4)).astype(np.float32):
+        venv.step(action)
+    assert calls == []
+
+
+@needs_metaworld
+def test_bench_envs_times_both_sides_and_the_physics():
+    from sb3_erp.experiments.bench_envs import env_speeds, format_speeds
+
+    (row,) = env_speeds(["reach-v3"], n_envs=2, steps=20, rounds=2)
+    assert row["task"] == "reach-v3"
+    assert min(row["metaworld_us"], row["fast_us"], row["physics_us"], row["physics_forward_us"]) > 0
+    assert row["speedup"] == round(row["metaworld_us"] / row["fast_us"], 2)
+    assert "| reach-v3 |" in format_speeds([row])

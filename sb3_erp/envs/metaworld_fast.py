@@ -30,8 +30,10 @@ observation, reward and info entry with metaworld's own env, bit for bit.
 
 from __future__ import annotations
 
+import dis
 import functools
 import math
+import sys
 import types
 from typing import Any
 
@@ -283,6 +285,7 @@ class _Views:
         self.claws = (self.id(body, "rightclaw"), self.id(body, "leftclaw"))
         self.fingers = (self.id(site, "rightEndEffector"), self.id(site, "leftEndEffector"))
         self.pads = (self.id(geom, "leftpad_geom"), self.id(geom, "rightpad_geom"))
+        self.pad_bodies = (self.id(body, "leftpad"), self.id(body, "rightpad"))
         self.mocap = int(model.body_mocapid[self.id(body, "mocap")])
         # Live rows: views of the positions the observation reads at every step.
         self.hand_xpos = self.xpos[self.hand]
@@ -353,6 +356,64 @@ class _FastSawyer:
         left = sum(forces[address[with_object & ((geom1 == left_pad) | (geom2 == left_pad))]].tolist())
         right = sum(forces[address[with_object & ((geom1 == right_pad) | (geom2 == right_pad))]].tolist())
         return 0 < left and 0 < right
+
+    def _gripper_caging_reward(
+        self,
+        action: np.ndarray,
+        obj_pos: np.ndarray,
+        obj_radius: float,
+        pad_success_thresh: float,
+        object_reach_radius: float,
+        xz_thresh: float,
+        desired_gripper_effort: float = 1.0,
+        high_density: bool = False,
+        medium_density: bool = False,
+    ) -> Any:
+        # SawyerXYZEnv._gripper_caging_reward: the pads' y distances on Python floats (the same
+        # float64 operations numpy does on its 2-element arrays), the x-z norms through numpy's dot
+        # as metaworld's norm, the gripper term on metaworld's own (float32) expression.
+        assert self.obj_init_pos is not None, "`obj_init_pos` must be initialized before calling this function."  # type: ignore[attr-defined]
+        if high_density and medium_density:
+            raise ValueError("Can only be either high_density or medium_density")
+        utils, norm = _replacements()["reward_utils"], _numpy().linalg.norm
+        tolerance, hamacher = utils.tolerance, utils.hamacher_product
+        views = self._fast_views
+        obj_init = self.obj_init_pos  # type: ignore[attr-defined]
+        obj_y, init_y = float(obj_pos[1]), float(obj_init[1])
+        caging_lr = []
+        for pad in views.pad_bodies:
+            pad_y = float(views.xpos[pad, 1])
+            caging_lr.append(
+                tolerance(
+                    abs(pad_y - obj_y),
+                    bounds=(obj_radius, pad_success_thresh),
+                    margin=abs(abs(pad_y - init_y) - pad_success_thresh),
+                    sigmoid="long_tail",
+                )
+            )
+        caging_y = hamacher(*caging_lr)
+        init_tcp = self.init_tcp  # type: ignore[attr-defined]
+        caging_xz_margin = norm(np.array((obj_init[0] - init_tcp[0], obj_init[2] - init_tcp[2]))) - xz_thresh
+        tcp = self.tcp_center
+        caging_xz = tolerance(
+            norm(np.array((tcp[0] - obj_pos[0], tcp[2] - obj_pos[2]))),
+            bounds=(0, xz_thresh),
+            margin=caging_xz_margin,
+            sigmoid="long_tail",
+        )
+        gripper_closed = min(max(0, action[-1]), desired_gripper_effort) / desired_gripper_effort
+        caging = hamacher(caging_y, float(caging_xz))
+        gripping = gripper_closed if caging > 0.97 else 0.0
+        caging_and_gripping = hamacher(caging, gripping)
+        if high_density:
+            caging_and_gripping = (caging_and_gripping + caging) / 2
+        if medium_density:
+            tcp_to_obj = norm(obj_pos - tcp)
+            tcp_to_obj_init = norm(obj_init - init_tcp)
+            reach_margin = abs(tcp_to_obj_init - object_reach_radius)
+            reach = tolerance(tcp_to_obj, bounds=(0, object_reach_radius), margin=reach_margin, sigmoid="long_tail")
+            caging_and_gripping = (caging_and_gripping + float(reach)) / 2
+        return caging_and_gripping
 
     def _get_curr_obs_combined_no_goal(self) -> np.ndarray:
         views = self._fast_views
@@ -518,7 +579,48 @@ def fast_class(cls: type) -> type:
                 if rebound is not value:
                     namespace[name] = rebound
     namespace["_reads_body_forces"] = reads_body_forces
-    return type(f"Fast{cls.__name__}", (cls,), namespace)
+    fast = type(f"Fast{cls.__name__}", (cls,), namespace)
+    _point_static_calls(fast, cls)
+    return fast
+
+
+def _point_static_calls(fast: type, cls: type) -> None:
+    """In ``fast``'s rebound methods, a task class named to reach its static methods
+    (``SawyerDoorEnvV3._reward_pos(...)``) is ``fast``, whose copies are rebound.
+
+    A class's name is pointed at ``fast`` (in the function's own globals, which :func:`_rebound`
+    copied) only where every use of it reads an attribute (``fast``'s are the class's or their
+    exact equivalents); a function that uses it otherwise (``isinstance``, ``super``) keeps the
+    original class.
+    """
+    classes = {klass.__name__: klass for klass in cls.__mro__ if klass.__module__.startswith("metaworld.")}
+    for value in vars(fast).values():
+        funcs = [value.fget, value.fset] if isinstance(value, property) else [getattr(value, "__func__", value)]
+        for func in funcs:
+            if not isinstance(func, types.FunctionType) or func.__globals__ is vars(sys.modules[func.__module__]):
+                continue  # not a rebound copy: its globals are its module's
+            reads, other = _global_uses(func.__code__)
+            for name in reads - other:
+                if name in classes and func.__globals__.get(name) is classes[name]:
+                    func.__globals__[name] = fast
+
+
+def _global_uses(code: types.CodeType) -> tuple[set[str], set[str]]:
+    """The global names ``code`` (and its nested code) uses only to read an attribute
+    (``NAME.attr``), and those it uses otherwise."""
+    reads: set[str] = set()
+    other: set[str] = set()
+    instructions = list(dis.get_instructions(code))
+    for here, after in zip(instructions, [*instructions[1:], None]):
+        if here.opname == "LOAD_GLOBAL":
+            attribute = after is not None and after.opname in ("LOAD_ATTR", "LOAD_METHOD")
+            (reads if attribute else other).add(here.argval)
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):
+            nested_reads, nested_other = _global_uses(const)
+            reads |= nested_reads
+            other |= nested_other
+    return reads, other
 
 
 def fast_env(env: Any) -> Any:

@@ -5,7 +5,8 @@ a VecEnv) and with the default ``MetaWorldVecEnv``, stepped with the same unifor
 in alternating rounds (so that drift on a shared machine hits both), in microseconds per copy
 and step (resets included, as in training); and the physics floor, measured on one copy's own
 model and data: ``mj_step`` for the env's ``frame_skip`` substeps, then with the ``mj_forward``
-every metaworld step also runs. The last line is JSON.
+every metaworld step also runs, timed on a copy of that state after each round (medians over the
+rounds, as the speeds: one timing on a shared VM moves by up to 2x). The last line is JSON.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import json
 import statistics
 import time
+import types
 from collections.abc import Sequence
 from typing import Any
 
@@ -41,6 +43,16 @@ def _physics(env: Any, steps: int) -> tuple[float, float]:
     return step_only, (time.perf_counter() - start) / steps * 1e6
 
 
+def _copy_of(env: Any) -> Any:
+    import copy
+
+    import mujoco
+
+    data = copy.copy(env.data)
+    mujoco.mj_forward(env.model, data)
+    return types.SimpleNamespace(model=env.model, data=data, frame_skip=env.frame_skip)
+
+
 def env_speeds(
     tasks: str | Sequence[str] = "MT10", n_envs: int = 8, steps: int = 1000, rounds: int = 3, seed: int = 0
 ) -> list[dict[str, Any]]:
@@ -62,17 +74,20 @@ def env_speeds(
         if type(fast).__name__ != "MetaWorldVecEnv":
             raise RuntimeError(f"{name} does not run on MetaWorldVecEnv")
         actions = np.random.default_rng(seed).uniform(-1, 1, (steps, n_envs, 4)).astype(np.float32)
-        times: dict[str, list[float]] = {"metaworld": [], "fast": []}
+        times: dict[str, list[float]] = {"metaworld": [], "fast": [], "physics": [], "physics_forward": []}
         for venv in (own, fast):
             venv.reset()
             _per_step(venv, actions[: steps // 10])  # warm-up
         for _ in range(rounds):
             times["metaworld"].append(_per_step(own, actions))
             times["fast"].append(_per_step(fast, actions))
-        physics, physics_forward = _physics(fast.envs[0], steps)
+            # On a copy of a copy's state, so that the timed rounds step what they would have.
+            for key, value in zip(("physics", "physics_forward"), _physics(_copy_of(fast.envs[0]), steps)):
+                times[key].append(value)
         own.close()
         fast.close()
         reference, ours = statistics.median(times["metaworld"]), statistics.median(times["fast"])
+        physics, physics_forward = statistics.median(times["physics"]), statistics.median(times["physics_forward"])
         rows.append(
             {
                 "task": name,
