@@ -122,3 +122,21 @@ def test_report_on_records_with_and_without_a_scratch_reference(tmp_path):
     # on seed 0 only: task 0 (0.3 - 0.3) / 0.7 = 0, task 1 (0.8 - 0.4) / 0.6 = 2/3, mean 1/3.
     assert rows["progressive"] == "| progressive | 2 | 0.60 ± 0.00 | 0.00 ± 0.00 | 0.33 [0.33, 0.33] (1) |"
     assert rows["scratch"] == "| scratch | 1 | 0.50 | n/a | n/a |"
+
+
+def test_joint_trains_its_budget_and_evaluates_once(monkeypatch):
+    # Under random choice the main loop's evaluation only spends budget: joint runs it once.
+    from sb3_erp.mt_ppo import MultiTaskPPO
+
+    evaluated = []
+    original = MultiTaskPPO._evaluate
+
+    def counting(self, tasks, callback):
+        evaluated.append(list(tasks))
+        return original(self, tasks, callback)
+
+    monkeypatch.setattr(MultiTaskPPO, "_evaluate", counting)
+    record = lifelong.run_sequence("tiny", "joint", 0, TINY)
+    assert len(evaluated) == 1
+    # 2 tasks x 600 steps over 100-step rollouts: more main-loop iterations than eval_every allows.
+    assert record["overrides"]["eval_every"] == 2 * 600 // 100 + 1

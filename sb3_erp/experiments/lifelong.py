@@ -8,7 +8,8 @@ distance of at most :data:`REACHER_SUCCESS_DISTANCE`). Methods:
 - ``progressive``: a BPNN that grows by each new task (``add_task(alone=True)``: the new module
   with laterals from the old ones, the old ones frozen): forgetting is zero by construction;
 - ``joint``: the same network with every task from the start (random task choice), the budget of
-  all stages, evaluated at the same step counts: the multi-task reference;
+  all stages, evaluated at the same step counts: the multi-task reference; its main loop
+  evaluates the other tasks only once, so that its budget trains as the other methods' does;
 - ``scratch``: each task alone from scratch for one stage: the reference forward transfer is
   measured against;
 - ``finetune``: one network (one module of the largest action space) trained on each task in
@@ -226,7 +227,15 @@ class _MethodRun:
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         self.seq, self.method, self.seed = seq, method, seed
-        self.config = load_config(seq.config, seq.method, {**seq.overrides, "seed": seed})
+        self.overrides = {**seq.overrides, "seed": seed}
+        if method == "joint":
+            # Under random choice the main loop's evaluation of the other tasks informs nothing
+            # and, counted in the budget, would leave joint a third of the others' training (three
+            # tasks): it evaluates once, at its first main-loop iteration, so its budget trains.
+            base = load_config(seq.config, seq.method, self.overrides)
+            rollout = base.n_envs * base.n_steps
+            self.overrides["eval_every"] = len(seq.tasks) * seq.stage_timesteps // rollout + 1
+        self.config = load_config(seq.config, seq.method, self.overrides)
         self.kwargs = model_kwargs(self.config)
         self.n = len(seq.tasks)
         self.pad = None
@@ -318,6 +327,7 @@ def run_sequence(
         "stage_timesteps": seq.stage_timesteps,
         "eval_episodes": seq.eval_episodes,
         "success_distance": seq.success_distance,
+        "overrides": {k: v for k, v in run.overrides.items() if k != "seed"},
         "success": progress.success.tolist(),
         "curves": progress.curves,
     }
