@@ -6,7 +6,9 @@ in alternating rounds (so that drift on a shared machine hits both), in microsec
 and step (resets included, as in training); and the physics floor, measured on one copy's own
 model and data: ``mj_step`` for the env's ``frame_skip`` substeps, then with the ``mj_forward``
 every metaworld step also runs, timed on a copy of that state after each round (medians over the
-rounds, as the speeds: one timing on a shared VM moves by up to 2x). The last line is JSON.
+rounds, as the speeds: one timing on a shared VM moves by up to 2x); and the speed-up a copy-step
+with no Python at all would give: metaworld's time over that physics plus the step's share of a
+reset's (50 hand-settling steps an episode). The last line is JSON.
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ def _copy_of(env: Any) -> Any:
 
 
 def env_speeds(
-    tasks: str | Sequence[str] = "MT10", n_envs: int = 8, steps: int = 1000, rounds: int = 3, seed: int = 0
+    tasks: str | Sequence[str] = "MT10", n_envs: int = 8, steps: int = 1000, rounds: int = 5, seed: int = 0
 ) -> list[dict[str, Any]]:
     """One row per task: microseconds per copy-step on metaworld's own envs and on
     ``MetaWorldVecEnv`` (medians over ``rounds`` alternating rounds), their ratio and the physics floor.
@@ -88,6 +90,10 @@ def env_speeds(
         fast.close()
         reference, ours = statistics.median(times["metaworld"]), statistics.median(times["fast"])
         physics, physics_forward = statistics.median(times["physics"]), statistics.median(times["physics_forward"])
+        # With no Python at all a copy-step would still cost its physics and its share of a
+        # reset's: one _reset_hand of 50 steps (mj_step only) per episode.
+        episode = fast.envs[0].max_path_length
+        floor = physics_forward + physics * 50 / episode
         rows.append(
             {
                 "task": name,
@@ -96,7 +102,9 @@ def env_speeds(
                 "speedup": round(reference / ours, 2),
                 "physics_us": round(physics, 1),
                 "physics_forward_us": round(physics_forward, 1),
-                "fast_over_physics": round(ours / physics, 2),
+                "fast_over_physics": round(ours / physics_forward, 2),
+                "floor_us": round(floor, 1),
+                "speedup_bound": round(reference / floor, 2),
             }
         )
     return rows
@@ -106,23 +114,27 @@ def format_speeds(rows: list[dict[str, Any]]) -> str:
     """The rows as a Markdown table, the geometric mean of the speed-ups last."""
     lines = [
         "| task | metaworld (us) | MetaWorldVecEnv (us) | speed-up | physics: mj_step (us) | + mj_forward (us) "
-        "| MetaWorldVecEnv / physics |",
-        "|---|---|---|---|---|---|---|",
+        "| MetaWorldVecEnv / (mj_step + mj_forward) | speed-up with no Python |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['task']} | {r['metaworld_us']:.0f} | {r['fast_us']:.0f} | {r['speedup']:.2f} | "
-            f"{r['physics_us']:.0f} | {r['physics_forward_us']:.0f} | {r['fast_over_physics']:.2f} |"
+            f"{r['physics_us']:.0f} | {r['physics_forward_us']:.0f} | {r['fast_over_physics']:.2f} | "
+            f"{r['speedup_bound']:.2f} |"
         )
     geo = float(np.exp(np.mean(np.log([r["speedup"] for r in rows]))))
-    lines.append(f"| geometric mean | | | {geo:.2f} | | | |")
+    bound = float(np.exp(np.mean(np.log([r["speedup_bound"] for r in rows]))))
+    lines.append(f"| geometric mean | | | {geo:.2f} | | | | {bound:.2f} |")
     return "\n".join(lines) + "\n"
 
 
-def main(tasks: str | Sequence[str] = "MT10", n_envs: int = 8, steps: int = 1000, rounds: int = 3) -> int:
+def main(tasks: str | Sequence[str] = "MT10", n_envs: int = 8, steps: int = 1000, rounds: int = 5) -> int:
     """``sb3-erp bench-envs``: print the table, then the figures as JSON."""
     rows = env_speeds(tasks, n_envs=n_envs, steps=steps, rounds=rounds)
     print(format_speeds(rows), end="")
     geo = float(np.exp(np.mean(np.log([r["speedup"] for r in rows]))))
-    print(json.dumps({"rows": rows, "geometric_mean_speedup": round(geo, 2), "min_speedup": min(r["speedup"] for r in rows)}))
+    bound = float(np.exp(np.mean(np.log([r["speedup_bound"] for r in rows]))))
+    summary = {"geometric_mean_speedup": round(geo, 2), "min_speedup": min(r["speedup"] for r in rows)}
+    print(json.dumps({"rows": rows, **summary, "geometric_mean_speedup_bound": round(bound, 2)}))
     return 0

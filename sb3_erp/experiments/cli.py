@@ -405,7 +405,7 @@ def _add_bench_envs(commands: Any) -> None:
     be.add_argument("tasks", nargs="*", default=["MT10"], help="a benchmark (default MT10) or task names")
     be.add_argument("--n-envs", type=int, default=8, help="copies per task (default 8)")
     be.add_argument("--steps", type=int, default=1000, help="steps of every copy per timed round (default 1000)")
-    be.add_argument("--rounds", type=int, default=3, help="alternating timed rounds of each side (default 3)")
+    be.add_argument("--rounds", type=int, default=5, help="alternating timed rounds of each side (default 5)")
     be.set_defaults(func=_bench_envs)
 
 
