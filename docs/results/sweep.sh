@@ -9,16 +9,49 @@
 # the final model goes into the record too, as metaworld_eval.json); CODE_DIR: a checkout to
 # import sb3_erp from (a frozen copy, so that editing this one does not change a run under way;
 # default: this checkout).
+#
+# A run longer than a machine's life continues from a committed snapshot of its checkpoint:
+#   bash docs/results/sweep.sh --snapshot LIST RUNS_DIR
+# commits, for every unfinished run of LIST with a checkpoint in RUNS_DIR, the files a resume
+# reads (checkpoint, config, run info, best models; metrics.csv is rewritten from the checkpoint)
+# as RECORD_DIR/METHOD/seedK.partial.tar.gz; a sweep on another machine with no local folder for
+# that run resumes from it, and the finished record's commit removes it.
 set -euo pipefail
+{ # read whole before it runs: editing this file under a running sweep does not change it
 here=$(cd "$(dirname "$0")/../.." && pwd)
+snapshot=false
+if [ "${1:-}" = "--snapshot" ]; then snapshot=true; shift; fi
 list=$1
 runs=$(mkdir -p "$2" && cd "$2" && pwd)
 code=${3:-$here}
+commit() {  # message, paths: retried, as two sweeps may commit at once
+  local message=$1; shift
+  for _ in 1 2 3 4 5 6 7 8 9 10; do
+    if (cd "$here" && git add -A "$@" && git commit -q -m "$message" -- "$@"); then return 0; fi
+    sleep 5
+  done
+  return 1
+}
 while read -r config method seed record extra; do
   [ -z "$config" ] || [ "${config:0:1}" = "#" ] && continue
   dest="$here/$record/$method/seed$seed"
   if [ "$(cat "$dest/STATUS" 2>/dev/null)" = "finished" ]; then continue; fi
   out="$runs/$method/seed$seed"
+  partial="$dest.partial.tar.gz"
+  if $snapshot; then
+    [ -f "$out/checkpoint.ckpt" ] || continue
+    mkdir -p "$(dirname "$dest")"
+    files=(checkpoint.ckpt config.yml run_info.json)
+    [ -d "$out/best" ] && files+=(best)
+    tar -czf "$partial.tmp" -C "$out" "${files[@]}" && mv "$partial.tmp" "$partial"
+    commit "Run snapshot: $method seed $seed ($record), to resume on another machine" "$partial"
+    echo "$method seed $seed: snapshot committed"
+    continue
+  fi
+  if [ ! -e "$out" ] && [ -f "$partial" ]; then
+    mkdir -p "$out" && tar -xzf "$partial" -C "$out"
+    echo "$method seed $seed: resumed from the committed snapshot"
+  fi
   if [ -f "$out/checkpoint.ckpt" ] || [ -f "$out/config.yml" ]; then
     args=(--resume "$out")
   else
@@ -35,9 +68,13 @@ while read -r config method seed record extra; do
     cp "$out/metaworld_eval.json" "$dest/"
   fi
   echo finished > "$dest/STATUS"
-  for _ in 1 2 3 4 5 6 7 8 9 10; do
-    if (cd "$here" && git add "$dest" && git commit -q -m "Protocol record: $method seed $seed ($record)" -- "$dest"); then break; fi
-    sleep 5
-  done
+  if [ -e "$partial" ] || (cd "$here" && git ls-files --error-unmatch "$partial" >/dev/null 2>&1); then
+    rm -f "$partial"
+    commit "Protocol record: $method seed $seed ($record)" "$dest" "$partial"
+  else
+    commit "Protocol record: $method seed $seed ($record)" "$dest"
+  fi
   echo "$(date -u '+%F %T') $method seed $seed: recorded"
 done < "$list"
+exit
+}
