@@ -1,9 +1,12 @@
 # MT10 at the standard budget (pip install "sb3-erp[metaworld]"; docs/METAWORLD.md): 2e7 steps in
 # all, 2M per task. MTPPO's values are Meta-World+'s MT10 PPO (rainx0r/metaworld-algorithms,
 # examples/multi_task/ppo_mt10.py and the defaults of the configs it uses):
-#   one env per task, rollouts of 10,000 steps per task (n_envs 1 x n_steps 10000: 100,000 steps
-#     an update), 16 epochs x 32 gradient steps (batch_size 3125 of the 100,000: SB3 warns that
-#     3125 does not divide one task's 10,000, which only the joint update uses), gamma 0.99, gae_lambda 0.97,
+#   rollouts of 10,000 steps per task (100,000 steps an update): Meta-World+ steps one env per
+#     task for 10,000 steps (20 whole 500-step episodes); here 10 copies per task step 1,000 each
+#     (n_envs 10 x n_steps 1000: 2 whole episodes each), the same 20 episodes of one policy per
+#     task and rollout, collected 1.6x faster (measured: 28 s against 44 s an iteration);
+#     16 epochs x 32 gradient steps (batch_size 3125 of the 100,000: SB3 warns that 3125 does
+#     not divide one task's 10,000, which only the joint update uses), gamma 0.99, gae_lambda 0.97,
 #     clip 0.2, entropy 5e-3, Adam 3e-4, max_grad_norm 1.0, advantages not normalised;
 #   one-hot task id in the input (Meta-World+'s use_one_hot).
 # The network: 64 x 64 tanh (garage's MTPPO MT10 size, as hyperparams/metaworld.yml), not
@@ -19,13 +22,13 @@
 
 mtppo: &base
   envs: [Meta-World/MT10]
-  n_envs: 1
+  n_envs: 10
   normalize: false
   policy: 'SharedMlpPolicy'
   policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
   n_episodes: null
   n_timesteps: 20000000
-  n_steps: 10000
+  n_steps: 1000
   batch_size: 3125
   n_epochs: 16
   gamma: 0.99
