@@ -1,4 +1,4 @@
-"""Machine speed probe: MuJoCo physics alone, the floor of an iteration (issue 6).
+"""Machine speed probe: MuJoCo physics alone, the floor of an iteration.
 
     python benchmarks/physics_probe.py
 

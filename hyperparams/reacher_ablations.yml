@@ -1,4 +1,4 @@
-# ERP ablations on the paper protocol (issue 4/7): each entry is ERP-BPNN (reacher.yml's
+# ERP ablations on the paper protocol: each entry is ERP-BPNN (reacher.yml's
 # erp-bpnn) with one thing changed. Compare each with random-bpnn and erp-bpnn of reacher.yml,
 # whose runs are committed in docs/results/runs/.
 #   sb3-erp reproduce --config hyperparams/reacher_ablations.yml --methods <entries> --seeds 5

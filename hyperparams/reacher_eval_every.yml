@@ -1,4 +1,4 @@
-# Evaluating the other tasks less often (MultiTaskPPO's eval_every, issue 6/7), on the paper
+# Evaluating the other tasks less often (MultiTaskPPO's eval_every), on the paper
 # protocol: reacher.yml's erp-bpnn with the other tasks evaluated at every 3rd main-loop
 # iteration only (2 of 5 episodes evaluation instead of 2 of 3). Compare with erp-bpnn and
 # random-bpnn of reacher.yml, whose runs are committed in docs/results/runs/.

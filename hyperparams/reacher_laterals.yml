@@ -1,4 +1,4 @@
-# Options that cut BPNN's N^2 laterals (issue 3/7), on the paper protocol: each entry is
+# Options that cut BPNN's N^2 laterals, on the paper protocol: each entry is
 # reacher.yml's erp-bpnn with one thing changed. Compare with erp-bpnn and random-bpnn of
 # reacher.yml, whose runs are committed in docs/results/runs/.
 #   sb3-erp reproduce --config hyperparams/reacher_laterals.yml --methods erp-bpnn-sources1 --seeds 3

@@ -1,4 +1,4 @@
-# The "single goal" reading of the paper's experiment (issue 4/7): the configuration of
+# The "single goal" reading of the paper's experiment: the configuration of
 # reacher.yml, except that every episode of every arm has the same goal. For seed k the goal is
 # drawn once from Reacher-v5's goal distribution with a generator seeded with k
 # (sb3_erp.envs.reacher.single_goal), so the five seeds of the protocol see five goals.
