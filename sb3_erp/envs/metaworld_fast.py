@@ -343,18 +343,27 @@ class _FastSawyer:
         views.site_xpos[views.id(mujoco.mjtObj.mjOBJ_SITE, name)] = pos[:3]
 
     def touching_object(self, object_geom_id: int) -> bool:
+        # metaworld's test on every contact, over the contacts' geom pairs as Python ints (a
+        # handful of contacts: cheaper than numpy masks); each pad's forces summed from 0 in
+        # contact order, as metaworld's sum() of a generator does.
         data = self.data  # type: ignore[attr-defined]
         left_pad, right_pad = self._fast_views.pads
         contact = data.contact
-        geom1, geom2 = contact.geom1, contact.geom2
-        with_object = (geom1 == object_geom_id) | (geom2 == object_geom_id)
-        if not with_object.any():
-            return False
-        forces = data.efc_force
-        address = contact.efc_address
-        # Summed in contact order from 0, as metaworld's sum() of a generator does.
-        left = sum(forces[address[with_object & ((geom1 == left_pad) | (geom2 == left_pad))]].tolist())
-        right = sum(forces[address[with_object & ((geom1 == right_pad) | (geom2 == right_pad))]].tolist())
+        left = right = 0
+        address = forces = None
+        for i, (geom1, geom2) in enumerate(contact.geom.tolist()):
+            if object_geom_id != geom1 and object_geom_id != geom2:
+                continue
+            on_left = left_pad == geom1 or left_pad == geom2
+            on_right = right_pad == geom1 or right_pad == geom2
+            if not (on_left or on_right):
+                continue
+            if address is None:
+                address, forces = contact.efc_address, data.efc_force
+            if on_left:
+                left = left + forces[address[i]]
+            if on_right:
+                right = right + forces[address[i]]
         return 0 < left and 0 < right
 
     def _gripper_caging_reward(
@@ -375,7 +384,8 @@ class _FastSawyer:
         assert self.obj_init_pos is not None, "`obj_init_pos` must be initialized before calling this function."  # type: ignore[attr-defined]
         if high_density and medium_density:
             raise ValueError("Can only be either high_density or medium_density")
-        utils, norm = _replacements()["reward_utils"], _numpy().linalg.norm
+        replacements = _replacements()
+        utils, norm = replacements["reward_utils"], replacements["np"].linalg.norm
         tolerance, hamacher = utils.tolerance, utils.hamacher_product
         views = self._fast_views
         obj_init = self.obj_init_pos  # type: ignore[attr-defined]
