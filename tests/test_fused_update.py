@@ -416,3 +416,51 @@ def test_callbacks_see_the_algorithms_last_observations_advance_at_every_step(fu
     watch = Watch()
     model.learn(10**9, callback=[ERPCallback(window=2), StopAfter(5), watch])
     assert watch.seen == 9 * 9  # 3 jumpstart rollouts, then 2 main iterations of 3: 10 steps each, the first skipped
+
+
+@pytest.mark.parametrize(
+    "policy_kwargs, laterals_frozen",
+    [
+        (None, False),
+        (None, True),
+        (dict(net_arch=[4, 3]), False),
+        (dict(net_arch=[3, 4]), False),
+        (dict(lateral_output=False), False),
+        (dict(lateral_sources=1), False),
+    ],
+)
+def test_fused_split_of_the_frozen_block_equals_autograd(monkeypatch, policy_kwargs, laterals_frozen):
+    """With the other modules' frozen block multiplied once per update (every size, here), the
+    update is still SB3's, and the split is what ran."""
+    from sb3_erp.mt_ppo.fused import update
+
+    monkeypatch.setattr(update, "SPLIT_FROZEN_MIN", 0)
+    taken = []
+    original = update._FlatNet.freeze_rows
+    monkeypatch.setattr(update._FlatNet, "freeze_rows", lambda self, x: taken.append(original(self, x)) or taken[-1])
+    model = _model("BPNNPolicy", jumpstart=2, iterations=3, policy_kwargs=policy_kwargs)
+    if not laterals_frozen:
+        model = _model("BPNNPolicy", policy_kwargs=policy_kwargs)
+    taken.clear()
+    with model.task_context(1):
+        moved = _compare(model, laterals_frozen)
+    assert taken and all(taken)
+    assert "actor.task_modules.1.layer0_weight" in moved or "actor.task_modules.1.layer1_weight" in moved
+
+
+def test_fused_split_applies_to_wide_modules_by_default():
+    """Three 64 x 64 modules (a 128 x 128 frozen block): split at the default threshold, still SB3's update."""
+    from sb3_erp.mt_ppo.fused import update
+
+    model = _model("BPNNPolicy", policy_kwargs=dict(net_arch=[64, 64]))
+    with model.task_context(0):
+        net = update._FlatNet(update.FusedPPOUpdate().layout(model.policy, 0), model.policy.optimizer, False)
+        assert net.split is not None
+        _compare(model, False, atol=1e-5)
+
+
+def test_fused_split_is_off_for_the_papers_modules():
+    from sb3_erp.mt_ppo.fused import update
+
+    model = _model("BPNNPolicy", iterations=1)
+    assert update._frozen_split(update.FusedPPOUpdate().layout(model.policy, 0)) is None

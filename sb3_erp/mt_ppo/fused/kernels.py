@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -13,12 +14,24 @@ if TYPE_CHECKING:
 
 LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
+
+def _intel_cpu() -> bool:
+    """Whether this machine's CPU is Intel's (``/proc/cpuinfo``'s vendor; ``False`` where unknown)."""
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as cpuinfo:
+            return any(line.startswith("vendor_id") and "GenuineIntel" in line for line in cpuinfo)
+    except OSError:
+        return False
+
+
 #: Right-hand matrices of at least this many entries are multiplied through torch's BLAS. torch's
-#: CPU wheels link MKL, whose float32 GEMM beats numpy's OpenBLAS when the weights are large
-#: (640 x 640 at batch 8: 291 against 489 us; ``docs/PERFORMANCE.md``) and loses to numpy's lower
-#: call overhead when they are small (128 x 128 at batch 8: 11 against 6 us). The paper's modules
-#: stay far below it, so their results are numpy's, bit for bit.
-TORCH_MATMUL_MIN = 256 * 256
+#: CPU wheels link MKL, whose float32 GEMM beats numpy's OpenBLAS on Intel CPUs when the weights
+#: are large (640 x 640 at batch 8: 291 against 489 us; ``docs/DESIGN.md``) and loses to numpy's
+#: lower call overhead when they are small (128 x 128 at batch 8: 11 against 6 us). MKL runs its
+#: generic kernels on other CPUs, up to half OpenBLAS's speed on an AMD EPYC (256 x 256 at batch
+#: 250: 601 against 277 us) and never faster, so there every product stays numpy's. The paper's
+#: modules stay far below it, so their results are numpy's, bit for bit, on any CPU.
+TORCH_MATMUL_MIN = 256 * 256 if _intel_cpu() else sys.maxsize
 
 
 def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:

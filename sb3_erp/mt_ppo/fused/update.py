@@ -18,6 +18,11 @@ with:
   trainable entries: the trained task's modules, heads and log-std and the laterals into its
   modules, masked in the jumpstart. Nothing else is read back, so frozen parameters and their
   optimizer state cannot move.
+* what an update cannot change computed once per update instead of once per minibatch: the
+  other modules' first hidden layer reads only the observation through frozen weights, and so
+  does their part of the second layer's pre-activation (their rows into their own columns). With
+  wide modules that block is most of a minibatch's forward (four 64-unit modules: 192 x 192 of
+  the second layer's 256 x 256); :data:`SPLIT_FROZEN_MIN` sets where it pays.
 
 At the end the flat vector and Adam's moments are written back into the policy's tensors and
 ``policy.optimizer.state``, and SB3's ``train/*`` keys are logged, so the autograd path
@@ -113,6 +118,38 @@ def training_unsupported_reason(model: PPO) -> str | None:
     return None
 
 
+#: Entries of the second hidden layer's frozen block (the other modules' rows into their own
+#: columns) from which :class:`_FlatNet` multiplies it once per update rather than per minibatch.
+#: The split sums the layer in two parts, so results move at float32 rounding; the paper's
+#: 2-unit modules (a 4 x 4 block), where it would not pay, stay far below it, bit for bit.
+SPLIT_FROZEN_MIN = 64 * 64
+#: The most bytes the per-update constants of the split may take (else every minibatch runs whole).
+SPLIT_MAX_BYTES = 256 * 2**20
+
+
+@dataclass(frozen=True)
+class _Split:
+    """Where the trained module's blocks end in the first two stacked hidden layers (it is first)."""
+
+    first: int  #: the trained module's units in the first hidden layer
+    second: int  #: and in the second
+
+
+def _frozen_split(layout: Layout) -> _Split | None:
+    """The split of :class:`_FlatNet`'s forward for ``layout``, or ``None`` where it does not apply
+    (modules in task order, low-rank laterals, one hidden layer, no laterals, a small block)."""
+    weights = layout.weights
+    if layout.canonical or len(weights) < 3 or any(isinstance(w, Factored) for w in weights):
+        return None
+    s0, s1 = layout.segments[0], layout.segments[1]
+    if s0.cols.start != 0 or s1.cols.start != 0 or s1.rows != slice(None):
+        return None
+    frozen_first, frozen_second = weights[0].shape[2] - s0.cols.stop, weights[1].shape[2] - s1.cols.stop
+    if frozen_first * frozen_second < max(SPLIT_FROZEN_MIN, 1):
+        return None
+    return _Split(s0.cols.stop, s1.cols.stop)
+
+
 class _FlatNet:
     """The stacked dense actor-critic of one update, its flat trainable vector and Adam's moments."""
 
@@ -145,16 +182,59 @@ class _FlatNet:
         ]
         #: The modules' inputs of every Factored layer in the last forward (for the backward).
         self.inputs: dict[int, np.ndarray] = {}
+        self.split = _frozen_split(layout)
+        #: Per rollout row, the other modules' first hidden layer and their part of the second
+        #: layer's pre-activation (bias excluded), ``(2, rows, units)`` each (:meth:`freeze_rows`).
+        self.constants: tuple[np.ndarray, np.ndarray] | None = None
+
+    def freeze_rows(self, x: np.ndarray) -> bool:
+        """Compute the split's constants for the rollout's observations ``x``; whether it applies.
+
+        :param x: the rollout's inputs ``(rows, in_dim)``, in the order :meth:`forward`'s ``rows`` index.
+        """
+        split = self.split
+        if split is None:
+            return False
+        w0, w1 = self.weights[0], self.weights[1]
+        size = 2 * x.shape[0] * (w0.shape[2] - split.first + w1.shape[2] - split.second) * 4
+        if size > SPLIT_MAX_BYTES:
+            return False
+        h1 = kernels.matmul(x, w0[:, :, split.first :])
+        np.add(h1, self.biases[0][:, None, split.first :], out=h1)
+        np.tanh(h1, out=h1)
+        self.constants = (h1, kernels.matmul(h1, w1[:, split.first :, split.second :]))
+        return True
 
     @property
     def log_std(self) -> np.ndarray:
         return self.theta[self.layout.log_std]
 
-    def forward(self, x: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-        """Every layer's activations (input first) and the heads' output, actor and critic on axis 0."""
+    def forward(self, x: np.ndarray, rows: np.ndarray | None = None) -> tuple[list[np.ndarray], np.ndarray]:
+        """Every layer's activations (input first) and the heads' output, actor and critic on axis 0.
+
+        :param x: the minibatch's inputs ``(batch, in_dim)``.
+        :param rows: their rows among :meth:`freeze_rows`' (the split's constants), if it applies.
+        """
         hs = [x]
         self.inputs = {}
-        return hs, dense_forward(self.weights, self.biases, x, hs, self.inputs)
+        if rows is None or self.constants is None or self.split is None:
+            return hs, dense_forward(self.weights, self.biases, x, hs, self.inputs)
+        split, (h1_frozen, pre_frozen) = self.split, self.constants
+        w0, w1 = self.weights[0], self.weights[1]
+        a, b = split.first, split.second
+        h1 = np.empty((2, x.shape[0], w0.shape[2]), dtype=np.float32)
+        trained = h1[:, :, :a]
+        trained[...] = kernels.matmul(x, w0[:, :, :a])
+        np.add(trained, self.biases[0][:, None, :a], out=trained)
+        np.tanh(trained, out=trained)
+        np.take(h1_frozen, rows, axis=1, out=h1[:, :, a:])
+        h2 = np.empty((2, x.shape[0], w1.shape[2]), dtype=np.float32)
+        h2[:, :, :b] = kernels.matmul(h1, w1[:, :, :b])
+        np.add(kernels.matmul(trained, w1[:, :a, b:]), np.take(pre_frozen, rows, axis=1), out=h2[:, :, b:])
+        np.add(h2, self.biases[1][:, None, :], out=h2)
+        np.tanh(h2, out=h2)
+        hs += [h1, h2]
+        return hs, dense_forward(self.weights[2:], self.biases[2:], h2, hs)
 
     def gradient(self, hs: list[np.ndarray], d_out: np.ndarray, d_log_std: np.ndarray) -> np.ndarray:
         """The flat vector's gradient, given the loss's gradient at the heads and at the log-std."""
@@ -455,6 +535,11 @@ class FusedPPOUpdate:
         net = _FlatNet(layout, optimizer, policy.laterals_frozen)
         data = rollout_data(buffer)
         d, a, ac = layout.in_dim, layout.action_dim, layout.action_columns
+        width = data.shape[1]
+        if net.freeze_rows(data[:, :d]):
+            # Each row's index travels with it through the epochs' permutations (exact in float32
+            # below 2**24 rows), to find its constants.
+            data = np.concatenate([data, np.arange(len(data), dtype=np.float32)[:, None]], axis=1)
         ent_coef, vf_coef, max_norm = settings.ent_coef, settings.vf_coef, settings.max_grad_norm
         entropy_const = a * (0.5 + LOG_SQRT_2PI)
         d_out = [np.zeros((2, 0, 0), dtype=np.float32)]  # reused while the minibatch size stays
@@ -463,7 +548,7 @@ class FusedPPOUpdate:
             x, actions = rows[:, :d], rows[:, d : d + ac]
             old_log_prob, returns = rows[:, d + ac], rows[:, d + ac + 2]
             size = rows.shape[0]
-            hs, out = net.forward(x)
+            hs, out = net.forward(x, rows[:, width].astype(np.intp) if rows.shape[1] > width else None)
             if layout.discrete:
                 # Categorical(logits): log p = logits - logsumexp(logits), as torch computes it.
                 shifted = out[0] - out[0].max(axis=1, keepdims=True)
