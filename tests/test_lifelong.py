@@ -83,6 +83,65 @@ def test_a_killed_run_continues_to_the_same_record(tmp_path, method, monkeypatch
     assert resumed["curves"] == whole["curves"]
 
 
+def test_a_run_continues_from_its_snapshot_on_another_machine(tmp_path, monkeypatch):
+    """Killed after its first curve point, snapshotted, its local folder gone (a new machine): run
+    again, it continues from the snapshot to the record of an uninterrupted run and removes it."""
+    import json
+    import shutil
+
+    def parameter_sum(model, task, env, episodes, success_distance):
+        return float(sum(p.double().sum() for p in model.policy.parameters()))
+
+    monkeypatch.setattr(lifelong, "success_rate", parameter_sum)
+    monkeypatch.setitem(lifelong.SEQUENCES, "tiny", TINY)
+    whole = lifelong.run_sequence("tiny", "progressive", 1, TINY)
+    original = lifelong._learn_to
+    calls = {"n": 0}
+
+    def stop_at_second(model, timesteps):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        original(model, timesteps)
+
+    with pytest.raises(KeyboardInterrupt):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(lifelong, "_learn_to", stop_at_second)
+            lifelong.run("tiny", ["progressive"], [1], tmp_path)
+    assert lifelong.snapshot(tmp_path) == [tmp_path / "progressive" / "seed1.partial.tar.gz"]
+    shutil.rmtree(tmp_path / "progressive" / "seed1.partial")
+    learnt = []
+    monkeypatch.setattr(lifelong, "_learn_to", lambda model, timesteps: (learnt.append(timesteps), original(model, timesteps)))
+    assert lifelong.run("tiny", ["progressive"], [1], tmp_path) == [tmp_path / "progressive" / "seed1.json"]
+    assert len(learnt) == 3  # of 4 curve points: the first came from the snapshot
+    record = json.loads((tmp_path / "progressive" / "seed1.json").read_text())
+    np.testing.assert_array_equal(np.array(record["success"], dtype=float), whole["success"])
+    assert record["curves"] == whole["curves"]
+    assert sorted(p.name for p in (tmp_path / "progressive").iterdir()) == ["seed1.json"]
+
+
+def test_commit_of_a_record_removes_its_committed_snapshot(tmp_path, monkeypatch):
+    import subprocess
+
+    from sb3_erp.experiments.cli import _git_commit
+
+    repo = tmp_path / "repo"
+    (repo / "joint").mkdir(parents=True)
+    subprocess.run(["git", "init", "-q", str(repo)], check=True)
+    for key, value in (("user.email", "t@example.com"), ("user.name", "t")):
+        subprocess.run(["git", "-C", str(repo), "config", key, value], check=True)
+    snapshot = repo / "joint" / "seed2.partial.tar.gz"
+    snapshot.write_bytes(b"packed")
+    _git_commit(snapshot, "snapshot")
+    snapshot.unlink()
+    (repo / "joint" / "seed2.json").write_text("{}")
+    _git_commit(repo / "joint" / "seed2.json")
+    show = subprocess.run(["git", "-C", str(repo), "show", "--name-status", "--format="], capture_output=True, text=True)
+    assert sorted(show.stdout.split()) == sorted(["A", "joint/seed2.json", "D", "joint/seed2.partial.tar.gz"])
+    status = subprocess.run(["git", "-C", str(repo), "status", "--porcelain"], capture_output=True, text=True)
+    assert status.stdout == ""
+
+
 def test_commit_of_a_record_lands_in_the_repository_holding_it(tmp_path, monkeypatch):
     import subprocess
 

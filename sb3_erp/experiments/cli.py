@@ -210,6 +210,12 @@ def _lifelong(args: argparse.Namespace) -> int:
     th.set_num_threads(1)
     threadpool_limits(1)
     out = Path(args.out) if args.out else Path("runs") / "lifelong" / args.sequence
+    if args.snapshot:
+        for path in lifelong.snapshot(out):
+            if args.commit:
+                _git_commit(path, f"Lifelong snapshot: {path.parent.name}/{path.name}, to continue on another machine")
+            print(f"snapshot {path}")
+        return 0
     if not args.report_only:
         seeds = args.seed if args.seed else range(args.seeds)
         on_record = _git_commit if args.commit else None
@@ -221,13 +227,21 @@ def _lifelong(args: argparse.Namespace) -> int:
     return 0
 
 
-def _git_commit(path: Path) -> None:
+def _git_commit(path: Path, message: str | None = None) -> None:
     import subprocess
     import time
 
+    from sb3_erp.experiments.lifelong import snapshot_path
+
     # Git runs in the record's folder: the repository holding it, wherever the code runs from.
-    add = ["git", "add", path.name]
-    commit = ["git", "commit", "-q", "-m", f"Lifelong record: {path.parent.name}/{path.name}", "--", path.name]
+    names = [path.name]
+    snapshot = snapshot_path(path)
+    if path.suffix == ".json" and not snapshot.exists():
+        tracked = subprocess.run(["git", "ls-files", "--", snapshot.name], cwd=path.parent, capture_output=True, text=True)
+        names += [snapshot.name] if tracked.stdout.strip() else []  # the record replaces it
+    add = ["git", "add", "-A", "--", *names]
+    message = message or f"Lifelong record: {path.parent.name}/{path.name}"
+    commit = ["git", "commit", "-q", "-m", message, "--", *names]
     for _ in range(10):  # another sweep may hold the index lock for a moment
         if all(subprocess.run(command, cwd=path.parent).returncode == 0 for command in (add, commit)):
             return
@@ -421,6 +435,12 @@ def _add_lifelong(commands: Any) -> None:
     ll.add_argument("--out", default=None, help="records' folder (default runs/lifelong/SEQUENCE): <method>/seed<k>.json")
     ll.add_argument("--stage-timesteps", type=int, default=None, help="steps per task (default: the sequence's)")
     ll.add_argument("--report-only", action="store_true", help="only the table of the records in --out")
+    ll.add_argument(
+        "--snapshot",
+        action="store_true",
+        help="pack each run in progress under --out into <method>/seed<k>.partial.tar.gz (committed with "
+        "--commit) and stop: a run on another machine continues from it; pause the sweep first",
+    )
     ll.set_defaults(func=_lifelong)
 
 

@@ -24,6 +24,7 @@ the success curve of each task during its own stage: average performance at the 
 from __future__ import annotations
 
 import json
+import tarfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -333,6 +334,35 @@ def run_sequence(
     }
 
 
+def snapshot_path(record: Path) -> Path:
+    """Where the snapshot of the run in progress for ``record`` (``<method>/seed<k>.json``) goes."""
+    return record.with_suffix(".partial.tar.gz")
+
+
+def snapshot(out: str | Path) -> list[Path]:
+    """Pack every run in progress under ``out`` (its ``progress.json`` and the checkpoint it names)
+    into ``<method>/seed<k>.partial.tar.gz``, a file small enough to commit: :func:`run` on another
+    machine, with no local ``.partial/`` folder for that run, continues from it, and removes it
+    once the record is written. The running sweep must be paused (or stopped) while it packs, so
+    that the two files agree.
+
+    :param out: the records' folder.
+    :return: the snapshots written.
+    """
+    written = []
+    for progress in sorted(Path(out).glob("*/seed*.partial/progress.json")):
+        work = progress.parent
+        checkpoint = json.loads(progress.read_text())["checkpoint"]
+        target = snapshot_path(work.with_suffix(".json"))
+        tmp = target.with_suffix(".tmp")
+        with tarfile.open(tmp, "w:gz") as tar:
+            for member in ["progress.json"] + ([checkpoint] if checkpoint else []):
+                tar.add(work / member, arcname=member)
+        tmp.replace(target)
+        written.append(target)
+    return written
+
+
 def run(
     name: str,
     methods: Sequence[str],
@@ -344,7 +374,7 @@ def run(
     """Every method x seed of sequence ``name`` not recorded yet under ``out``, one JSON record each
     (``<out>/<method>/seed<k>.json``, with the commit and versions), seed by seed. A run in
     progress keeps its checkpoint and results so far in ``<out>/<method>/seed<k>.partial/``; run
-    again, it continues from there.
+    again, it continues from there (or, with no such folder, from a :func:`snapshot` of it).
 
     :param name: a key of :data:`SEQUENCES`.
     :param methods: methods to run.
@@ -367,6 +397,10 @@ def run(
                 continue
             path.parent.mkdir(parents=True, exist_ok=True)
             work = path.with_suffix(".partial")
+            snapshot = snapshot_path(path)
+            if not work.exists() and snapshot.is_file():
+                with tarfile.open(snapshot) as tar:
+                    tar.extractall(work, filter="data")
             record = run_sequence(name, method, seed, seq, work_dir=work)
             info = path.with_suffix(".info.json")
             save_run_info(info)
@@ -376,6 +410,7 @@ def run(
             tmp.write_text(json.dumps(record, indent=1))
             tmp.replace(path)
             shutil.rmtree(work, ignore_errors=True)
+            snapshot.unlink(missing_ok=True)
             written.append(path)
             if on_record is not None:
                 on_record(path)
