@@ -14,7 +14,7 @@ import pytest
 
 from sb3_erp import MultiTaskPPO, ScriptedTaskCallback
 from sb3_erp.envs import metaworld as mw
-from sb3_erp.envs.metaworld_fast import quat_from_matrix
+from sb3_erp.envs.metaworld_equivalents import quat_from_matrix
 
 needs_metaworld = pytest.mark.skipif(not mw.available(), reason='needs metaworld: pip install "sb3-erp[metaworld]"')
 MT10 = [
@@ -251,9 +251,9 @@ def test_static_reward_helpers_called_by_class_name_are_the_fast_ones(name, monk
     # must reach the rebound copy, so metaworld's own tolerance is never called for a scalar.
     from metaworld.utils import reward_utils
 
-    from sb3_erp.envs.metaworld_fast import _replacements
+    from sb3_erp.envs.metaworld_equivalents import replacements
 
-    _replacements()  # made before the patch: the fast tolerance's own fallback is not counted
+    replacements()  # made before the patch: the fast tolerance's own fallback is not counted
     calls = []
     original = reward_utils.tolerance
     monkeypatch.setattr(reward_utils, "tolerance", lambda *a, **k: calls.append(a) or original(*a, **k))

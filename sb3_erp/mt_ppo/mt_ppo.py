@@ -36,7 +36,8 @@ from sb3_erp.common.vec_env import (
 from sb3_erp.envs import TASK_SEED_STRIDE
 from sb3_erp.mt_ppo.fused import shared_update as fused_shared
 from sb3_erp.mt_ppo.fused.rollout import FusedRollout
-from sb3_erp.mt_ppo.fused.update import FusedPPOUpdate, PPOSettings, unsupported_reason
+from sb3_erp.mt_ppo.fused.support import unsupported_reason
+from sb3_erp.mt_ppo.fused.update import FusedPPOUpdate, PPOSettings
 from sb3_erp.mt_ppo.growth import TaskGrowth
 from sb3_erp.mt_ppo.inference import TaskInference
 from sb3_erp.mt_ppo.persistence import MultiTaskPersistence
@@ -131,7 +132,7 @@ class MultiTaskPPO(TaskGrowth, JointUpdate, TaskInference, MultiTaskPersistence)
         ``collect_rollouts`` and ``PPO.train`` (:mod:`sb3_erp.mt_ppo.fused.rollout`,
         :mod:`sb3_erp.mt_ppo.fused.update`: same steps, callbacks and random draws, the policy's
         forward and backward hand-written for the stacked modules; results equal to float32
-        rounding) when the policy allows it (:func:`~sb3_erp.mt_ppo.fused.update.unsupported_reason`).
+        rounding) when the policy allows it (:func:`~sb3_erp.mt_ppo.fused.support.unsupported_reason`).
         ``False`` always uses SB3's own methods.
     :param task_names: names used in the logs (``task/<name>/...``); default from the env ids.
     :param episode_info_keys: step-info keys averaged over each iteration's episodes into the

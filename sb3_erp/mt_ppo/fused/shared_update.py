@@ -29,13 +29,13 @@ from torch import nn
 
 from sb3_erp.mt_ppo.fused import kernels
 from sb3_erp.mt_ppo.fused.kernels import hidden_forward, tanh_slope
+from sb3_erp.mt_ppo.fused.support import training_unsupported_reason
 from sb3_erp.mt_ppo.fused.update import (
     MinibatchTerms,
     PPOSettings,
     log_update,
     ppo_epochs,
     rollout_data,
-    training_unsupported_reason,
 )
 
 if TYPE_CHECKING:

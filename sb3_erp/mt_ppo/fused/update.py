@@ -28,8 +28,8 @@ At the end the flat vector and Adam's moments are written back into the policy's
 ``policy.optimizer.state``, and SB3's ``train/*`` keys are logged, so the autograd path
 (``MultiTaskPPO(fused=False)``) and this one are interchangeable at any iteration. The
 results agree to float32 rounding, not bit for bit (sums run in another order);
-``tests/test_fused_update.py`` compares them. :func:`unsupported_reason` names what the fused
-path does not cover (other activations, value clipping, gSDE, ...): then SB3's ``train`` runs.
+``tests/test_fused_update.py`` compares them. :func:`~sb3_erp.mt_ppo.fused.support.unsupported_reason` names what
+the fused path does not cover (other activations, value clipping, gSDE, ...): then SB3's ``train`` runs.
 """
 
 from __future__ import annotations
@@ -43,13 +43,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.buffers import RolloutBuffer
-from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.utils import explained_variance
-from torch import nn
 
-from sb3_erp.common.buffers import FastRolloutBuffer
 from sb3_erp.common.vec_env import clip_ufunc
 from sb3_erp.mt_ppo.fused import kernels
 from sb3_erp.mt_ppo.fused.kernels import LOG_SQRT_2PI, Factored, dense_forward, factored_backward, tanh_slope
@@ -63,59 +59,6 @@ if TYPE_CHECKING:
     from stable_baselines3.common.policies import BasePolicy
 
     from sb3_erp.common.policies import BPNNPolicy
-
-
-def unsupported_reason(model: PPO) -> str | None:
-    """Why the fused update cannot run ``model``'s update exactly, or ``None`` if it can.
-
-    :param model: the algorithm.
-    """
-    from sb3_erp.common.policies import BPNNPolicy
-
-    policy = model.policy
-    if not isinstance(policy, BPNNPolicy):
-        return f"policy {type(policy).__name__} is not a BPNNPolicy"
-    if policy.grown:
-        return "a network grown by add_task (the fused path stacks the modules of one network as built)"
-    others = [str(s) for s in policy.action_spaces if not isinstance(s, (spaces.Box, spaces.Discrete))]
-    if others:
-        return f"tasks with action spaces {others} (the fused path has Gaussian and categorical heads)"
-    for name in ("evaluate_actions", "_distribution", "forward", "extract_features", "_features"):
-        if getattr(type(policy), name) is not getattr(BPNNPolicy, name):
-            return f"{type(policy).__name__} overrides {name}"
-    if policy.activation_fn is not nn.Tanh:
-        return f"activation {policy.activation_fn.__name__} (the fused update has tanh only)"
-    if not isinstance(policy.features_extractor, FlattenExtractor) or not policy.share_features_extractor:
-        return "a features extractor other than a shared FlattenExtractor"
-    if policy.actor.hidden != policy.critic.hidden:
-        return f"actor and critic of different sizes ({policy.actor.hidden} and {policy.critic.hidden})"
-    return training_unsupported_reason(model)
-
-
-def training_unsupported_reason(model: PPO) -> str | None:
-    """What of ``model``'s training, whatever its policy, the fused updates do not reproduce
-    (value clipping, an optimizer other than plain single-group Adam, squashed actions, another
-    rollout buffer, parameters off float32 CPU), or ``None``.
-
-    :param model: the algorithm.
-    """
-    policy = model.policy
-    if model.clip_range_vf is not None:
-        return "value function clipping (clip_range_vf)"
-    optimizer = policy.optimizer
-    if type(optimizer) is not th.optim.Adam or len(optimizer.param_groups) != 1:
-        return f"optimizer {type(optimizer).__name__} (the fused update has Adam with one parameter group)"
-    group = optimizer.param_groups[0]
-    for key, plain in (("weight_decay", 0), ("amsgrad", False), ("maximize", False)):
-        if group.get(key, plain) != plain:
-            return f"Adam with {key}={group[key]}"
-    if policy.squash_output:
-        return "squashed actions"
-    if type(model.rollout_buffer) not in (RolloutBuffer, FastRolloutBuffer):
-        return f"rollout buffer {type(model.rollout_buffer).__name__}"
-    if any(p.dtype != th.float32 or p.device.type != "cpu" for p in policy.parameters()):
-        return "parameters that are not float32 on the CPU"
-    return None
 
 
 #: Entries of the second hidden layer's frozen block (the other modules' rows into their own
@@ -520,7 +463,8 @@ class FusedPPOUpdate:
     ) -> int:
         """One PPO update of ``policy``'s active task on ``buffer``, as ``PPO.train`` does it.
 
-        :param policy: the policy (it passes :func:`unsupported_reason`), its learning rate already set.
+        :param policy: the policy (it passes
+            :func:`~sb3_erp.mt_ppo.fused.support.unsupported_reason`), its learning rate already set.
         :param buffer: the task's full rollout buffer.
         :param settings: the update's settings.
         :param logger: where the ``train/`` entries are recorded, as ``PPO.train`` records them.
