@@ -159,6 +159,20 @@ def save_config(config: TrainConfig, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` where there is none)."""
+    import platform
+
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as cpuinfo:
+            for line in cpuinfo:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
 def save_run_info(path: Path) -> None:
     """Versions, commit and machine of a run, so its numbers can be traced to the code that made them."""
     import json
@@ -187,6 +201,8 @@ def save_run_info(path: Path) -> None:
         "mujoco": mujoco.__version__,
         "numpy": np.__version__,
         "machine": f"{platform.machine()} {platform.processor()} ({os.cpu_count()} cores)",
+        # A run repeats bit for bit only on the same kind of CPU (BLAS and libm kernels differ).
+        "cpu": cpu_model(),
         "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
     }
     path.write_text(json.dumps(info, indent=2))
