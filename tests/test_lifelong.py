@@ -176,11 +176,14 @@ def test_report_on_records_with_and_without_a_scratch_reference(tmp_path):
     write("progressive", 0, [[0.4, nan], [0.4, 0.8]], [[0.2, 0.4], [0.6, 1.0]])
     write("progressive", 1, [[0.5, nan], [0.5, 0.7]], [[0.1, 0.5], [0.5, 0.9]])  # no scratch seed 1
     table = lifelong.report(tmp_path)
-    rows = {line.split(" | ")[0].strip("| "): line for line in table.splitlines()[2:]}
+    summary = table.split("\n\n")[0]
+    rows = {line.split(" | ")[0].strip("| "): line for line in summary.splitlines()[2:]}
     # progressive: average performance over both seeds (0.6, 0.6), forgetting 0; forward transfer
     # on seed 0 only: task 0 (0.3 - 0.3) / 0.7 = 0, task 1 (0.8 - 0.4) / 0.6 = 2/3, mean 1/3.
-    assert rows["progressive"] == "| progressive | 2 | 0.60 ± 0.00 | 0.00 ± 0.00 | 0.33 [0.33, 0.33] (1) |"
-    assert rows["scratch"] == "| scratch | 1 | 0.50 | n/a | n/a |"
+    # One seed's forward transfer: its two sign flips are equally far from 0, so p = 1.
+    assert rows["progressive"] == "| progressive | 2 | 0.60 ± 0.00 | 0.00 ± 0.00 | 0.33 [0.33, 0.33] (1) | 1.000 |"
+    assert rows["scratch"] == "| scratch | 1 | 0.50 | n/a | n/a | n/a |"
+    assert "| method | task 0 | task 1 |" in table and "| progressive | 0.00 | 0.67 |" in table
 
 
 def test_joint_trains_its_budget_and_evaluates_once(monkeypatch):

@@ -420,10 +420,11 @@ def run(
 def report(root: str | Path) -> str:
     """The table of every sequence's records under ``root``: per method, average performance and
     forgetting (mean ± sample std over seeds) and forward transfer against the same seed's
-    scratch run (mean [95% bootstrap interval over seeds]), on the seeds that have one. For
-    ``scratch`` itself, average performance is each task's success at the end of its own stage.
+    scratch run (mean [95% bootstrap interval over seeds], and the exact sign-flip test of a
+    zero mean), on the seeds that have one; then forward transfer task by task. For ``scratch``
+    itself, average performance is each task's success at the end of its own stage.
     """
-    from sb3_erp.experiments.stats import sample_std
+    from sb3_erp.experiments.stats import paired_permutation_test, sample_std
 
     def spread(values: Sequence[float]) -> str:
         values = [v for v in values if not np.isnan(v)]
@@ -434,14 +435,15 @@ def report(root: str | Path) -> str:
     records = [json.loads(p.read_text()) for p in sorted(Path(root).glob("*/seed*.json"))]
     scratch = {r["seed"]: r for r in records if r["method"] == "scratch"}
     lines = [
-        "| method | seeds | average performance | forgetting | forward transfer [95% CI] (seeds) |",
-        "|---|---|---|---|---|",
+        "| method | seeds | average performance | forgetting | forward transfer [95% CI] (seeds) | sign-flip p |",
+        "|---|---|---|---|---|---|",
     ]
+    per_task: dict[str, np.ndarray] = {}
     for method in METHODS:
         mine = [r for r in records if r["method"] == method]
         if not mine:
             continue
-        avg, forg, ft = [], [], []
+        avg, forg, ft, ft_tasks = [], [], [], []
         for r in mine:
             p = np.asarray(r["success"], dtype=float)
             reference = scratch.get(r["seed"])
@@ -450,11 +452,21 @@ def report(root: str | Path) -> str:
             forg.append(float("nan") if method == "scratch" else m["forgetting"])
             if reference is not None and method != "scratch":
                 ft.append(m["forward_transfer"])
-        transfer = "n/a"
+                ft_tasks.append(m["forward_transfer_per_task"])
+        transfer, p_value = "n/a", "n/a"
         if ft:
             rng = np.random.default_rng(0)
             boot = [float(np.nanmean(rng.choice(ft, len(ft)))) for _ in range(2000)]
             low, high = np.nanpercentile(boot, [2.5, 97.5])
             transfer = f"{np.nanmean(ft):.2f} [{low:.2f}, {high:.2f}] ({len(ft)})"
-        lines.append(f"| {method} | {len(mine)} | {spread(avg)} | {spread(forg)} | {transfer} |")
+            p_value = f"{paired_permutation_test(ft, [0.0] * len(ft)):.3f}"
+            per_task[method] = np.asarray(ft_tasks, dtype=float)
+        lines.append(f"| {method} | {len(mine)} | {spread(avg)} | {spread(forg)} | {transfer} | {p_value} |")
+    if per_task:
+        tasks = next(iter(records)).get("tasks") or [f"task {k}" for k in range(next(iter(per_task.values())).shape[1])]
+        lines += ["", "Forward transfer per task (mean over the seeds above):", ""]
+        lines.append("| method | " + " | ".join(t.split("/")[-1] for t in tasks) + " |")
+        lines.append("|---|" + "---|" * len(tasks))
+        for method, values in per_task.items():
+            lines.append(f"| {method} | " + " | ".join(f"{v:.2f}" for v in np.nanmean(values, axis=0)) + " |")
     return "\n".join(lines) + "\n"
