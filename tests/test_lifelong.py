@@ -109,6 +109,7 @@ def test_a_run_continues_from_its_snapshot_on_another_machine(tmp_path, monkeypa
             mp.setattr(lifelong, "_learn_to", stop_at_second)
             lifelong.run("tiny", ["progressive"], [1], tmp_path)
     assert lifelong.snapshot(tmp_path) == [tmp_path / "progressive" / "seed1.partial.tar.gz"]
+    first_start = json.loads((tmp_path / "progressive" / "seed1.partial" / "run_info.json").read_text())
     shutil.rmtree(tmp_path / "progressive" / "seed1.partial")
     learnt = []
     monkeypatch.setattr(lifelong, "_learn_to", lambda model, timesteps: (learnt.append(timesteps), original(model, timesteps)))
@@ -116,6 +117,7 @@ def test_a_run_continues_from_its_snapshot_on_another_machine(tmp_path, monkeypa
     assert len(learnt) == 3  # of 4 curve points: the first came from the snapshot
     record = json.loads((tmp_path / "progressive" / "seed1.json").read_text())
     np.testing.assert_array_equal(np.array(record["success"], dtype=float), whole["success"])
+    assert record["run_info"] == first_start and record["finished"]["started"] >= first_start["started"]
     assert record["curves"] == whole["curves"]
     assert sorted(p.name for p in (tmp_path / "progressive").iterdir()) == ["seed1.json"]
 

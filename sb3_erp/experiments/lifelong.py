@@ -340,7 +340,8 @@ def snapshot_path(record: Path) -> Path:
 
 
 def snapshot(out: str | Path) -> list[Path]:
-    """Pack every run in progress under ``out`` (its ``progress.json`` and the checkpoint it names)
+    """Pack every run in progress under ``out`` (its ``progress.json``, ``run_info.json`` and the
+    checkpoint it names)
     into ``<method>/seed<k>.partial.tar.gz``, a file small enough to commit: :func:`run` on another
     machine, with no local ``.partial/`` folder for that run, continues from it, and removes it
     once the record is written. The running sweep must be paused (or stopped) while it packs, so
@@ -356,8 +357,9 @@ def snapshot(out: str | Path) -> list[Path]:
         target = snapshot_path(work.with_suffix(".json"))
         tmp = target.with_suffix(".tmp")
         with tarfile.open(tmp, "w:gz") as tar:
-            for member in ["progress.json"] + ([checkpoint] if checkpoint else []):
-                tar.add(work / member, arcname=member)
+            for member in ["progress.json", "run_info.json"] + ([checkpoint] if checkpoint else []):
+                if (work / member).is_file():
+                    tar.add(work / member, arcname=member)
         tmp.replace(target)
         written.append(target)
     return written
@@ -401,11 +403,17 @@ def run(
             if not work.exists() and snapshot.is_file():
                 with tarfile.open(snapshot) as tar:
                     tar.extractall(work, filter="data")
+            started = work / "run_info.json"  # kept in the folder (and its snapshot) from the start
+            if not started.is_file():
+                work.mkdir(parents=True, exist_ok=True)
+                save_run_info(started)
             record = run_sequence(name, method, seed, seq, work_dir=work)
-            info = path.with_suffix(".info.json")
-            save_run_info(info)
-            record["run_info"] = json.loads(info.read_text())
-            info.unlink()
+            finished = path.with_suffix(".info.json")
+            save_run_info(finished)
+            record["run_info"] = json.loads(started.read_text())
+            # The machine and code that finished it, and when (a run may continue elsewhere).
+            record["finished"] = json.loads(finished.read_text())
+            finished.unlink()
             tmp = path.with_suffix(".tmp")
             tmp.write_text(json.dumps(record, indent=1))
             tmp.replace(path)
