@@ -176,15 +176,26 @@ def test_batched_evaluation_is_the_sequential_one():
         np.testing.assert_allclose(np.array(a["return"], float), np.array(b["return"], float), rtol=1e-4, atol=1e-4)
 
 
-def test_low_rank_cuts_the_fused_arithmetic():
+def test_low_rank_cuts_the_fused_arithmetic(monkeypatch):
     """8 tasks of 32 units, rank 4: an iteration's matrix products (counted from the shapes, not
-    timed) fall to well under half of full laterals'."""
-    from sb3_erp.experiments.bench import bench
+    timed) fall to well under half of full laterals' computed whole, which is what the factoring
+    alone saves, and stay under full laterals' with the update's frozen block computed once
+    (which applies to full laterals only)."""
+    import sys
 
-    full = bench("erp-bpnn", iterations=1, naive=False, tasks=8, width=32, warmup=1)
-    low = bench("erp-bpnn", iterations=1, naive=False, tasks=8, width=32, warmup=1, lateral_rank=4)
+    from sb3_erp.experiments.bench import bench
+    from sb3_erp.mt_ppo.fused import update
+
+    def gflop(**kwargs):
+        result = bench("erp-bpnn", iterations=1, naive=False, tasks=8, width=32, warmup=1, **kwargs)
+        return result, result["matmul_gflop_per_iteration"]
+
+    _, split = gflop()
+    monkeypatch.setattr(update, "SPLIT_FROZEN_MIN", sys.maxsize)
+    _, whole = gflop()
+    low, low_gflop = gflop(lateral_rank=4)
     assert low["lateral_rank"] == 4
-    assert low["matmul_gflop_per_iteration"] < 0.5 * full["matmul_gflop_per_iteration"]
+    assert low_gflop < 0.5 * whole and low_gflop < split < whole
 
 
 def test_low_rank_round_trip(tmp_path):
