@@ -122,16 +122,25 @@ def test_a_run_continues_from_its_snapshot_on_another_machine(tmp_path, monkeypa
     assert sorted(p.name for p in (tmp_path / "progressive").iterdir()) == ["seed1.json"]
 
 
-def test_commit_of_a_record_removes_its_committed_snapshot(tmp_path, monkeypatch):
+@pytest.fixture
+def repo(tmp_path):
+    """An empty git repository with a committer."""
+    import subprocess
+
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    subprocess.run(["git", "init", "-q", str(repo)], check=True)
+    for key, value in (("user.email", "t@example.com"), ("user.name", "t")):
+        subprocess.run(["git", "-C", str(repo), "config", key, value], check=True)
+    return repo
+
+
+def test_commit_of_a_record_removes_its_committed_snapshot(repo):
     import subprocess
 
     from sb3_erp.experiments.cli import _git_commit
 
-    repo = tmp_path / "repo"
-    (repo / "joint").mkdir(parents=True)
-    subprocess.run(["git", "init", "-q", str(repo)], check=True)
-    for key, value in (("user.email", "t@example.com"), ("user.name", "t")):
-        subprocess.run(["git", "-C", str(repo), "config", key, value], check=True)
+    (repo / "joint").mkdir()
     snapshot = repo / "joint" / "seed2.partial.tar.gz"
     snapshot.write_bytes(b"packed")
     _git_commit(snapshot, "snapshot")
@@ -144,16 +153,12 @@ def test_commit_of_a_record_removes_its_committed_snapshot(tmp_path, monkeypatch
     assert status.stdout == ""
 
 
-def test_commit_of_a_record_lands_in_the_repository_holding_it(tmp_path, monkeypatch):
+def test_commit_of_a_record_lands_in_the_repository_holding_it(repo, tmp_path, monkeypatch):
     import subprocess
 
     from sb3_erp.experiments.cli import _git_commit
 
-    repo = tmp_path / "repo"
-    (repo / "progressive").mkdir(parents=True)
-    subprocess.run(["git", "init", "-q", str(repo)], check=True)
-    for key, value in (("user.email", "t@example.com"), ("user.name", "t")):
-        subprocess.run(["git", "-C", str(repo), "config", key, value], check=True)
+    (repo / "progressive").mkdir()
     (repo / "unrelated.txt").write_text("staged elsewhere, not committed with the record")
     subprocess.run(["git", "-C", str(repo), "add", "unrelated.txt"], check=True)
     record = repo / "progressive" / "seed0.json"
