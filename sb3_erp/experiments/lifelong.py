@@ -402,7 +402,9 @@ def run(
             snapshot = snapshot_path(path)
             if not work.exists() and snapshot.is_file():
                 with tarfile.open(snapshot) as tar:
-                    tar.extractall(work, filter="data")
+                    # The "data" filter (Python 3.10.12+) refuses links and paths out of the folder.
+                    kwargs = {"filter": "data"} if hasattr(tarfile, "data_filter") else {}
+                    tar.extractall(work, **kwargs)
             started = work / "run_info.json"  # kept in the folder (and its snapshot) from the start
             if not started.is_file():
                 work.mkdir(parents=True, exist_ok=True)
