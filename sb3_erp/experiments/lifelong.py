@@ -341,9 +341,9 @@ def snapshot_path(record: Path) -> Path:
 
 def snapshot(out: str | Path) -> list[Path]:
     """Pack every run in progress under ``out`` (its ``progress.json``, ``run_info.json`` and the
-    checkpoint it names)
-    into ``<method>/seed<k>.partial.tar.gz``, a file small enough to commit: :func:`run` on another
-    machine, with no local ``.partial/`` folder for that run, continues from it, and removes it
+    checkpoint it names) into ``<method>/seed<k>.partial.tar.gz``, a file small enough to commit:
+    :func:`run` on another machine, with no local ``.partial/`` folder for that run, continues
+    from it, and removes it
     once the record is written. The running sweep must be paused (or stopped) while it packs, so
     that the two files agree.
 
