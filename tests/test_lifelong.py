@@ -58,7 +58,7 @@ def test_a_killed_run_continues_to_the_same_record(tmp_path, method, monkeypatch
     sum of the model's parameters, so any difference in training shows."""
 
     def parameter_sum(model, task, env, episodes, success_distance):
-        return float(sum(p.double().sum() for p in model.policy.parameters()))
+        return float(sum(p.detach().double().sum() for p in model.policy.parameters()))
 
     monkeypatch.setattr(lifelong, "success_rate", parameter_sum)
     whole = lifelong.run_sequence("tiny", method, 1, TINY)
@@ -90,7 +90,7 @@ def test_a_run_continues_from_its_snapshot_on_another_machine(tmp_path, monkeypa
     import shutil
 
     def parameter_sum(model, task, env, episodes, success_distance):
-        return float(sum(p.double().sum() for p in model.policy.parameters()))
+        return float(sum(p.detach().double().sum() for p in model.policy.parameters()))
 
     monkeypatch.setattr(lifelong, "success_rate", parameter_sum)
     monkeypatch.setitem(lifelong.SEQUENCES, "tiny", TINY)

@@ -171,9 +171,14 @@ def continual_metrics(
 
 def _learn_to(model: Any, timesteps: int) -> None:
     """Train ``model`` (random task choice among its tasks) until it has taken ``timesteps`` steps."""
+    import warnings
+
     from sb3_erp.mt_ppo.task_selection import RandomTaskCallback
 
-    model.learn(timesteps - model.num_timesteps, callback=RandomTaskCallback(), reset_num_timesteps=False)
+    with warnings.catch_warnings():
+        # A stage is trained in curve-point chunks on purpose: a jumpstart spanning chunks continues.
+        warnings.filterwarnings("ignore", message=r"learn\(\) has a budget of .* the rest of the jumpstart")
+        model.learn(timesteps - model.num_timesteps, callback=RandomTaskCallback(), reset_num_timesteps=False)
 
 
 class _Progress:
