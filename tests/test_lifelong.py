@@ -1,11 +1,13 @@
 """Continual World's metrics and the lifelong sequence runner on a tiny budget."""
 
+import json
 import math
 
 import numpy as np
 import pytest
 
 from sb3_erp.experiments import lifelong
+from sb3_erp.experiments.report import ReportError
 
 TINY = lifelong.TaskSequence(
     ("sb3_erp/Reacher2DoF-v0", "sb3_erp/Reacher3DoF-v0"),
@@ -28,6 +30,36 @@ def test_continual_metrics_on_a_fixed_matrix():
     # (AUC - AUC_ref) / (1 - AUC_ref): (0.4 - 0.2) / 0.8, (0.7 - 0.5) / 0.5, (1 - 0.75) / 0.25
     assert m["forward_transfer_per_task"] == pytest.approx([0.25, 0.4, 1.0])
     assert m["forward_transfer"] == pytest.approx(0.55)
+    assert m["auc_gain_per_task"] == pytest.approx([0.2, 0.2, 0.25]) and m["auc_gain"] == pytest.approx(0.65 / 3)
+
+
+def test_auc_gain_is_defined_where_the_normalised_transfer_is_not():
+    m = lifelong.continual_metrics(np.ones((1, 1)), [[0.5, 0.5]], [[1.0, 1.0]])
+    assert math.isnan(m["forward_transfer_per_task"][0]) and m["auc_gain_per_task"] == pytest.approx([-0.5])
+
+
+def _record(method: str, seed: int, curves: list[list[float]]) -> dict:
+    success = [[c[-1] if j <= k else None for j, c in enumerate(curves)] for k in range(len(curves))]
+    return {"method": method, "seed": seed, "tasks": ["a", "b"], "success": success, "curves": curves}
+
+
+def test_report_pairs_each_method_with_its_seeds_scratch_run(tmp_path):
+    for seed, (scratch, grown) in enumerate([([0.0, 0.9], [0.5, 0.95]), ([0.0, 0.6], [0.5, 0.8])]):
+        for method, b in [("scratch", scratch), ("progressive", grown)]:
+            (tmp_path / method).mkdir(exist_ok=True)
+            record = _record(method, seed, [[1.0, 1.0], list(b)])
+            (tmp_path / method / f"seed{seed}.json").write_text(json.dumps(record))
+    table = lifelong.report(tmp_path)
+    # seed 0: task b's AUC 0.725 vs 0.45 (gain 0.275, normalised 0.5), task a's scratch AUC is 1: n/a;
+    # seed 1: 0.65 vs 0.3 (gain 0.35, normalised 0.5); gains over both tasks 0.1375 and 0.175
+    row = next(line for line in table.splitlines() if line.startswith("| progressive |"))
+    assert "| 0.50 [0.50, 0.50] (2) |" in row and "| 0.16 [0.14, " in row
+    assert "| progressive | n/a | 0.50 |" in table and "| progressive | 0.00 | 0.31 |" in table
+
+
+def test_report_of_an_empty_folder_says_so(tmp_path):
+    with pytest.raises(ReportError, match="no lifelong records"):
+        lifelong.report(tmp_path / "missing")
 
 
 @pytest.mark.parametrize("method", lifelong.METHODS)
@@ -188,8 +220,11 @@ def test_report_on_records_with_and_without_a_scratch_reference(tmp_path):
     # progressive: average performance over both seeds (0.6, 0.6), forgetting 0; forward transfer
     # on seed 0 only: task 0 (0.3 - 0.3) / 0.7 = 0, task 1 (0.8 - 0.4) / 0.6 = 2/3, mean 1/3.
     # One seed's forward transfer: its two sign flips are equally far from 0, so p = 1.
-    assert rows["progressive"] == "| progressive | 2 | 0.60 ± 0.00 | 0.00 ± 0.00 | 0.33 [0.33, 0.33] (1) | 1.000 |"
-    assert rows["scratch"] == "| scratch | 1 | 0.50 | n/a | n/a | n/a |"
+    # AUC gain: task 0 0, task 1 0.4, mean 0.2.
+    assert rows["progressive"] == (
+        "| progressive | 2 | 0.60 ± 0.00 | 0.00 ± 0.00 | 0.33 [0.33, 0.33] (1) | 1.000 | 0.20 [0.20, 0.20] (1) | 1.000 |"
+    )
+    assert rows["scratch"] == "| scratch | 1 | 0.50 | n/a | n/a | n/a | n/a | n/a |"
     assert "| method | task 0 | task 1 |" in table and "| progressive | 0.00 | 0.67 |" in table
 
 

@@ -144,7 +144,13 @@ def success_rate(
 def continual_metrics(
     performance: np.ndarray, curves: Sequence[Sequence[float]], scratch_curves: Sequence[Sequence[float]]
 ) -> dict[str, Any]:
-    """Continual World's metrics.
+    """Continual World's metrics, and forward transfer unnormalised (``auc_gain``).
+
+    Continual World divides a task's gain in area under its success curve by the room the
+    reference left, ``1 - AUC_scratch``: where the scratch run learns a task at once (a
+    Meta-World task solved within a tenth of its stage) that room is a few hundredths, and one
+    curve point decides the value (it is undefined, NaN, at ``AUC_scratch = 1``). The plain
+    difference ``AUC - AUC_scratch``, in [-1, 1], is reported beside it.
 
     :param performance: ``p[stage, task]``, success of every task after every stage.
     :param curves: each task's success curve during its own stage.
@@ -153,16 +159,19 @@ def continual_metrics(
     p = np.asarray(performance, dtype=float)
     last = p.shape[0] - 1
     forgetting = [float(p[j, j] - p[last, j]) for j in range(last)]
-    transfer = []
+    transfer, gain = [], []
     for curve, reference in zip(curves, scratch_curves):
         auc, ref = float(np.mean(curve)), float(np.mean(reference))
         transfer.append((auc - ref) / (1.0 - ref) if ref < 1.0 else float("nan"))
+        gain.append(auc - ref)
     return {
         "average_performance": float(p[last].mean()),
         "forgetting": float(np.mean(forgetting)) if forgetting else 0.0,
         "forgetting_per_task": forgetting,
-        "forward_transfer": float(np.nanmean(transfer)) if transfer else float("nan"),
+        "forward_transfer": float(np.mean(defined)) if (defined := [t for t in transfer if not np.isnan(t)]) else float("nan"),
         "forward_transfer_per_task": transfer,
+        "auc_gain": float(np.mean(gain)) if gain else float("nan"),
+        "auc_gain_per_task": gain,
     }
 
 
@@ -432,13 +441,37 @@ def run(
     return written
 
 
+def _per_task_tables(per_task: dict[str, dict[str, np.ndarray]], tasks: Sequence[str] | None) -> list[str]:
+    """Lines of one table per metric (``per_task[metric][method]``: seeds x tasks), task means."""
+    lines: list[str] = []
+    titles = {
+        "forward_transfer": "Forward transfer per task (mean over the seeds above; n/a where scratch's AUC is 1):",
+        "auc_gain": "AUC gain over scratch per task (mean over the seeds above):",
+    }
+    for key, title in titles.items():
+        if not per_task[key]:
+            continue
+        names = tasks or [f"task {k}" for k in range(next(iter(per_task[key].values())).shape[1])]
+        lines += ["", title, ""]
+        lines.append("| method | " + " | ".join(t.split("/")[-1] for t in names) + " |")
+        lines.append("|---|" + "---|" * len(names))
+        for method, values in per_task[key].items():
+            means = [np.mean(column[~np.isnan(column)]) if (~np.isnan(column)).any() else np.nan for column in values.T]
+            lines.append(f"| {method} | " + " | ".join("n/a" if np.isnan(v) else f"{v:.2f}" for v in means) + " |")
+    return lines
+
+
 def report(root: str | Path) -> str:
     """The table of every sequence's records under ``root``: per method, average performance and
     forgetting (mean ± sample std over seeds) and forward transfer against the same seed's
-    scratch run (mean [95% bootstrap interval over seeds], and the exact sign-flip test of a
-    zero mean), on the seeds that have one; then forward transfer task by task. For ``scratch``
-    itself, average performance is each task's success at the end of its own stage.
+    scratch run, normalised (Continual World's) and as the plain AUC gain (each as mean [95%
+    bootstrap interval over seeds] with the exact sign-flip test of a zero mean), on the seeds
+    that have one; then both task by task. For ``scratch`` itself, average performance is each
+    task's success at the end of its own stage.
+
+    :param root: the folder of ``<method>/seed<k>.json`` records.
     """
+    from sb3_erp.experiments.report import ReportError
     from sb3_erp.experiments.stats import paired_permutation_test, sample_std
 
     def spread(values: Sequence[float]) -> str:
@@ -447,18 +480,33 @@ def report(root: str | Path) -> str:
             return "n/a"
         return f"{np.mean(values):.2f} ± {sample_std(values):.2f}" if len(values) > 1 else f"{values[0]:.2f}"
 
-    records = [json.loads(p.read_text()) for p in sorted(Path(root).glob("*/seed*.json"))]
+    def interval(values: list[float]) -> tuple[str, str]:
+        values = [v for v in values if not np.isnan(v)]
+        if not values:
+            return "n/a", "n/a"
+        rng = np.random.default_rng(0)
+        boot = [float(np.mean(rng.choice(values, len(values)))) for _ in range(2000)]
+        low, high = np.percentile(boot, [2.5, 97.5])
+        p_value = paired_permutation_test(values, [0.0] * len(values))
+        return f"{np.mean(values):.2f} [{low:.2f}, {high:.2f}] ({len(values)})", f"{p_value:.3f}"
+
+    paths = sorted(Path(root).glob("*/seed*.json"))
+    if not paths:
+        raise ReportError(f"no lifelong records (<method>/seed<k>.json) under {root}")
+    records = [json.loads(p.read_text()) for p in paths]
     scratch = {r["seed"]: r for r in records if r["method"] == "scratch"}
     lines = [
-        "| method | seeds | average performance | forgetting | forward transfer [95% CI] (seeds) | sign-flip p |",
-        "|---|---|---|---|---|---|",
+        "| method | seeds | average performance | forgetting | forward transfer [95% CI] (seeds) | sign-flip p "
+        "| AUC gain over scratch [95% CI] (seeds) | sign-flip p |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    per_task: dict[str, np.ndarray] = {}
+    per_task: dict[str, dict[str, np.ndarray]] = {"forward_transfer": {}, "auc_gain": {}}
     for method in METHODS:
         mine = [r for r in records if r["method"] == method]
         if not mine:
             continue
-        avg, forg, ft, ft_tasks = [], [], [], []
+        avg, forg = [], []
+        paired: dict[str, list] = {key: [] for key in per_task}
         for r in mine:
             p = np.asarray(r["success"], dtype=float)
             reference = scratch.get(r["seed"])
@@ -466,22 +514,13 @@ def report(root: str | Path) -> str:
             avg.append(float(np.mean(np.diag(p))) if method == "scratch" else m["average_performance"])
             forg.append(float("nan") if method == "scratch" else m["forgetting"])
             if reference is not None and method != "scratch":
-                ft.append(m["forward_transfer"])
-                ft_tasks.append(m["forward_transfer_per_task"])
-        transfer, p_value = "n/a", "n/a"
-        if ft:
-            rng = np.random.default_rng(0)
-            boot = [float(np.nanmean(rng.choice(ft, len(ft)))) for _ in range(2000)]
-            low, high = np.nanpercentile(boot, [2.5, 97.5])
-            transfer = f"{np.nanmean(ft):.2f} [{low:.2f}, {high:.2f}] ({len(ft)})"
-            p_value = f"{paired_permutation_test(ft, [0.0] * len(ft)):.3f}"
-            per_task[method] = np.asarray(ft_tasks, dtype=float)
-        lines.append(f"| {method} | {len(mine)} | {spread(avg)} | {spread(forg)} | {transfer} | {p_value} |")
-    if per_task:
-        tasks = next(iter(records)).get("tasks") or [f"task {k}" for k in range(next(iter(per_task.values())).shape[1])]
-        lines += ["", "Forward transfer per task (mean over the seeds above):", ""]
-        lines.append("| method | " + " | ".join(t.split("/")[-1] for t in tasks) + " |")
-        lines.append("|---|" + "---|" * len(tasks))
-        for method, values in per_task.items():
-            lines.append(f"| {method} | " + " | ".join(f"{v:.2f}" for v in np.nanmean(values, axis=0)) + " |")
+                for key in per_task:
+                    paired[key].append((m[key], m[f"{key}_per_task"]))
+        cells = []
+        for key, values in paired.items():
+            cells += interval([v for v, _ in values]) if values else ("n/a", "n/a")
+            if values:
+                per_task[key][method] = np.asarray([t for _, t in values], dtype=float)
+        lines.append(f"| {method} | {len(mine)} | {spread(avg)} | {spread(forg)} | " + " | ".join(cells) + " |")
+    lines += _per_task_tables(per_task, records[0].get("tasks"))
     return "\n".join(lines) + "\n"
