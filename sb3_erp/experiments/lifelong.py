@@ -518,7 +518,7 @@ def report(root: str | Path) -> str:
                     paired[key].append((m[key], m[f"{key}_per_task"]))
         cells = []
         for key, values in paired.items():
-            cells += interval([v for v, _ in values]) if values else ("n/a", "n/a")
+            cells += interval([v for v, _ in values])
             if values:
                 per_task[key][method] = np.asarray([t for _, t in values], dtype=float)
         lines.append(f"| {method} | {len(mine)} | {spread(avg)} | {spread(forg)} | " + " | ".join(cells) + " |")
