@@ -80,7 +80,19 @@ def test_reproduce_resumes_unfinished_runs(protocol, tmp_path):
 def test_report_writes_table_and_figures(protocol, tmp_path):
     out = tmp_path / "report"
     result = run(
-        [sys.executable, "-m", "sb3_erp.experiments.cli", "report", str(protocol), "--out", str(out), "--path-episodes", "60"]
+        [
+            sys.executable,
+            "-m",
+            "sb3_erp.experiments.cli",
+            "report",
+            str(protocol),
+            "--out",
+            str(out),
+            "--path-episodes",
+            "60",
+            "--bootstrap-reps",
+            "200",
+        ]
     )
     names = ("table1.md", "table1.csv", "iqm.md", "fig4_metrics.png", "fig5_paths.png", "fig5_final_paths.png")
     for name in (*names, "fig6_selection.png"):
@@ -156,7 +168,7 @@ def test_report_evaluates_final_policies(protocol, tmp_path):
     from sb3_erp.experiments.report import find_runs
 
     runs = find_runs(protocol)
-    text = write_final_eval(runs, tmp_path, episodes=2)
+    text = write_final_eval(runs, tmp_path, episodes=2, bootstrap_reps=200)
     assert text is not None and (tmp_path / "final_eval.md").is_file()
     for name in ("Reacher2DoF-v0", "Reacher3DoF-v0", "Reacher4DoF-v0"):
         assert f"| {name} | " in text

@@ -213,7 +213,7 @@ def test_report_reads_evaluations_and_aggregates_over_seeds(tmp_path):
             (run / "metaworld_eval.json").write_text(
                 json.dumps({"success": {"a": a, "b": b}, "mean_success": (a + b) / 2, "wall_time_s": 60.0, "timesteps": 6000})
             )
-    text = write_metaworld_report(tmp_path, evaluate=False)
+    text = write_metaworld_report(tmp_path, evaluate=False, bootstrap_reps=200)
     erp = next(line for line in text.splitlines() if line.startswith("| erp-bpnn |"))
     # a: 50%, b: 100% over seeds; mean over tasks per seed 75, 50, 100 -> mean 75.0, sample std 25.0;
     # rliable's IQM over the 6 run x task scores 0, 50, 100, 100, 100, 100: the middle four, 87.5.

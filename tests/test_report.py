@@ -86,7 +86,9 @@ def test_report_reads_records_from_several_folders(tmp_path):
             shutil.copy(f"docs/results/runs/{method}/seed{seed}/metrics.csv.gz", dest)
             (dest / "STATUS").write_text("finished\n")
     assert list(find_runs(tmp_path / "a", finished_only=True)) == ["erp-bpnn"]
-    out = report([tmp_path / "a", tmp_path / "b"], tmp_path / "out", readings=("best-task",), baseline="random-bpnn")
+    out = report(
+        [tmp_path / "a", tmp_path / "b"], tmp_path / "out", readings=("best-task",), baseline="random-bpnn", bootstrap_reps=200
+    )
     assert (out / "table1_best-task.md").read_text().startswith("Reading: best-task.")
     gap = (out / "paper_gap.md").read_text()
     assert "| best-task | " in gap and " of 8 |" in gap  # 2 methods with a paper column x 4 thresholds

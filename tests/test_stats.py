@@ -37,6 +37,14 @@ def test_probability_of_improvement():
     assert probability_of_improvement(y, y, reps=50)[0] == 0.5
 
 
+@pytest.mark.parametrize("reps", [0, -5, 2.5, True])
+def test_bootstrap_replications_must_be_a_positive_integer(reps):
+    with pytest.raises(ValueError, match="bootstrap replications must be a positive integer"):
+        iqm_interval(np.ones((2, 2)), reps=reps)
+    with pytest.raises(ValueError, match="bootstrap replications must be a positive integer"):
+        probability_of_improvement(np.ones((2, 1)), np.zeros((2, 1)), reps=reps)
+
+
 def test_paired_permutation_test_exact_values():
     # Every difference positive with 5 pairs: only the all-positive and all-negative flips are as
     # extreme, 2 of 32.
@@ -66,7 +74,7 @@ def test_metaworld_comparisons_pair_methods_on_their_shared_seeds():
         "x": {0: run(1.0, 1.0), 1: run(1.0, 0.5), 2: run(1.0, 1.0)},
         "y": {0: run(0.0, 0.5), 1: run(0.5, 0.5), 3: run(0.0, 0.0)},
     }
-    lines = comparisons(results, ["t1", "t2"])
+    lines = comparisons(results, ["t1", "t2"], bootstrap_reps=200)
     row_x = next(line for line in lines if line.startswith("| x |"))
     # P(x > y) over run x task scores: x never loses a pairing and wins most; on the shared seeds
     # 0 and 1 the paired differences are +75 and +25 points: every sign flip but the identity

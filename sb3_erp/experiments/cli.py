@@ -14,6 +14,7 @@ from sb3_erp.experiments.config import DEFAULT_CONFIG, ConfigError, load_config,
 from sb3_erp.experiments.errors import MissingExtraError
 from sb3_erp.experiments.report import ReportError
 from sb3_erp.experiments.run_folder import RunFolderError
+from sb3_erp.experiments.stats import BOOTSTRAP_REPS
 
 DEFAULT_METHOD = "erp-bpnn"
 
@@ -135,6 +136,7 @@ def _report(args: argparse.Namespace) -> int:
         readings=readings,
         baseline=args.baseline,
         evaluate_final_episodes=args.evaluate_final,
+        bootstrap_reps=args.bootstrap_reps,
     )
     stem = "table1" if readings[0] == READINGS[0] else f"table1_{readings[0]}"
     if (out / f"{stem}.md").is_file():
@@ -281,7 +283,12 @@ def _metaworld(args: argparse.Namespace) -> int:
     th.set_num_threads(1)
     threadpool_limits(1)
 
-    print(write_metaworld_report(args.dir, args.out, evaluate=not args.no_evaluate, episodes=args.episodes), end="")
+    print(
+        write_metaworld_report(
+            args.dir, args.out, evaluate=not args.no_evaluate, episodes=args.episodes, bootstrap_reps=args.bootstrap_reps
+        ),
+        end="",
+    )
     return 0
 
 
@@ -358,7 +365,18 @@ def _add_report(commands: Any) -> None:
         metavar="N",
         help="evaluate the final policies, N episodes a task (final_eval.md)",
     )
+    _add_bootstrap_reps(rpt)
     rpt.set_defaults(func=_report)
+
+
+def _add_bootstrap_reps(parser: Any) -> None:
+    parser.add_argument(
+        "--bootstrap-reps",
+        type=int,
+        default=BOOTSTRAP_REPS,
+        metavar="N",
+        help=f"bootstrap replications of every interval (default {BOOTSTRAP_REPS:,}; rliable's own is 50,000)",
+    )
 
 
 def _add_record(commands: Any) -> None:
@@ -450,6 +468,7 @@ def _add_metaworld(commands: Any) -> None:
     mw.add_argument("--out", default=None, help="where metaworld.md and its figure go (default: DIR)")
     mw.add_argument("--episodes", type=int, default=50, help="evaluation episodes per task (default 50, Meta-World's)")
     mw.add_argument("--no-evaluate", action="store_true", help="only read the runs' metaworld_eval.json")
+    _add_bootstrap_reps(mw)
     mw.set_defaults(func=_metaworld)
 
 

@@ -24,7 +24,13 @@ from sb3_erp.common.metrics import read_metrics
 from sb3_erp.experiments.figures import pyplot as _pyplot
 from sb3_erp.experiments.figures import save_figure as _save
 from sb3_erp.experiments.report import find_runs, metrics_file
-from sb3_erp.experiments.stats import iqm_interval, paired_permutation_test, probability_of_improvement, sample_std
+from sb3_erp.experiments.stats import (
+    BOOTSTRAP_REPS,
+    iqm_interval,
+    paired_permutation_test,
+    probability_of_improvement,
+    sample_std,
+)
 
 EVAL_FILE = "metaworld_eval.json"
 ORDER = ("erp-bpnn", "random-bpnn", "random-mlp", "mtppo")
@@ -144,20 +150,27 @@ def signals_table(runs: dict[str, dict[int, Path]], names: Sequence[str]) -> lis
     return lines
 
 
-def _cells(by_seed: dict[int, dict[str, Any]], names: Sequence[str]) -> tuple[str, str]:
+def _cells(by_seed: dict[int, dict[str, Any]], names: Sequence[str], bootstrap_reps: int) -> tuple[str, str]:
     """The mean over tasks, mean ± sample std over seeds, and rliable's IQM over the run x task
     success scores with its 95% stratified-bootstrap interval (percent)."""
     means = 100 * np.array([r["mean_success"] for r in by_seed.values()], dtype=np.float64)
     scores = 100 * np.array([[r["success"][n] for n in names] for r in by_seed.values()], dtype=np.float64)
-    point, lo, hi = iqm_interval(scores)
+    point, lo, hi = iqm_interval(scores, reps=bootstrap_reps)
     spread = f"{sample_std(means):.1f}" if len(means) > 1 else "n/a"  # one seed: no spread
     return f"{means.mean():.1f} ± {spread}", f"{point:.1f} [{lo:.1f}, {hi:.1f}]"
 
 
-def comparisons(results: dict[str, dict[int, dict[str, Any]]], names: Sequence[str]) -> list[str]:
+def comparisons(
+    results: dict[str, dict[int, dict[str, Any]]], names: Sequence[str], bootstrap_reps: int = BOOTSTRAP_REPS
+) -> list[str]:
     """Every pair of methods: rliable's P(row > column) over run x task success scores with its
     95% stratified-bootstrap interval, and on the seeds both ran the mean paired difference of the
-    mean success over tasks with the exact two-sided sign-flip test's p (Markdown lines)."""
+    mean success over tasks with the exact two-sided sign-flip test's p (Markdown lines).
+
+    :param results: method -> seed -> the run's evaluation (``success`` per task, ``mean_success``).
+    :param names: the task names, in column order.
+    :param bootstrap_reps: bootstrap replications of each interval.
+    """
     methods = list(results)
     lines = [
         "P(row > column) over run x task success scores (rliable; 95% stratified-bootstrap interval; above 0.5: "
@@ -178,7 +191,7 @@ def comparisons(results: dict[str, dict[int, dict[str, Any]]], names: Sequence[s
             if row == column:
                 cells.append("")
                 continue
-            p, lo, hi = probability_of_improvement(scores(row), scores(column))
+            p, lo, hi = probability_of_improvement(scores(row), scores(column), reps=bootstrap_reps)
             shared = sorted(set(results[row]) & set(results[column]))
             a = [100 * results[row][s]["mean_success"] for s in shared]
             b = [100 * results[column][s]["mean_success"] for s in shared]
@@ -206,7 +219,13 @@ def success_curves(rows: list[dict[str, Any]], names: Sequence[str]) -> tuple[np
     return np.array(xs), np.array(ys)
 
 
-def write_metaworld_report(root: str | Path, out: str | Path | None = None, evaluate: bool = True, episodes: int = 50) -> str:
+def write_metaworld_report(
+    root: str | Path,
+    out: str | Path | None = None,
+    evaluate: bool = True,
+    episodes: int = 50,
+    bootstrap_reps: int = BOOTSTRAP_REPS,
+) -> str:
     """Evaluate the finished runs under ``root`` (unless done) and write ``metaworld.md`` and
     ``fig_metaworld_success.png`` into ``out``; return the Markdown.
 
@@ -214,6 +233,7 @@ def write_metaworld_report(root: str | Path, out: str | Path | None = None, eval
     :param out: where to write (default ``root``).
     :param evaluate: evaluate finished runs that have no ``metaworld_eval.json`` yet.
     :param episodes: evaluation episodes per task.
+    :param bootstrap_reps: bootstrap replications of every interval.
     """
     root = Path(root)
     out = Path(out) if out is not None else root
@@ -239,7 +259,7 @@ def write_metaworld_report(root: str | Path, out: str | Path | None = None, eval
     ]
     for method, by_seed in results.items():
         per_task = [f"{100 * np.mean([r['success'][n] for r in by_seed.values()]):.0f}" for n in names]
-        mean_cell, iqm_cell = _cells(by_seed, names)
+        mean_cell, iqm_cell = _cells(by_seed, names, bootstrap_reps)
         walls = [r["wall_time_s"] / 60 for r in by_seed.values() if r.get("wall_time_s") is not None]
         wall = f"{np.mean(walls):.1f}" if walls else "n/a"
         shares = [x for x in (training_share(runs[method][s]) for s in by_seed) if x is not None]
@@ -248,7 +268,7 @@ def write_metaworld_report(root: str | Path, out: str | Path | None = None, eval
             f"| {method} | {len(by_seed)} | " + " | ".join(per_task) + f" | {mean_cell} | {iqm_cell} | {wall} | {share} |"
         )
     if len(results) > 1:
-        lines += ["", *comparisons(results, names)]
+        lines += ["", *comparisons(results, names, bootstrap_reps)]
     lines += ["", *signals_table(runs, names)]
     lines += ["", "Per seed (mean success over tasks, %; steps, all tasks):", ""]
     for method, by_seed in results.items():

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from sb3_erp.experiments.figures import pyplot, save_figure
-from sb3_erp.experiments.stats import iqm_interval, sample_std
+from sb3_erp.experiments.stats import BOOTSTRAP_REPS, iqm_interval, sample_std
 
 
 def evaluation_envs(run: Path, n_envs: int, seed: int) -> list[Any]:
@@ -188,9 +188,17 @@ def evaluate_final(run: Path, episodes: int = 10, seed: int = 12345) -> dict[str
     }
 
 
-def write_final_eval(runs: dict[str, dict[int, Path]], out: Path, episodes: int = 10) -> str | None:
+def write_final_eval(
+    runs: dict[str, dict[int, Path]], out: Path, episodes: int = 10, bootstrap_reps: int = BOOTSTRAP_REPS
+) -> str | None:
     """``final_eval.md``: every method's final policies per task, mean return of ``episodes``
-    mean-action episodes, mean ± std and IQM [95% bootstrap interval] over seeds."""
+    mean-action episodes, mean ± std and IQM [95% bootstrap interval] over seeds.
+
+    :param runs: method -> seed -> run folder.
+    :param out: where to write.
+    :param episodes: mean-action episodes per task and seed.
+    :param bootstrap_reps: bootstrap replications of each interval.
+    """
     results = {
         m: [r for run in seeds.values() if (r := evaluate_final(run, episodes)) is not None] for m, seeds in runs.items()
     }
@@ -209,7 +217,7 @@ def write_final_eval(runs: dict[str, dict[int, Path]], out: Path, episodes: int 
         cells = []
         for per_seed in results.values():
             values = np.array([run[task] for run in per_seed if task in run])
-            point, lo, hi = iqm_interval(values[:, None])
+            point, lo, hi = iqm_interval(values[:, None], reps=bootstrap_reps)
             cells.append(
                 f"{values.mean():.1f} ± {sample_std(values):.1f}, IQM {point:.1f} [{lo:.1f}, {hi:.1f}] (n={len(values)})"
             )

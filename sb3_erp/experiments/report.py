@@ -20,7 +20,13 @@ import numpy as np
 from sb3_erp.common.metrics import HIGHER_IS_BETTER, METRICS, read_metrics
 from sb3_erp.experiments.figures import pyplot, save_figure
 from sb3_erp.experiments.policy_replay import plot_final_paths, plot_paths, write_final_eval, write_policy_eval
-from sb3_erp.experiments.stats import iqm_interval, paired_permutation_test, probability_of_improvement, sample_std
+from sb3_erp.experiments.stats import (
+    BOOTSTRAP_REPS,
+    iqm_interval,
+    paired_permutation_test,
+    probability_of_improvement,
+    sample_std,
+)
 
 THRESHOLDS = (60_000, 75_000, 80_000, 100_000)
 #: How a run's value at a threshold aggregates the tasks (the paper: "achieved across all tasks",
@@ -325,9 +331,20 @@ def _header(columns: list[str]) -> list[str]:
     return ["| metric | episodes | " + " | ".join(columns) + " |", "|---" * (2 + len(columns)) + "|"]
 
 
-def write_iqm(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], list[dict[str, Any]]], out: Path) -> str:
+def write_iqm(
+    runs: dict[str, dict[int, Path]],
+    metrics: dict[tuple[str, int], list[dict[str, Any]]],
+    out: Path,
+    bootstrap_reps: int = BOOTSTRAP_REPS,
+) -> str:
     """``iqm.md``: rliable's IQM over every run x task score (each task's best so far at the
-    threshold, the paper's scale) with its 95% stratified-bootstrap interval, per method."""
+    threshold, the paper's scale) with its 95% stratified-bootstrap interval, per method.
+
+    :param runs: method -> seed -> run folder.
+    :param metrics: each run's metric rows, by (method, seed).
+    :param out: where to write.
+    :param bootstrap_reps: bootstrap replications of each interval.
+    """
     lines = [
         "IQM over run x task scores (each task's best so far at the threshold; rliable), 95% stratified-bootstrap "
         "interval over runs, n runs.",
@@ -342,7 +359,7 @@ def write_iqm(runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], l
                 if len(scores) == 0:
                     cells.append("n/a")
                     continue
-                point, lo, hi = iqm_interval(scores)
+                point, lo, hi = iqm_interval(scores, reps=bootstrap_reps)
                 cells.append(f"{point:.2f} [{lo:.2f}, {hi:.2f}] (n={len(scores)})")
             lines.append(f"| {LABELS[metric]} | {threshold:,} | " + " | ".join(cells) + " |")
     markdown = "\n".join(lines) + "\n"
@@ -356,11 +373,20 @@ def write_improvement(
     out: Path,
     baseline: str,
     reading: str = READINGS[0],
+    bootstrap_reps: int = BOOTSTRAP_REPS,
 ) -> str | None:
     """``improvement.md``: for every method against ``baseline``, at each threshold and metric,
     rliable's probability of improvement over run x task scores with its 95% interval, and, on
     the seeds both have (a seed's task sequence is shared where the methods draw alike), the mean
-    paired difference of the reading's value with the exact sign-flip test's p value."""
+    paired difference of the reading's value with the exact sign-flip test's p value.
+
+    :param runs: method -> seed -> run folder.
+    :param metrics: each run's metric rows, by (method, seed).
+    :param out: where to write.
+    :param baseline: the method every other is compared with.
+    :param reading: the reading of the paired differences (:data:`READINGS`).
+    :param bootstrap_reps: bootstrap replications of each interval.
+    """
     if baseline not in runs:
         return None
     others = [m for m in runs if m != baseline]
@@ -382,7 +408,7 @@ def write_improvement(
                 if len(mine) == 0 or len(base) == 0:
                     cells.append("n/a")
                     continue
-                p, lo, hi = probability_of_improvement(sign * mine, sign * base)
+                p, lo, hi = probability_of_improvement(sign * mine, sign * base, reps=bootstrap_reps)
                 cell = f"{p:.2f} [{lo:.2f}, {hi:.2f}] (n={len(mine)} vs {len(base)})"
                 shared = [s for s in runs[method] if s in runs[baseline]]
                 pairs = [
@@ -471,6 +497,7 @@ def report(
     readings: Sequence[str] = (READINGS[0],),
     baseline: str | None = None,
     evaluate_final_episodes: int = 0,
+    bootstrap_reps: int = BOOTSTRAP_REPS,
 ) -> Path:
     """Write Table I (Markdown, CSV), the IQM table and Figures 4-6 for the runs under ``root``.
 
@@ -487,6 +514,8 @@ def report(
     :param baseline: a method to compare every other with (``improvement.md``).
     :param evaluate_final_episodes: if > 0, evaluate the final policies with that many
         mean-action episodes per task and seed (``final_eval.md``, any task set).
+    :param bootstrap_reps: bootstrap replications of every interval (rliable's default is 50,000;
+        fewer make a report faster and its intervals' ends noisier).
     """
     roots = [Path(root)] if isinstance(root, (str, Path)) else [Path(r) for r in root]
     out = Path(out) if out is not None else roots[0] / "report"
@@ -521,9 +550,9 @@ def report(
         for reading, rows in tables.items():
             write_table(rows, runs, out, reading)
         write_paper_gap(tables, out)
-        write_iqm(runs, metrics, out)
+        write_iqm(runs, metrics, out, bootstrap_reps)
         if baseline is not None:
-            write_improvement(runs, metrics, out, baseline)
+            write_improvement(runs, metrics, out, baseline, bootstrap_reps=bootstrap_reps)
     plot_curves(runs, metrics, out)
     plot_selection(runs, metrics, out)
     plot_paths(runs, out, path_episodes)
@@ -531,5 +560,5 @@ def report(
     if evaluate_policies:
         write_policy_eval(runs, out)
     if evaluate_final_episodes > 0:
-        write_final_eval(runs, out, evaluate_final_episodes)
+        write_final_eval(runs, out, evaluate_final_episodes, bootstrap_reps)
     return out

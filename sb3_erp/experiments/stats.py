@@ -40,6 +40,9 @@ def _rliable():  # imported only when a report asks for intervals (it brings pan
 def _bootstrap(library, *args, **kwargs):
     """rliable's ``get_interval_estimates``, without arch's notice that rliable passes its
     ``RandomState`` by a deprecated keyword (the draws are the same)."""
+    reps = kwargs["reps"]
+    if isinstance(reps, bool) or not isinstance(reps, int) or reps < 1:
+        raise ValueError(f"bootstrap replications must be a positive integer, got {reps!r}")
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
         return library.get_interval_estimates(*args, **kwargs)
