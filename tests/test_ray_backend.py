@@ -16,6 +16,10 @@ from sb3_erp.experiments.errors import MissingExtraError
 from sb3_erp.experiments.ray_backend import require_ray
 from tests.test_reliability import tiny_config
 
+# Guards against a hang, not speed limits: a Ray cluster starting beside other tests (pytest-xdist)
+# on a loaded 2-core machine has taken over 15 minutes for the 6-run protocol.
+HANG_S = 1800
+
 
 def _reproduce(config, out, *extra, methods=("erp-bpnn", "random-bpnn", "random-mlp"), seeds=2):
     cmd = [sys.executable, "-m", "sb3_erp.experiments.cli", "reproduce", "--seeds", str(seeds), "--jobs", "2"]
@@ -24,7 +28,7 @@ def _reproduce(config, out, *extra, methods=("erp-bpnn", "random-bpnn", "random-
 
 
 def _ok(cmd):
-    result = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=HANG_S)
     assert result.returncode == 0, result.stdout + result.stderr
     return result.stdout
 
@@ -99,12 +103,12 @@ def test_a_killed_training_is_retried_and_resumes_byte_identical(tmp_path, victi
     start = time.time()
     while _rows(run_dir / "metrics.csv") < 20:  # into the run, past several checkpoints
         assert proc.poll() is None, proc.stdout.read()
-        assert time.time() - start < 300
+        assert time.time() - start < HANG_S / 2
         time.sleep(0.05)
     pid = _training_pid(run_dir)
     assert pid is not None
     os.kill(pid if victim == "training" else _parent(pid), signal.SIGKILL)
-    out, _ = proc.communicate(timeout=600)
+    out, _ = proc.communicate(timeout=HANG_S)
     assert proc.returncode == 0, out
     assert "1 done, 0 running, 0 failed" in out
     log = (run_dir / "train.log").read_text()
