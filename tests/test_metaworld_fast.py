@@ -6,6 +6,7 @@ The quaternion conversion is checked against scipy on its own. Needs metaworld (
 in its Meta-World environment); the quaternion test runs wherever scipy is.
 """
 
+import importlib
 import pickle
 import warnings
 
@@ -194,6 +195,34 @@ def test_training_history_is_the_same_with_either_env():
         assert dict(a) == dict(b)
     for a, b in zip(params_ref, params_fast):
         assert bool((a == b).all())
+
+
+@needs_metaworld
+def test_fast_env_under_rl_zoo3s_time_limit(monkeypatch):
+    """Importing rl_zoo3 swaps gymnasium's TimeLimit for its PatchedTimeLimit, which metaworld then
+    builds: the fast env is still the one built, and steps as metaworld's own through truncations."""
+    import gymnasium
+
+    for module in (gymnasium.wrappers, gymnasium.wrappers.common, gymnasium.envs.registration):
+        monkeypatch.setattr(module, "TimeLimit", getattr(module, "TimeLimit", None), raising=False)
+    patches = importlib.reload(importlib.import_module("rl_zoo3.gym_patches"))
+    assert gymnasium.wrappers.TimeLimit is patches.PatchedTimeLimit
+    ref = mw.make_metaworld_tasks(["reach-v3"], n_envs=2, seed=3, fast=False, max_episode_steps=30)[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a fallback to metaworld's own envs warns
+        fast = mw.make_metaworld_tasks(["reach-v3"], n_envs=2, seed=3, max_episode_steps=30)[0]
+    assert type(fast).__name__ == "MetaWorldVecEnv"
+    obs = ref.reset()
+    np.testing.assert_array_equal(fast.reset(), obs)
+    act = _expert_actions("reach-v3", 2, np.random.default_rng(3))
+    truncations = 0
+    for t in range(75):
+        actions = act(obs)
+        step = ref.step(actions)
+        _assert_same_step(step, fast.step(actions), f"step {t}")
+        obs = step[0]
+        truncations += sum(info.get("TimeLimit.truncated", False) for info in step[3])
+    assert truncations == 4  # two episodes' ends in each copy
 
 
 @needs_metaworld

@@ -42,7 +42,10 @@ _STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
 def _wrapper(env: gym.Env, name: str) -> gym.Env:
-    while not type(env).__name__ == name:
+    # Matched by the classes' names, a subclass included: importing rl_zoo3 replaces gymnasium's
+    # TimeLimit with its PatchedTimeLimit (the one metaworld then builds), and the stack's classes
+    # are metaworld's, which this module does not import.
+    while not any(cls.__name__ == name for cls in type(env).__mro__):
         if not hasattr(env, "env"):
             raise FastUnavailable(f"metaworld's env stack has no {name} (metaworld {_version()})")
         env = env.env
