@@ -16,7 +16,7 @@ from sb3_erp.experiments.errors import MissingExtraError
 from sb3_erp.experiments.ray_backend import require_ray
 from tests.test_reliability import tiny_config
 
-# Guards against a hang, not speed limits: a Ray cluster starting beside other processes
+# Guards against a hang, not speed limits: a Ray cluster starting beside other tests (pytest-xdist)
 # on a loaded 2-core machine has taken over 15 minutes for the 6-run protocol.
 HANG_S = 1800
 
