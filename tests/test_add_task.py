@@ -115,6 +115,44 @@ def test_without_backward_transfer_no_lateral_reaches_an_old_module():
     assert model.policy.actor.reads(2) == [2, 0, 1]
 
 
+@pytest.mark.parametrize("laterals", [dict(lateral_sources=1), dict(lateral_rank=1)])
+def test_subset_and_low_rank_laterals_grow(tmp_path, laterals):
+    """The added module's laterals take the network's form (from the one module before it; one
+    rank-1 map a layer), the old tasks are untouched, the new one trains, the grown model loads."""
+    kwargs = {**SMALL, "policy_kwargs": {**SMALL["policy_kwargs"], **laterals}}
+    model = MultiTaskPPO(
+        "BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0, dofs=[2, 3, 4]), jumpstart_iterations=1, seed=0, **kwargs
+    )
+    model.learn(10**9, callback=[ScriptedTaskCallback([0, 1, 2]), StopAfter(5)])
+    obs = make_reacher_tasks(n_envs=5, seed=9, dofs=[2])[0].reset()
+    before, old = outputs(model, [0, 1, 2], obs), snapshot(model, [0, 1, 2])
+    k = model.add_task(make_reacher_tasks(n_envs=2, seed=5, dofs=[3])[0], name="new", jumpstart_iterations=2, alone=True)
+    for (mean_a, value_a), (mean_b, value_b) in zip(before, outputs(model, [0, 1, 2], obs)):
+        assert th.equal(mean_a, mean_b) and th.equal(value_a, value_b)
+    modules = [model.policy.actor.added[0], model.policy.critic.added[0]]
+    if "lateral_rank" in laterals:
+        assert all(m.downs[1] is not None and m.downs[1].shape[0] == 1 and m.ups[1].shape[1] == 1 for m in modules)
+    else:
+        assert all(m.sources == [2] for m in modules)
+    fresh = [p.detach().clone() for p in model.policy.trainable_parameters(k)]
+    model.learn(10**9, callback=[StopAfter(model.iteration + 4)], reset_num_timesteps=False)
+    assert_same(old, snapshot(model, [0, 1, 2]))
+    assert all(not th.equal(a, b) for a, b in zip(fresh, model.policy.trainable_parameters(k)) if a.abs().sum() > 0)
+    for m in modules:
+        if "lateral_rank" in laterals:  # the factored laterals trained
+            assert bool(m.ups[1].abs().sum() > 0)
+        else:  # only the block from module 2 of the layer's four (three earlier modules, its own) moved
+            blocks = m.weights[1].detach().split(8, dim=1)
+            assert all(bool((b == 0).all()) for b in blocks[:2]) and bool(blocks[2].abs().sum() > 0)
+    model.save(tmp_path / "grown.zip")
+    loaded = MultiTaskPPO.load(tmp_path / "grown.zip")
+    probe = make_reacher_tasks(n_envs=3, seed=4, dofs=[3])[0].reset()
+    for task in range(4):
+        np.testing.assert_array_equal(
+            loaded.predict(probe, task=task, deterministic=True)[0], model.predict(probe, task=task, deterministic=True)[0]
+        )
+
+
 @pytest.mark.parametrize("kind", ["checkpoint", "save"])
 def test_a_grown_model_saves_loads_and_resumes_exactly(tmp_path, kind):
     def run(model, until):
