@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -161,6 +162,21 @@ def test_report_evaluates_best_policies(protocol, tmp_path):
     text = write_policy_eval({"erp-bpnn": {0: run_dir}}, tmp_path)
     assert "mean (deterministic)" in text and "sampled (as in training)" in text
     assert (tmp_path / "policy_eval.md").read_text() == text
+
+
+def test_policy_eval_states_the_sample_std(monkeypatch, tmp_path):
+    from sb3_erp.experiments import policy_replay
+
+    # Two seeds whose mean-over-arms return is -1 and -3: sample std 1.41 (the population's is 1.00).
+    values = {Path("a"): -1.0, Path("b"): -3.0}
+    monkeypatch.setattr(
+        policy_replay,
+        "evaluate_best",
+        lambda run, episodes, deterministic: {"arm": {"return": values[run], "distance": 0.1, "path_deviation": 0.2}},
+    )
+    text = policy_replay.write_policy_eval({"erp-bpnn": {0: Path("a"), 1: Path("b")}}, tmp_path)
+    assert "sample std (ddof 1)" in text
+    assert "| erp-bpnn | mean (deterministic) | -2.00 ± 1.41 | 10.00 ± 0.00 | 20.00 ± 0.00 | 2 |" in text
 
 
 def test_report_evaluates_final_policies(protocol, tmp_path):

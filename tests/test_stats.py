@@ -37,6 +37,21 @@ def test_probability_of_improvement():
     assert probability_of_improvement(y, y, reps=50)[0] == 0.5
 
 
+def test_intervals_depend_on_the_seed_only():
+    # rliable resamples from numpy's global generator: without the seeding in stats, a second
+    # call (or any draw before it) gave another interval for the same scores.
+    rng = np.random.default_rng(1)
+    x, y = rng.uniform(size=(3, 4)), rng.uniform(size=(3, 4))
+    iqm_first, poi_first = iqm_interval(x, reps=300), probability_of_improvement(x, y, reps=300)
+    np.random.seed(5)
+    np.random.uniform(size=7)
+    before = np.random.get_state()[1].copy()
+    assert iqm_interval(x, reps=300) == iqm_first
+    assert probability_of_improvement(x, y, reps=300) == poi_first
+    assert np.array_equal(np.random.get_state()[1], before), "the caller's global generator moved"
+    assert iqm_interval(x, reps=300, seed=1) != iqm_first
+
+
 @pytest.mark.parametrize("reps", [0, -5, 2.5, True])
 def test_bootstrap_replications_must_be_a_positive_integer(reps):
     with pytest.raises(ValueError, match="bootstrap replications must be a positive integer"):

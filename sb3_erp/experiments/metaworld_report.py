@@ -5,7 +5,8 @@ Each finished run of ``<DIR>/<method>/seed<k>/`` is evaluated once with Meta-Wor
 goes to the run's ``metaworld_eval.json`` (with the run's wall time and steps), which later calls
 read instead of evaluating again (and which a committed record keeps). The report
 (``metaworld.md``, ``fig_metaworld_success.png``): success rate per task and mean over tasks,
-mean ± std and IQM over seeds with 95% bootstrap intervals (as Meta-World+ reports), wall time,
+mean ± sample std over seeds and the IQM over run x task scores with 95% bootstrap intervals
+(as Meta-World+ reports), wall time,
 and the learning curves of the success rates recorded during training.
 """
 

@@ -192,7 +192,7 @@ def write_final_eval(
     runs: dict[str, dict[int, Path]], out: Path, episodes: int = 10, bootstrap_reps: int = BOOTSTRAP_REPS
 ) -> str | None:
     """``final_eval.md``: every method's final policies per task, mean return of ``episodes``
-    mean-action episodes, mean ± std and IQM [95% bootstrap interval] over seeds.
+    mean-action episodes, mean ± sample std and IQM [95% bootstrap interval] over seeds.
 
     :param runs: method -> seed -> run folder.
     :param out: where to write.
@@ -232,6 +232,11 @@ def write_policy_eval(runs: dict[str, dict[int, Path]], out: Path, episodes: int
 
     The paper's metrics average the sampled training and evaluation episodes; this table shows how
     much of the final distance and deviation is the exploration noise of a stochastic policy.
+
+    :param runs: method -> seed -> run folder.
+    :param out: where to write.
+    :param episodes: the episode count whose best policies are re-run (``None``: the run's end).
+    :return: the table, or ``None`` if no run had best policies.
     """
     cells: dict[tuple[str, bool], list[dict[str, float]]] = {}
     for method, seeds in runs.items():
@@ -246,7 +251,7 @@ def write_policy_eval(runs: dict[str, dict[int, Path]], out: Path, episodes: int
         return None
     lines = [
         f"Best policies at {episodes:,} episodes (or the run's end) re-run on the same 16 goals per arm, mean over arms, "
-        "mean +- std over seeds (n). Distances in cm.",
+        "mean ± sample std (ddof 1) over seeds (n). Distances in cm.",
         "",
         "| method | actions | return | final distance (cm) | deviation (cm) | n |",
         "|---|---|---|---|---|---|",
@@ -255,7 +260,7 @@ def write_policy_eval(runs: dict[str, dict[int, Path]], out: Path, episodes: int
         row = [method, "mean (deterministic)" if deterministic else "sampled (as in training)"]
         for key, scale in (("return", 1.0), ("distance", 100.0), ("path_deviation", 100.0)):
             v = np.array([x[key] for x in values]) * scale
-            row.append(f"{v.mean():.2f} +- {v.std():.2f}")
+            row.append(f"{v.mean():.2f} ± {sample_std(v):.2f}")
         row.append(str(len(values)))
         lines.append("| " + " | ".join(row) + " |")
     text = "\n".join(lines) + "\n"

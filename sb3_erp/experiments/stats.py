@@ -15,6 +15,7 @@ import itertools
 import math
 import warnings
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -37,15 +38,26 @@ def _rliable():  # imported only when a report asks for intervals (it brings pan
     return library, metrics
 
 
-def _bootstrap(library, *args, **kwargs):
-    """rliable's ``get_interval_estimates``, without arch's notice that rliable passes its
-    ``RandomState`` by a deprecated keyword (the draws are the same)."""
+def _bootstrap(library: Any, *args: Any, seed: int, **kwargs: Any) -> Any:
+    """rliable's ``get_interval_estimates``, seeded by ``seed`` whatever the caller's numpy state.
+
+    rliable's stratified bootstraps draw their resamples from numpy's global generator
+    (``np.random.choice`` in ``update_indices``, rliable 1.2.0) and ignore the ``random_state``
+    they pass on to arch, so an interval depended on every random draw made before it in the
+    process. The global generator is seeded here and given back as it was. Also hides arch's
+    notice that rliable passes that ``RandomState`` by a deprecated keyword.
+    """
     reps = kwargs["reps"]
     if isinstance(reps, bool) or not isinstance(reps, int) or reps < 1:
         raise ValueError(f"bootstrap replications must be a positive integer, got {reps!r}")
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
-        return library.get_interval_estimates(*args, **kwargs)
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="random_state is deprecated", category=FutureWarning)
+            return library.get_interval_estimates(*args, random_state=np.random.RandomState(seed), **kwargs)
+    finally:
+        np.random.set_state(state)
 
 
 def iqm(scores: np.ndarray) -> float:
@@ -73,7 +85,7 @@ def iqm_interval(scores: np.ndarray, reps: int = BOOTSTRAP_REPS, seed: int = 0) 
         {"x": matrix},
         lambda x: np.array([metrics.aggregate_iqm(x)]),
         reps=reps,
-        random_state=np.random.RandomState(seed),
+        seed=seed,
     )
     return float(points["x"][0]), float(intervals["x"][0, 0]), float(intervals["x"][1, 0])
 
@@ -92,9 +104,7 @@ def probability_of_improvement(
     """
     library, metrics = _rliable()
     pair = (np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
-    points, intervals = _bootstrap(
-        library, {"x,y": pair}, metrics.probability_of_improvement, reps=reps, random_state=np.random.RandomState(seed)
-    )
+    points, intervals = _bootstrap(library, {"x,y": pair}, metrics.probability_of_improvement, reps=reps, seed=seed)
     low, high = np.ravel(intervals["x,y"])
     return float(points["x,y"]), float(low), float(high)
 
