@@ -7,6 +7,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tarfile
 import time
 from pathlib import Path
 
@@ -31,7 +32,8 @@ def sweep(repo: Path, *args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
-def test_a_run_continues_on_another_machine_from_its_committed_snapshot(tmp_path):
+@pytest.mark.parametrize("best", [True, False], ids=["with-best-models", "no-best"])
+def test_a_run_continues_on_another_machine_from_its_committed_snapshot(tmp_path, best):
     repo = tmp_path / "repo"
     (repo / "docs/results").mkdir(parents=True)
     shutil.copy(ROOT / "docs/results/sweep.sh", repo / "docs/results/sweep.sh")
@@ -54,9 +56,14 @@ def test_a_run_continues_on_another_machine_from_its_committed_snapshot(tmp_path
     proc.wait(timeout=300)
     assert (out_a / CHECKPOINT).exists() and not (out_a / "final_model.zip").exists()
 
-    printed = sweep(repo, "--snapshot", str(repo / "list.txt"), str(runs_a), str(ROOT)).stdout
+    assert (out_a / "best").is_dir()
+    options = [] if best else ["--no-best"]
+    printed = sweep(repo, "--snapshot", *options, str(repo / "list.txt"), str(runs_a), str(ROOT)).stdout
     assert "snapshot committed" in printed
     assert git(repo, "show", "--name-only", "--format=").split() == ["records/erp-bpnn/seed0.partial.tar.gz"]
+    with tarfile.open(repo / "records/erp-bpnn/seed0.partial.tar.gz") as snapshot:
+        names = snapshot.getnames()
+    assert CHECKPOINT in names and any(name.startswith("best") for name in names) == best
 
     # Machine B: no local folder; the sweep resumes from the snapshot and records the finished run.
     printed = sweep(repo, str(repo / "list.txt"), str(tmp_path / "machine_b"), str(ROOT)).stdout

@@ -15,12 +15,18 @@
 # commits, for every unfinished run of LIST with a checkpoint in RUNS_DIR, the files a resume
 # reads (checkpoint, config, run info, best models; metrics.csv is rewritten from the checkpoint)
 # as RECORD_DIR/METHOD/seedK.partial.tar.gz; a sweep on another machine with no local folder for
-# that run resumes from it, and the finished record's commit removes it.
+# that run resumes from it, and the finished record's commit removes it. With --no-best the best
+# models stay out of the snapshot (MT10's are ten copies of a 1.7 MB model): the resumed run saves
+# a task's best model again only when the task beats its recorded best, and the record does not
+# keep them either.
+#   bash docs/results/sweep.sh --snapshot --no-best LIST RUNS_DIR
 set -euo pipefail
 { # read whole before it runs: editing this file under a running sweep does not change it
 here=$(cd "$(dirname "$0")/../.." && pwd)
 snapshot=false
+best=true
 if [ "${1:-}" = "--snapshot" ]; then snapshot=true; shift; fi
+if $snapshot && [ "${1:-}" = "--no-best" ]; then best=false; shift; fi
 list=$1
 runs=$(mkdir -p "$2" && cd "$2" && pwd)
 code=${3:-$here}
@@ -42,7 +48,7 @@ while read -r config method seed record extra; do
     [ -f "$out/checkpoint.ckpt" ] || continue
     mkdir -p "$(dirname "$dest")"
     files=(checkpoint.ckpt config.yml run_info.json)
-    [ -d "$out/best" ] && files+=(best)
+    if $best && [ -d "$out/best" ]; then files+=(best); fi
     tar -czf "$partial.tmp" -C "$out" "${files[@]}" && mv "$partial.tmp" "$partial"
     commit "Run snapshot: $method seed $seed ($record), to resume on another machine" "$partial"
     echo "$method seed $seed: snapshot committed"
