@@ -31,20 +31,28 @@ def sweep(repo: Path, *args: str) -> subprocess.CompletedProcess:
     return result
 
 
-@pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
-@pytest.mark.parametrize("best", [True, False], ids=["with-best-models", "no-best"])
-def test_a_run_continues_on_another_machine_from_its_committed_snapshot(tmp_path, best):
-    repo = tmp_path / "repo"
-    (repo / "docs/results").mkdir(parents=True)
-    shutil.copy(ROOT / "docs/results/sweep.sh", repo / "docs/results/sweep.sh")
-    git(repo, "init", "-q")
+def make_repo(path: Path, config: Path) -> Path:
+    (path / "docs/results").mkdir(parents=True)
+    shutil.copy(ROOT / "docs/results/sweep.sh", path / "docs/results/sweep.sh")
+    git(path, "init", "-q")
     for key, value in (("user.email", "t@example.com"), ("user.name", "t")):
-        git(repo, "config", key, value)
-    git(repo, "add", ".")
-    git(repo, "commit", "-q", "-m", "start")
+        git(path, "config", key, value)
+    (path / "list.txt").write_text(f"{config} erp-bpnn 0 records\n")
+    git(path, "add", ".")
+    git(path, "commit", "-q", "-m", "start")
+    return path
+
+
+def snapshot_names(repo: Path) -> list[str]:
+    with tarfile.open(repo / "records/erp-bpnn/seed0.partial.tar.gz") as snapshot:
+        return snapshot.getnames()
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
+def test_a_run_continues_on_another_machine_from_its_committed_snapshot(tmp_path):
     config = tiny_config(tmp_path)
+    repo, lean = make_repo(tmp_path / "repo", config), make_repo(tmp_path / "lean", config)
     runs_a = tmp_path / "machine_a"
-    (repo / "list.txt").write_text(f"{config} erp-bpnn 0 records\n")
 
     # Machine A: the run is stopped (SIGTERM: at the end of an iteration) after its first checkpoint.
     out_a = runs_a / "erp-bpnn" / "seed0"
@@ -55,25 +63,25 @@ def test_a_run_continues_on_another_machine_from_its_committed_snapshot(tmp_path
     proc.send_signal(signal.SIGTERM)
     proc.wait(timeout=300)
     assert (out_a / CHECKPOINT).exists() and not (out_a / "final_model.zip").exists()
-
     assert (out_a / "best").is_dir()
-    options = [] if best else ["--no-best"]
-    printed = sweep(repo, "--snapshot", *options, str(repo / "list.txt"), str(runs_a), str(ROOT)).stdout
-    assert "snapshot committed" in printed
-    assert git(repo, "show", "--name-only", "--format=").split() == ["records/erp-bpnn/seed0.partial.tar.gz"]
-    with tarfile.open(repo / "records/erp-bpnn/seed0.partial.tar.gz") as snapshot:
-        names = snapshot.getnames()
-    assert CHECKPOINT in names and any(name.startswith("best") for name in names) == best
 
-    # Machine B: no local folder; the sweep resumes from the snapshot and records the finished run.
-    printed = sweep(repo, str(repo / "list.txt"), str(tmp_path / "machine_b"), str(ROOT)).stdout
-    assert "resumed from the committed snapshot" in printed
-    assert "records/erp-bpnn/seed0.partial.tar.gz" not in git(repo, "ls-files")
-    assert (repo / "records/erp-bpnn/seed0/STATUS").read_text().strip() == "finished"
-    assert git(repo, "status", "--porcelain", "records") == ""
+    # The snapshot, with the best models and without them (--no-best).
+    for target, options in ((repo, []), (lean, ["--no-best"])):
+        printed = sweep(target, "--snapshot", *options, str(target / "list.txt"), str(runs_a), str(ROOT)).stdout
+        assert "snapshot committed" in printed
+        assert git(target, "show", "--name-only", "--format=").split() == ["records/erp-bpnn/seed0.partial.tar.gz"]
+    assert CHECKPOINT in snapshot_names(repo) and any(name.startswith("best") for name in snapshot_names(repo))
+    assert CHECKPOINT in snapshot_names(lean) and not any(name.startswith("best") for name in snapshot_names(lean))
 
-    # The same metrics as one uninterrupted run.
+    # Machine B: no local folder; the sweep resumes from each snapshot and records the finished run.
     reference = tmp_path / "reference"
     subprocess.run(train_cmd(config, reference), cwd=ROOT, check=True, capture_output=True, timeout=600)
-    recorded = gzip.decompress((repo / "records/erp-bpnn/seed0/metrics.csv.gz").read_bytes())
-    assert recorded == (reference / "metrics.csv").read_bytes()
+    for target in (repo, lean):
+        printed = sweep(target, str(target / "list.txt"), str(tmp_path / f"machine_b_{target.name}"), str(ROOT)).stdout
+        assert "resumed from the committed snapshot" in printed
+        assert "records/erp-bpnn/seed0.partial.tar.gz" not in git(target, "ls-files")
+        assert (target / "records/erp-bpnn/seed0/STATUS").read_text().strip() == "finished"
+        assert git(target, "status", "--porcelain", "records") == ""
+        # The same metrics as one uninterrupted run.
+        recorded = gzip.decompress((target / "records/erp-bpnn/seed0/metrics.csv.gz").read_bytes())
+        assert recorded == (reference / "metrics.csv").read_bytes()
