@@ -46,6 +46,11 @@ def _bootstrap(library: Any, *args: Any, seed: int, **kwargs: Any) -> Any:
     they pass on to arch, so an interval depended on every random draw made before it in the
     process. The global generator is seeded here and given back as it was. Also hides arch's
     notice that rliable passes that ``RandomState`` by a deprecated keyword.
+
+    :param library: rliable's ``library`` module.
+    :param args: ``get_interval_estimates``'s arguments (scores, aggregate function).
+    :param seed: seed of the bootstrap's draws.
+    :param kwargs: its keyword arguments (``reps`` among them).
     """
     reps = kwargs["reps"]
     if isinstance(reps, bool) or not isinstance(reps, int) or reps < 1:
