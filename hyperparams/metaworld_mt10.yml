@@ -48,13 +48,21 @@ mtppo-400:                   # Meta-World+'s network: 3 x 400 ReLU policy (and v
 # Per-task modules at the same budget and PPO settings, 64 x 64 tanh modules.
 # Each module trains on its own task's 10,000 steps: batch_size 313 gives it Meta-World+'s 32
 # gradient steps an epoch (31 of 313 and one of 297).
-random-mlp:
+# A random choice reads no returns, so random-mlp evaluates the other tasks only every 100th
+# main-loop iteration (18 times a run, for the records): 92% of its 20M steps train (MTPPO: 100%).
+# At the paper's every-iteration evaluation (random-mlp-eval1) nine of ten rollouts evaluate and
+# 12% of the steps train.
+random-mlp: &random_mlp
   <<: *base
   policy: 'IndependentMlpPolicy'
   policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
   batch_size: 313
   task_selection: random
   jumpstart_iterations: 5
+  eval_every: 100
+random-mlp-eval1:            # the paper's evaluation of every other task at every iteration
+  <<: *random_mlp
+  eval_every: 1
 
 erp-bpnn:
   <<: *base
