@@ -6,12 +6,14 @@ import numpy as np
 import pytest
 
 from sb3_erp.experiments.stats import (
+    holm,
     iqm,
     iqm_interval,
     paired_permutation_test,
     probability_of_improvement,
     sample_std,
     sign_test,
+    smallest_sign_flip_p,
 )
 
 
@@ -99,3 +101,44 @@ def test_metaworld_comparisons_pair_methods_on_their_shared_seeds():
     assert p > 0.5
     row_y = next(line for line in lines if line.startswith("| y |"))
     assert "; -50.0, p 0.50 (n=2)" in row_y and float(row_y.split("|")[2].split()[0]) == pytest.approx(1 - p)
+
+
+def test_holm_adjustment_by_hand():
+    # Sorted 0.005, 0.01, 0.03, 0.04 times 4, 3, 2, 1: 0.02, 0.03, 0.06, 0.04, made non-decreasing
+    # (0.04 -> 0.06), then given back in the input order.
+    assert holm([0.01, 0.04, 0.03, 0.005]) == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    assert holm([0.5, 0.9]) == pytest.approx([1.0, 1.0])  # 0.5 x 2 = 1; 0.9 raised to keep the order
+    assert holm([]) == []
+    with pytest.raises(ValueError, match=r"in \[0, 1\]"):
+        holm([0.2, 1.5])
+
+
+def test_smallest_sign_flip_p_is_what_the_test_gives_when_every_pair_agrees():
+    for n in (1, 3, 6, 10):
+        assert paired_permutation_test(np.arange(1.0, n + 1), np.zeros(n)) == pytest.approx(smallest_sign_flip_p(n))
+    assert smallest_sign_flip_p(10) == pytest.approx(2 / 1024)
+    with pytest.raises(ValueError, match="at least one pair"):
+        smallest_sign_flip_p(0)
+
+
+def test_metaworld_planned_comparisons_are_one_holm_family():
+    from sb3_erp.experiments.metaworld_report import planned_comparisons
+
+    def run(mean):
+        return {"mean_success": mean}
+
+    results = {
+        "a": {0: run(0.9), 1: run(0.8), 2: run(0.7), 3: run(1.0)},
+        "b": {0: run(0.5), 1: run(0.4), 2: run(0.6), 3: run(0.5)},
+        "c": {0: run(0.6), 1: run(0.9), 5: run(0.1)},
+    }
+    questions = [("a vs b", "a", "b"), ("a vs c", "a", "c"), ("b vs missing", "b", "z")]
+    lines = planned_comparisons(results, questions)
+    rows = [line for line in lines if line.startswith("| a vs")]
+    assert len(rows) == 2 and not any("missing" in line for line in lines)  # no runs: left out
+    # a - b: +40, +40, +10, +50 points on 4 seeds, all positive: p = 2/16; a - c on seeds 0, 1:
+    # +30, -10: the flips give |sums| 20, 40, 40, 20, so p = 1. Holm: 0.125 x 2 = 0.25, then 1.
+    cells = [[c.strip() for c in line.split("|")[1:-1]] for line in rows]
+    assert cells[0] == ["a vs b", "a - b", "4", "+35.0", "0.125", "0.125", "0.250"]
+    assert cells[1] == ["a vs c", "a - c", "2", "+10.0", "1.000", "0.500", "1.000"]
+    assert planned_comparisons({"a": results["a"]}, questions) == []

@@ -27,14 +27,26 @@ from sb3_erp.experiments.figures import save_figure as _save
 from sb3_erp.experiments.report import find_runs, metrics_file
 from sb3_erp.experiments.stats import (
     BOOTSTRAP_REPS,
+    holm,
     iqm_interval,
     paired_permutation_test,
     probability_of_improvement,
     sample_std,
+    smallest_sign_flip_p,
 )
 
 EVAL_FILE = "metaworld_eval.json"
 ORDER = ("erp-bpnn", "random-bpnn", "random-mlp", "mtppo")
+#: The controlled study's questions (``hyperparams/metaworld.yml``), each a paired comparison of
+#: two arms that differ in one thing: (question, row, column). Holm's correction runs over the
+#: ones a report has runs for; MTPPO, a reference arm, is in the all-pairs table only.
+STUDY_QUESTIONS: tuple[tuple[str, str, str], ...] = (
+    ("ERP's choice of task, with laterals", "erp-bpnn", "random-bpnn"),
+    ("ERP's choice of task, independent MLPs", "erp-mlp", "random-mlp"),
+    ("laterals, ERP's choice", "erp-bpnn", "erp-mlp"),
+    ("laterals, random choice", "random-bpnn", "random-mlp"),
+    ("normalised against raw returns as ERP's signal", "erp-bpnn", "erp-bpnn-raw"),
+)
 
 
 def wall_time(run: Path) -> float | None:
@@ -204,6 +216,45 @@ def comparisons(
     return lines
 
 
+def planned_comparisons(
+    results: dict[str, dict[int, dict[str, Any]]],
+    questions: Sequence[tuple[str, str, str]] = STUDY_QUESTIONS,
+) -> list[str]:
+    """The study's questions as one family of paired tests (Markdown lines; none when no
+    question has runs for both arms): per question, the seeds both arms ran, the mean paired
+    difference of the mean success over tasks, the exact two-sided sign-flip p, the smallest p
+    that test can give at that many seeds, and the p after Holm's correction over the family.
+
+    :param results: method -> seed -> the run's evaluation (``mean_success``).
+    :param questions: ``(question, row, column)`` triples; the difference is row minus column.
+    """
+    rows = []
+    for question, row, column in questions:
+        shared = sorted(set(results.get(row, {})) & set(results.get(column, {})))
+        if not shared:
+            continue
+        a = [100 * results[row][s]["mean_success"] for s in shared]
+        b = [100 * results[column][s]["mean_success"] for s in shared]
+        rows.append((question, row, column, len(shared), float(np.mean(np.subtract(a, b))), paired_permutation_test(a, b)))
+    if not rows:
+        return []
+    adjusted = holm([r[5] for r in rows])
+    lines = [
+        "Planned comparisons, one family: each pairs two arms that differ in one thing, on the seeds both ran; "
+        "mean paired difference of the mean success over tasks (row minus column, points), the exact two-sided "
+        "sign-flip test's p, the smallest p that test can give with n pairs, and p after Holm's correction over "
+        "the family (reject at 0.05 when the corrected p is at most 0.05).",
+        "",
+        "| question | row - column | n | difference | p | smallest p at n | p, Holm |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for (question, row, column, n, diff, p), p_holm in zip(rows, adjusted):
+        lines.append(
+            f"| {question} | {row} - {column} | {n} | {diff:+.1f} | {p:.3f} | {smallest_sign_flip_p(n):.3f} | {p_holm:.3f} |"
+        )
+    return lines
+
+
 def success_curves(rows: list[dict[str, Any]], names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     """Timesteps and the mean over tasks of each task's latest recorded success rate (training
     rollouts and evaluations, sampled actions), from the first row where every task has one."""
@@ -270,6 +321,9 @@ def write_metaworld_report(
         )
     if len(results) > 1:
         lines += ["", *comparisons(results, names, bootstrap_reps)]
+        planned = planned_comparisons(results)
+        if planned:
+            lines += ["", *planned]
     lines += ["", *signals_table(runs, names)]
     lines += ["", "Per seed (mean success over tasks, %; steps, all tasks):", ""]
     for method, by_seed in results.items():

@@ -6,7 +6,9 @@ the probability of improvement, over a ``runs x tasks`` score matrix per method;
 are percentile intervals of a bootstrap stratified by task (runs resampled within each task).
 Where two methods share a seed's task sequence their runs are paired, and the exact sign-flip
 (permutation) test on the paired differences says how surprising the mean difference would be if
-the two were exchangeable; the sign test beside it uses only the signs.
+the two were exchangeable; the sign test beside it uses only the signs. A family of planned
+comparisons is corrected with Holm's step-down method (statsmodels' ``multipletests``), which
+bounds the chance of any false rejection in the family without assuming the tests independent.
 """
 
 from __future__ import annotations
@@ -149,3 +151,32 @@ def sign_test(x: Sequence[float], y: Sequence[float]) -> float:
     k = min(wins, losses)
     tail = sum(math.comb(n, i) for i in range(k + 1)) / 2**n
     return float(min(1.0, 2 * tail))
+
+
+def holm(pvalues: Sequence[float]) -> list[float]:
+    """Holm's step-down adjustment of a family of p values (statsmodels' ``multipletests``): a
+    hypothesis is rejected at level alpha when its adjusted p is at most alpha, and the chance of
+    rejecting any true one in the family stays at most alpha.
+
+    :param pvalues: the family's unadjusted p values.
+    :return: the adjusted p values, in the same order.
+    """
+    values = np.asarray(pvalues, dtype=np.float64)
+    if values.ndim != 1 or np.any((values < 0) | (values > 1)) or np.any(np.isnan(values)):
+        raise ValueError(f"p values must be a 1-D sequence of numbers in [0, 1], got {list(pvalues)}")
+    if values.size == 0:
+        return []
+    from statsmodels.stats.multitest import multipletests
+
+    return [float(v) for v in multipletests(values, method="holm")[1]]
+
+
+def smallest_sign_flip_p(n: int) -> float:
+    """The smallest p the exact two-sided sign-flip test can give with ``n`` pairs (every
+    difference of one sign): what the test can show at all with that many seeds.
+
+    :param n: the number of pairs.
+    """
+    if n < 1:
+        raise ValueError(f"the test needs at least one pair, got {n}")
+    return min(1.0, 2.0 / 2**n)
