@@ -223,6 +223,8 @@ def test_report_reads_evaluations_and_aggregates_over_seeds(tmp_path):
     assert "| mtppo | 1 | 0 | 50 | 25.0 ± n/a | 25.0 [25.0, 25.0] | 1.0 | 100 |" in text
     # Every pair compared: P(erp-bpnn > mtppo) from the run x task scores; no shared seed but 0.
     assert "| erp-bpnn |  | " in text and "(n=1)" in text
+    # MTPPO is a reference arm: no planned comparison involves it, so the family is empty here.
+    assert "Planned comparisons" not in text
     assert (tmp_path / "fig_metaworld_success.png").is_file()
     rows = [
         {"timesteps": 2000.0, "a/success_rate": 0.0, "b/success_rate": None},
