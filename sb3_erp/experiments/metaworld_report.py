@@ -205,15 +205,25 @@ def comparisons(
                 cells.append("")
                 continue
             p, lo, hi = probability_of_improvement(scores(row), scores(column), reps=bootstrap_reps)
-            shared = sorted(set(results[row]) & set(results[column]))
-            a = [100 * results[row][s]["mean_success"] for s in shared]
-            b = [100 * results[column][s]["mean_success"] for s in shared]
+            shared, a, b = _paired_means(results, row, column)
             paired = ""
             if shared:
                 paired = f"; {np.mean(np.subtract(a, b)):+.1f}, p {paired_permutation_test(a, b):.2f} (n={len(shared)})"
             cells.append(f"{p:.2f} [{lo:.2f}, {hi:.2f}]{paired}")
         lines.append(f"| {row} | " + " | ".join(cells) + " |")
     return lines
+
+
+def _paired_means(
+    results: dict[str, dict[int, dict[str, Any]]], row: str, column: str
+) -> tuple[list[int], list[float], list[float]]:
+    """The seeds both methods ran and, on them, each one's mean success over tasks (percent)."""
+    shared = sorted(set(results.get(row, {})) & set(results.get(column, {})))
+    return (
+        shared,
+        [100 * results[row][s]["mean_success"] for s in shared],
+        [100 * results[column][s]["mean_success"] for s in shared],
+    )
 
 
 def planned_comparisons(
@@ -230,11 +240,9 @@ def planned_comparisons(
     """
     rows = []
     for question, row, column in questions:
-        shared = sorted(set(results.get(row, {})) & set(results.get(column, {})))
+        shared, a, b = _paired_means(results, row, column)
         if not shared:
             continue
-        a = [100 * results[row][s]["mean_success"] for s in shared]
-        b = [100 * results[column][s]["mean_success"] for s in shared]
         rows.append((question, row, column, len(shared), float(np.mean(np.subtract(a, b))), paired_permutation_test(a, b)))
     if not rows:
         return []
