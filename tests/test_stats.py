@@ -142,3 +142,24 @@ def test_metaworld_planned_comparisons_are_one_holm_family():
     assert cells[0] == ["a vs b", "a - b", "4", "+35.0", "0.125", "0.125", "0.250"]
     assert cells[1] == ["a vs c", "a - c", "2", "+10.0", "1.000", "0.500", "1.000"]
     assert planned_comparisons({"a": results["a"]}, questions) == []
+
+
+def test_metaworld_planned_comparisons_task_by_task_average_to_the_family_difference():
+    from sb3_erp.experiments.metaworld_report import planned_by_task, planned_comparisons
+
+    def run(t1, t2):
+        return {"success": {"t1": t1, "t2": t2}, "mean_success": (t1 + t2) / 2}
+
+    results = {
+        "a": {0: run(1.0, 0.2), 1: run(0.5, 0.8), 2: run(0.9, 0.9)},
+        "b": {0: run(0.0, 0.6), 1: run(0.5, 0.2), 2: run(0.4, 0.9), 7: run(0.0, 0.0)},
+    }
+    questions = [("a vs b", "a", "b"), ("b vs missing", "b", "z")]
+    lines = planned_by_task(results, ["t1", "t2"], questions)
+    rows = [[c.strip() for c in line.split("|")[1:-1]] for line in lines if line.startswith("| a vs b")]
+    # t1: +100, 0, +50 on seeds 0-2 (seed 7 unpaired); t2: -40, +60, 0.
+    assert rows == [["a vs b", "a - b", "3", "+50.0 (2+/0-)", "+6.7 (1+/1-)"]]
+    assert not any("missing" in line for line in lines)
+    overall = next(line for line in planned_comparisons(results, questions) if line.startswith("| a vs b"))
+    assert overall.split("|")[4].strip() == f"{(50.0 + 20 / 3) / 2:+.1f}"  # the mean of the task cells
+    assert planned_by_task({"a": results["a"]}, ["t1", "t2"], questions) == []

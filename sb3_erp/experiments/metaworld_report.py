@@ -263,6 +263,45 @@ def planned_comparisons(
     return lines
 
 
+def planned_by_task(
+    results: dict[str, dict[int, dict[str, Any]]],
+    names: Sequence[str],
+    questions: Sequence[tuple[str, str, str]] = STUDY_QUESTIONS,
+) -> list[str]:
+    """Where each planned comparison's difference comes from (Markdown lines; none when no
+    question has runs for both arms): per question and task, the mean paired difference of the
+    task's success (row minus column, points) on the seeds both arms ran, and how many of those
+    pairs the row won and lost. Descriptive, with no test: the tests are the family's, on the mean
+    over tasks, which is the mean of these cells.
+
+    :param results: method -> seed -> the run's evaluation (``success`` per task).
+    :param names: the task names, in column order.
+    :param questions: ``(question, row, column)`` triples, as :func:`planned_comparisons`'.
+    """
+    rows = []
+    for question, row, column in questions:
+        shared = sorted(set(results.get(row, {})) & set(results.get(column, {})))
+        if not shared:
+            continue
+        cells = []
+        for name in names:
+            diffs = np.array([100 * (results[row][s]["success"][name] - results[column][s]["success"][name]) for s in shared])
+            mean = round(float(diffs.mean()), 1) + 0.0  # + 0.0: a rounding residue is not shown as -0.0
+            cells.append(f"{mean:+.1f} ({int((diffs > 0).sum())}+/{int((diffs < 0).sum())}-)")
+        rows.append(f"| {question} | {row} - {column} | {len(shared)} | " + " | ".join(cells) + " |")
+    if not rows:
+        return []
+    return [
+        "Planned comparisons task by task (descriptive): mean paired difference of each task's success (row minus "
+        "column, points) on the seeds both ran, and the pairs the row won (+) and lost (-); each row's cells "
+        "average to its difference above.",
+        "",
+        "| question | row - column | n | " + " | ".join(names) + " |",
+        "|---|---|---|" + "---|" * len(names),
+        *rows,
+    ]
+
+
 def success_curves(rows: list[dict[str, Any]], names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     """Timesteps and the mean over tasks of each task's latest recorded success rate (training
     rollouts and evaluations, sampled actions), from the first row where every task has one."""
@@ -331,7 +370,7 @@ def write_metaworld_report(
         lines += ["", *comparisons(results, names, bootstrap_reps)]
         planned = planned_comparisons(results)
         if planned:
-            lines += ["", *planned]
+            lines += ["", *planned, "", *planned_by_task(results, names)]
     lines += ["", *signals_table(runs, names)]
     lines += ["", "Per seed (mean success over tasks, %; steps, all tasks):", ""]
     for method, by_seed in results.items():
