@@ -214,11 +214,16 @@ def comparisons(
     return lines
 
 
+def _shared_seeds(results: dict[str, dict[int, dict[str, Any]]], row: str, column: str) -> list[int]:
+    """The seeds both methods ran (none for a method without runs)."""
+    return sorted(set(results.get(row, {})) & set(results.get(column, {})))
+
+
 def _paired_means(
     results: dict[str, dict[int, dict[str, Any]]], row: str, column: str
 ) -> tuple[list[int], list[float], list[float]]:
     """The seeds both methods ran and, on them, each one's mean success over tasks (percent)."""
-    shared = sorted(set(results.get(row, {})) & set(results.get(column, {})))
+    shared = _shared_seeds(results, row, column)
     return (
         shared,
         [100 * results[row][s]["mean_success"] for s in shared],
@@ -280,7 +285,7 @@ def planned_by_task(
     """
     rows = []
     for question, row, column in questions:
-        shared = sorted(set(results.get(row, {})) & set(results.get(column, {})))
+        shared = _shared_seeds(results, row, column)
         if not shared:
             continue
         cells = []
