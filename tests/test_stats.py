@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from sb3_erp.experiments.stats import (
+    detectable_difference,
     holm,
     iqm,
     iqm_interval,
@@ -139,9 +140,36 @@ def test_metaworld_planned_comparisons_are_one_holm_family():
     # a - b: +40, +40, +10, +50 points on 4 seeds, all positive: p = 2/16; a - c on seeds 0, 1:
     # +30, -10: the flips give |sums| 20, 40, 40, 20, so p = 1. Holm: 0.125 x 2 = 0.25, then 1.
     cells = [[c.strip() for c in line.split("|")[1:-1]] for line in rows]
-    assert cells[0] == ["a vs b", "a - b", "4", "+35.0", "0.125", "0.125", "0.250"]
-    assert cells[1] == ["a vs c", "a - c", "2", "+10.0", "1.000", "0.500", "1.000"]
+    # Neither comparison could reach the family's Bonferroni level 0.025 with 4 or 2 pairs.
+    assert cells[0] == ["a vs b", "a - b", "4", "+35.0", "0.125", "0.125", "0.250", "none"]
+    assert cells[1] == ["a vs c", "a - c", "2", "+10.0", "1.000", "0.500", "1.000", "none"]
     assert planned_comparisons({"a": results["a"]}, questions) == []
+
+
+def test_metaworld_planned_comparisons_state_what_each_could_detect():
+    from sb3_erp.experiments.metaworld_report import planned_comparisons
+
+    a = [0.9, 0.8, 0.7, 1.0, 0.6, 0.9, 0.8, 0.5]
+    b = [0.5, 0.4, 0.6, 0.5, 0.7, 0.6, 0.6, 0.6]
+    results = {"a": {s: {"mean_success": v} for s, v in enumerate(a)}, "b": {s: {"mean_success": v} for s, v in enumerate(b)}}
+    (row,) = [line for line in planned_comparisons(results, [("a vs b", "a", "b")]) if line.startswith("| a vs b")]
+    expected = detectable_difference(8, sample_std(100 * np.subtract(a, b)), alpha=0.05)  # a family of one
+    assert row.split("|")[8].strip() == f"{expected:.1f}"
+
+
+def test_detectable_difference_agrees_with_the_t_test_and_scales_with_the_spread():
+    from statsmodels.stats.power import TTestPower
+
+    unit = detectable_difference(10, 1.0, alpha=0.01)
+    # The sign-flip test's power is close to the paired t test's at 10 pairs (1.33 sd at 0.01, 80%).
+    assert unit == pytest.approx(TTestPower().solve_power(nobs=10, alpha=0.01, power=0.8), rel=0.05)
+    assert detectable_difference(10, 7.5, alpha=0.01) == pytest.approx(7.5 * unit)  # the test is scale-free
+    assert detectable_difference(10, 1.0, alpha=0.05) < unit  # a looser level detects less
+    assert detectable_difference(10, 1.0, alpha=0.01, power=0.9) > unit
+    assert detectable_difference(6, 1.0, alpha=0.01) == math.inf  # 6 pairs never give p below 0.031
+    assert math.isnan(detectable_difference(10, 0.0))
+    with pytest.raises(ValueError, match="1 to 14 pairs"):
+        detectable_difference(15, 1.0)
 
 
 def test_metaworld_planned_comparisons_task_by_task_average_to_the_family_difference():

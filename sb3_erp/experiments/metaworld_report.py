@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -27,6 +28,7 @@ from sb3_erp.experiments.figures import save_figure as _save
 from sb3_erp.experiments.report import find_runs, metrics_file
 from sb3_erp.experiments.stats import (
     BOOTSTRAP_REPS,
+    detectable_difference,
     holm,
     iqm_interval,
     paired_permutation_test,
@@ -238,7 +240,10 @@ def planned_comparisons(
     """The study's questions as one family of paired tests (Markdown lines; none when no
     question has runs for both arms): per question, the seeds both arms ran, the mean paired
     difference of the mean success over tasks, the exact two-sided sign-flip p, the smallest p
-    that test can give at that many seeds, and the p after Holm's correction over the family.
+    that test can give at that many seeds, the p after Holm's correction over the family, and
+    the difference the test would detect with 80% power at the family's Bonferroni level
+    (:func:`~sb3_erp.experiments.stats.detectable_difference`, from the pairs' sample std;
+    "n/a" past 14 pairs or below 2).
 
     :param results: method -> seed -> the run's evaluation (``mean_success``).
     :param questions: ``(question, row, column)`` triples; the difference is row minus column.
@@ -248,22 +253,31 @@ def planned_comparisons(
         shared, a, b = _paired_means(results, row, column)
         if not shared:
             continue
-        rows.append((question, row, column, len(shared), float(np.mean(np.subtract(a, b))), paired_permutation_test(a, b)))
+        d = np.subtract(a, b)
+        rows.append((question, row, column, d, paired_permutation_test(a, b)))
     if not rows:
         return []
-    adjusted = holm([r[5] for r in rows])
+    adjusted = holm([r[4] for r in rows])
+    level = 0.05 / len(rows)  # Bonferroni's: what Holm's correction asks of a comparison at most
     lines = [
         "Planned comparisons, one family: each pairs two arms that differ in one thing, on the seeds both ran; "
         "mean paired difference of the mean success over tasks (row minus column, points), the exact two-sided "
-        "sign-flip test's p, the smallest p that test can give with n pairs, and p after Holm's correction over "
-        "the family (reject at 0.05 when the corrected p is at most 0.05).",
+        "sign-flip test's p, the smallest p that test can give with n pairs, p after Holm's correction over "
+        "the family (reject at 0.05 when the corrected p is at most 0.05), and the difference the test detects "
+        f"with 80% power at {level:.3g} (0.05 over the family's {len(rows)}, which Holm's correction never asks more "
+        "than), were the paired differences normal with their observed sample std (points; none: no difference "
+        "reaches that level with n pairs).",
         "",
-        "| question | row - column | n | difference | p | smallest p at n | p, Holm |",
-        "|---|---|---|---|---|---|---|",
+        "| question | row - column | n | difference | p | smallest p at n | p, Holm | 80% power at |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for (question, row, column, n, diff, p), p_holm in zip(rows, adjusted):
+    for (question, row, column, d, p), p_holm in zip(rows, adjusted):
+        n = len(d)
+        detectable = detectable_difference(n, sample_std(d), alpha=level) if n <= 14 else math.nan
+        shown = "none" if math.isinf(detectable) else ("n/a" if math.isnan(detectable) else f"{detectable:.1f}")
         lines.append(
-            f"| {question} | {row} - {column} | {n} | {diff:+.1f} | {p:.3f} | {smallest_sign_flip_p(n):.3f} | {p_holm:.3f} |"
+            f"| {question} | {row} - {column} | {n} | {float(d.mean()):+.1f} | {p:.3f} | {smallest_sign_flip_p(n):.3f} "
+            f"| {p_holm:.3f} | {shown} |"
         )
     return lines
 

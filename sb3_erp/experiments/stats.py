@@ -9,6 +9,8 @@ Where two methods share a seed's task sequence their runs are paired, and the ex
 the two were exchangeable; the sign test beside it uses only the signs. A family of planned
 comparisons is corrected with Holm's step-down method (statsmodels' ``multipletests``), which
 bounds the chance of any false rejection in the family without assuming the tests independent.
+What a comparison could have found is stated as the difference its test detects with a given
+power (:func:`detectable_difference`), beside the smallest p its number of pairs allows.
 """
 
 from __future__ import annotations
@@ -180,3 +182,60 @@ def smallest_sign_flip_p(n: int) -> float:
     if n < 1:
         raise ValueError(f"the test needs at least one pair, got {n}")
     return min(1.0, 2.0 / 2**n)
+
+
+def _sign_flip_p_values(d: np.ndarray) -> np.ndarray:
+    """The exact two-sided sign-flip p of every row of ``d`` (samples x pairs), as
+    :func:`paired_permutation_test` gives it for one row."""
+    signs = np.array(list(itertools.product((1.0, -1.0), repeat=d.shape[1])))
+    observed = np.abs(d.sum(axis=1, keepdims=True))
+    tolerance = 1e-12 * np.maximum(1.0, np.abs(d).sum(axis=1, keepdims=True))
+    p = np.empty(d.shape[0])
+    for start in range(0, d.shape[0], 256):  # 256 samples x 2**n flips at a time bounds the memory
+        block = slice(start, start + 256)
+        p[block] = (np.abs(d[block] @ signs.T) >= observed[block] - tolerance[block]).mean(axis=1)
+    return p
+
+
+def detectable_difference(
+    n: int, spread: float, alpha: float = 0.01, power: float = 0.8, samples: int = 2000, seed: int = 0
+) -> float:
+    """The mean paired difference that the exact sign-flip test on ``n`` pairs detects (p at
+    most ``alpha``) with probability ``power``, if the paired differences were normal with
+    standard deviation ``spread``: what a comparison of that many seeds could have found.
+
+    The test is unchanged by the scale of the differences, so the answer is ``spread`` times a
+    factor that depends on ``n``, ``alpha`` and ``power`` only; the factor's rejection rate is
+    estimated from ``samples`` draws (the same draws at every trial difference, so the rate rises
+    with the difference and a bisection finds it).
+
+    :param n: the number of pairs (at most 14: the test enumerates ``2**n`` flips per draw).
+    :param spread: the paired differences' standard deviation (e.g. the sample std observed).
+    :param alpha: the level the test's p must reach; a family's Bonferroni level (alpha over the
+        family's size) bounds what Holm's correction needs for any one comparison.
+    :param power: the probability of detection asked for.
+    :param samples: draws of ``n`` differences per trial difference.
+    :param seed: the draws' seed.
+    :return: the difference, in ``spread``'s units; ``inf`` when no difference reaches ``alpha``
+        (the smallest p at ``n`` is above it) and ``nan`` when ``spread`` is not a positive number.
+    """
+    if not 1 <= n <= 14:
+        raise ValueError(f"the power is computed for 1 to 14 pairs, got {n}")
+    if not (0 < alpha < 1 and 0 < power < 1):
+        raise ValueError(f"alpha and power must be in (0, 1), got {alpha} and {power}")
+    if smallest_sign_flip_p(n) > alpha:
+        return math.inf
+    if not (np.isfinite(spread) and spread > 0):
+        return math.nan
+    noise = np.random.default_rng(seed).standard_normal((samples, n))
+
+    def rate(shift: float) -> float:
+        return float((_sign_flip_p_values(shift + noise) <= alpha).mean())
+
+    low, high = 0.0, 1.0
+    while rate(high) < power:
+        low, high = high, 2 * high
+    for _ in range(20):
+        middle = (low + high) / 2
+        low, high = (middle, high) if rate(middle) < power else (low, middle)
+    return spread * high
