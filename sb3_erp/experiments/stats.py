@@ -131,11 +131,7 @@ def paired_permutation_test(x: Sequence[float], y: Sequence[float]) -> float:
         raise ValueError(f"paired values must be two equal, non-empty 1-D sequences, got {len(x)} and {len(y)}")
     if d.size > 20:
         raise ValueError(f"the exact test enumerates 2**n sign flips; n = {d.size} is too many")
-    observed = abs(d.sum())
-    signs = np.array(list(itertools.product((1.0, -1.0), repeat=d.size)))
-    # A tolerance so that flips equal to the observed sum in exact arithmetic count as "as extreme".
-    extreme = np.abs(signs @ d) >= observed - 1e-12 * max(1.0, np.abs(d).sum())
-    return float(extreme.mean())
+    return float(_sign_flip_p_values(d[None, :])[0])
 
 
 def sign_test(x: Sequence[float], y: Sequence[float]) -> float:
@@ -189,6 +185,7 @@ def _sign_flip_p_values(d: np.ndarray) -> np.ndarray:
     :func:`paired_permutation_test` gives it for one row."""
     signs = np.array(list(itertools.product((1.0, -1.0), repeat=d.shape[1])))
     observed = np.abs(d.sum(axis=1, keepdims=True))
+    # A tolerance so that flips equal to the observed sum in exact arithmetic count as "as extreme".
     tolerance = 1e-12 * np.maximum(1.0, np.abs(d).sum(axis=1, keepdims=True))
     p = np.empty(d.shape[0])
     for start in range(0, d.shape[0], 256):  # 256 samples x 2**n flips at a time bounds the memory
