@@ -302,7 +302,7 @@ def test_bench_envs_times_both_sides_and_the_physics():
     assert min(row["metaworld_us"], row["fast_us"], row["physics_us"], row["physics_forward_us"]) > 0
     assert row["speedup"] == pytest.approx(row["metaworld_us"] / row["fast_us"], abs=0.01)
     # The no-Python bound: metaworld's time over the physics floor, which the fast env cannot beat.
-    assert row["floor_us"] > row["physics_forward_us"] and row["speedup_bound"] == round(
-        row["metaworld_us"] / row["floor_us"], 2
-    )
+    # (The row's ratios are of the unrounded times: within rounding of the rounded ones.)
+    assert row["floor_us"] > row["physics_forward_us"]
+    assert row["speedup_bound"] == pytest.approx(row["metaworld_us"] / row["floor_us"], abs=0.01)
     assert "| reach-v3 |" in format_speeds([row])

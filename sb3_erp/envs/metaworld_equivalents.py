@@ -80,12 +80,12 @@ class _Rotation:
 
     @staticmethod
     def from_matrix(matrix: Any, **kwargs: Any) -> Any:
-        from scipy.spatial.transform import Rotation
-
-        if not kwargs and isinstance(matrix, np.ndarray) and matrix.shape == (3, 3) and matrix.dtype == np.float64:
+        if not kwargs and type(matrix) is np.ndarray and matrix.shape == (3, 3) and matrix.dtype == np.float64:
             quat = quat_from_matrix(matrix)
             if quat is not None:
                 return _Quaternion(quat)
+        from scipy.spatial.transform import Rotation
+
         return Rotation.from_matrix(matrix, **kwargs)
 
     def __getattr__(self, name: str) -> Any:
@@ -153,16 +153,17 @@ def _numpy() -> types.ModuleType:
     fast_linalg = types.ModuleType(np.linalg.__name__)
     fast_linalg.__dict__.update(vars(np.linalg))
     norm = np.linalg.norm
-    sqrt = np.sqrt
+    sqrt, float64 = math.sqrt, np.float64
 
     def vector_norm(x: Any, ord: Any = None, axis: Any = None, keepdims: bool = False) -> Any:
-        # numpy's own path for a float64 array (or number) and the default norm: ravel, dot, sqrt.
+        # numpy's own path for a float64 array (or number) and the default norm: ravel, dot, sqrt
+        # (IEEE's, as C's), the result a numpy float64 as numpy's.
         if ord is None and axis is None and not keepdims:
             if type(x) is not np.ndarray:
                 x = np.asarray(x)
             if x.dtype == np.float64:
                 x = x.ravel(order="K")
-                return sqrt(x.dot(x))
+                return float64(sqrt(x.dot(x)))
         return norm(x, ord=ord, axis=axis, keepdims=keepdims)
 
     fast_linalg.norm = vector_norm

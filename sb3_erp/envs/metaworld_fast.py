@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dis
 import functools
+import math
 import sys
 import types
 from typing import Any
@@ -127,9 +128,12 @@ class _Views:
         self.pads = (self.id(geom, "leftpad_geom"), self.id(geom, "rightpad_geom"))
         self.pad_bodies = (self.id(body, "leftpad"), self.id(body, "rightpad"))
         self.mocap = int(model.body_mocapid[self.id(body, "mocap")])
-        # Live rows: views of the positions the observation reads at every step.
+        # Live rows: views of the positions the observation and the rewards read at every step.
         self.hand_xpos = self.xpos[self.hand]
         self.claw_xpos = (self.xpos[self.claws[0]], self.xpos[self.claws[1]])
+        self.finger_xpos = (self.site_xpos[self.fingers[0]], self.site_xpos[self.fingers[1]])
+        self.body_rows: dict[str, np.ndarray] = {}
+        self.site_rows: dict[str, np.ndarray] = {}
 
     def id(self, kind: mujoco.mjtObj, name: str) -> int:
         key = (int(kind), name)
@@ -140,6 +144,20 @@ class _Views:
                 raise KeyError(f"Invalid name '{name}'.")  # the accessors' error
             self.ids[key] = found
         return found
+
+    def body_xpos(self, name: str) -> np.ndarray:
+        """The live row of ``xpos`` of body ``name``."""
+        row = self.body_rows.get(name)
+        if row is None:
+            row = self.body_rows[name] = self.xpos[self.id(mujoco.mjtObj.mjOBJ_BODY, name)]
+        return row
+
+    def site_xpos_row(self, name: str) -> np.ndarray:
+        """The live row of ``site_xpos`` of site ``name``."""
+        row = self.site_rows.get(name)
+        if row is None:
+            row = self.site_rows[name] = self.site_xpos[self.id(mujoco.mjtObj.mjOBJ_SITE, name)]
+        return row
 
 
 class _FastSawyer:
@@ -160,27 +178,23 @@ class _FastSawyer:
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def get_body_com(self, body_name: str) -> np.ndarray:
-        views = self._fast_views
-        return views.xpos[views.id(mujoco.mjtObj.mjOBJ_BODY, body_name)]
+        return self._fast_views.body_xpos(body_name)
 
     def get_endeff_pos(self) -> np.ndarray:
         return self._fast_views.hand_xpos
 
     @property
     def tcp_center(self) -> np.ndarray:
-        views = self._fast_views
-        right, left = views.fingers
-        return (views.site_xpos[right] + views.site_xpos[left]) / 2.0
+        right, left = self._fast_views.finger_xpos
+        return (right + left) / 2.0
 
     def _get_site_pos(self, site_name: str) -> np.ndarray:
-        views = self._fast_views
-        return views.site_xpos[views.id(mujoco.mjtObj.mjOBJ_SITE, site_name)].copy()
+        return self._fast_views.site_xpos_row(site_name).copy()
 
     def _set_pos_site(self, name: str, pos: np.ndarray) -> None:
         assert isinstance(pos, np.ndarray)
         assert pos.ndim == 1
-        views = self._fast_views
-        views.site_xpos[views.id(mujoco.mjtObj.mjOBJ_SITE, name)] = pos[:3]
+        self._fast_views.site_xpos_row(name)[:] = pos[:3]
 
     def touching_object(self, object_geom_id: int) -> bool:
         # metaworld's test on every contact, over the contacts' geom pairs as Python ints (a
@@ -270,7 +284,9 @@ class _FastSawyer:
         obs = np.zeros(4 + self._obs_obj_max_len)  # type: ignore[attr-defined]
         obs[:3] = self.get_endeff_pos()
         between = views.claw_xpos[0] - views.claw_xpos[1]
-        obs[3] = clip_ufunc(np.sqrt(between.dot(between)) / 0.1, 0.0, 1.0)
+        # np.clip of the norm over 0.1 on a Python float: the same IEEE sqrt and division, and
+        # min/max pass a NaN on as np.clip does.
+        obs[3] = min(max(math.sqrt(between.dot(between)) / 0.1, 0.0), 1.0)
         obj_pos = self._get_pos_objects()  # type: ignore[attr-defined]
         obj_quat = self._get_quat_objects()  # type: ignore[attr-defined]
         n = len(obj_pos) // 3
@@ -345,11 +361,16 @@ class _FastSawyer:
         self.set_xyz_action(action[:3])
         return self._step_moved(action)
 
-    def _step_moved(self, action: np.ndarray) -> tuple[np.ndarray, Any, bool, bool, dict[str, Any]]:
+    def _step_moved(self, action: np.ndarray, copy_obs: bool = True) -> tuple[np.ndarray, Any, bool, bool, dict[str, Any]]:
         """The rest of ``step`` once the mocap has moved (``set_xyz_action``): SawyerXYZEnv.step
         with gymnasium's do_simulation inlined. Left out unless the task reads its results:
         mj_rnePostConstraint, which fills only accelerations and body forces (the mj_forward
-        after it is physics: it writes the next step's warm start)."""
+        after it is physics: it writes the next step's warm start).
+
+        :param action: the step's action (its last entry drives the gripper).
+        :param copy_obs: return a copy of the observation, as metaworld does; without, the array
+            the env also keeps as its last stable observation, for a caller that copies it at once.
+        """
         if self.curr_path_length >= self.max_path_length:  # type: ignore[attr-defined]
             raise ValueError("You must reset the env manually once truncate==True")
         model, data = self.model, self.data  # type: ignore[attr-defined]
@@ -372,7 +393,7 @@ class _FastSawyer:
         self._last_stable_obs = obs
         reward, info = self.evaluate_state(obs, action)  # type: ignore[attr-defined]
         truncate = self.curr_path_length == self.max_path_length  # type: ignore[attr-defined]
-        return np.array(obs, dtype=np.float64), reward, False, truncate, info
+        return np.array(obs, dtype=np.float64) if copy_obs else obs, reward, False, truncate, info
 
 
 _MOCAP_QUAT = np.array([1, 0, 1, 0])

@@ -153,7 +153,7 @@ class MetaWorldVecEnv(BatchedVecEnv):
                 views.mocap_quat[0] = _MOCAP_QUAT
         for i, env in enumerate(envs):
             if self._batched_mocap:
-                obs[i], rewards[i], _, _, info = env._step_moved(actions[i])
+                obs[i], rewards[i], _, _, info = env._step_moved(actions[i], False)
             else:
                 obs[i], rewards[i], _, _, info = env.step(actions[i])
             succeeded[i] = succeeded[i] or info.get("success", 0.0) == 1.0
