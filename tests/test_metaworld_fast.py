@@ -54,6 +54,73 @@ def test_quaternion_is_scipys_to_the_bit():
     assert quat_from_matrix(np.diag([1.0, -1.0, 1.0])) is None  # and reject this
 
 
+def test_row_norms_are_numpys_to_the_bit():
+    from sb3_erp.envs.metaworld_batched import row_norms
+
+    rng = np.random.default_rng(0)
+    rows = rng.normal(size=(20000, 3)) * rng.choice([1e-9, 1.0, 1e4], size=(20000, 1))
+    rows[:3] = [[0.0, 0.0, 0.0], [-0.0, 1e-300, 0.0], [np.inf, 1.0, 0.0]]
+    np.testing.assert_array_equal(row_norms(rows), [np.linalg.norm(row) for row in rows])
+
+
+@needs_metaworld
+@pytest.mark.parametrize("sigmoid", ["long_tail", "gaussian"])
+def test_batched_tolerances_are_metaworlds(sigmoid):
+    """Values and types of metaworld's ``tolerance`` on each number: inside the bounds, on them,
+    either side, a zero margin, NaN."""
+    from metaworld.utils import reward_utils
+
+    from sb3_erp.envs.metaworld_rewards import tolerances
+
+    rng = np.random.default_rng(1)
+    x = np.concatenate([rng.uniform(-0.2, 1.0, 5000), [0.0, -0.0, 0.01, 0.05, np.nan]])
+    margins = rng.uniform(0.0, 0.6, len(x))
+    margins[::9] = 0.0
+    for upper in (0.01, 0.05, np.full(len(x), 0.02)):
+        got = tolerances(x, upper, margins, sigmoid)
+        bounds = np.broadcast_to(upper, x.shape)
+        want = [
+            reward_utils.tolerance(v, bounds=(0, float(u)), margin=float(m), sigmoid=sigmoid)
+            for v, u, m in zip(x.tolist(), bounds, margins)
+        ]
+        assert [type(v) for v in got] == [type(v) for v in want]
+        np.testing.assert_array_equal(got, want)
+
+
+@needs_metaworld
+@pytest.mark.parametrize(
+    "name", ["reach-v3", "drawer-open-v3", "drawer-close-v3", "button-press-topdown-v3", "window-open-v3", "window-close-v3"]
+)
+def test_light_tasks_step_all_copies_at_once(name):
+    """The lightest MT10 tasks (physics cheapest, so the reward's Python counts most) have a
+    batched reward, which test_equal_to_metaworld then compares with metaworld's own env."""
+    venv = mw.make_metaworld_tasks([name], n_envs=2, seed=0)[0]
+    assert venv._copies_step.reward is not None
+
+
+@needs_metaworld
+def test_batched_reward_leaves_what_it_does_not_cover_to_each_copy():
+    """A negative margin, on which metaworld's tolerance raises: the batched step raises the
+    same error, from the copy's own reward code; version v1 rewards are each copy's own."""
+    name = "button-press-topdown-v3"
+    errors = []
+    for fast in (False, True):
+        venv = mw.make_metaworld_tasks([name], n_envs=2, seed=0, fast=fast)[0]
+        venv.reset()
+        env = venv.envs[1].unwrapped if not fast else venv.envs[1]
+        env._obj_to_target_init = -1.0
+        with pytest.raises(ValueError) as error:
+            venv.step(np.zeros((2, 4), np.float32))
+        errors.append(str(error.value))
+    assert errors[0] == errors[1] and "margin" in errors[0]
+    ref = mw.make_metaworld_tasks([name], n_envs=2, seed=5, fast=False, reward_function_version="v1")[0]
+    fast = mw.make_metaworld_tasks([name], n_envs=2, seed=5, reward_function_version="v1")[0]
+    assert fast._copies_step.reward is None
+    np.testing.assert_array_equal(fast.reset(), ref.reset())
+    for t, actions in enumerate(np.random.default_rng(5).uniform(-1, 1, (200, 2, 4)).astype(np.float32)):
+        _assert_same_step(ref.step(actions), fast.step(actions), f"v1, step {t}")
+
+
 def _expert_actions(name: str, n: int, rng: np.random.Generator):
     """Metaworld's scripted policy, noised, sometimes replaced by actions out of bounds: episodes
     that grasp, succeed and fail."""
@@ -148,10 +215,11 @@ def test_every_mt50_task_resets_as_metaworld(name):
 
 
 @needs_metaworld
-def test_state_round_trip_continues_exactly():
+@pytest.mark.parametrize("name", ["push-v3", "drawer-open-v3"])
+def test_state_round_trip_continues_exactly(name):
     """A state saved mid-episode (pickled, as in a checkpoint) and set into a freshly built env
     gives the same steps afterwards as the env that kept running, across a reset."""
-    name, n = "push-v3", 2
+    n = 2
     env = mw.make_metaworld_tasks([name], n_envs=n, seed=4)[0]
     obs = env.reset()
     act = _expert_actions(name, n, np.random.default_rng(0))

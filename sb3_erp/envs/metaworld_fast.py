@@ -115,6 +115,7 @@ class _Views:
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         self.model = model
+        self.data = data
         self.xpos = data.xpos
         self.site_xpos = data.site_xpos
         self.mocap_pos = data.mocap_pos
@@ -134,6 +135,7 @@ class _Views:
         self.finger_xpos = (self.site_xpos[self.fingers[0]], self.site_xpos[self.fingers[1]])
         self.body_rows: dict[str, np.ndarray] = {}
         self.site_rows: dict[str, np.ndarray] = {}
+        self.field_rows: dict[tuple[str, str], np.ndarray] = {}
 
     def id(self, kind: mujoco.mjtObj, name: str) -> int:
         key = (int(kind), name)
@@ -150,6 +152,14 @@ class _Views:
         row = self.body_rows.get(name)
         if row is None:
             row = self.body_rows[name] = self.xpos[self.id(mujoco.mjtObj.mjOBJ_BODY, name)]
+        return row
+
+    def body_row(self, field: str, name: str) -> np.ndarray:
+        """The live row of ``MjData`` field ``field`` (``"xquat"``, ...) of body ``name``."""
+        key = (field, name)
+        row = self.field_rows.get(key)
+        if row is None:
+            row = self.field_rows[key] = getattr(self.data, field)[self.id(mujoco.mjtObj.mjOBJ_BODY, name)]
         return row
 
     def site_xpos_row(self, name: str) -> np.ndarray:
@@ -287,18 +297,7 @@ class _FastSawyer:
         # np.clip of the norm over 0.1 on a Python float: the same IEEE sqrt and division, and
         # min/max pass a NaN on as np.clip does.
         obs[3] = min(max(math.sqrt(between.dot(between)) / 0.1, 0.0), 1.0)
-        obj_pos = self._get_pos_objects()  # type: ignore[attr-defined]
-        obj_quat = self._get_quat_objects()  # type: ignore[attr-defined]
-        n = len(obj_pos) // 3
-        if len(obj_pos) % 3 or len(obj_quat) != 4 * n:
-            raise ValueError(f"{type(self).__name__}: {len(obj_pos)} object positions and {len(obj_quat)} quaternion values")
-        if n == 1:
-            obs[4:7] = obj_pos
-            obs[7:11] = obj_quat
-        else:
-            for k in range(n):
-                obs[4 + 7 * k : 7 + 7 * k] = obj_pos[3 * k : 3 * k + 3]
-                obs[7 + 7 * k : 11 + 7 * k] = obj_quat[4 * k : 4 * k + 4]
+        place_objects(self, obs)
         return obs
 
     def _get_obs(self) -> np.ndarray:
@@ -394,6 +393,23 @@ class _FastSawyer:
         reward, info = self.evaluate_state(obs, action)  # type: ignore[attr-defined]
         truncate = self.curr_path_length == self.max_path_length  # type: ignore[attr-defined]
         return np.array(obs, dtype=np.float64) if copy_obs else obs, reward, False, truncate, info
+
+
+def place_objects(env: Any, obs: np.ndarray) -> None:
+    """Write ``env``'s object positions and quaternions into ``obs`` (its observation without the
+    goal) as metaworld's ``hstack`` and ``split`` lay them out: position then quaternion per object."""
+    obj_pos = env._get_pos_objects()
+    obj_quat = env._get_quat_objects()
+    n = len(obj_pos) // 3
+    if len(obj_pos) % 3 or len(obj_quat) != 4 * n:
+        raise ValueError(f"{type(env).__name__}: {len(obj_pos)} object positions and {len(obj_quat)} quaternion values")
+    if n == 1:
+        obs[4:7] = obj_pos
+        obs[7:11] = obj_quat
+    else:
+        for k in range(n):
+            obs[4 + 7 * k : 7 + 7 * k] = obj_pos[3 * k : 3 * k + 3]
+            obs[7 + 7 * k : 11 + 7 * k] = obj_quat[4 * k : 4 * k + 4]
 
 
 _MOCAP_QUAT = np.array([1, 0, 1, 0])

@@ -27,8 +27,10 @@ import mujoco
 import numpy as np
 
 from sb3_erp.common.vec_env import clip_ufunc
+from sb3_erp.envs.metaworld_batched import CopiesStep
 from sb3_erp.envs.metaworld_build import FastUnavailable, shared_benchmarks
 from sb3_erp.envs.metaworld_fast import _MOCAP_QUAT, fast_env
+from sb3_erp.envs.metaworld_rewards import batched_objects, batched_reward
 from sb3_erp.envs.vec_batched import BatchedVecEnv
 
 #: Keyword arguments of ``gym.make("Meta-World/MT1", ...)`` this VecEnv reproduces; any other
@@ -102,6 +104,7 @@ class MetaWorldVecEnv(BatchedVecEnv):
         # set_xyz_action and the resets write it (MuJoCo does not).
         self._mocap = np.zeros((self.num_envs, 3))
         first = self.envs[0]
+        self._copies_step = CopiesStep(self.envs, batched_reward(first), batched_objects(first))
         self._batched_mocap = first.model.nmocap == 1 and all(
             env.action_scale == first.action_scale
             and np.array_equal(env.mocap_low, first.mocap_low)
@@ -151,15 +154,19 @@ class MetaWorldVecEnv(BatchedVecEnv):
                 views = env._fast_views
                 views.mocap_pos[0] = moved[i]
                 views.mocap_quat[0] = _MOCAP_QUAT
-        for i, env in enumerate(envs):
-            if self._batched_mocap:
-                obs[i], rewards[i], _, _, info = env._step_moved(actions[i], False)
-            else:
-                obs[i], rewards[i], _, _, info = env.step(actions[i])
+        if self._batched_mocap and not any(env._did_see_sim_exception for env in envs):
+            obs[:], rewards, infos = self._copies_step(actions)
+        else:
+            for i, env in enumerate(envs):
+                if self._batched_mocap:
+                    obs[i], rewards[i], _, _, info = env._step_moved(actions[i], False)
+                else:
+                    obs[i], rewards[i], _, _, info = env.step(actions[i])
+                infos.append(info)
+        for i, info in enumerate(infos):
             succeeded[i] = succeeded[i] or info.get("success", 0.0) == 1.0
             if last[i]:
                 info["is_success"] = float(succeeded[i])
-            infos.append(info)
         return obs.copy(), rewards, np.zeros(self.num_envs, dtype=bool), infos
 
     # --- state -------------------------------------------------------------------------------

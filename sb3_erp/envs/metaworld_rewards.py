@@ -1,0 +1,266 @@
+"""Batched rewards (reward function v2) and object positions of Meta-World's lightest tasks.
+
+On these tasks the physics is cheap, so the reward's dozen numpy calls on 3-vectors are what a
+copy-step spends beyond it. Here each task's ``compute_reward`` and ``evaluate_state`` (and its
+``_get_pos_objects`` / ``_get_quat_objects``) run over all copies at once: the vector arithmetic
+as arrays, with the same elementwise operations in the same order; what decides a value's type
+(a Python float, a numpy float64, a float32 from the action, the int 0 of
+``hamacher_product``) per copy, through metaworld's own scalar code. Every reward and info entry
+equals metaworld's, value and type (the equality tests compare both). Anything these functions
+are not written for (a copy without a goal, a negative margin metaworld raises on) goes to each
+copy's own ``evaluate_state``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from sb3_erp.envs.metaworld_batched import BatchedReward, ObjectRows, row_norms
+
+
+class _PerCopy(Exception):
+    """A case the batched reward is not written for: each copy's own code gives the result."""
+
+
+def _rows(envs: Sequence[Any], name: str) -> np.ndarray:
+    return np.array([getattr(env, name) for env in envs])
+
+
+def _tcp(envs: Sequence[Any]) -> np.ndarray:
+    # tcp_center: (right finger + left finger) / 2.0
+    views = [env._fast_views for env in envs]
+    return (np.array([v.finger_xpos[0] for v in views]) + np.array([v.finger_xpos[1] for v in views])) / 2.0
+
+
+def _targets(envs: Sequence[Any]) -> np.ndarray:
+    if any(env._target_pos is None for env in envs):
+        raise _PerCopy
+    return _rows(envs, "_target_pos")
+
+
+_LONG_TAIL = math.sqrt(1 / 0.1 - 1)  # float(np.sqrt(...)) of tolerance's default value_at_margin
+_GAUSSIAN = float(np.sqrt(-2 * np.log(0.1)))
+
+
+def tolerances(x: np.ndarray, upper: np.ndarray | float, margin: np.ndarray, sigmoid: str) -> list[float]:
+    """``reward_utils.tolerance(x[i], bounds=(0, upper), margin=margin[i], sigmoid=...)`` for each
+    ``i``, as Python floats (metaworld's type for a scalar ``x``).
+
+    :param x: float64 values.
+    :param upper: the upper bound (lower is 0), one for all or one per value.
+    :param margin: the margins, one per value.
+    :param sigmoid: ``"long_tail"`` or ``"gaussian"`` (``value_at_margin`` 0.1).
+    """
+    margin = np.asarray(margin, dtype=np.float64)
+    if (margin < 0).any():
+        raise _PerCopy  # metaworld raises
+    inside = ((0 <= x) & (x <= upper)).tolist()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scaled = (np.where(x < 0, 0 - x, x - upper) / margin * (_LONG_TAIL if sigmoid == "long_tail" else _GAUSSIAN)).tolist()
+    # A numpy scalar's power is C's pow, not the array power's product.
+    if sigmoid == "long_tail":
+        values = [1 / (math.pow(s, 2.0) + 1) for s in scaled]
+    else:
+        values = np.exp(np.array([-0.5 * math.pow(s, 2.0) for s in scaled])).tolist()
+    return [1.0 if a else (0.0 if m == 0 else v) for a, m, v in zip(inside, margin.tolist(), values)]
+
+
+def _hamacher() -> Callable[[Any, Any], Any]:
+    from metaworld.utils.reward_utils import hamacher_product
+
+    return hamacher_product
+
+
+def _info(success: Any, near: Any, grasp: Any, grasp_reward: Any, in_place: Any, to_target: Any, reward: Any) -> dict:
+    return {
+        "success": success,
+        "near_object": near,
+        "grasp_success": grasp,
+        "grasp_reward": grasp_reward,
+        "in_place_reward": in_place,
+        "obj_to_target": to_target,
+        "unscaled_reward": reward,
+    }
+
+
+# --- the tasks -----------------------------------------------------------------------------------
+
+
+def _reach(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tuple[list[Any], list[dict[str, Any]]]:
+    target = _targets(envs)
+    tcp_to_target = row_norms(_tcp(envs) - target)
+    in_place = tolerances(tcp_to_target, 0.05, row_norms(_rows(envs, "hand_init_pos") - target), "long_tail")
+    rewards, infos = [], []
+    for d, p in zip(tcp_to_target.tolist(), in_place):
+        rewards.append(10 * p)
+        infos.append(_info(float(d <= 0.05), d, 1.0, d, p, d, 10 * p))
+    return rewards, infos
+
+
+def _drawer_open(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tuple[list[Any], list[dict[str, Any]]]:
+    gripper, handle, target = obs[:, :3], obs[:, 4:7], _targets(envs)
+    handle_error = row_norms(handle - target)
+    max_dist = np.array([float(env.maxDist) for env in envs])
+    opening = tolerances(handle_error, 0.02, max_dist, "long_tail")
+    handle_init = target + np.stack([np.zeros_like(max_dist), max_dist, np.zeros_like(max_dist)], axis=1)
+    scale = np.array([3.0, 3.0, 1.0])
+    caging = tolerances(
+        row_norms((handle - gripper) * scale), 0.01, row_norms((handle_init - _rows(envs, "init_tcp")) * scale), "long_tail"
+    )
+    rewards, infos = [], []
+    columns = zip(handle_error.tolist(), row_norms(handle - gripper).tolist(), obs[:, 3], caging, opening)
+    for error, gripper_error, gripped, cage, open_ in columns:
+        reward = cage + open_
+        reward *= 5.0
+        rewards.append(reward)
+        infos.append(_info(float(error <= 0.03), float(gripper_error <= 0.03), float(gripped > 0), cage, open_, error, reward))
+    return rewards, infos
+
+
+def _drawer_close(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tuple[list[Any], list[dict[str, Any]]]:
+    obj, target = obs[:, 4:7], _targets(envs)
+    radius = np.array([env.TARGET_RADIUS for env in envs])
+    obj_init = _rows(envs, "obj_init_pos")
+    target_to_obj = row_norms(obj - target)
+    in_place = tolerances(target_to_obj, radius, np.abs(row_norms(obj_init - target) - radius), "long_tail")
+    tcp_to_obj = row_norms(obj - _tcp(envs))
+    reach = tolerances(tcp_to_obj, 0.005, np.abs(row_norms(obj_init - _rows(envs, "init_tcp")) - 0.005), "gaussian")
+    hamacher = _hamacher()
+    rewards, infos = [], []
+    columns = zip(target_to_obj, tcp_to_obj.tolist(), reach, in_place, actions[:, -1], radius.tolist())
+    for to_target, to_obj, near, place, grip, r in columns:
+        grasped = hamacher(near, min(max(0, grip), 1))
+        reward = hamacher(grasped, place)
+        if to_target <= r + 0.015:
+            reward = 1.0
+        reward *= 10
+        rewards.append(reward)
+        infos.append(_info(float(to_target <= r + 0.015), float(to_obj <= 0.01), 1.0, grasped, place, to_target, reward))
+    return rewards, infos
+
+
+def _button_press_topdown(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tuple[list[Any], list[dict[str, Any]]]:
+    obj, target = obs[:, 4:7], _targets(envs)
+    tcp_to_obj = row_norms(obj - _tcp(envs))
+    obj_to_target = np.abs(target[:, 2] - obj[:, 2])
+    near = tolerances(tcp_to_obj, 0.01, row_norms(obj - _rows(envs, "init_tcp")), "long_tail")
+    pressed = tolerances(obj_to_target, 0.005, _rows(envs, "_obj_to_target_init"), "long_tail")
+    hamacher = _hamacher()
+    rewards, infos = [], []
+    for to_obj, to_target, opened, near_, pressed_ in zip(tcp_to_obj.tolist(), obj_to_target, obs[:, 3], near, pressed):
+        reward = 5 * hamacher(1 - opened, near_)
+        if to_obj <= 0.03:
+            reward += 5 * pressed_
+        rewards.append(reward)
+        success, near_object = float(to_target <= 0.024), float(to_obj <= 0.05)
+        infos.append(_info(success, near_object, float(opened > 0), near_, pressed_, to_target, reward))
+    return rewards, infos
+
+
+def _window(site: str, init_x: str, sigmoid: str) -> BatchedReward:
+    """window-open's and window-close's reward: they differ in the handle's site, the attribute
+    the handle's first x is read from, and the reach term's sigmoid."""
+
+    def reward(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tuple[list[Any], list[dict[str, Any]]]:
+        obj = np.array([env._fast_views.site_xpos_row(site) for env in envs])
+        target = _targets(envs)
+        radius = np.array([env.TARGET_RADIUS for env in envs])
+        # norm of a number: sqrt(x.dot(x)) of its one-element array
+        along = obj[:, 0] - target[:, 0]
+        target_to_obj = np.sqrt(along * along)
+        along_init = _rows(envs, init_x)[:, 0] - target[:, 0]
+        in_place = tolerances(target_to_obj, radius, np.abs(np.sqrt(along_init * along_init) - radius), "long_tail")
+        tcp_to_obj = row_norms(obj - _tcp(envs))
+        handle_init = _rows(envs, "window_handle_pos_init")
+        reach = tolerances(tcp_to_obj, 0.02, np.abs(row_norms(handle_init - _rows(envs, "init_tcp")) - 0.02), sigmoid)
+        hamacher = _hamacher()
+        rewards, infos = [], []
+        columns = zip(target_to_obj.tolist(), tcp_to_obj.tolist(), reach, in_place, radius.tolist())
+        for to_target, to_obj, near, place, r in columns:
+            value = 10 * hamacher(near, place)
+            rewards.append(value)
+            infos.append(_info(float(to_target <= r), float(to_obj <= 0.05), 1.0, near, place, to_target, value))
+        return rewards, infos
+
+    return reward
+
+
+def _body_objects(body: str, offset: Sequence[float], quat: bool) -> ObjectRows:
+    """Objects at body ``body``'s position plus ``offset``, with its quaternion or zeros."""
+    shift = np.array(offset)
+
+    def objects(envs: Sequence[Any], curr: np.ndarray) -> None:
+        views = [env._fast_views for env in envs]
+        curr[:, 4:7] = np.array([v.body_xpos(body) for v in views]) + shift
+        if quat:
+            curr[:, 7:11] = [v.body_row("xquat", body) for v in views]
+
+    return objects
+
+
+def _site_objects(site: str) -> ObjectRows:
+    def objects(envs: Sequence[Any], curr: np.ndarray) -> None:
+        curr[:, 4:7] = [env._fast_views.site_xpos_row(site) for env in envs]
+
+    return objects
+
+
+#: Batched rewards by metaworld env class name.
+REWARDS: dict[str, BatchedReward] = {
+    "SawyerReachEnvV3": _reach,
+    "SawyerDrawerOpenEnvV3": _drawer_open,
+    "SawyerDrawerCloseEnvV3": _drawer_close,
+    "SawyerButtonPressTopdownEnvV3": _button_press_topdown,
+    "SawyerWindowOpenEnvV3": _window("handleOpenStart", "obj_init_pos", "long_tail"),
+    "SawyerWindowCloseEnvV3": _window("handleCloseStart", "window_handle_pos_init", "gaussian"),
+}
+#: Batched object rows (``_get_pos_objects``, ``_get_quat_objects``) by metaworld env class name.
+OBJECTS: dict[str, ObjectRows] = {
+    "SawyerDrawerOpenEnvV3": _body_objects("drawer_link", (0.0, -0.16, 0.0), quat=True),
+    "SawyerDrawerCloseEnvV3": _body_objects("drawer_link", (0.0, -0.16, 0.05), quat=False),
+    "SawyerButtonPressTopdownEnvV3": _body_objects("button", (0.0, 0.0, 0.193), quat=True),
+    "SawyerWindowOpenEnvV3": _site_objects("handleOpenStart"),
+    "SawyerWindowCloseEnvV3": _site_objects("handleCloseStart"),
+}
+
+
+def _task_class(env: Any) -> str | None:
+    return next((cls.__name__ for cls in type(env).__mro__ if cls.__module__.startswith("metaworld.")), None)
+
+
+def batched_reward(env: Any) -> BatchedReward | None:
+    """The batched reward of ``env``'s task, or ``None`` (each copy's own ``evaluate_state``).
+
+    :param env: one copy, a :func:`~sb3_erp.envs.metaworld_fast.fast_class` env.
+    """
+    if getattr(env, "reward_function_version", None) != "v2":
+        return None
+    reward = REWARDS.get(_task_class(env) or "")
+    if reward is None:
+        return None
+
+    def checked(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tuple[Any, list[dict[str, Any]]]:
+        try:
+            return reward(envs, obs, actions)
+        except _PerCopy:
+            pass
+        rewards, infos = [], []
+        for env, row, action in zip(envs, obs, actions):
+            value, info = env.evaluate_state(row, action)
+            rewards.append(value)
+            infos.append(info)
+        return rewards, infos
+
+    return checked
+
+
+def batched_objects(env: Any) -> ObjectRows | None:
+    """The batched object rows of ``env``'s task, or ``None`` (each copy's own methods).
+
+    :param env: one copy, a :func:`~sb3_erp.envs.metaworld_fast.fast_class` env.
+    """
+    return OBJECTS.get(_task_class(env) or "")
