@@ -15,7 +15,7 @@ import pytest
 
 from sb3_erp import MultiTaskPPO, ScriptedTaskCallback
 from sb3_erp.envs import metaworld as mw
-from sb3_erp.envs.metaworld_equivalents import quat_from_matrix
+from sb3_erp.envs.metaworld_equivalents import quat_from_matrix, quats_from_matrices
 
 needs_metaworld = pytest.mark.skipif(not mw.available(), reason='needs metaworld: pip install "sb3-erp[metaworld]"')
 MT10 = [
@@ -50,6 +50,11 @@ def test_quaternion_is_scipys_to_the_bit():
         matrices.append(rotation.from_quat(q).as_matrix())
     for m in matrices:
         np.testing.assert_array_equal(quat_from_matrix(m), rotation.from_matrix(m).as_quat())
+    # All rows at once, a matrix scipy orthogonalises among them (it goes to scipy).
+    matrices.append(np.diag([1.0, 1.0, 1.001]))
+    np.testing.assert_array_equal(
+        quats_from_matrices(np.array(matrices).reshape(-1, 9)), [rotation.from_matrix(m).as_quat() for m in matrices]
+    )
     assert quat_from_matrix(np.diag([1.0, 1.0, 1.001])) is None  # scipy would orthogonalise it
     assert quat_from_matrix(np.diag([1.0, -1.0, 1.0])) is None  # and reject this
 

@@ -108,6 +108,9 @@ def _rebound_member(value: Any) -> Any:
 # --- the base class's per-step methods ------------------------------------------------------------
 
 
+_ROW_KINDS = {"geom": mujoco.mjtObj.mjOBJ_GEOM, "site": mujoco.mjtObj.mjOBJ_SITE}
+
+
 class _Views:
     """One env's MjData arrays and name ids, looked up once: a named accessor (``data.body("hand")``)
     or a fresh attribute view costs more than the few numbers read through it, and MuJoCo never
@@ -154,12 +157,14 @@ class _Views:
             row = self.body_rows[name] = self.xpos[self.id(mujoco.mjtObj.mjOBJ_BODY, name)]
         return row
 
-    def body_row(self, field: str, name: str) -> np.ndarray:
-        """The live row of ``MjData`` field ``field`` (``"xquat"``, ...) of body ``name``."""
+    def row(self, field: str, name: str) -> np.ndarray:
+        """The live row of ``MjData`` field ``field`` of the object ``name``: a geom's for a
+        ``geom_`` field (``"geom_xmat"``), a site's for a ``site_`` field, else a body's (``"xquat"``)."""
         key = (field, name)
         row = self.field_rows.get(key)
         if row is None:
-            row = self.field_rows[key] = getattr(self.data, field)[self.id(mujoco.mjtObj.mjOBJ_BODY, name)]
+            kind = _ROW_KINDS.get(field.split("_")[0], mujoco.mjtObj.mjOBJ_BODY)
+            row = self.field_rows[key] = getattr(self.data, field)[self.id(kind, name)]
         return row
 
     def site_xpos_row(self, name: str) -> np.ndarray:

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from sb3_erp.envs.metaworld_batched import BatchedReward, ObjectRows, row_norms
+from sb3_erp.envs.metaworld_equivalents import quats_from_matrices
 
 
 class _PerCopy(Exception):
@@ -189,22 +190,19 @@ def _window(site: str, init_x: str, sigmoid: str) -> BatchedReward:
     return reward
 
 
-def _body_objects(body: str, offset: Sequence[float], quat: bool) -> ObjectRows:
-    """Objects at body ``body``'s position plus ``offset``, with its quaternion or zeros."""
-    shift = np.array(offset)
+def _objects(position: tuple[str, str], offset: Sequence[float] | None = None, quat: tuple[str, str] | None = None) -> ObjectRows:
+    """One object at the live row ``position`` (``(field, name)``, as ``_Views.row`` takes it),
+    plus ``offset``; its quaternion the row ``quat`` (``"xquat"``), or that of the rotation
+    matrix ``quat`` (a ``..._xmat`` row, as scipy's ``from_matrix`` gives it), or zeros."""
+    shift = None if offset is None else np.array(offset)
 
     def objects(envs: Sequence[Any], curr: np.ndarray) -> None:
         views = [env._fast_views for env in envs]
-        curr[:, 4:7] = np.array([v.body_xpos(body) for v in views]) + shift
-        if quat:
-            curr[:, 7:11] = [v.body_row("xquat", body) for v in views]
-
-    return objects
-
-
-def _site_objects(site: str) -> ObjectRows:
-    def objects(envs: Sequence[Any], curr: np.ndarray) -> None:
-        curr[:, 4:7] = [env._fast_views.site_xpos_row(site) for env in envs]
+        positions = np.array([v.row(*position) for v in views])
+        curr[:, 4:7] = positions if shift is None else positions + shift
+        if quat is not None:
+            rows = np.array([v.row(*quat) for v in views])
+            curr[:, 7:11] = quats_from_matrices(rows) if quat[0].endswith("xmat") else rows
 
     return objects
 
@@ -220,11 +218,17 @@ REWARDS: dict[str, BatchedReward] = {
 }
 #: Batched object rows (``_get_pos_objects``, ``_get_quat_objects``) by metaworld env class name.
 OBJECTS: dict[str, ObjectRows] = {
-    "SawyerDrawerOpenEnvV3": _body_objects("drawer_link", (0.0, -0.16, 0.0), quat=True),
-    "SawyerDrawerCloseEnvV3": _body_objects("drawer_link", (0.0, -0.16, 0.05), quat=False),
-    "SawyerButtonPressTopdownEnvV3": _body_objects("button", (0.0, 0.0, 0.193), quat=True),
-    "SawyerWindowOpenEnvV3": _site_objects("handleOpenStart"),
-    "SawyerWindowCloseEnvV3": _site_objects("handleCloseStart"),
+    **dict.fromkeys(
+        ("SawyerReachEnvV3", "SawyerPushEnvV3", "SawyerPickPlaceEnvV3"),
+        _objects(("xpos", "obj"), quat=("geom_xmat", "objGeom")),
+    ),
+    "SawyerDoorEnvV3": _objects(("geom_xpos", "handle"), quat=("geom_xmat", "handle")),
+    "SawyerDrawerOpenEnvV3": _objects(("xpos", "drawer_link"), (0.0, -0.16, 0.0), ("xquat", "drawer_link")),
+    "SawyerDrawerCloseEnvV3": _objects(("xpos", "drawer_link"), (0.0, -0.16, 0.05)),
+    "SawyerButtonPressTopdownEnvV3": _objects(("xpos", "button"), (0.0, 0.0, 0.193), ("xquat", "button")),
+    "SawyerPegInsertionSideEnvV3": _objects(("site_xpos", "pegGrasp"), quat=("site_xmat", "pegGrasp")),
+    "SawyerWindowOpenEnvV3": _objects(("site_xpos", "handleOpenStart")),
+    "SawyerWindowCloseEnvV3": _objects(("site_xpos", "handleCloseStart")),
 }
 
 
