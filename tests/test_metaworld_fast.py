@@ -15,7 +15,7 @@ import pytest
 
 from sb3_erp import MultiTaskPPO, ScriptedTaskCallback
 from sb3_erp.envs import metaworld as mw
-from sb3_erp.envs.metaworld_equivalents import quat_from_matrix, quats_from_matrices
+from sb3_erp.envs.metaworld_equivalents import quat_from_matrix
 
 needs_metaworld = pytest.mark.skipif(not mw.available(), reason='needs metaworld: pip install "sb3-erp[metaworld]"')
 MT10 = [
@@ -50,11 +50,6 @@ def test_quaternion_is_scipys_to_the_bit():
         matrices.append(rotation.from_quat(q).as_matrix())
     for m in matrices:
         np.testing.assert_array_equal(quat_from_matrix(m), rotation.from_matrix(m).as_quat())
-    # All rows at once, a matrix scipy orthogonalises among them (it goes to scipy).
-    matrices.append(np.diag([1.0, 1.0, 1.001]))
-    np.testing.assert_array_equal(
-        quats_from_matrices(np.array(matrices).reshape(-1, 9)), [rotation.from_matrix(m).as_quat() for m in matrices]
-    )
     assert quat_from_matrix(np.diag([1.0, 1.0, 1.001])) is None  # scipy would orthogonalise it
     assert quat_from_matrix(np.diag([1.0, -1.0, 1.0])) is None  # and reject this
 
@@ -81,26 +76,25 @@ def test_batched_tolerances_are_metaworlds(sigmoid):
     x = np.concatenate([rng.uniform(-0.2, 1.0, 5000), [0.0, -0.0, 0.01, 0.05, np.nan]])
     margins = rng.uniform(0.0, 0.6, len(x))
     margins[::9] = 0.0
-    for upper in (0.01, 0.05, np.full(len(x), 0.02)):
-        got = tolerances(x, upper, margins, sigmoid)
-        bounds = np.broadcast_to(upper, x.shape)
+    for lower, upper in ((0, 0.01), (0, 0.05), (0, np.full(len(x), 0.02)), (0.015, 0.05)):
+        got = tolerances(x, (lower, upper), margins, sigmoid)
+        uppers = np.broadcast_to(upper, x.shape)
         want = [
-            reward_utils.tolerance(v, bounds=(0, float(u)), margin=float(m), sigmoid=sigmoid)
-            for v, u, m in zip(x.tolist(), bounds, margins)
+            reward_utils.tolerance(v, bounds=(lower, float(u)), margin=float(m), sigmoid=sigmoid)
+            for v, u, m in zip(x.tolist(), uppers, margins)
         ]
         assert [type(v) for v in got] == [type(v) for v in want]
         np.testing.assert_array_equal(got, want)
 
 
 @needs_metaworld
-@pytest.mark.parametrize(
-    "name", ["reach-v3", "drawer-open-v3", "drawer-close-v3", "button-press-topdown-v3", "window-open-v3", "window-close-v3"]
-)
-def test_light_tasks_step_all_copies_at_once(name):
-    """The lightest MT10 tasks (physics cheapest, so the reward's Python counts most) have a
-    batched reward, which test_equal_to_metaworld then compares with metaworld's own env."""
+@pytest.mark.parametrize("name", [name for name in MT10 if name not in ("pick-place-v3", "peg-insert-side-v3")])
+def test_mt10_tasks_with_a_batched_reward(name):
+    """MT10 tasks whose reward is batched over the copies (test_equal_to_metaworld then compares
+    it with metaworld's own env); every MT10 task has batched object rows."""
     venv = mw.make_metaworld_tasks([name], n_envs=2, seed=0)[0]
     assert venv._copies_step.reward is not None
+    assert venv._copies_step.objects is not None
 
 
 @needs_metaworld

@@ -63,44 +63,6 @@ def quat_from_matrix(matrix: np.ndarray) -> np.ndarray | None:
     return np.array([x / norm, y / norm, z / norm, w / norm])
 
 
-def quats_from_matrices(matrices: np.ndarray) -> np.ndarray:
-    """:func:`quat_from_matrix` of each row of ``matrices`` (``(n, 9)``, row-major 3x3), the
-    arithmetic over all rows at once (the same elementwise operations, so the same bits); a row
-    that is not clearly a rotation goes to scipy's ``Rotation.from_matrix`` on its own.
-
-    :param matrices: float64 rotation matrices, one per row.
-    """
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = matrices.T
-    clear = (
-        (np.abs(m00 * m00 + m01 * m01 + m02 * m02 - 1.0) < 1e-13)
-        & (np.abs(m10 * m10 + m11 * m11 + m12 * m12 - 1.0) < 1e-13)
-        & (np.abs(m20 * m20 + m21 * m21 + m22 * m22 - 1.0) < 1e-13)
-        & (np.abs(m00 * m10 + m01 * m11 + m02 * m12) < 1e-13)
-        & (np.abs(m00 * m20 + m01 * m21 + m02 * m22) < 1e-13)
-        & (np.abs(m10 * m20 + m11 * m21 + m12 * m22) < 1e-13)
-        & (m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) + m02 * (m10 * m21 - m11 * m20) > 0.5)
-    )
-    trace = m00 + m11 + m22
-    # quat_from_matrix's choice: the first of m00, m11, m22, trace to reach the maximum.
-    choice = np.argmax(np.stack([m00, m11, m22, trace]), axis=0)
-    candidates = np.stack(
-        [
-            [1 - trace + 2 * m00, m10 + m01, m20 + m02, m21 - m12],
-            [m01 + m10, 1 - trace + 2 * m11, m21 + m12, m02 - m20],
-            [m02 + m20, m12 + m21, 1 - trace + 2 * m22, m10 - m01],
-            [m21 - m12, m02 - m20, m10 - m01, 1 + trace],
-        ]
-    )  # (choice, component, row)
-    x, y, z, w = candidates[choice, :, np.arange(len(choice))].T
-    norm = np.sqrt(x * x + y * y + z * z + w * w)
-    quats = np.stack([x / norm, y / norm, z / norm, w / norm], axis=1)
-    for i in np.flatnonzero(~clear).tolist():
-        from scipy.spatial.transform import Rotation
-
-        quats[i] = Rotation.from_matrix(matrices[i].reshape(3, 3)).as_quat()
-    return quats
-
-
 class _Quaternion:
     """What ``Rotation.from_matrix(m)`` is used for in metaworld: ``as_quat()``."""
 

@@ -167,6 +167,10 @@ class _Views:
             row = self.field_rows[key] = getattr(self.data, field)[self.id(kind, name)]
         return row
 
+    def joint_qpos(self, name: str) -> int:
+        """The address in ``qpos`` of joint ``name``'s (first) coordinate."""
+        return int(self.model.jnt_qposadr[self.id(mujoco.mjtObj.mjOBJ_JOINT, name)])
+
     def site_xpos_row(self, name: str) -> np.ndarray:
         """The live row of ``site_xpos`` of site ``name``."""
         row = self.site_rows.get(name)

@@ -13,14 +13,13 @@ copy's own ``evaluate_state``.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from sb3_erp.envs.metaworld_batched import BatchedReward, ObjectRows, row_norms
-from sb3_erp.envs.metaworld_equivalents import quats_from_matrices
+from sb3_erp.envs.metaworld_equivalents import replacements
 
 
 class _PerCopy(Exception):
@@ -43,31 +42,31 @@ def _targets(envs: Sequence[Any]) -> np.ndarray:
     return _rows(envs, "_target_pos")
 
 
-_LONG_TAIL = math.sqrt(1 / 0.1 - 1)  # float(np.sqrt(...)) of tolerance's default value_at_margin
-_GAUSSIAN = float(np.sqrt(-2 * np.log(0.1)))
+def tolerances(x: Any, bounds: tuple[Any, Any], margin: Any, sigmoid: str) -> list[Any]:
+    """``reward_utils.tolerance(x[i], bounds=bounds, margin=margin[i], sigmoid=sigmoid)`` for
+    each ``i``, by the exact scalar equivalent on Python floats (for eight copies a loop of
+    float operations costs a fraction of the numpy calls that would batch it).
 
-
-def tolerances(x: np.ndarray, upper: np.ndarray | float, margin: np.ndarray, sigmoid: str) -> list[float]:
-    """``reward_utils.tolerance(x[i], bounds=(0, upper), margin=margin[i], sigmoid=...)`` for each
-    ``i``, as Python floats (metaworld's type for a scalar ``x``).
-
-    :param x: float64 values.
-    :param upper: the upper bound (lower is 0), one for all or one per value.
-    :param margin: the margins, one per value.
-    :param sigmoid: ``"long_tail"`` or ``"gaussian"`` (``value_at_margin`` 0.1).
+    :param x: the values (an array or a list).
+    :param bounds: ``(lower, upper)``, each one number or one per value.
+    :param margin: the margins, one number or one per value.
+    :param sigmoid: the sigmoid's name.
     """
-    margin = np.asarray(margin, dtype=np.float64)
-    if (margin < 0).any():
-        raise _PerCopy  # metaworld raises
-    inside = ((0 <= x) & (x <= upper)).tolist()
-    with np.errstate(divide="ignore", invalid="ignore"):
-        scaled = (np.where(x < 0, 0 - x, x - upper) / margin * (_LONG_TAIL if sigmoid == "long_tail" else _GAUSSIAN)).tolist()
-    # A numpy scalar's power is C's pow, not the array power's product.
-    if sigmoid == "long_tail":
-        values = [1 / (math.pow(s, 2.0) + 1) for s in scaled]
-    else:
-        values = np.exp(np.array([-0.5 * math.pow(s, 2.0) for s in scaled])).tolist()
-    return [1.0 if a else (0.0 if m == 0 else v) for a, m, v in zip(inside, margin.tolist(), values)]
+    tolerance = replacements()["reward_utils"].tolerance
+    values = x.tolist() if isinstance(x, np.ndarray) else list(x)
+    lower, upper = (_per_value(bound, len(values)) for bound in bounds)
+    return [
+        tolerance(v, bounds=(lo, up), margin=m, sigmoid=sigmoid)
+        for v, lo, up, m in zip(values, lower, upper, _per_value(margin, len(values)))
+    ]
+
+
+def _per_value(value: Any, n: int) -> list[Any]:
+    if isinstance(value, np.ndarray) and value.ndim:
+        return value.tolist()
+    if isinstance(value, list):
+        return value
+    return [value] * n
 
 
 def _hamacher() -> Callable[[Any, Any], Any]:
@@ -94,7 +93,7 @@ def _info(success: Any, near: Any, grasp: Any, grasp_reward: Any, in_place: Any,
 def _reach(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tuple[list[Any], list[dict[str, Any]]]:
     target = _targets(envs)
     tcp_to_target = row_norms(_tcp(envs) - target)
-    in_place = tolerances(tcp_to_target, 0.05, row_norms(_rows(envs, "hand_init_pos") - target), "long_tail")
+    in_place = tolerances(tcp_to_target, (0, 0.05), row_norms(_rows(envs, "hand_init_pos") - target), "long_tail")
     rewards, infos = [], []
     for d, p in zip(tcp_to_target.tolist(), in_place):
         rewards.append(10 * p)
@@ -106,12 +105,11 @@ def _drawer_open(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> t
     gripper, handle, target = obs[:, :3], obs[:, 4:7], _targets(envs)
     handle_error = row_norms(handle - target)
     max_dist = np.array([float(env.maxDist) for env in envs])
-    opening = tolerances(handle_error, 0.02, max_dist, "long_tail")
+    opening = tolerances(handle_error, (0, 0.02), max_dist, "long_tail")
     handle_init = target + np.stack([np.zeros_like(max_dist), max_dist, np.zeros_like(max_dist)], axis=1)
     scale = np.array([3.0, 3.0, 1.0])
-    caging = tolerances(
-        row_norms((handle - gripper) * scale), 0.01, row_norms((handle_init - _rows(envs, "init_tcp")) * scale), "long_tail"
-    )
+    caging_margin = row_norms((handle_init - _rows(envs, "init_tcp")) * scale)
+    caging = tolerances(row_norms((handle - gripper) * scale), (0, 0.01), caging_margin, "long_tail")
     rewards, infos = [], []
     columns = zip(handle_error.tolist(), row_norms(handle - gripper).tolist(), obs[:, 3], caging, opening)
     for error, gripper_error, gripped, cage, open_ in columns:
@@ -127,9 +125,9 @@ def _drawer_close(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> 
     radius = np.array([env.TARGET_RADIUS for env in envs])
     obj_init = _rows(envs, "obj_init_pos")
     target_to_obj = row_norms(obj - target)
-    in_place = tolerances(target_to_obj, radius, np.abs(row_norms(obj_init - target) - radius), "long_tail")
+    in_place = tolerances(target_to_obj, (0, radius), np.abs(row_norms(obj_init - target) - radius), "long_tail")
     tcp_to_obj = row_norms(obj - _tcp(envs))
-    reach = tolerances(tcp_to_obj, 0.005, np.abs(row_norms(obj_init - _rows(envs, "init_tcp")) - 0.005), "gaussian")
+    reach = tolerances(tcp_to_obj, (0, 0.005), np.abs(row_norms(obj_init - _rows(envs, "init_tcp")) - 0.005), "gaussian")
     hamacher = _hamacher()
     rewards, infos = [], []
     columns = zip(target_to_obj, tcp_to_obj.tolist(), reach, in_place, actions[:, -1], radius.tolist())
@@ -148,8 +146,8 @@ def _button_press_topdown(envs: Sequence[Any], obs: np.ndarray, actions: np.ndar
     obj, target = obs[:, 4:7], _targets(envs)
     tcp_to_obj = row_norms(obj - _tcp(envs))
     obj_to_target = np.abs(target[:, 2] - obj[:, 2])
-    near = tolerances(tcp_to_obj, 0.01, row_norms(obj - _rows(envs, "init_tcp")), "long_tail")
-    pressed = tolerances(obj_to_target, 0.005, _rows(envs, "_obj_to_target_init"), "long_tail")
+    near = tolerances(tcp_to_obj, (0, 0.01), row_norms(obj - _rows(envs, "init_tcp")), "long_tail")
+    pressed = tolerances(obj_to_target, (0, 0.005), _rows(envs, "_obj_to_target_init"), "long_tail")
     hamacher = _hamacher()
     rewards, infos = [], []
     for to_obj, to_target, opened, near_, pressed_ in zip(tcp_to_obj.tolist(), obj_to_target, obs[:, 3], near, pressed):
@@ -159,6 +157,100 @@ def _button_press_topdown(envs: Sequence[Any], obs: np.ndarray, actions: np.ndar
         rewards.append(reward)
         success, near_object = float(to_target <= 0.024), float(to_obj <= 0.05)
         infos.append(_info(success, near_object, float(opened > 0), near_, pressed_, to_target, reward))
+    return rewards, infos
+
+
+def _caging(
+    envs: Sequence[Any],
+    actions: np.ndarray,
+    obj: np.ndarray,
+    obj_radius: float,
+    pad_success_thresh: float,
+    xz_thresh: float,
+    desired_gripper_effort: float = 1.0,
+    high_density: bool = False,
+) -> list[Any]:
+    """``SawyerXYZEnv._gripper_caging_reward`` of every copy (as
+    :class:`~sb3_erp.envs.metaworld_fast._FastSawyer`'s, without ``medium_density``)."""
+    if any(env.obj_init_pos is None for env in envs):
+        raise _PerCopy
+    obj_init, init_tcp = _rows(envs, "obj_init_pos"), _rows(envs, "init_tcp")
+    views = [env._fast_views for env in envs]
+    caging_lr = []
+    for k in (0, 1):  # the left pad, then the right
+        pad_y = np.array([v.xpos[v.pad_bodies[k], 1] for v in views])
+        margin = np.abs(np.abs(pad_y - obj_init[:, 1]) - pad_success_thresh)
+        caging_lr.append(tolerances(np.abs(pad_y - obj[:, 1]), (obj_radius, pad_success_thresh), margin, "long_tail"))
+    # norms of (x, z) pairs: sqrt(x.dot(x)) of two numbers
+    dx, dz = obj_init[:, 0] - init_tcp[:, 0], obj_init[:, 2] - init_tcp[:, 2]
+    xz_margin = np.sqrt(dx * dx + dz * dz) - xz_thresh
+    tcp = _tcp(envs)
+    dx, dz = tcp[:, 0] - obj[:, 0], tcp[:, 2] - obj[:, 2]
+    caging_xz = tolerances(np.sqrt(dx * dx + dz * dz), (0, xz_thresh), xz_margin, "long_tail")
+    hamacher = _hamacher()
+    grasped = []
+    for left, right, xz, grip in zip(*caging_lr, caging_xz, actions[:, -1]):
+        caging = hamacher(hamacher(left, right), float(xz))
+        gripper_closed = min(max(0, grip), desired_gripper_effort) / desired_gripper_effort
+        caging_and_gripping = hamacher(caging, gripper_closed if caging > 0.97 else 0.0)
+        if high_density:
+            caging_and_gripping = (caging_and_gripping + caging) / 2
+        grasped.append(caging_and_gripping)
+    return grasped
+
+
+def _push(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tuple[list[Any], list[dict[str, Any]]]:
+    obj, target = obs[:, 4:7], _targets(envs)
+    grasped = _caging(envs, actions, obj, obj_radius=0.015, pad_success_thresh=0.05, xz_thresh=0.005, high_density=True)
+    radius = np.array([env.TARGET_RADIUS for env in envs])
+    target_to_obj = row_norms(obj - target)
+    in_place = tolerances(target_to_obj, (0, radius), row_norms(_rows(envs, "obj_init_pos") - target), "long_tail")
+    rewards, infos = [], []
+    tcp_to_obj = row_norms(obj - _tcp(envs)).tolist()
+    columns = zip(envs, tcp_to_obj, target_to_obj.tolist(), obs[:, 3], obj[:, 2], grasped, in_place, radius.tolist())
+    for env, to_obj, to_target, opened, height, grasp, place, r in columns:
+        reward = 2 * grasp
+        if to_obj < 0.02 and opened > 0:
+            reward += 1.0 + reward + 5.0 * place
+        if to_target < r:
+            reward = 10.0
+        lifted = float(env.touching_main_object and (opened > 0) and (height - 0.02 > env.obj_init_pos[2]))
+        rewards.append(reward)
+        infos.append(_info(float(to_target <= r), float(to_obj <= 0.03), lifted, grasp, place, to_target, reward))
+    return rewards, infos
+
+
+def _door_open(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tuple[list[Any], list[dict[str, Any]]]:
+    # SawyerDoorEnvV3.compute_reward: _reward_grab_effort and _reward_pos over all copies.
+    target = _targets(envs)
+    views = [env._fast_views for env in envs]
+    theta = [float(env.data.qpos[v.joint_qpos("doorjoint")]) for env, v in zip(envs, views)]
+    grab = ((np.clip(actions[:, 3], -1, 1) + 1.0) / 2.0).tolist()
+    hand, door = obs[:, :3], obs[:, 4:7] + np.array([-0.05, 0, 0])
+    threshold = 0.12
+    dx, dy = hand[:, 0] - door[:, 0], hand[:, 1] - door[:, 1]
+    radius = np.sqrt(dx * dx + dy * dy)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        floor = np.where(radius <= threshold, 0.0, 0.04 * np.log(radius - threshold) + 0.4)
+    below = ~(hand[:, 2] >= floor)
+    above_floor = [1.0] * len(envs)
+    if below.any():
+        lows = tolerances((floor - hand[:, 2])[below], (0.0, 0.01), (floor / 2.0)[below], "long_tail")
+        for i, value in zip(np.flatnonzero(below).tolist(), lows):
+            above_floor[i] = value
+    in_place = tolerances(row_norms(hand - door - np.array([0.05, 0.03, -0.01])), (0, threshold / 2.0), 0.5, "long_tail")
+    turned = tolerances(np.array([np.pi / 2.0 + np.pi / 6 - -t for t in theta]), (0, 0.5), np.pi / 3.0, "long_tail")
+    hamacher = _hamacher()
+    rewards, infos = [], []
+    near_target = np.abs(obs[:, 4] - target[:, 0]) <= 0.08
+    for t, g, floor_, place, turn, done in zip(theta, grab, above_floor, in_place, turned, near_target.tolist()):
+        ready = hamacher(floor_, place)
+        opened = 0.2 * float(t < -np.pi / 90.0) + 0.8 * turn
+        reward = sum((2.0 * hamacher(ready, g), 8.0 * opened))
+        if done:
+            reward = 10.0
+        rewards.append(reward)
+        infos.append(_info(float(done), ready, g >= 0.5, g, opened, 0, reward))
     return rewards, infos
 
 
@@ -174,10 +266,10 @@ def _window(site: str, init_x: str, sigmoid: str) -> BatchedReward:
         along = obj[:, 0] - target[:, 0]
         target_to_obj = np.sqrt(along * along)
         along_init = _rows(envs, init_x)[:, 0] - target[:, 0]
-        in_place = tolerances(target_to_obj, radius, np.abs(np.sqrt(along_init * along_init) - radius), "long_tail")
+        in_place = tolerances(target_to_obj, (0, radius), np.abs(np.sqrt(along_init * along_init) - radius), "long_tail")
         tcp_to_obj = row_norms(obj - _tcp(envs))
         handle_init = _rows(envs, "window_handle_pos_init")
-        reach = tolerances(tcp_to_obj, 0.02, np.abs(row_norms(handle_init - _rows(envs, "init_tcp")) - 0.02), sigmoid)
+        reach = tolerances(tcp_to_obj, (0, 0.02), np.abs(row_norms(handle_init - _rows(envs, "init_tcp")) - 0.02), sigmoid)
         hamacher = _hamacher()
         rewards, infos = [], []
         columns = zip(target_to_obj.tolist(), tcp_to_obj.tolist(), reach, in_place, radius.tolist())
@@ -190,7 +282,9 @@ def _window(site: str, init_x: str, sigmoid: str) -> BatchedReward:
     return reward
 
 
-def _objects(position: tuple[str, str], offset: Sequence[float] | None = None, quat: tuple[str, str] | None = None) -> ObjectRows:
+def _objects(
+    position: tuple[str, str], offset: Sequence[float] | None = None, quat: tuple[str, str] | None = None
+) -> ObjectRows:
     """One object at the live row ``position`` (``(field, name)``, as ``_Views.row`` takes it),
     plus ``offset``; its quaternion the row ``quat`` (``"xquat"``), or that of the rotation
     matrix ``quat`` (a ``..._xmat`` row, as scipy's ``from_matrix`` gives it), or zeros."""
@@ -201,8 +295,11 @@ def _objects(position: tuple[str, str], offset: Sequence[float] | None = None, q
         positions = np.array([v.row(*position) for v in views])
         curr[:, 4:7] = positions if shift is None else positions + shift
         if quat is not None:
-            rows = np.array([v.row(*quat) for v in views])
-            curr[:, 7:11] = quats_from_matrices(rows) if quat[0].endswith("xmat") else rows
+            rows = [v.row(*quat) for v in views]
+            if quat[0].endswith("xmat"):
+                rotation = replacements()["Rotation"]
+                rows = [rotation.from_matrix(row.reshape(3, 3)).as_quat() for row in rows]
+            curr[:, 7:11] = rows
 
     return objects
 
@@ -213,6 +310,8 @@ REWARDS: dict[str, BatchedReward] = {
     "SawyerDrawerOpenEnvV3": _drawer_open,
     "SawyerDrawerCloseEnvV3": _drawer_close,
     "SawyerButtonPressTopdownEnvV3": _button_press_topdown,
+    "SawyerPushEnvV3": _push,
+    "SawyerDoorEnvV3": _door_open,
     "SawyerWindowOpenEnvV3": _window("handleOpenStart", "obj_init_pos", "long_tail"),
     "SawyerWindowCloseEnvV3": _window("handleCloseStart", "window_handle_pos_init", "gaussian"),
 }
