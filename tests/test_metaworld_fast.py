@@ -88,10 +88,10 @@ def test_batched_tolerances_are_metaworlds(sigmoid):
 
 
 @needs_metaworld
-@pytest.mark.parametrize("name", [name for name in MT10 if name not in ("pick-place-v3", "peg-insert-side-v3")])
-def test_mt10_tasks_with_a_batched_reward(name):
-    """MT10 tasks whose reward is batched over the copies (test_equal_to_metaworld then compares
-    it with metaworld's own env); every MT10 task has batched object rows."""
+@pytest.mark.parametrize("name", MT10)
+def test_every_mt10_task_has_a_batched_reward(name):
+    """Every MT10 task's reward and object rows are batched over the copies (test_equal_to_metaworld
+    then compares them with metaworld's own env)."""
     venv = mw.make_metaworld_tasks([name], n_envs=2, seed=0)[0]
     assert venv._copies_step.reward is not None
     assert venv._copies_step.objects is not None

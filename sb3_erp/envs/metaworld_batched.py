@@ -51,6 +51,19 @@ def row_norms(rows: np.ndarray) -> np.ndarray:
     return np.array([math.sqrt(row.dot(row)) for row in rows])
 
 
+def norm3(x: float, y: float, z: float) -> float:
+    """metaworld's ``np.linalg.norm`` of the 3-vector ``(x, y, z)``, on Python floats.
+
+    :param x: first component.
+    :param y: second component.
+    :param z: third component.
+    """
+    if _dot_sums_in_order():
+        return math.sqrt(x * x + y * y + z * z)
+    vector = np.array((x, y, z))
+    return math.sqrt(vector.dot(vector))
+
+
 class CopiesStep:
     """The rest of ``step`` for copies ``envs`` (metaworld envs of one task, their class
     :func:`~sb3_erp.envs.metaworld_fast.fast_class`'s) once their mocaps have moved.

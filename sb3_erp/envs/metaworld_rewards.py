@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_erp.envs.metaworld_batched import BatchedReward, ObjectRows, row_norms
+from sb3_erp.envs.metaworld_batched import BatchedReward, ObjectRows, norm3, row_norms
 from sb3_erp.envs.metaworld_equivalents import replacements
 
 
@@ -254,6 +254,100 @@ def _door_open(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tup
     return rewards, infos
 
 
+def _pick_place(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tuple[list[Any], list[dict[str, Any]]]:
+    target = _targets(envs)
+    if any(env.obj_init_pos is None for env in envs):
+        raise _PerCopy
+    obj, tcp, obj_init = obs[:, 4:7], _tcp(envs), _rows(envs, "obj_init_pos")
+    obj_to_target = row_norms(obj - target).tolist()
+    in_place = tolerances(obj_to_target, (0, 0.05), row_norms(obj_init - target), "long_tail")
+    hamacher = _hamacher()
+    rewards, infos = [], []
+    columns = zip(envs, obj.tolist(), obj[:, 2], tcp.tolist(), obs[:, 3], actions[:, -1], obj_to_target, in_place)
+    for env, (ox, oy, oz), height, (tx, ty, tz), opened, grip, to_target, place in columns:
+        # SawyerPickPlaceEnvV3._gripper_caging_reward, on Python floats
+        left_y, right_y = (float(env._fast_views.xpos[pad, 1]) for pad in env._fast_views.pad_bodies)
+        init_left, init_right = float(env.init_left_pad[1]), float(env.init_right_pad[1])
+        right = tolerance_(oy - right_y, (0.015, 0.05), abs(abs(oy - init_right) - 0.05))
+        left = tolerance_(left_y - oy, (0.015, 0.05), abs(abs(oy - init_left) - 0.05))
+        y_caging = hamacher(left, right)
+        # norms of the (x, 0, z) vectors metaworld builds by adding (0, -y, 0)
+        xz = norm3((tx + 0.0) - (ox + 0.0), (ty + -ty) - (oy + -oy), (tz + 0.0) - (oz + 0.0))
+        (ix, iy, iz), (cx, cy, cz) = env.obj_init_pos.tolist(), env.init_tcp.tolist()
+        xz_margin = np.float64(norm3((ix + 0.0) - (cx + 0.0), (iy + -iy) - (cy + -cy), (iz + 0.0) - (cz + 0.0))) - 0.005
+        caging = hamacher(y_caging, tolerance_(xz, (0, 0.005), xz_margin))
+        gripping = min(max(0, grip), 1) if caging > 0.97 else 0.0
+        grasp = (hamacher(caging, gripping) + caging) / 2
+        to_obj = norm3(ox - tx, oy - ty, oz - tz)
+        reward = hamacher(grasp, place)
+        if to_obj < 0.02 and (opened > 0) and (height - 0.01 > env.obj_init_pos[2]):
+            reward += 1.0 + 5.0 * place
+        if to_target < 0.05:
+            reward = 10.0
+        lifted = float(env.touching_main_object and (opened > 0) and (height - 0.02 > env.obj_init_pos[2]))
+        rewards.append(reward)
+        infos.append(_info(float(to_target <= 0.07), float(to_obj <= 0.03), lifted, grasp, place, to_target, reward))
+    return rewards, infos
+
+
+def tolerance_(x: Any, bounds: tuple[Any, Any], margin: Any) -> Any:
+    """metaworld's ``tolerance`` of one number with the long-tail sigmoid (its exact equivalent)."""
+    return replacements()["reward_utils"].tolerance(x, bounds=bounds, margin=margin, sigmoid="long_tail")
+
+
+def _rect_prism(curr: Sequence[float], zero: Sequence[float], one: Sequence[float]) -> Any:
+    """``reward_utils.rect_prism_tolerance`` on Python floats, its result's type numpy's."""
+
+    def in_range(a: float, b: float, c: float) -> float:
+        return float(b <= a <= c) if c >= b else float(c <= a <= b)
+
+    if not (in_range(curr[0], zero[0], one[0]) and in_range(curr[1], zero[1], one[1]) and in_range(curr[2], zero[2], one[2])):
+        return 1.0
+    diff = [o - z for o, z in zip(one, zero)]
+    if 0.0 in diff:
+        raise _PerCopy  # numpy divides by zero where Python raises
+    scales = [(c - z) / d for c, z, d in zip(curr, zero, diff)]
+    return np.float64(scales[0] * scales[1] * scales[2])
+
+
+_PEG_BOXES = tuple(f"{corner}_corner_collision_box_{k}" for k in (1, 2) for corner in ("bottom_right", "top_left"))
+
+
+def _peg_insert_side(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tuple[list[Any], list[dict[str, Any]]]:
+    target = _targets(envs)
+    if any(env.obj_init_pos is None for env in envs):
+        raise _PerCopy
+    obj = obs[:, 4:7]
+    views = [env._fast_views for env in envs]
+    head = np.array([v.site_xpos_row("pegHead") for v in views])
+    scale = np.array([1.0, 2.0, 2.0])
+    radius = np.array([env.TARGET_RADIUS for env in envs])
+    obj_to_target = row_norms((head - target) * scale).tolist()
+    in_place = tolerances(
+        obj_to_target, (0, radius), row_norms((_rows(envs, "peg_head_pos_init") - target) * scale), "long_tail"
+    )
+    grasped = _caging(envs, actions, obj, obj_radius=0.0075, pad_success_thresh=0.03, xz_thresh=0.005, high_density=True)
+    hamacher = _hamacher()
+    rewards, infos = [], []
+    columns = zip(envs, views, row_norms(obj - _tcp(envs)).tolist(), obs[:, 3], obj[:, 2], head.tolist())
+    for (env, v, to_obj, opened, height, curr), to_target, place, grasp in zip(columns, obj_to_target, in_place, grasped):
+        brc1, tlc1, brc2, tlc2 = (v.site_xpos_row(site).tolist() for site in _PEG_BOXES)
+        boxes = hamacher(_rect_prism(curr, brc2, tlc2), _rect_prism(curr, brc1, tlc1))
+        place = hamacher(place, boxes)
+        lifted = height - 0.01 > env.obj_init_pos[2]
+        if to_obj < 0.08 and (opened > 0) and lifted:
+            grasp = 1.0
+        reward = hamacher(grasp, place)
+        if to_obj < 0.08 and (opened > 0) and lifted:
+            reward += 1.0 + 5 * place
+        if to_target <= 0.07:
+            reward = 10.0
+        grasp_success = float(to_obj < 0.02 and (opened > 0) and (height - 0.01 > env.obj_init_pos[2]))
+        rewards.append(reward)
+        infos.append(_info(float(to_target <= 0.07), float(to_obj <= 0.03), grasp_success, grasp, place, to_target, reward))
+    return rewards, infos
+
+
 def _window(site: str, init_x: str, sigmoid: str) -> BatchedReward:
     """window-open's and window-close's reward: they differ in the handle's site, the attribute
     the handle's first x is read from, and the reach term's sigmoid."""
@@ -311,6 +405,8 @@ REWARDS: dict[str, BatchedReward] = {
     "SawyerDrawerCloseEnvV3": _drawer_close,
     "SawyerButtonPressTopdownEnvV3": _button_press_topdown,
     "SawyerPushEnvV3": _push,
+    "SawyerPickPlaceEnvV3": _pick_place,
+    "SawyerPegInsertionSideEnvV3": _peg_insert_side,
     "SawyerDoorEnvV3": _door_open,
     "SawyerWindowOpenEnvV3": _window("handleOpenStart", "obj_init_pos", "long_tail"),
     "SawyerWindowCloseEnvV3": _window("handleCloseStart", "window_handle_pos_init", "gaussian"),
