@@ -120,6 +120,25 @@ def test_batched_reward_leaves_what_it_does_not_cover_to_each_copy():
         _assert_same_step(ref.step(actions), fast.step(actions), f"v1, step {t}")
 
 
+@needs_metaworld
+def test_where_dot_does_not_sum_in_order_norms_go_through_it(monkeypatch):
+    """On a BLAS whose dot fuses or reorders, the observations' norms go through dot and the
+    rewards are each copy's own: still metaworld's results."""
+    from sb3_erp.envs import metaworld_batched, metaworld_rewards
+
+    monkeypatch.setattr(metaworld_batched, "dot_sums_in_order", lambda: False)
+    monkeypatch.setattr(metaworld_rewards, "dot_sums_in_order", lambda: False)
+    rows = np.random.default_rng(2).normal(size=(100, 3))
+    np.testing.assert_array_equal(metaworld_batched.row_norms(rows), [np.linalg.norm(row) for row in rows])
+    name = "drawer-open-v3"
+    ref = mw.make_metaworld_tasks([name], n_envs=2, seed=8, fast=False)[0]
+    fast = mw.make_metaworld_tasks([name], n_envs=2, seed=8)[0]
+    assert fast._copies_step.reward is None
+    np.testing.assert_array_equal(fast.reset(), ref.reset())
+    for t, actions in enumerate(np.random.default_rng(8).uniform(-1, 1, (200, 2, 4)).astype(np.float32)):
+        _assert_same_step(ref.step(actions), fast.step(actions), f"step {t}")
+
+
 def _expert_actions(name: str, n: int, rng: np.random.Generator):
     """Metaworld's scripted policy, noised, sometimes replaced by actions out of bounds: episodes
     that grasp, succeed and fail."""

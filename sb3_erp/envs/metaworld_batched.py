@@ -8,8 +8,9 @@ each copy's reward code (or a task's batched reward, :mod:`sb3_erp.envs.metaworl
 the rest.
 
 Where the bits could depend on the machine it checks, once, rather than assumes: the norm of a
-3-vector is ``sqrt(x.dot(x))`` in metaworld, and numpy's dot of three numbers is summed in
-order on the BLAS builds seen so far; if this one sums otherwise the rows go through ``dot``.
+vector is ``sqrt(x.dot(x))`` in metaworld, and numpy's dot of two or three numbers is summed in
+order on the BLAS builds seen so far; if this one sums otherwise the observations' rows go
+through ``dot`` and the rewards are each copy's own.
 """
 
 from __future__ import annotations
@@ -35,9 +36,15 @@ ObjectRows = Callable[[Sequence[Any], np.ndarray], None]
 
 
 @functools.cache
-def _dot_sums_in_order() -> bool:
+def dot_sums_in_order() -> bool:
+    """Whether numpy's dot of two or three float64 numbers is their products summed in order
+    (no fused multiply-add), as on every BLAS build seen so far."""
     rows = np.random.default_rng(0).normal(size=(512, 3)) * np.random.default_rng(1).uniform(0, 3, (512, 1))
-    return all(row.dot(row) == (row[0] * row[0] + row[1] * row[1]) + row[2] * row[2] for row in rows)
+    return all(
+        row.dot(row) == (row[0] * row[0] + row[1] * row[1]) + row[2] * row[2]
+        and row[:2].dot(row[:2]) == row[0] * row[0] + row[1] * row[1]
+        for row in rows
+    )
 
 
 def row_norms(rows: np.ndarray) -> np.ndarray:
@@ -45,7 +52,7 @@ def row_norms(rows: np.ndarray) -> np.ndarray:
 
     :param rows: the vectors, one per row.
     """
-    if _dot_sums_in_order():
+    if dot_sums_in_order():
         x, y, z = rows[:, 0], rows[:, 1], rows[:, 2]
         return np.sqrt(x * x + y * y + z * z)
     return np.array([math.sqrt(row.dot(row)) for row in rows])
@@ -58,7 +65,7 @@ def norm3(x: float, y: float, z: float) -> float:
     :param y: second component.
     :param z: third component.
     """
-    if _dot_sums_in_order():
+    if dot_sums_in_order():
         return math.sqrt(x * x + y * y + z * z)
     vector = np.array((x, y, z))
     return math.sqrt(vector.dot(vector))

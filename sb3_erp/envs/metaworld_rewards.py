@@ -1,14 +1,16 @@
-"""Batched rewards (reward function v2) and object positions of Meta-World's lightest tasks.
+"""Batched rewards (reward function v2) and object rows of the MT10 tasks.
 
-On these tasks the physics is cheap, so the reward's dozen numpy calls on 3-vectors are what a
-copy-step spends beyond it. Here each task's ``compute_reward`` and ``evaluate_state`` (and its
-``_get_pos_objects`` / ``_get_quat_objects``) run over all copies at once: the vector arithmetic
-as arrays, with the same elementwise operations in the same order; what decides a value's type
-(a Python float, a numpy float64, a float32 from the action, the int 0 of
-``hamacher_product``) per copy, through metaworld's own scalar code. Every reward and info entry
-equals metaworld's, value and type (the equality tests compare both). Anything these functions
-are not written for (a copy without a goal, a negative margin metaworld raises on) goes to each
-copy's own ``evaluate_state``.
+Once the step's Python is gone, a task's reward (a dozen numpy calls on 3-vectors and numbers)
+is most of what a copy-step spends beyond its physics. Here each task's ``compute_reward`` and
+``evaluate_state`` (and its ``_get_pos_objects`` / ``_get_quat_objects``) run for all copies at
+once: the 3-vector arithmetic on ``(n, 3)`` arrays, with the same elementwise operations in the
+same order; the scalar chains value by value on Python floats through the exact scalar
+equivalents of :mod:`sb3_erp.envs.metaworld_equivalents` (for eight copies a loop of float
+operations costs a fraction of the numpy calls that would batch it); and every value's type as
+metaworld's (a Python float, a numpy float64, the float32 gripper term, the int 0 of
+``hamacher_product``). Every reward and info entry equals metaworld's, value and type (the
+equality tests compare both). What these functions are not written for (a copy without a goal,
+a division by zero numpy would pass) goes to each copy's own ``evaluate_state``.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_erp.envs.metaworld_batched import BatchedReward, ObjectRows, norm3, row_norms
+from sb3_erp.envs.metaworld_batched import BatchedReward, ObjectRows, dot_sums_in_order, norm3, row_norms
 from sb3_erp.envs.metaworld_equivalents import replacements
 
 
@@ -436,8 +438,8 @@ def batched_reward(env: Any) -> BatchedReward | None:
 
     :param env: one copy, a :func:`~sb3_erp.envs.metaworld_fast.fast_class` env.
     """
-    if getattr(env, "reward_function_version", None) != "v2":
-        return None
+    if getattr(env, "reward_function_version", None) != "v2" or not dot_sums_in_order():
+        return None  # the norms below sum products in order
     reward = REWARDS.get(_task_class(env) or "")
     if reward is None:
         return None
