@@ -270,14 +270,14 @@ def _pick_place(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tu
         # SawyerPickPlaceEnvV3._gripper_caging_reward, on Python floats
         left_y, right_y = (float(env._fast_views.xpos[pad, 1]) for pad in env._fast_views.pad_bodies)
         init_left, init_right = float(env.init_left_pad[1]), float(env.init_right_pad[1])
-        right = tolerance_(oy - right_y, (0.015, 0.05), abs(abs(oy - init_right) - 0.05))
-        left = tolerance_(left_y - oy, (0.015, 0.05), abs(abs(oy - init_left) - 0.05))
+        right = _long_tail(oy - right_y, (0.015, 0.05), abs(abs(oy - init_right) - 0.05))
+        left = _long_tail(left_y - oy, (0.015, 0.05), abs(abs(oy - init_left) - 0.05))
         y_caging = hamacher(left, right)
         # norms of the (x, 0, z) vectors metaworld builds by adding (0, -y, 0)
         xz = norm3((tx + 0.0) - (ox + 0.0), (ty + -ty) - (oy + -oy), (tz + 0.0) - (oz + 0.0))
         (ix, iy, iz), (cx, cy, cz) = env.obj_init_pos.tolist(), env.init_tcp.tolist()
         xz_margin = np.float64(norm3((ix + 0.0) - (cx + 0.0), (iy + -iy) - (cy + -cy), (iz + 0.0) - (cz + 0.0))) - 0.005
-        caging = hamacher(y_caging, tolerance_(xz, (0, 0.005), xz_margin))
+        caging = hamacher(y_caging, _long_tail(xz, (0, 0.005), xz_margin))
         gripping = min(max(0, grip), 1) if caging > 0.97 else 0.0
         grasp = (hamacher(caging, gripping) + caging) / 2
         to_obj = norm3(ox - tx, oy - ty, oz - tz)
@@ -292,7 +292,7 @@ def _pick_place(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tu
     return rewards, infos
 
 
-def tolerance_(x: Any, bounds: tuple[Any, Any], margin: Any) -> Any:
+def _long_tail(x: Any, bounds: tuple[Any, Any], margin: Any) -> Any:
     """metaworld's ``tolerance`` of one number with the long-tail sigmoid (its exact equivalent)."""
     return replacements()["reward_utils"].tolerance(x, bounds=bounds, margin=margin, sigmoid="long_tail")
 
