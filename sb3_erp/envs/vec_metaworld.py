@@ -7,9 +7,11 @@ unwrapped env, whose class it swaps for :func:`~sb3_erp.envs.metaworld_fast.fast
 :class:`~sb3_erp.envs.vec_batched.BatchedVecEnv`): ``RandomTaskSelectWrapper``'s goal draw at
 every reset (from the env's own generator), ``TimeLimit``'s truncation, SB3's ``Monitor`` and
 ``DummyVecEnv``, and :class:`~sb3_erp.envs.metaworld.MetaWorldTask`'s seeding and
-``is_success``. Seed for seed and action for action, observations, rewards, dones and infos are
-those of :func:`~sb3_erp.envs.metaworld.make_metaworld_tasks` on metaworld's own envs (the
-equality tests compare them bit for bit).
+``is_success``. The copies step together (:class:`~sb3_erp.envs.metaworld_batched.CopiesStep`:
+the physics copy by copy, the observations of all copies as one array, on MT10 the rewards too,
+:mod:`~sb3_erp.envs.metaworld_rewards`). Seed for seed and action for action, observations,
+rewards, dones and infos are those of :func:`~sb3_erp.envs.metaworld.make_metaworld_tasks` on
+metaworld's own envs (the equality tests compare them bit for bit).
 
 Its state (:meth:`get_state`) holds each copy's physics, the model fields metaworld moves at a
 reset (goal sites, object bodies) and the env's Python attributes, so a resumed run continues
