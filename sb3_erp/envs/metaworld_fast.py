@@ -136,8 +136,6 @@ class _Views:
         self.hand_xpos = self.xpos[self.hand]
         self.claw_xpos = (self.xpos[self.claws[0]], self.xpos[self.claws[1]])
         self.finger_xpos = (self.site_xpos[self.fingers[0]], self.site_xpos[self.fingers[1]])
-        self.body_rows: dict[str, np.ndarray] = {}
-        self.site_rows: dict[str, np.ndarray] = {}
         self.field_rows: dict[tuple[str, str], np.ndarray] = {}
 
     def id(self, kind: mujoco.mjtObj, name: str) -> int:
@@ -149,13 +147,6 @@ class _Views:
                 raise KeyError(f"Invalid name '{name}'.")  # the accessors' error
             self.ids[key] = found
         return found
-
-    def body_xpos(self, name: str) -> np.ndarray:
-        """The live row of ``xpos`` of body ``name``."""
-        row = self.body_rows.get(name)
-        if row is None:
-            row = self.body_rows[name] = self.xpos[self.id(mujoco.mjtObj.mjOBJ_BODY, name)]
-        return row
 
     def row(self, field: str, name: str) -> np.ndarray:
         """The live row of ``MjData`` field ``field`` of the object ``name``: a geom's for a
@@ -170,13 +161,6 @@ class _Views:
     def joint_qpos(self, name: str) -> int:
         """The address in ``qpos`` of joint ``name``'s (first) coordinate."""
         return int(self.model.jnt_qposadr[self.id(mujoco.mjtObj.mjOBJ_JOINT, name)])
-
-    def site_xpos_row(self, name: str) -> np.ndarray:
-        """The live row of ``site_xpos`` of site ``name``."""
-        row = self.site_rows.get(name)
-        if row is None:
-            row = self.site_rows[name] = self.site_xpos[self.id(mujoco.mjtObj.mjOBJ_SITE, name)]
-        return row
 
 
 class _FastSawyer:
@@ -197,7 +181,7 @@ class _FastSawyer:
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def get_body_com(self, body_name: str) -> np.ndarray:
-        return self._fast_views.body_xpos(body_name)
+        return self._fast_views.row("xpos", body_name)
 
     def get_endeff_pos(self) -> np.ndarray:
         return self._fast_views.hand_xpos
@@ -208,12 +192,12 @@ class _FastSawyer:
         return (right + left) / 2.0
 
     def _get_site_pos(self, site_name: str) -> np.ndarray:
-        return self._fast_views.site_xpos_row(site_name).copy()
+        return self._fast_views.row("site_xpos", site_name).copy()
 
     def _set_pos_site(self, name: str, pos: np.ndarray) -> None:
         assert isinstance(pos, np.ndarray)
         assert pos.ndim == 1
-        self._fast_views.site_xpos_row(name)[:] = pos[:3]
+        self._fast_views.row("site_xpos", name)[:] = pos[:3]
 
     def touching_object(self, object_geom_id: int) -> bool:
         # metaworld's test on every contact, over the contacts' geom pairs as Python ints (a

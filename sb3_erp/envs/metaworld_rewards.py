@@ -321,7 +321,7 @@ def _peg_insert_side(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) 
         raise _PerCopy
     obj = obs[:, 4:7]
     views = [env._fast_views for env in envs]
-    head = np.array([v.site_xpos_row("pegHead") for v in views])
+    head = np.array([v.row("site_xpos", "pegHead") for v in views])
     scale = np.array([1.0, 2.0, 2.0])
     radius = np.array([env.TARGET_RADIUS for env in envs])
     obj_to_target = row_norms((head - target) * scale).tolist()
@@ -333,7 +333,7 @@ def _peg_insert_side(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) 
     rewards, infos = [], []
     columns = zip(envs, views, row_norms(obj - _tcp(envs)).tolist(), obs[:, 3], obj[:, 2], head.tolist())
     for (env, v, to_obj, opened, height, curr), to_target, place, grasp in zip(columns, obj_to_target, in_place, grasped):
-        brc1, tlc1, brc2, tlc2 = (v.site_xpos_row(site).tolist() for site in _PEG_BOXES)
+        brc1, tlc1, brc2, tlc2 = (v.row("site_xpos", site).tolist() for site in _PEG_BOXES)
         boxes = hamacher(_rect_prism(curr, brc2, tlc2), _rect_prism(curr, brc1, tlc1))
         place = hamacher(place, boxes)
         lifted = height - 0.01 > env.obj_init_pos[2]
@@ -355,7 +355,7 @@ def _window(site: str, init_x: str, sigmoid: str) -> BatchedReward:
     the handle's first x is read from, and the reach term's sigmoid."""
 
     def reward(envs: Sequence[Any], obs: np.ndarray, actions: np.ndarray) -> tuple[list[Any], list[dict[str, Any]]]:
-        obj = np.array([env._fast_views.site_xpos_row(site) for env in envs])
+        obj = np.array([env._fast_views.row("site_xpos", site) for env in envs])
         target = _targets(envs)
         radius = np.array([env.TARGET_RADIUS for env in envs])
         # norm of a number: sqrt(x.dot(x)) of its one-element array
