@@ -94,18 +94,8 @@ class CopiesStep:
         """
         envs = self.envs
         for env, grip in zip(envs, actions[:, -1]):
-            # SawyerXYZEnv.step after set_xyz_action, as _FastSawyer._step_moved runs it.
-            if env.curr_path_length >= env.max_path_length:
-                raise ValueError("You must reset the env manually once truncate==True")
-            model, data = env.model, env.data
-            ctrl = env._fast_views.ctrl
-            ctrl[0] = grip
-            ctrl[1] = -grip
-            mujoco.mj_step(model, data, nstep=env.frame_skip)
-            if env._reads_body_forces:
-                mujoco.mj_rnePostConstraint(model, data)
-            env.curr_path_length += 1
-            mujoco.mj_forward(model, data)
+            env._simulate(grip)
+            mujoco.mj_forward(env.model, env.data)
         obs = self._observations()
         if self.reward is not None:
             values, infos = self.reward(envs, obs, actions)

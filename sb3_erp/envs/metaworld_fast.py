@@ -353,6 +353,23 @@ class _FastSawyer:
         self.set_xyz_action(action[:3])
         return self._step_moved(action)
 
+    def _simulate(self, grip: Any) -> None:
+        """SawyerXYZEnv.step's simulation once the mocap has moved: gymnasium's do_simulation
+        inlined, the gripper driven by ``grip`` (the action's last entry), the path length counted.
+
+        :param grip: the gripper's command.
+        """
+        if self.curr_path_length >= self.max_path_length:  # type: ignore[attr-defined]
+            raise ValueError("You must reset the env manually once truncate==True")
+        model, data = self.model, self.data  # type: ignore[attr-defined]
+        ctrl = self._fast_views.ctrl
+        ctrl[0] = grip
+        ctrl[1] = -grip
+        mujoco.mj_step(model, data, nstep=self.frame_skip)  # type: ignore[attr-defined]
+        if self._reads_body_forces:
+            mujoco.mj_rnePostConstraint(model, data)
+        self.curr_path_length += 1  # type: ignore[attr-defined]
+
     def _step_moved(self, action: np.ndarray, copy_obs: bool = True) -> tuple[np.ndarray, Any, bool, bool, dict[str, Any]]:
         """The rest of ``step`` once the mocap has moved (``set_xyz_action``): SawyerXYZEnv.step
         with gymnasium's do_simulation inlined. Left out unless the task reads its results:
@@ -363,23 +380,14 @@ class _FastSawyer:
         :param copy_obs: return a copy of the observation, as metaworld does; without, the array
             the env also keeps as its last stable observation, for a caller that copies it at once.
         """
-        if self.curr_path_length >= self.max_path_length:  # type: ignore[attr-defined]
-            raise ValueError("You must reset the env manually once truncate==True")
-        model, data = self.model, self.data  # type: ignore[attr-defined]
-        ctrl = self._fast_views.ctrl
-        ctrl[0] = action[-1]
-        ctrl[1] = -action[-1]
-        mujoco.mj_step(model, data, nstep=self.frame_skip)  # type: ignore[attr-defined]
-        if self._reads_body_forces:
-            mujoco.mj_rnePostConstraint(model, data)
-        self.curr_path_length += 1  # type: ignore[attr-defined]
+        self._simulate(action[-1])
         if self._did_see_sim_exception:  # type: ignore[attr-defined]
             # Only here do the goal sites written into site_xpos survive: mj_forward below
             # recomputes every site's position from the model.
             for site in self._target_site_config:  # type: ignore[attr-defined]
                 self._set_pos_site(*site)
             return self._last_stable_obs, 0.0, False, False, dict(_UNSTABLE_INFO)  # type: ignore[attr-defined]
-        mujoco.mj_forward(model, data)
+        mujoco.mj_forward(self.model, self.data)  # type: ignore[attr-defined]
         space = self.sawyer_observation_space  # type: ignore[attr-defined]
         obs = clip_ufunc(self._get_obs(), space.low, space.high)
         self._last_stable_obs = obs
