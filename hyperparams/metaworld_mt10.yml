@@ -72,3 +72,78 @@ erp-bpnn:
   task_selection: erp
   jumpstart_iterations: 5
   eval_every: 10
+
+# TOPPO's vanilla MT-PPO, value by value (NAIVlab/TOPPO, NeurIPS 2026: README's MT10 table, 85.2 +- 6.5
+# over 10 seeds; experiments/metaworld_ppo/configs/ppo_mt10_vanilla_rfv2.yaml, mtrl/algos/multitask_ppo.py):
+#   network.actor/critic [400, 400, 400], activation relu  -> net_arch [400, 400, 400], nn.ReLU (separate
+#     actor and critic, as SB3 builds a list net_arch);
+#   env.num_envs 10, training.step_per_collect 100,000     -> 10 copies x 1,000 steps of each task (the same
+#     10,000 steps a task and collect; TOPPO: one env per task, 10,000 steps each);
+#   repeat_per_collect 16, batch_size 3125                 -> n_epochs 16, batch_size 3125 (the base's);
+#   minibatch_sampling stratified                          -> minibatch_sampling: stratified (31 minibatches
+#     an epoch, each 312-313 rows of every task);
+#   learning_rate 3e-4, gamma 0.99, max_grad_norm 1.0, gae_lambda 0.97, clip_range 0.2, ent_coef 0.005
+#                                                          -> the base's values;
+#   value_clip true (Tianshou: the larger of the clipped and unclipped errors, clipped at eps_clip 0.2)
+#                                                          -> clip_range_vf 0.2, value_clip_loss: max;
+#   vf_coef 0.001                                          -> vf_coef 0.001;
+#   advantage_normalization true (per task within each minibatch, multitask_ppo.py)
+#                                                          -> normalize_advantage, advantage_normalization: task;
+#   recompute_advantage true                               -> recompute_advantages: true;
+#   reward_normalization_method null, use_popart false, ln_critic false -> normalize: false, no PopArt/LN;
+#   env: use_one_hot, max_episode_steps 500, terminate_on_success false, v2 reward -> our MT10 envs' settings;
+#   training.epoch 100 x step_per_epoch 200,000 = 2e7     -> n_timesteps 2e7.
+# What remains different: Tianshou's actor squashes its mean with tanh and clamps the per-task log-std to
+# [-20, 2] (SB3: an unsquashed mean, actions clipped to the box, one free log-std per action of the task's
+# head); SB3's orthogonal initialisation (Tianshou's MLP keeps torch's default); Meta-World 3.0.0 there,
+# metaworld 3.1 here (same v3 tasks and v2 reward); TOPPO evaluates one episode per each of the 50 goals,
+# Meta-World's evaluation here draws 50 episodes per task; GPU float32 there, CPU here.
+mtppo-vanilla: &vanilla
+  <<: *base
+  policy_kwargs: "dict(net_arch=[400, 400, 400], activation_fn=nn.ReLU)"
+  vf_coef: 0.001
+  normalize_advantage: true
+  advantage_normalization: task
+  clip_range_vf: 0.2
+  value_clip_loss: max
+  recompute_advantages: true
+  minibatch_sampling: stratified
+# TOPPO's critic conditioning that applies to one shared network without per-task gradient surgery:
+# a LayerNorm critic (ln_critic) and per-task PopArt (use_popart, Welford statistics, min std 0.01).
+mtppo-vanilla-lnc-popart: &lnc_popart
+  <<: *vanilla
+  policy_kwargs: "dict(net_arch=[400, 400, 400], activation_fn=nn.ReLU, critic_layer_norm=True, popart=True)"
+
+# Pilots (5M steps, docs/METAWORLD.md "Pilots"): which difference carries the gap.
+pilot-vanilla:
+  <<: *vanilla
+  n_timesteps: 5000000
+pilot-lnc-popart:
+  <<: *lnc_popart
+  n_timesteps: 5000000
+pilot-weights:               # the network and the loss weights only: SB3's update otherwise
+  <<: *base
+  policy_kwargs: "dict(net_arch=[400, 400, 400], activation_fn=nn.ReLU)"
+  vf_coef: 0.001
+  normalize_advantage: true
+  n_timesteps: 5000000
+pilot-no-value-clip:
+  <<: *vanilla
+  clip_range_vf: null
+  n_timesteps: 5000000
+pilot-no-recompute:
+  <<: *vanilla
+  recompute_advantages: false
+  n_timesteps: 5000000
+pilot-mixed:
+  <<: *vanilla
+  minibatch_sampling: mixed
+  n_timesteps: 5000000
+pilot-adv-minibatch:
+  <<: *vanilla
+  advantage_normalization: minibatch
+  n_timesteps: 5000000
+pilot-vanilla-64:
+  <<: *vanilla
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
+  n_timesteps: 5000000

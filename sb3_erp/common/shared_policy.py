@@ -16,6 +16,19 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_erp.common.policies import check_action_space, head_size
+from sb3_erp.common.popart import PopArt
+
+
+def _layer_norm_mlp(mlp: nn.Sequential, activation_fn: type[nn.Module]) -> nn.Sequential:
+    """``mlp`` (SB3's ``Linear``-activation pairs) with a ``LayerNorm`` before each activation and
+    no bias on the ``Linear`` layers (the norm's own shift replaces it)."""
+    layers: list[nn.Module] = []
+    for module in mlp:
+        if isinstance(module, nn.Linear):
+            layers += [nn.Linear(module.in_features, module.out_features, bias=False), nn.LayerNorm(module.out_features)]
+        else:
+            layers.append(activation_fn())
+    return nn.Sequential(*layers)
 
 
 class SharedMlpPolicy(ActorCriticPolicy):
@@ -39,6 +52,13 @@ class SharedMlpPolicy(ActorCriticPolicy):
     :param log_std_init: initial log standard deviation of every Gaussian head.
     :param action_spaces: one action space per task.
     :param task: the task active at construction.
+    :param critic_layer_norm: a ``LayerNorm`` between each hidden ``Linear`` of the critic and
+        its activation (those ``Linear`` without bias, which the norm would cancel), TOPPO's
+        critic: one task's large returns then cannot push the shared hidden units' scale.
+    :param popart: per-task value normalisation (:class:`~sb3_erp.common.popart.PopArt`): the
+        value head's output goes through a per-task affine layer whose returns' statistics the
+        update keeps, and the value loss is taken in the normalised space.
+    :param popart_min_std: PopArt's smallest standard deviation.
     :param kwargs: any other argument of SB3's ``ActorCriticPolicy`` (gSDE is not supported).
     """
 
@@ -56,8 +76,14 @@ class SharedMlpPolicy(ActorCriticPolicy):
         log_std_init: float = 0.0,
         action_spaces: Sequence[spaces.Space] | None = None,
         task: int = 0,
+        critic_layer_norm: bool = False,
+        popart: bool = False,
+        popart_min_std: float = 1e-2,
         **kwargs: Any,
     ) -> None:
+        self.critic_layer_norm = bool(critic_layer_norm)
+        self.use_popart = bool(popart)
+        self.popart_min_std = float(popart_min_std)
         if kwargs.get("use_sde"):
             raise NotImplementedError("SharedMlpPolicy does not support gSDE (use_sde=True)")
         action_spaces = [action_space] if action_spaces is None else list(action_spaces)
@@ -98,6 +124,10 @@ class SharedMlpPolicy(ActorCriticPolicy):
 
     def _build(self, lr_schedule: Schedule) -> None:
         self._build_mlp_extractor()
+        if self.critic_layer_norm:
+            self.mlp_extractor.value_net = _layer_norm_mlp(self.mlp_extractor.value_net, self.activation_fn)
+        #: Per-task value normalisation (``popart=True``), else ``None``.
+        self.popart: PopArt | None = PopArt(len(self.action_spaces), self.popart_min_std) if self.use_popart else None
         latent_pi = self.mlp_extractor.latent_dim_pi
         self.action_nets = nn.ModuleList(nn.Linear(latent_pi, head_size(s)) for s in self.head_spaces)
         self.log_stds = nn.ParameterList(
@@ -115,7 +145,13 @@ class SharedMlpPolicy(ActorCriticPolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(action_spaces=self.action_spaces, task=self.active_task)
+        data.update(
+            action_spaces=self.action_spaces,
+            task=self.active_task,
+            critic_layer_norm=self.critic_layer_norm,
+            popart=self.use_popart,
+            popart_min_std=self.popart_min_std,
+        )
         return data
 
     def set_task(self, task: int) -> None:
@@ -153,6 +189,17 @@ class SharedMlpPolicy(ActorCriticPolicy):
         """Each sample's task, from the one-hot id in the last ``n_tasks`` inputs."""
         return obs[:, -self.n_tasks :].argmax(dim=1)
 
+    def _task_values(self, values: th.Tensor, obs: th.Tensor) -> th.Tensor:
+        """The critic's output as each sample's value (through PopArt's per-task layer, if any)."""
+        return values if self.popart is None else self.popart(values, self.tasks_of(obs))
+
+    def forward(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        actions, values, log_prob = super().forward(obs, deterministic)
+        return actions, self._task_values(values, obs), log_prob
+
+    def predict_values(self, obs: PyTorchObs) -> th.Tensor:
+        return self._task_values(super().predict_values(obs), obs)  # type: ignore[arg-type]
+
     def evaluate_actions(self, obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
         features = self.extract_features(obs)
         if self.share_features_extractor:
@@ -160,7 +207,7 @@ class SharedMlpPolicy(ActorCriticPolicy):
         else:
             latent_pi = self.mlp_extractor.forward_actor(features[0])
             latent_vf = self.mlp_extractor.forward_critic(features[1])
-        values = self.value_net(latent_vf)
+        values = self._task_values(self.value_net(latent_vf), obs)  # type: ignore[arg-type]
         heads = th.as_tensor(self.head_of_task, device=obs.device)[self.tasks_of(obs)]  # type: ignore[union-attr]
         actions = actions.reshape(len(latent_pi), -1)
         log_prob = th.zeros(len(latent_pi), device=latent_pi.device)

@@ -62,6 +62,14 @@ class TrainConfig:
     vf_coef: float = field(default=0.5, metadata={"model": True})
     max_grad_norm: float = field(default=0.5, metadata={"model": True})
     normalize_advantage: bool = field(default=True, metadata={"model": True})
+    #: SB3's value clipping (``null``: none); the options below are ``MultiTaskPPO``'s
+    #: (docs/METAWORLD.md, "PPO options"): ``sb3`` | ``max``, ``minibatch`` | ``task``,
+    #: recompute GAE every epoch, ``mixed`` | ``stratified``.
+    clip_range_vf: float | None = field(default=None, metadata={"model": True})
+    value_clip_loss: str = field(default="sb3", metadata={"model": True})
+    advantage_normalization: str = field(default="minibatch", metadata={"model": True})
+    recompute_advantages: bool = field(default=False, metadata={"model": True})
+    minibatch_sampling: str = field(default="mixed", metadata={"model": True})
     jumpstart_iterations: int = field(default=20, metadata={"model": True})
     task_selection: str = "erp"
     window: int = 5
@@ -202,6 +210,7 @@ def validate(raw: Any, where: str = "config") -> TrainConfig:
     require(0 <= config.gae_lambda <= 1, "gae_lambda", "must be in [0, 1]")
     require(_schedule_ok(config.learning_rate), "learning_rate", "must be > 0 or 'lin_<value>'")
     require(_schedule_ok(config.clip_range), "clip_range", "must be > 0 or 'lin_<value>'")
+    require(config.clip_range_vf is None or config.clip_range_vf > 0, "clip_range_vf", "must be > 0 or null")
     for key in ("ent_coef", "vf_coef"):
         require(getattr(config, key) >= 0, key, "must be >= 0")
     require(config.max_grad_norm > 0, "max_grad_norm", "must be > 0")
@@ -227,9 +236,12 @@ _CONFIG_KEY = {"returns": "erp_returns", "alpha": "teacher_alpha"}
 def _check_with_the_library(config: TrainConfig, where: str) -> None:
     """The checks ``MultiTaskPPO`` and the task selectors make when they are built, made here
     before anything is (the same functions, so each is written once), as :class:`ConfigError`."""
-    from sb3_erp.mt_ppo import settings, task_selection
+    from sb3_erp.mt_ppo import ppo_update, settings, task_selection
 
     checks = [
+        lambda: ppo_update.UpdateOptions(
+            config.value_clip_loss, config.advantage_normalization, config.recompute_advantages, config.minibatch_sampling
+        ),
         lambda: settings.resolve_jumpstart(config.jumpstart_iterations, config.policy == "SharedMlpPolicy"),
         lambda: settings.check_evaluation(config.eval_rollouts, config.eval_every),
         lambda: settings.check_batch_size(config.batch_size, config.n_steps, config.n_envs),

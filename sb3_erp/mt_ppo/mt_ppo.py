@@ -17,7 +17,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
-from sb3_erp.common.buffers import FastRolloutBuffer
+from sb3_erp.common.buffers import FastRolloutBuffer, record_truncations
 from sb3_erp.common.callbacks import (
     EpisodeProgressBarCallback,
     MultiTaskCallback,
@@ -42,6 +42,7 @@ from sb3_erp.mt_ppo.growth import TaskGrowth
 from sb3_erp.mt_ppo.inference import TaskInference
 from sb3_erp.mt_ppo.persistence import MultiTaskPersistence
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
+from sb3_erp.mt_ppo.ppo_update import TaskRollout, UpdateOptions, ppo_update
 from sb3_erp.mt_ppo.record import JUMPSTART, MAIN, IterationRecord, new_record
 from sb3_erp.mt_ppo.settings import check_batch_size, check_evaluation, resolve_jumpstart
 from sb3_erp.mt_ppo.shared import JointUpdate
@@ -152,6 +153,21 @@ class MultiTaskPPO(TaskGrowth, JointUpdate, TaskInference, MultiTaskPersistence)
     :param max_grad_norm: gradient clipping norm.
     :param normalize_advantage: advantages normalised per minibatch (SB3's default; Meta-World+'s
         MTPPO leaves them as they are).
+    :param clip_range_vf: SB3's value clipping: how far an update may move the critic's
+        prediction from the rollout's (``None``, SB3's default: no clipping). In units of the
+        returns: with unnormalised rewards a clip of 0.2 holds the critic nearly still.
+    :param value_clip_loss: with ``clip_range_vf``, SB3's loss on the clipped prediction
+        (``"sb3"``) or the larger of the clipped and unclipped squared errors (``"max"``: PPO2,
+        Tianshou, CleanRL, TOPPO). See :mod:`sb3_erp.mt_ppo.ppo_update`.
+    :param advantage_normalization: with ``normalize_advantage``, standardise each minibatch's
+        advantages as a whole (``"minibatch"``, SB3) or each task's samples apart (``"task"``,
+        TOPPO; the same for a policy that trains one task an update).
+    :param recompute_advantages: recompute GAE with the current critic before every epoch after
+        the first (Tianshou's ``recompute_advantage``); the value clipping's reference moves with it.
+    :param minibatch_sampling: ``"mixed"`` (SB3's random permutation) or ``"stratified"``
+        (every minibatch holds each task's share of the rollout, TOPPO; for MTPPO's joint update).
+        Any of these four away from SB3's setting runs :func:`~sb3_erp.mt_ppo.ppo_update.ppo_update`
+        (torch) for the update instead of SB3's or the fused one; rollouts stay fused where they were.
     :param policy_kwargs: keyword arguments of the policy (``action_spaces`` is filled in).
     :param seed: seed of python, numpy, torch, the task choice and env ``j`` of task ``k``
         (``seed + k * TASK_SEED_STRIDE + j``).
@@ -191,6 +207,11 @@ class MultiTaskPPO(TaskGrowth, JointUpdate, TaskInference, MultiTaskPersistence)
         vf_coef: float = 0.5,
         max_grad_norm: float = 0.5,
         normalize_advantage: bool = True,
+        clip_range_vf: float | Schedule | None = None,
+        value_clip_loss: str = "sb3",
+        advantage_normalization: str = "minibatch",
+        recompute_advantages: bool = False,
+        minibatch_sampling: str = "mixed",
         policy_kwargs: Mapping[str, Any] | None = None,
         seed: int | None = None,
         _init_setup_model: bool = True,
@@ -213,6 +234,8 @@ class MultiTaskPPO(TaskGrowth, JointUpdate, TaskInference, MultiTaskPersistence)
         self.eval_every = eval_every
         self.batched_evaluation = batched_evaluation
         self.fused = fused
+        #: How the PPO update differs from SB3's (:mod:`sb3_erp.mt_ppo.ppo_update`).
+        self.update_options = UpdateOptions(value_clip_loss, advantage_normalization, recompute_advantages, minibatch_sampling)
         self._fused = FusedPPOUpdate()
         self._fused_rollout = FusedRollout(self._fused)
         self._fused_checked = False
@@ -280,6 +303,7 @@ class MultiTaskPPO(TaskGrowth, JointUpdate, TaskInference, MultiTaskPersistence)
             vf_coef=vf_coef,
             max_grad_norm=max_grad_norm,
             normalize_advantage=normalize_advantage,
+            clip_range_vf=clip_range_vf,
             policy_kwargs=None if policy_kwargs is None else dict(policy_kwargs),
             seed=seed,
             _init_setup_model=_init_setup_model,
@@ -361,10 +385,27 @@ class MultiTaskPPO(TaskGrowth, JointUpdate, TaskInference, MultiTaskPersistence)
 
     def train(self) -> None:
         """One PPO update on the active task's rollout buffer (fused when possible, see ``fused``)."""
-        if self._use_fused() and not self.shared:
+        if self._needs_options_update():
+            self._options_update(
+                [TaskRollout(self._bound_task or 0, self.rollout_buffer, self._last_obs, self._last_episode_starts)]
+            )  # type: ignore[arg-type]
+        elif self._use_fused() and not self.shared:
             self._fused_train(self._fused.train, self.rollout_buffer, canonical=self.batched_evaluation)
         else:
             super().train()
+
+    def _needs_options_update(self) -> bool:
+        """Whether the update is :func:`~sb3_erp.mt_ppo.ppo_update.ppo_update`: an update option
+        away from SB3's, or a policy with PopArt (whose statistics SB3's update would not keep)."""
+        return not self.update_options.is_sb3 or getattr(self.policy, "popart", None) is not None
+
+    def _options_update(self, parts: list[TaskRollout]) -> None:
+        """:func:`~sb3_erp.mt_ppo.ppo_update.ppo_update` of ``parts`` (the update options are not SB3's)."""
+        if self.update_options.recompute_advantages and not all(hasattr(p.buffer, "truncations") for p in parts):
+            raise ValueError(
+                "recompute_advantages needs sb3_erp's FastRolloutBuffer (Box inputs, no rollout_buffer_class of your own)"
+            )
+        ppo_update(self, parts, self.update_options, self.n_tasks, joint=self.shared)
 
     def _fused_train(self, update: Callable[..., int], buffer: RolloutBuffer, **kwargs: Any) -> None:
         """``PPO.train``'s bookkeeping around a fused ``update`` of ``buffer``: the learning rate
@@ -535,6 +576,8 @@ class MultiTaskPPO(TaskGrowth, JointUpdate, TaskInference, MultiTaskPersistence)
     def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
         """SB3's episode and success buffers, and this iteration's finished episodes (the active task's)."""
         assert self.ep_info_buffer is not None and self.ep_success_buffer is not None
+        if self.update_options.recompute_advantages and dones is not None and hasattr(self.rollout_buffer, "truncations"):
+            record_truncations(self.rollout_buffer, infos, dones)
         self._record_episodes(
             self.ep_info_buffer, self.ep_success_buffer, self._iteration_episodes, self._iteration_successes, infos, dones
         )

@@ -13,6 +13,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.preprocessing import get_action_dim
 
 from sb3_erp.mt_ppo.fused.shared_update import FusedSharedUpdate
+from sb3_erp.mt_ppo.ppo_update import TaskRollout, UpdateOptions
 from sb3_erp.mt_ppo.record import MAIN, IterationRecord, new_record
 
 
@@ -22,6 +23,9 @@ class JointUpdate(PPO):
 
     _fused_shared: FusedSharedUpdate
     _fused_train: Callable[..., None]
+    _options_update: Callable[[list[TaskRollout]], None]
+    _needs_options_update: Callable[[], bool]
+    update_options: UpdateOptions
 
     def _run_shared_iteration(self, callback: BaseCallback) -> IterationRecord | None:
         """MTPPO's iteration: a rollout of every task, then one PPO update on all of them."""
@@ -42,6 +46,11 @@ class JointUpdate(PPO):
         The buffers are concatenated into one, actions padded to the widest task's (the policy
         reads each sample's own columns, routed by its one-hot task id), so minibatches mix tasks.
         """
+        if self._needs_options_update():
+            self._options_update(
+                [TaskRollout(k, s.rollout_buffer, s.last_obs, s.last_episode_starts) for k, s in enumerate(self._slots)]  # type: ignore[arg-type]
+            )
+            return
         buffers = [slot.rollout_buffer for slot in self._slots]
         width = max(get_action_dim(space) for space in self.task_action_spaces)
         rows = sum(b.buffer_size * b.n_envs for b in buffers)

@@ -62,6 +62,8 @@ def unsupported_reason(model: PPO) -> str | None:
     policy = model.policy
     if type(policy) is not SharedMlpPolicy:
         return f"policy {type(policy).__name__} is not SharedMlpPolicy itself"
+    if policy.critic_layer_norm or policy.popart is not None:
+        return "a LayerNorm critic or PopArt (the fused path has plain MLPs)"
     others = [str(s) for s in policy.head_spaces if not isinstance(s, (spaces.Box, spaces.Discrete))]
     if others:
         return f"heads for {others} (the fused update has Gaussian and categorical heads)"
