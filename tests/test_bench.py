@@ -42,6 +42,42 @@ def test_bench_counts_the_fused_arithmetic():
     )
 
 
+def test_bench_rates_the_torch_update_against_the_same_matmuls(tmp_path):
+    """An update off the fused path (its options) is counted at torch's products, forward and
+    backward, and timed against the same products alone; the budget's hours follow from the speed."""
+    import pytest
+    import yaml
+
+    config = tmp_path / "wide.yml"
+    entry = {
+        "envs": ["CartPole-v1", "Acrobot-v1"],
+        "n_envs": 2,
+        "n_steps": 64,
+        "batch_size": 64,
+        "n_epochs": 2,
+        "policy": "SharedMlpPolicy",
+        "policy_kwargs": "dict(net_arch=[32, 32], activation_fn=nn.ReLU)",
+        "n_timesteps": 256_000,
+        "recompute_advantages": True,
+        "jumpstart_iterations": 0,
+    }
+    config.write_text(yaml.safe_dump({"mtppo-wide": entry}))
+    result = bench("mtppo-wide", iterations=1, naive=False, config=config, warmup=0, threads=1)
+    # 2 epochs of 256 rows through two 3-layer nets (inputs 8: Acrobot's 6 and a one-hot of 2),
+    # forward and backward, at least (the critic's recomputation and the heads come on top).
+    macs = 8 * 32 + 32 * 32
+    assert result["update_gflop_per_iteration"] > 2 * 256 * 2 * 2 * macs * 2 / 1e9
+    gflop, seconds = result["update_gflop_per_iteration"], result["update_seconds_per_iteration"]
+    assert result["update_gflops"] == pytest.approx(gflop / seconds)
+    assert result["update_fraction_of_matmul"] == pytest.approx(
+        result["update_matmul_seconds_per_iteration"] / result["update_seconds_per_iteration"]
+    )
+    assert 0 < result["update_fraction_of_matmul"] and result["update_matmul_gflops"] > 0
+    # 1,000 iterations of 256 steps
+    assert result["budget_hours"] == pytest.approx(1000 * result["seconds_per_iteration"] / 3600)
+    assert result["threads"] == 1
+
+
 def test_scaling_sweep_writes_table_plot_and_document_and_resumes(tmp_path, monkeypatch):
     from sb3_erp.experiments import scaling
 

@@ -391,3 +391,28 @@ def test_unsupported_spaces_are_rejected_naming_the_task():
     dict_actions = make_vec_env(ToyEnv, n_envs=2, env_kwargs={"action_space": "dict"})
     with pytest.raises(TypeError, match=r"task 0 \(toy\): action space Dict"):
         MultiTaskPPO("BPNNPolicy", [dict_actions], task_names=["toy"], n_steps=50)
+
+
+def test_a_run_uses_the_threads_its_config_gives(tmp_path, monkeypatch):
+    import torch as th
+
+    from sb3_erp.experiments import run as run_module
+
+    seen = []
+    original = run_module.MultiTaskPPO.learn
+
+    def learn(self, *args, **kwargs):
+        seen.append(th.get_num_threads())
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(run_module.MultiTaskPPO, "learn", learn)
+    before = th.get_num_threads()
+    try:
+        for threads in (2, 1):
+            config = load_config(tiny_config(tmp_path, threads=threads, n_episodes=8), "erp-bpnn")
+            run_module.train(config, tmp_path / f"run{threads}")
+    finally:
+        th.set_num_threads(before)
+    assert seen == [2, 1]
+    with pytest.raises(ConfigError, match="threads must be at least 1"):
+        validate({"envs": ["CartPole-v1"], "n_timesteps": 100, "threads": 0})

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from threadpoolctl import threadpool_limits
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from sb3_erp.common.callbacks import MultiTaskCallback
 from sb3_erp.common.record import IterationRecord
@@ -164,6 +165,63 @@ def matmul_shapes(ours: _Ours, iterations: int = 1) -> Counter[tuple[tuple[int, 
     return Counter({k: v / iterations for k, v in shapes.items()})  # type: ignore[misc]
 
 
+class _TorchMatmuls(TorchDispatchMode):
+    """Counts the shapes of torch's matrix products (``mm``, ``addmm``, ``bmm``, forward and
+    backward) run under it: ``{(a.shape, b.shape): calls}``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.shapes: Counter[tuple[tuple[int, ...], tuple[int, ...]]] = Counter()
+
+    def __torch_dispatch__(self, func: Any, types: Any, args: Any = (), kwargs: Any = None) -> Any:
+        aten = th.ops.aten
+        if func in (aten.mm.default, aten.bmm.default):
+            self.shapes[(tuple(args[0].shape), tuple(args[1].shape))] += 1
+        elif func is aten.addmm.default:
+            self.shapes[(tuple(args[1].shape), tuple(args[2].shape))] += 1
+        return func(*args, **(kwargs or {}))
+
+
+def update_matmul_shapes(ours: _Ours) -> Counter[tuple[tuple[int, ...], tuple[int, ...]]]:
+    """The torch update's matrix products in one more (untimed) iteration of ``ours``."""
+    model = ours.model
+    names = [n for n in ("train", "_train_on_every_task") if n in vars(model)]
+    counter = _TorchMatmuls()
+    originals = {n: getattr(model, n) for n in names}
+
+    def counted(original: Any) -> Any:
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            with counter:
+                return original(*args, **kwargs)
+
+        return wrapper
+
+    for name in names:
+        setattr(model, name, counted(originals[name]))
+    try:
+        ours.run(1)
+    finally:
+        for name in names:
+            setattr(model, name, originals[name])
+    return counter.shapes
+
+
+def torch_matmul_seconds(shapes: Counter[tuple[tuple[int, ...], tuple[int, ...]]], repeats: int = 5) -> dict[str, float]:
+    """The arithmetic of ``shapes`` and the time torch's float32 ``matmul`` takes for it alone, on
+    the threads the bench runs with: each shape timed ``repeats`` times on random tensors."""
+    generator = th.Generator().manual_seed(0)
+    flops, seconds = 0.0, 0.0
+    for (a_shape, b_shape), calls in shapes.items():
+        a, b = th.randn(a_shape, generator=generator), th.randn(b_shape, generator=generator)
+        th.matmul(a, b)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            th.matmul(a, b)
+        seconds += calls * (time.perf_counter() - start) / repeats
+        flops += calls * matmul_flops(a_shape, b_shape)
+    return {"update_gflop_per_iteration": flops / 1e9, "update_matmul_seconds_per_iteration": seconds}
+
+
 def matmul_flops(a: tuple[int, ...], b: tuple[int, ...]) -> int:
     """Floating-point operations of ``np.matmul`` of arrays of shapes ``a`` and ``b`` (2 per multiply-add)."""
     batch = np.broadcast_shapes(a[:-2], b[:-2])
@@ -241,6 +299,7 @@ def bench(
     warmup: int = 3,
     lateral_sources: int | None = None,
     lateral_rank: int | None = None,
+    threads: int = 1,
 ) -> dict[str, Any]:
     """Run every side and return the figures (also printed as JSON by the CLI).
 
@@ -259,10 +318,11 @@ def bench(
     :param warmup: untimed iterations of each side first.
     :param lateral_sources: our side's BPNN with subset laterals (``lateral_sources=k``).
     :param lateral_rank: our side's BPNN with low-rank laterals (``lateral_rank=r``).
+    :param threads: torch's and numpy's threads (a run's ``threads``; default 1, as runs train).
     """
-    th.set_num_threads(1)
-    threadpool_limits(1)  # numpy's BLAS as torch: one thread, as runs train (sb3_erp.experiments.run.train)
-    result: dict[str, Any] = {"method": method, "config": Path(config).name, "iterations": iterations}
+    th.set_num_threads(threads)
+    threadpool_limits(threads)  # numpy's BLAS as torch's, as runs train (sb3_erp.experiments.run.train)
+    result: dict[str, Any] = {"method": method, "config": Path(config).name, "iterations": iterations, "threads": threads}
     if tasks is not None or width is not None:
         result.update(tasks=tasks, width=width)
     if batched_evaluation:
@@ -284,8 +344,11 @@ def bench(
             side.run(size)
     for prefix, side in sides.items():
         result.update({f"{prefix}{k}": v for k, v in side.result().items()})
-    if ours.model.uses_fused_path:
+    if ours.model.uses_fused_path and not ours.model._needs_options_update():
         result.update(_floor_figures(ours, result))
+    else:
+        result.update(_update_figures(ours, result))
+    result.update(_budget_figures(ours, result))
     # Our side alone: its peak over the whole bench when nothing else ran in the process, else
     # the peak once it was built and warmed up (before the other sides were made).
     alone = len(sides) == 1
@@ -309,6 +372,27 @@ def _floor_figures(ours: _Ours, result: dict[str, Any]) -> dict[str, float]:
     }
 
 
+def _update_figures(ours: _Ours, result: dict[str, Any]) -> dict[str, float]:
+    """The torch update's arithmetic rate against torch's matmul of the same shapes alone."""
+    floor = torch_matmul_seconds(update_matmul_shapes(ours))
+    update = result["update_seconds_per_iteration"]
+    gflop = floor["update_gflop_per_iteration"]
+    return {
+        **floor,
+        "update_gflops": gflop / update,
+        "update_matmul_gflops": gflop / floor["update_matmul_seconds_per_iteration"],
+        "update_fraction_of_matmul": floor["update_matmul_seconds_per_iteration"] / update,
+    }
+
+
+def _budget_figures(ours: _Ours, result: dict[str, Any]) -> dict[str, float]:
+    """A run's hours at the config's step budget at this speed (the main loop's; no evaluation)."""
+    if ours.config.n_timesteps is None or not ours.steps:
+        return {}
+    steps_per_iteration = ours.steps / ours.iterations
+    return {"budget_hours": ours.config.n_timesteps / steps_per_iteration * result["seconds_per_iteration"] / 3600}
+
+
 def main(
     method: str,
     iterations: int,
@@ -321,6 +405,7 @@ def main(
     warmup: int = 3,
     lateral_sources: int | None = None,
     lateral_rank: int | None = None,
+    threads: int = 1,
 ) -> int:
     result = bench(
         method,
@@ -334,6 +419,7 @@ def main(
         warmup=warmup,
         lateral_sources=lateral_sources,
         lateral_rank=lateral_rank,
+        threads=threads,
     )
     for key, value in result.items():
         print(f"{key:>40}: {value:.4f}" if isinstance(value, float) else f"{key:>40}: {value}")

@@ -200,6 +200,7 @@ def _bench(args: argparse.Namespace) -> int:
         warmup=args.warmup,
         lateral_sources=args.lateral_sources,
         lateral_rank=args.lateral_rank,
+        threads=args.threads,
     )
 
 
@@ -421,6 +422,7 @@ def _add_bench(commands: Any) -> None:
     bn.add_argument("--no-naive", action="store_true", help="skip the naive loop")
     bn.add_argument("--lateral-sources", type=int, default=None, help="BPNN with subset laterals: each module reads K modules")
     bn.add_argument("--lateral-rank", type=int, default=None, help="BPNN with low-rank laterals of rank R")
+    bn.add_argument("--threads", type=int, default=1, help="torch's and numpy's threads (a run's `threads`; default 1)")
     bn.add_argument(
         "--batched-evaluation", action="store_true", help="our side with batched_evaluation on (the other tasks side by side)"
     )

@@ -89,6 +89,10 @@ class TrainConfig:
     #: Step of TSCL's Online teacher (task_selection: tscl-online).
     teacher_alpha: float = 0.1
     fused: bool = field(default=True, metadata={"model": True})
+    #: torch's and numpy's BLAS threads for the run (1: one run a core, the default). More help
+    #: only where the update's matrix products are large (3 x 400 networks: docs/PERFORMANCE.md);
+    #: float sums then split over threads, so a run's bits depend on this number.
+    threads: int = 1
     seed: int = field(default=0, metadata={"model": True})
     checkpoint_every: int = 1
     callback: str | list[Any] | dict[str, Any] | None = None
@@ -211,6 +215,7 @@ def validate(raw: Any, where: str = "config") -> TrainConfig:
     require(_schedule_ok(config.learning_rate), "learning_rate", "must be > 0 or 'lin_<value>'")
     require(_schedule_ok(config.clip_range), "clip_range", "must be > 0 or 'lin_<value>'")
     require(config.clip_range_vf is None or config.clip_range_vf > 0, "clip_range_vf", "must be > 0 or null")
+    require(config.threads >= 1, "threads", "must be at least 1")
     for key in ("ent_coef", "vf_coef"):
         require(getattr(config, key) >= 0, key, "must be >= 0")
     require(config.max_grad_norm > 0, "max_grad_norm", "must be > 0")

@@ -300,9 +300,10 @@ def _train_locked(
     config: TrainConfig, out: Path, progress_bar: bool, verbose: int, resume: bool, overwrite: bool, extra: list[Any]
 ) -> tuple[MultiTaskPPO, int | None]:
     # Small networks, and runs go one per core: threads only add overhead (numpy's BLAS too: with
-    # two runs on two cores its threads contend, matmuls of width-64 modules ran 1.8x slower).
-    th.set_num_threads(1)
-    threadpool_limits(1)
+    # two runs on two cores its threads contend, matmuls of width-64 modules ran 1.8x slower);
+    # ``threads`` gives a run with large products more.
+    th.set_num_threads(config.threads)
+    threadpool_limits(config.threads)
     checkpoint, legacy = out / CHECKPOINT, out / LEGACY_CHECKPOINT
     if resume:
         if not has_checkpoint(out):
