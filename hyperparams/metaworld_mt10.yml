@@ -147,3 +147,28 @@ pilot-vanilla-64:
   <<: *vanilla
   policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
   n_timesteps: 5000000
+
+# Per-task modules with the vanilla MT-PPO's update: an independent 3 x 400 ReLU actor and critic per
+# task, its loss weights, value clipping and recomputed advantages (stratified minibatches and per-task
+# normalisation are the same as SB3's for a one-task update). batch_size 2500: 4 minibatches x 16 epochs,
+# 64 optimiser steps an iteration, about 118,000 a run (1,838 iterations) against mtppo-vanilla's
+# 200 x 16 x 31 = 99,200 on the same 2e7 samples.
+random-mlp-vanilla: &random_mlp_vanilla
+  <<: *random_mlp
+  policy_kwargs: "dict(net_arch=[400, 400, 400], activation_fn=nn.ReLU)"
+  batch_size: 2500
+  vf_coef: 0.001
+  normalize_advantage: true
+  clip_range_vf: 0.2
+  value_clip_loss: max
+  recompute_advantages: true
+pilot-random-mlp:            # the committed random-mlp (64 x 64 tanh, SB3's loss weights) at 5M
+  <<: *random_mlp
+  n_timesteps: 5000000
+pilot-random-mlp-vanilla:
+  <<: *random_mlp_vanilla
+  n_timesteps: 5000000
+pilot-random-mlp-vanilla-64:
+  <<: *random_mlp_vanilla
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
+  n_timesteps: 5000000
