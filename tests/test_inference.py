@@ -200,3 +200,34 @@ def test_progress_bar_counts_episodes_against_the_budget():
     assert [(bar.pbar.total, bar.pbar.n) for bar in bars] == [(40, 40)]
     assert not any(type(c) is ProgressBarCallback for c in callbacks)  # no timestep bar beside it
     assert model.num_episodes >= 40
+
+
+def test_set_parameters_carries_every_tasks_normalisation(trained, tmp_path):
+    """A model given another's get_parameters predicts as it does on raw observations (the
+    default normalize=True), also through a saved file, and into a model loaded without envs."""
+    obs = [_raw_obs(task) for task in range(trained.n_tasks)]
+    expected = [trained.predict(o, task=task, deterministic=True)[0] for task, o in enumerate(obs)]
+    fresh = small_model(seed=7)
+    assert any(
+        not np.array_equal(fresh.predict(o, task=task, deterministic=True)[0], expected[task]) for task, o in enumerate(obs)
+    )
+    fresh.set_parameters(trained.get_parameters())
+    for task, o in enumerate(obs):
+        np.testing.assert_array_equal(fresh.predict(o, task=task, deterministic=True)[0], expected[task])
+        mine, theirs = fresh.task_normalization(task), trained.task_normalization(task)
+        np.testing.assert_array_equal(mine.obs_rms.mean, theirs.obs_rms.mean)
+        assert mine.ret_rms.var == theirs.ret_rms.var and mine.obs_rms.count == theirs.obs_rms.count
+    trained.save(tmp_path / "model.zip")
+    other = small_model(seed=8)
+    other.set_parameters(str(tmp_path / "model.zip"))
+    detached = MultiTaskPPO.load(tmp_path / "model.zip")
+    detached.set_parameters(other.get_parameters())
+    for task, o in enumerate(obs):
+        np.testing.assert_array_equal(other.predict(o, task=task, deterministic=True)[0], expected[task])
+        np.testing.assert_array_equal(detached.predict(o, task=task, deterministic=True)[0], expected[task])
+
+
+def test_set_parameters_refuses_normalisation_the_model_does_not_have(trained):
+    plain = small_model(seed=1, normalize=False)
+    with pytest.raises(ValueError, match="hold normalisation statistics and this model does not normalise"):
+        plain.set_parameters(trained.get_parameters())

@@ -32,6 +32,14 @@ from sb3_erp.common.vec_env import VecEpisodeReturn, fast_statistics, get_env_st
 
 SelfPersistent = TypeVar("SelfPersistent", bound="MultiTaskPersistence")
 
+#: The key of every task's normalisation statistics in :meth:`MultiTaskPersistence.get_parameters`.
+NORMALIZATION_PARAMETERS = "task_normalization"
+
+
+def _without_normalization(params: dict[str, Any]) -> dict[str, Any]:
+    """``params`` less the normalisation statistics :meth:`MultiTaskPersistence.get_parameters` adds."""
+    return {key: value for key, value in params.items() if key != NORMALIZATION_PARAMETERS}
+
 
 class MultiTaskPersistence(PPO):
     """The persistence half of :class:`~sb3_erp.MultiTaskPPO` (its base class): everything that
@@ -57,6 +65,71 @@ class MultiTaskPersistence(PPO):
             super().save(path, exclude=exclude, include=include)
         finally:
             del self._run_state
+
+    def get_parameters(self) -> dict[str, dict]:
+        """SB3's ``get_parameters`` (the policy's and optimizer's state dicts) and every task's
+        normalisation statistics under ``"task_normalization"`` (float64 tensors ``"{task}.obs_mean"``,
+        ``"{task}.obs_var"``, ``"{task}.obs_count"`` and the same of ``ret``), so that
+        ``set_parameters`` gives a model that predicts as this one does."""
+        params = super().get_parameters()
+        stats: dict[str, th.Tensor] = {}
+        for k in range(self.n_tasks):
+            normalizer = self.task_normalization(k)
+            if normalizer is None:
+                continue
+            for name, rms in (("obs", normalizer.obs_rms), ("ret", normalizer.ret_rms)):
+                stats[f"{k}.{name}_mean"] = th.as_tensor(np.array(rms.mean, dtype=np.float64))
+                stats[f"{k}.{name}_var"] = th.as_tensor(np.array(rms.var, dtype=np.float64))
+                stats[f"{k}.{name}_count"] = th.tensor(float(rms.count), dtype=th.float64)
+        if stats:
+            params[NORMALIZATION_PARAMETERS] = stats
+        return params
+
+    def set_parameters(
+        self,
+        load_path_or_dict: str | dict[str, Any],
+        exact_match: bool = True,
+        device: th.device | str = "auto",
+    ) -> None:
+        """SB3's ``set_parameters``, every task's normalisation statistics included when the
+        parameters hold them (see :meth:`get_parameters`; a file written by :meth:`save` does).
+
+        :param load_path_or_dict: a saved model's path, or a dict as :meth:`get_parameters` returns.
+        :param exact_match: SB3's: every state dict must be given, with exactly its keys.
+        :param device: where to load the parameters.
+        """
+        if not isinstance(load_path_or_dict, dict):
+            _, load_path_or_dict, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
+        params = dict(load_path_or_dict)
+        stats = params.pop(NORMALIZATION_PARAMETERS, None)
+        super().set_parameters(params, exact_match=exact_match, device=device)
+        if stats is not None:
+            self._set_normalization(stats)
+
+    def _set_normalization(self, stats: dict[str, Any]) -> None:
+        """Every task's normalisation statistics from :meth:`get_parameters`' tensors."""
+        for k in range(self.n_tasks):
+            normalizer = self.task_normalization(k)
+            given = f"{k}.obs_mean" in stats
+            if (normalizer is None) != (not given):
+                raise ValueError(
+                    f"task {k} ({self.task_names[k]}): the parameters {'hold' if given else 'lack'} normalisation "
+                    f"statistics and this model {'does not normalise' if normalizer is None else 'normalises'} it"
+                )
+            if normalizer is None:
+                continue
+            for name in ("obs", "ret"):
+                rms = getattr(normalizer, f"{name}_rms")
+                mean = np.asarray(stats[f"{k}.{name}_mean"], dtype=np.float64)
+                if np.shape(mean) != np.shape(rms.mean):
+                    raise ValueError(
+                        f"task {k} ({self.task_names[k]}): {name} statistics of shape {np.shape(mean)}, "
+                        f"the model's are {np.shape(rms.mean)}"
+                    )
+                var = np.asarray(stats[f"{k}.{name}_var"], dtype=np.float64)
+                # Scalar statistics (the returns') as the np.float64 SB3 keeps them.
+                rms.mean, rms.var = (x.copy() if x.ndim else x[()] for x in (mean, var))
+                rms.count = float(stats[f"{k}.{name}_count"])
 
     def _collect_run_state(self) -> dict[str, Any]:
         """What a save holds beyond SB3's attributes and state dicts: the history, every task's
@@ -274,7 +347,8 @@ class MultiTaskPersistence(PPO):
         task_rng = model.task_rng  # _setup_model reseeds everything from the seed: keep the saved state
         model._setup_model()
         model.task_rng = task_rng
-        model.set_parameters(params, exact_match=True, device=device)
+        # The normalisation comes from the run state (with its settings), below.
+        model.set_parameters(_without_normalization(params), exact_match=True, device=device)
         model._restore_task_state(path, task_normalization, envs_state if restore_envs else None)
         if restore_rng:
             random.setstate(global_rng_state["python"])
@@ -304,7 +378,8 @@ class MultiTaskPersistence(PPO):
         # No training loop to continue: the policy is built on task 0 (predict names its task).
         model.action_space = model.task_action_spaces[0]
         model._setup_model()
-        model.set_parameters(params, exact_match=True, device=device)
+        # The normalisation comes from the run state (with its settings), below.
+        model.set_parameters(_without_normalization(params), exact_match=True, device=device)
         defaults = {"gamma": model.gamma, **model.normalize_kwargs}
         model._detached_normalization = [
             None
