@@ -236,7 +236,6 @@ def test_corrupt_checkpoints_give_a_clear_error(tmp_path, saved_files, damage, n
         ({"n_envs": True}, "n_envs must be int, got True"),
         ({"batch_size": 3000}, "batch_size must be at most a rollout (n_steps x n_envs = 2048)"),  # SB3's defaults
         ({"window": 1, "jumpstart_iterations": 20}, "window must be >= 2"),
-        ({"jumpstart_iterations": 3}, "jumpstart_iterations must be at least the ERP window (5)"),
         ({"gamma": 1.5}, "gamma must be in (0, 1]"),
         ({"learning_rate": "exp_0.1"}, "learning_rate must be > 0 or 'lin_<value>'"),
         ({"envs": ["sb3_erp/Reacher5DoF-v0"]}, "unknown env id 'sb3_erp/Reacher5DoF-v0' (did you mean"),

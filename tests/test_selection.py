@@ -166,3 +166,51 @@ def test_success_progress_reads_the_success_rate_and_names_a_task_without_one():
 def test_the_teachers_refuse_the_scaled_signal():
     with pytest.raises(ValueError, match="'scaled' is ERP's signal"):
         TSCLWindowCallback(returns="scaled")
+
+
+@pytest.mark.parametrize(
+    "selector, warns",
+    [("erp", True), ("random", False), ("scripted", False), ("erp-window-2", False)],
+)
+def test_a_jumpstart_shorter_than_the_window_warns_only_where_the_selector_needs_it(selector, warns, recwarn):
+    """The Python API and the command line share one check (learn's): ERP's window needs that many
+    jumpstart iterations per task; a random or scripted choice needs none."""
+    from sb3_erp import ERPCallback, RandomTaskCallback, ScriptedTaskCallback
+    from tests.test_mt_ppo import StopAfter, small_model
+
+    callback = {
+        "erp": ERPCallback(window=5),
+        "random": RandomTaskCallback(),
+        "scripted": ScriptedTaskCallback([1]),
+        "erp-window-2": ERPCallback(window=2),
+    }[selector]
+    model = small_model(jumpstart=2)
+    model.learn(10**9, callback=[callback, StopAfter(7)])
+    messages = [str(w.message) for w in recwarn if "shorter than" in str(w.message)]
+    if warns:
+        assert messages == [
+            "jumpstart_iterations (2) is shorter than ERPCallback's window (5): its choice fits a slope to 5 returns "
+            "of every task, so until every task has them it picks at random among those without one. For the rule "
+            "from the first choice, give jumpstart_iterations >= 5 or a smaller window."
+        ]
+    else:
+        assert messages == []
+    # a second learn() of the same model, in its main loop already, says nothing again
+    before = len(recwarn)
+    model.learn(10**9, callback=[callback, StopAfter(8)])
+    assert not [w for w in list(recwarn)[before:] if "shorter than" in str(w.message)]
+
+
+def test_the_command_line_takes_a_short_jumpstart_for_a_random_choice():
+    from sb3_erp.experiments.config import validate
+
+    for selection in ("random", "erp"):
+        config = validate(
+            {
+                "envs": ["CartPole-v1", "Acrobot-v1"],
+                "n_timesteps": 1000,
+                "jumpstart_iterations": 2,
+                "task_selection": selection,
+            }
+        )
+        assert config.jumpstart_iterations == 2

@@ -223,12 +223,6 @@ def validate(raw: Any, where: str = "config") -> TrainConfig:
     require(config.task_selection in TASK_SELECTIONS, "task_selection", f"must be one of {TASK_SELECTIONS}")
     require(config.seed >= 0, "seed", "must be >= 0")
     _check_with_the_library(config, where)
-    shared = config.policy == "SharedMlpPolicy"
-    require(
-        shared or config.jumpstart_iterations >= config.window,
-        "jumpstart_iterations",
-        f"must be at least the ERP window ({config.window}) so every task has an ERP when the main loop starts",
-    )
     policy_kwargs(config, where)
     _check_goal(config, where)
     return config

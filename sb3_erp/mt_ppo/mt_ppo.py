@@ -55,7 +55,7 @@ from sb3_erp.mt_ppo.task_envs import (
     task_name,
     wrap_task_env,
 )
-from sb3_erp.mt_ppo.task_selection import ERPCallback, TaskSelectionCallback
+from sb3_erp.mt_ppo.task_selection import ERPCallback, TaskSelectionCallback, jumpstart_shortfall
 from sb3_erp.mt_ppo.task_state import StateView, TaskSlot
 
 SelfMultiTaskPPO = TypeVar("SelfMultiTaskPPO", bound="MultiTaskPPO")
@@ -558,6 +558,13 @@ class MultiTaskPPO(TaskGrowth, JointUpdate, TaskInference, MultiTaskPersistence)
                 f"({self.task_names}): use sb3_erp.TaskEvalCallback(eval_env, task=..., ...), one per task to evaluate"
             )
         extra: list[BaseCallback] = [] if found else [ERPCallback()]
+        selector = found[0] if found else extra[0]
+        if not self.shared and self.n_tasks > 1 and not any(r["phase"] == MAIN for r in self.history):
+            shortfall = jumpstart_shortfall(
+                self.jumpstart_iterations, selector.window, selector.needs_window, type(selector).__name__
+            )
+            if shortfall is not None:
+                warnings.warn(shortfall + ".", stacklevel=4)
         budgets = [c.max_episodes for c in every if isinstance(c, StopTrainingOnEpisodes)]
         if progress_bar:
             # With an episode budget the bar counts episodes; either bar stops at its budget, which

@@ -10,7 +10,7 @@ its update. Each recomputes what it needs from ``model.history`` and draws from
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -111,6 +111,27 @@ def check_teacher_alpha(alpha: float) -> None:
         raise ValueError(f"alpha must be in (0, 1], got {alpha}")
 
 
+def jumpstart_shortfall(jumpstart_iterations: int, window: int, needs_window: bool, selector: str) -> str | None:
+    """Why a selector's first main-loop choices will not be its rule's, or ``None``: one that fits
+    slopes to ``window`` returns of every task (ERP) needs a jumpstart of at least ``window``
+    iterations per task to have them; others need none. ``MultiTaskPPO.learn`` warns with it
+    (the command line's runs too, as they call it).
+
+    :param jumpstart_iterations: iterations per task in the jumpstart.
+    :param window: the selector's window.
+    :param needs_window: whether the selector needs every task's window at the main loop's start.
+    :param selector: the selector, named in the message.
+    """
+    if not needs_window or jumpstart_iterations >= window:
+        return None
+    return (
+        f"jumpstart_iterations ({jumpstart_iterations}) is shorter than {selector}'s window ({window}): its choice "
+        f"fits a slope to {window} returns of every task, so until every task has them it picks at random among "
+        f"those without one. For the rule from the first choice, give jumpstart_iterations >= {window} or a "
+        f"smaller window"
+    )
+
+
 def main_loop_scores(model: Any, key: str) -> tuple[list[int], np.ndarray, np.ndarray]:
     """The iterations of the main loop so far, every task's score there (``key`` of the
     records), and the score each task had before the main loop (its last jumpstart record).
@@ -154,6 +175,9 @@ class TaskSelectionCallback(MultiTaskCallback):
         also favours tasks whose return falls); default ``False``, the plain slope.
     :param verbose: verbosity.
     """
+
+    #: Whether the first main-loop choice needs ``window`` returns of every task (:func:`jumpstart_shortfall`).
+    needs_window: ClassVar[bool] = False
 
     def __init__(self, window: int = 5, returns: str = "normalized", absolute: bool = False, verbose: int = 0) -> None:
         super().__init__(verbose)
@@ -219,6 +243,8 @@ class ERPCallback(TaskSelectionCallback):
     :param verbose: verbosity.
     """
 
+    needs_window = True
+
     def __init__(
         self,
         window: int = 5,
@@ -239,7 +265,7 @@ class ERPCallback(TaskSelectionCallback):
         erp = record["erp"]
         missing = [task for task, value in enumerate(erp) if value is None]
         if missing:
-            # Only possible if the jumpstart is shorter than the window.
+            # A jumpstart shorter than the window (learn warns: jumpstart_shortfall).
             return int(self.model.task_rng.choice(missing))
         return choose(erp, self.selection, self.model.task_rng, self.temperature, self.epsilon)
 
@@ -450,3 +476,4 @@ class TSCLSamplingCallback(_TeacherCallback):
             return np.ones(self.model.n_tasks)
         rng = self.model.task_rng
         return np.array([recent[rng.integers(len(recent)), task] for task in range(self.model.n_tasks)])
+
