@@ -135,6 +135,14 @@ def test_short_run_saves_loads_and_evaluates(tmp_path):
     assert result["mean_success"] == pytest.approx(np.mean(list(result["success"].values())))
     with pytest.raises(ValueError, match="multiple of n_envs"):
         mw.evaluate_success(loaded, n_episodes=50, n_envs=8)
+    # A run's evaluation takes any episode count (as many copies as divide it, at most 10).
+    from sb3_erp.experiments.metaworld_report import evaluate_run
+
+    run = tmp_path / "run"
+    run.mkdir()
+    model.save(run / "final_model.zip")
+    (run / "metrics.csv").write_text("iteration,episodes,timesteps,phase,task\n1,4,2000,main,a\n")
+    assert evaluate_run(run, episodes=5)["episodes_per_task"] == 5
 
 
 @needs_metaworld
@@ -257,3 +265,33 @@ def test_report_reads_evaluations_and_aggregates_over_seeds(tmp_path):
     ]
     x, y = success_curves(rows, ["a", "b"])
     assert x.tolist() == [4000.0, 6000.0] and y.tolist() == [0.25, 0.75]
+
+
+def test_report_of_a_run_inside_its_jumpstart_and_bad_episode_counts(tmp_path, capsys):
+    """A run that never left its jumpstart made no choice: its row says so instead of nan; an
+    episode count below one is one line from the command line, not a traceback."""
+    import json
+
+    from sb3_erp.experiments.cli import main
+    from sb3_erp.experiments.metaworld_report import write_metaworld_report
+
+    run = tmp_path / "erp-bpnn" / "seed0"
+    run.mkdir(parents=True)
+    (run / "STATUS").write_text("finished\n")
+    (run / "config.yml").write_text("envs: [CartPole-v1]\nn_envs: 4\nn_steps: 500\nbatch_size: 250\npolicy: BPNNPolicy\n")
+    (run / "metrics.csv").write_text(
+        "iteration,episodes,timesteps,phase,task,a/return,a/erp,b/return,b/erp\n"
+        "1,4,2000,jumpstart,a,1,,,\n2,8,4000,jumpstart,b,,,1,\n"
+    )
+    (run / "metaworld_eval.json").write_text(
+        json.dumps({"success": {"a": 0.0, "b": 1.0}, "mean_success": 0.5, "timesteps": 4000, "wall_time_s": 6.0})
+    )
+    text = write_metaworld_report(tmp_path, evaluate=False, bootstrap_reps=100)
+    assert "| erp-bpnn | every task | none: its runs ended inside the jumpstart | n/a | n/a |" in text
+    assert "nan" not in text
+    assert main(["metaworld", str(tmp_path), "--episodes", "0", "--no-evaluate"]) == 2
+    assert "episodes per task must be at least 1, got 0" in capsys.readouterr().err
+    empty = tmp_path / "none"
+    empty.mkdir()
+    assert main(["metaworld", str(empty), "--no-evaluate"]) == 2
+    assert "no finished, evaluated runs under" in capsys.readouterr().err

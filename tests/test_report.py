@@ -123,3 +123,29 @@ def test_selection_signals_on_rows_with_known_slopes():
     assert signals["a"]["trained"] == 12 / 16 and signals["b"]["trained"] == 4 / 16
     assert signals["a"]["median_raw_slope"] == 2.0 and signals["b"]["median_raw_slope"] == -1.0
     assert signals["a"]["median_erp"] == 0.5 and signals["b"]["median_erp"] == -0.25
+
+
+def test_report_on_incomplete_runs_says_what_it_left_out(tmp_path):
+    """A run whose metrics.csv holds only its header, and a seed folder without one, are left out
+    with a warning naming them; with nothing left, one clear error (not a plotting traceback)."""
+    from sb3_erp.experiments.report import ReportError
+
+    good = tmp_path / "runs" / "erp-bpnn" / "seed0"
+    good.mkdir(parents=True)
+    shutil.copy("docs/results/runs/erp-bpnn/seed0/metrics.csv.gz", good)
+    header = gzip.open(good / "metrics.csv.gz", "rt").readline()
+    empty = tmp_path / "runs" / "erp-bpnn" / "seed1"
+    empty.mkdir()
+    (empty / "metrics.csv").write_text(header)
+    (tmp_path / "runs" / "erp-bpnn" / "seed2").mkdir()
+    with pytest.warns(UserWarning) as caught:
+        out = report(tmp_path / "runs", tmp_path / "out", bootstrap_reps=50)
+    messages = " ".join(str(w.message) for w in caught)
+    assert "no metrics.csv (runs that never started)" in messages and "seed2" in messages
+    assert "holds no iteration yet" in messages and "seed1" in messages
+    assert "(n=1)" in (out / "table1.md").read_text()  # the one run with rows
+    only_empty = tmp_path / "empty" / "mtppo" / "seed0"
+    only_empty.mkdir(parents=True)
+    (only_empty / "metrics.csv").write_text(header)
+    with pytest.warns(UserWarning), pytest.raises(ReportError, match="has finished an iteration yet"):
+        report(tmp_path / "empty", tmp_path / "out2")

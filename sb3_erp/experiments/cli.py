@@ -468,7 +468,13 @@ def _add_metaworld(commands: Any) -> None:
     mw = commands.add_parser("metaworld", help="Meta-World's 50-episode evaluation of finished runs, tables and curves")
     mw.add_argument("dir", help="folder with <method>/seed<k>/ runs (or records with metaworld_eval.json)")
     mw.add_argument("--out", default=None, help="where metaworld.md and its figure go (default: DIR)")
-    mw.add_argument("--episodes", type=int, default=50, help="evaluation episodes per task (default 50, Meta-World's)")
+    mw.add_argument(
+        "--episodes",
+        type=int,
+        default=50,
+        help="evaluation episodes per task (default 50, Meta-World's; any count: 10 copies step together, or the "
+        "largest number of copies that divides it)",
+    )
     mw.add_argument("--no-evaluate", action="store_true", help="only read the runs' metaworld_eval.json")
     _add_bootstrap_reps(mw)
     mw.set_defaults(func=_metaworld)

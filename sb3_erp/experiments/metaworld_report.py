@@ -25,7 +25,7 @@ import numpy as np
 from sb3_erp.common.metrics import read_metrics
 from sb3_erp.experiments.figures import pyplot as _pyplot
 from sb3_erp.experiments.figures import save_figure as _save
-from sb3_erp.experiments.report import find_runs, metrics_file
+from sb3_erp.experiments.report import ReportError, find_runs, metrics_file
 from sb3_erp.experiments.stats import (
     BOOTSTRAP_REPS,
     detectable_difference,
@@ -73,14 +73,17 @@ def wall_time(run: Path) -> float | None:
     return total if found else None
 
 
-def evaluate_run(run: Path, episodes: int = 50, n_envs: int = 10, overwrite: bool = False) -> dict[str, Any]:
+def evaluate_run(run: Path, episodes: int = 50, n_envs: int | None = None, overwrite: bool = False) -> dict[str, Any]:
     """The Meta-World evaluation of a finished run's final model, written to its ``metaworld_eval.json``.
 
     :param run: a run folder with ``final_model.zip``.
     :param episodes: episodes per task (Meta-World: 50).
-    :param n_envs: copies stepped together per task.
+    :param n_envs: copies stepped together per task (default: the largest of 10 and its divisors
+        that divides ``episodes``, 10 for Meta-World's 50).
     :param overwrite: evaluate again even if the file exists.
     """
+    check_episodes(episodes)
+    n_envs = math.gcd(episodes, EVAL_COPIES) if n_envs is None else n_envs
     from sb3_erp.envs.metaworld import evaluate_success
     from sb3_erp.mt_ppo import MultiTaskPPO
 
@@ -99,6 +102,19 @@ def evaluate_run(run: Path, episodes: int = 50, n_envs: int = 10, overwrite: boo
     )
     path.write_text(json.dumps(result, indent=2))
     return result
+
+
+#: Copies stepped together per task in an evaluation (fewer where they do not divide the episodes).
+EVAL_COPIES = 10
+
+
+def check_episodes(episodes: int) -> None:
+    """Evaluation episodes per task: at least one.
+
+    :raises ReportError: fewer.
+    """
+    if episodes < 1:
+        raise ReportError(f"episodes per task must be at least 1, got {episodes}")
 
 
 def training_share(run: Path) -> float | None:
@@ -166,7 +182,11 @@ def signals_table(runs: dict[str, dict[int, Path]], names: Sequence[str]) -> lis
         rows = [read_metrics(metrics_file(run)) for run in seeds.values()]  # type: ignore[arg-type]
         if any(r["task"] == "all" for run_rows in rows for r in run_rows):
             continue  # MTPPO: every task every iteration, no choice
-        per_run = [selection_signals(run_rows, names) for run_rows in rows]
+        chose = [run_rows for run_rows in rows if any(r["phase"] == "main" for r in run_rows)]
+        if not chose:
+            lines.append(f"| {method} | every task | none: its runs ended inside the jumpstart | n/a | n/a |")
+            continue
+        per_run = [selection_signals(run_rows, names) for run_rows in chose]
         for name in names:
             trained, erp, raw = (
                 np.nanmean([p[name][key] for p in per_run]) for key in ("trained", "median_erp", "median_raw_slope")
@@ -363,6 +383,7 @@ def write_metaworld_report(
     :param episodes: evaluation episodes per task.
     :param bootstrap_reps: bootstrap replications of every interval.
     """
+    check_episodes(episodes)
     root = Path(root)
     out = Path(out) if out is not None else root
     out.mkdir(parents=True, exist_ok=True)
@@ -374,7 +395,10 @@ def write_metaworld_report(
             if (run / EVAL_FILE).is_file() or (evaluate and (run / "final_model.zip").is_file()):
                 results.setdefault(method, {})[seed] = evaluate_run(run, episodes)
     if not results:
-        raise FileNotFoundError(f"no finished, evaluated runs under {root}")
+        raise ReportError(
+            f"no finished, evaluated runs under {root} (a run is evaluated once it has final_model.zip; "
+            "with --no-evaluate, once it has metaworld_eval.json)"
+        )
     names = list(next(iter(next(iter(results.values())).values()))["success"])
     lines = [
         f"Success rate (%) of the final policies, Meta-World's protocol ({episodes} mean-action episodes per task), "

@@ -109,6 +109,31 @@ def _no_runs(roots: Sequence[Path]) -> ReportError:
     return ReportError(f"no runs under {', '.join(map(str, roots))} (expected <method>/seed<k>/metrics.csv)")
 
 
+def _warn_skipped(roots: Sequence[Path]) -> None:
+    """Say which seed folders are left out for holding no ``metrics.csv`` (a run that never started)."""
+    skipped = [run for root in roots for run in sorted(root.glob("*/seed*")) if run.is_dir() and metrics_file(run) is None]
+    if skipped:
+        warnings.warn(
+            f"left out {len(skipped)} seed folder(s) with no metrics.csv (runs that never started): "
+            + ", ".join(str(p) for p in skipped),
+            stacklevel=3,
+        )
+
+
+def _with_rows(
+    runs: dict[str, dict[int, Path]], metrics: dict[tuple[str, int], list[dict[str, Any]]]
+) -> dict[str, dict[int, Path]]:
+    """``runs`` less those whose ``metrics.csv`` holds no iteration yet, said in a warning."""
+    empty = [run for method, seeds in runs.items() for seed, run in seeds.items() if not metrics[(method, seed)]]
+    if empty:
+        warnings.warn(
+            f"left out {len(empty)} run(s) whose metrics.csv holds no iteration yet: " + ", ".join(map(str, empty)),
+            stacklevel=3,
+        )
+    kept = {m: {s: run for s, run in seeds.items() if metrics[(m, s)]} for m, seeds in runs.items()}
+    return {m: seeds for m, seeds in kept.items() if seeds}
+
+
 #: The packages a run's ``run_info.json`` names whose versions can change its rows.
 VERSIONED = ("torch", "stable_baselines3", "gymnasium", "mujoco", "numpy")
 
@@ -528,13 +553,20 @@ def report(
             runs[method] = seeds
     if not runs:
         raise _no_runs(roots)
+    _warn_skipped(roots)
+    metrics = {(m, s): read_metrics(metrics_file(run)) for m, seeds in runs.items() for s, run in seeds.items()}  # type: ignore[arg-type]
+    runs = _with_rows(runs, metrics)
+    if not runs:
+        raise ReportError(
+            f"no run under {', '.join(map(str, roots))} has finished an iteration yet "
+            "(every metrics.csv holds its header only)"
+        )
     for reading in readings:
         if reading not in READINGS:
             raise ValueError(f"reading must be one of {READINGS}, got {reading!r}")
     _warn_versions(run for seeds in runs.values() for run in seeds.values())
     order = ["erp-bpnn", "random-bpnn", "random-mlp", "mtppo"]
     runs = dict(sorted(runs.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)))
-    metrics = {(m, s): read_metrics(metrics_file(run)) for m, seeds in runs.items() for s, run in seeds.items()}  # type: ignore[arg-type]
     tables = {reading: table(runs, metrics, reading) for reading in readings}
     # Table I is the paper's reacher metrics; task sets without them (no final distances) get
     # no Table I, IQM or improvement table, rather than tables of n/a.
