@@ -476,4 +476,3 @@ class TSCLSamplingCallback(_TeacherCallback):
             return np.ones(self.model.n_tasks)
         rng = self.model.task_rng
         return np.array([recent[rng.integers(len(recent)), task] for task in range(self.model.n_tasks)])
-
