@@ -246,3 +246,69 @@ def test_full_disk_mid_run_says_how_to_continue(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(checkpoint.os, "fsync", real)
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
     assert read_metrics(out / "metrics.csv")[-1]["timesteps"] == 640
+
+
+def test_full_disk_before_the_first_checkpoint_says_to_start_again(tmp_path, monkeypatch, capsys):
+    import sb3_erp.common.checkpoint as checkpoint
+
+    real = checkpoint.os.fsync
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(checkpoint.os, "fsync", full)
+    config = _write_config(tmp_path, n_timesteps=640)
+    out = tmp_path / "run"
+    assert _train(config, out) == 1
+    err = capsys.readouterr().err
+    assert "no checkpoint was written" in err and "--overwrite" in err and "--resume" not in err
+    monkeypatch.setattr(checkpoint.os, "fsync", real)
+    assert _train(config, out, "--overwrite") == 0
+
+
+def test_adding_a_task_to_a_finished_step_budget_run_trains_it(tmp_path, capsys):
+    """A finished run budgeted in steps grows by one task's share (budget / tasks) when a task is
+    added, and trains it; --timesteps extends a step budget."""
+    from sb3_erp.experiments.config import read_run_config
+
+    config = _write_config(tmp_path, envs=["CartPole-v1"], jumpstart_iterations=2, n_timesteps=640)
+    out = tmp_path / "run"
+    assert _train(config, out) == 0
+    before = read_metrics(out / "metrics.csv")
+    assert main(["train", "--resume", str(out), "--add-task", "Acrobot-v1", "--no-progress"]) == 0
+    assert "its budget grows by one task's share for Acrobot-v1 (n_timesteps 1,280)" in capsys.readouterr().out
+    grown = read_metrics(out / "metrics.csv")
+    assert read_run_config(out / "config.yml").n_timesteps == 1280 and grown[-1]["timesteps"] >= 1280
+    assert {r["task"] for r in grown[len(before) :]} >= {"Acrobot-v1"}
+    assert (out / "final_model.zip").is_file()
+    # a step budget extended by --timesteps
+    assert main(["train", "--resume", str(out), "--timesteps", "1600", "--no-progress"]) == 0
+    assert read_metrics(out / "metrics.csv")[-1]["timesteps"] >= 1600
+    assert main(["train", "--resume", str(out), "--timesteps", "100", "--no-progress"]) == 2
+    assert "more than --timesteps 100" in capsys.readouterr().err
+
+
+def test_task_eval_callback_on_make_vec_env_beside_a_batched_task_does_not_warn(recwarn):
+    """CartPole-v1 trains on the batched classic-control VecEnv; an eval env from SB3's
+    make_vec_env is the kind of env it stands in for."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_erp.envs.vec_batched import BatchedVecEnv
+
+    model = MultiTaskPPO("BPNNPolicy", ["CartPole-v1", "Acrobot-v1"], n_envs=2, jumpstart_iterations=1, **SMALL)
+    assert isinstance(model.task_raw_env("CartPole-v1"), BatchedVecEnv)
+    evaluate = TaskEvalCallback(make_vec_env("CartPole-v1", n_envs=1, seed=5), task="CartPole-v1", eval_freq=50)
+    model.learn(300, callback=[ERPCallback(window=2), evaluate])
+    assert not [w for w in recwarn if "not of the same type" in str(w.message)]
+    assert np.isfinite(evaluate.last_mean_reward)
+
+
+def test_rl_zoo3s_enjoy_script_starts():
+    """The single-task baselines go through rl-zoo3 (README); its enjoy script imports requests,
+    which rl-zoo3 does not declare (sb3-erp does)."""
+    import subprocess
+    import sys
+
+    result = subprocess.run([sys.executable, "-m", "rl_zoo3.enjoy", "--help"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "--algo" in result.stdout

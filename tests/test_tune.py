@@ -13,6 +13,9 @@ from sb3_erp.experiments.tune import _storage
 from tests.test_reliability import tiny_config
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
+#: A budget past the longest jumpstart a trial samples (40 iterations x 3 tasks x 2 episodes):
+#: a trial that ends inside its jumpstart is not scored.
+PAST_JUMPSTART = ("--episodes", "250")
 
 
 def _tune(config, out, *extra):
@@ -52,7 +55,7 @@ def test_two_trials_write_a_config_entry_that_trains(tmp_path):
                 "--report-every",
                 "5",
                 "--episodes",
-                "40",
+                "250",  # past the longest jumpstart sampled (40 iterations x 3 tasks x 2 episodes)
             ]
         )
         == 0
@@ -64,8 +67,8 @@ def test_two_trials_write_a_config_entry_that_trains(tmp_path):
     text = (tmp_path / "s" / "best.yml").read_text()
     best = yaml.safe_load(text)["erp-bpnn"]
     assert best["learning_rate"] == study.best_trial.params["learning_rate"]
-    # The trials' budget was 40 episodes; the entry is for a full run: the config's own 66.
-    assert best["n_episodes"] == 66 and "The trials ran with n_episodes 40" in text
+    # The trials' budget was 250 episodes; the entry is for a full run: the config's own 66.
+    assert best["n_episodes"] == 66 and "The trials ran with n_episodes 250" in text
     assert (
         main(
             [
@@ -87,11 +90,17 @@ def test_two_trials_write_a_config_entry_that_trains(tmp_path):
 def test_two_processes_add_trials_to_one_study(tmp_path):
     config = tiny_config(tmp_path)
     result = subprocess.run(
-        _tune(config, tmp_path / "s", "--trials", "2", "--jobs", "2"), capture_output=True, text=True, timeout=600
+        _tune(config, tmp_path / "s", "--trials", "2", "--jobs", "2", *PAST_JUMPSTART),
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert result.returncode == 0, result.stderr
     more = subprocess.run(
-        _tune(config, tmp_path / "s", "--trials", "1", "--seed", "7"), capture_output=True, text=True, timeout=600
+        _tune(config, tmp_path / "s", "--trials", "1", "--seed", "7", *PAST_JUMPSTART),
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert more.returncode == 0, more.stderr
     trials = _study(tmp_path / "s").trials
@@ -111,7 +120,29 @@ def test_a_killed_trial_leaves_the_study_usable(tmp_path):
     proc.wait()
     assert [t.state.name for t in _study(tmp_path / "s").trials] == ["RUNNING"]
     short = tiny_config(tmp_path)
-    again = subprocess.run(_tune(short, tmp_path / "s", "--trials", "1"), capture_output=True, text=True, timeout=600)
+    again = subprocess.run(
+        _tune(short, tmp_path / "s", "--trials", "1", *PAST_JUMPSTART), capture_output=True, text=True, timeout=600
+    )
     assert again.returncode == 0, again.stderr
     assert "1 trial(s) of a process that is gone marked failed" in again.stdout
     assert [t.state.name for t in _study(tmp_path / "s").trials] == ["FAIL", "COMPLETE"]
+
+
+def test_a_trial_that_ends_inside_the_jumpstart_is_not_scored(tmp_path, monkeypatch):
+    """Its score would be the jumpstart's, no task ever chosen: the trial fails, saying why."""
+    from sb3_erp.experiments import tune as tune_module
+
+    sampled = tune_module.sample_params
+    lengths = iter([40, 5])
+
+    def forced(trial, base):
+        return {**sampled(trial, base), "jumpstart_iterations": next(lengths), "window": 3}
+
+    monkeypatch.setattr(tune_module, "sample_params", forced)
+    config = tiny_config(tmp_path)
+    out = tmp_path / "s"
+    tune_module.tune("erp-bpnn", config, trials=2, out=out, episodes=40, pruner="none", report_every=5)
+    jumpstart_only, scored = _study(out).trials
+    assert jumpstart_only.state.name == "FAIL"
+    assert jumpstart_only.user_attrs["failed_because"] == "the budget ended inside the jumpstart"
+    assert scored.state.name == "COMPLETE" and scored.value is not None

@@ -208,8 +208,13 @@ class TaskEvalCallback(EvalCallback):
 
     def _init_callback(self) -> None:
         # SB3 compares the eval env with the training env, which here carries the model's
-        # wrappers (normalisation, episode sums): compare with the task's env as given instead.
-        if self._raw_env is not None and isinstance(self._raw_env, type(self.eval_env)):
+        # wrappers (normalisation, episode sums): compare with the task's env as given instead,
+        # a batched VecEnv being the stock one it stands in for (its ``stands_in_for``).
+        raw = self._raw_env
+        alike = raw is not None and (
+            isinstance(raw, type(self.eval_env)) or isinstance(self.eval_env, getattr(raw, "stands_in_for", ()))
+        )
+        if alike:
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
                 super()._init_callback()

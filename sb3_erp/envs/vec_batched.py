@@ -25,7 +25,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 
@@ -56,6 +56,9 @@ def registered_template(
 class BatchedVecEnv(VecEnv):
     """``n_envs`` copies of the env ``template`` behind ``TimeLimit`` and ``Monitor``.
 
+    It stands in for ``make_vec_env``'s ``DummyVecEnv`` (the same results, :attr:`stands_in_for`):
+    an evaluation on one of those is an evaluation on the same kind of env.
+
     Subclasses implement :meth:`_reset_copy` (the env's ``reset`` draws, in order),
     :meth:`_advance` (the dynamics of one step of every copy), :meth:`_observations` and
     :meth:`_step_results`.
@@ -71,6 +74,8 @@ class BatchedVecEnv(VecEnv):
 
     #: Attributes :meth:`get_attr` reads from this VecEnv rather than from the template env.
     own_attributes: tuple[str, ...] = ("spec", "info_keywords")
+    #: The stock VecEnvs whose results this one gives (``TaskEvalCallback`` takes either for it).
+    stands_in_for: tuple[type[VecEnv], ...] = (DummyVecEnv, SubprocVecEnv)
 
     def __init__(
         self,

@@ -13,7 +13,7 @@ from sb3_erp.common.checkpoint import CheckpointError
 from sb3_erp.experiments.config import DEFAULT_CONFIG, ConfigError, load_config, validate
 from sb3_erp.experiments.errors import MissingExtraError
 from sb3_erp.experiments.report import ReportError
-from sb3_erp.experiments.run_folder import RunFolderError
+from sb3_erp.experiments.run_folder import RunFolderError, has_checkpoint
 from sb3_erp.experiments.stats import BOOTSTRAP_REPS
 
 DEFAULT_METHOD = "erp-bpnn"
@@ -24,7 +24,7 @@ def _train(args: argparse.Namespace) -> int:
     import signal
 
     from sb3_erp.experiments.config import read_run_config
-    from sb3_erp.experiments.run import train
+    from sb3_erp.experiments.run import BUDGETS, train, with_a_tasks_share
     from sb3_erp.experiments.run_folder import CONFIG, is_finished, metric_rows
 
     if args.resume:
@@ -35,9 +35,16 @@ def _train(args: argparse.Namespace) -> int:
         _check_resume_flags(args, out, config)
         if args.episodes is not None:
             config = dataclasses.replace(config, n_episodes=args.episodes)
+        if args.timesteps is not None:
+            config = dataclasses.replace(config, n_timesteps=args.timesteps)
         if args.add_task is not None:
             if args.add_task in [*config.envs, *config.added_envs]:
                 raise RunFolderError(f"--add-task {args.add_task}: the run in {out} has that task already")
+            if is_finished(out) and args.episodes is None and args.timesteps is None:
+                # A finished run has no budget left for the new task: it gets one task's share.
+                config = with_a_tasks_share(config)
+                budgets = ", ".join(f"{key} {getattr(config, key):,}" for key in BUDGETS if getattr(config, key) is not None)
+                print(f"the run in {out} had finished: its budget grows by one task's share for {args.add_task} ({budgets})")
             config = validate(
                 {**config.to_dict(), "added_envs": [*config.added_envs, args.add_task]}, f"--add-task {args.add_task}"
             )
@@ -49,6 +56,8 @@ def _train(args: argparse.Namespace) -> int:
             overrides["seed"] = args.seed
         if args.episodes is not None:
             overrides["n_episodes"] = args.episodes
+        if args.timesteps is not None:
+            overrides["n_timesteps"] = args.timesteps
         method = args.method or DEFAULT_METHOD
         config = load_config(args.config or DEFAULT_CONFIG, method, overrides)
         out = Path(args.out) if args.out else Path("runs") / method / f"seed{config.seed}"
@@ -92,7 +101,7 @@ def _check_resume_flags(args: argparse.Namespace, out: Path, config: Any) -> Non
         expected = load_config(
             args.config or DEFAULT_CONFIG,
             args.method or DEFAULT_METHOD,
-            {"seed": config.seed, "n_episodes": config.n_episodes},
+            {"seed": config.seed, "n_episodes": config.n_episodes, "n_timesteps": config.n_timesteps},
         )
         changed = [k for k, v in expected.to_dict().items() if config.to_dict()[k] != v]
         if changed:
@@ -306,6 +315,12 @@ def _add_train(commands: Any) -> None:
         default=None,
         help="episode budget across tasks (overrides n_episodes); with --resume, extends the run to this budget",
     )
+    train.add_argument(
+        "--timesteps",
+        type=int,
+        default=None,
+        help="step budget across tasks (overrides n_timesteps); with --resume, extends the run to this budget",
+    )
     train.add_argument("--out", default=None, help="run folder (default: runs/<method>/seed<seed>); refused if it holds a run")
     train.add_argument(
         "--resume", metavar="DIR", default=None, help="continue the run in DIR from its last checkpoint, with its own config"
@@ -314,7 +329,8 @@ def _add_train(commands: Any) -> None:
         "--add-task",
         metavar="ID",
         default=None,
-        help="with --resume: add the task ID to the run (its module, a jumpstart, then the main loop), recorded in its config",
+        help="with --resume: add the task ID to the run (its module, a jumpstart, then the main loop), recorded in its "
+        "config; a finished run's budgets grow by one task's share (budget / tasks) unless --episodes/--timesteps set them",
     )
     train.add_argument("--overwrite", action="store_true", help="replace the run found in the run folder")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -516,8 +532,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         # Whatever was being written, the last checkpoint is whole (checkpoints are replaced atomically).
         run = getattr(args, "run_dir", None)
-        resume = f"; then continue with: sb3-erp train --resume {run}" if run is not None else ""
-        print(f"sb3-erp: {exc.strerror or exc}{resume}", file=sys.stderr)
+        if run is None:
+            then = ""
+        elif has_checkpoint(run):
+            then = f"; free some space, then continue with: sb3-erp train --resume {run}"
+        else:  # not even the first checkpoint was written: nothing to resume
+            then = f"; no checkpoint was written, so free some space and start the run again with --overwrite ({run})"
+        print(f"sb3-erp: {exc.strerror or exc}{then}", file=sys.stderr)
         return 1
 
 

@@ -231,24 +231,53 @@ def _tensorboard_dir(tensorboard_log: str, out: Path, resume: bool) -> Path:
 
 
 def _check_extension(saved: TrainConfig, config: TrainConfig, out: Path) -> None:
-    """A resumed run may change its episode budget and add tasks, nothing else (and the budget
-    only where no key depends on it)."""
+    """A resumed run may change its budgets (episodes, steps) and add tasks, nothing else (and
+    the budgets only where no key depends on them)."""
     old, new = saved.to_dict(), config.to_dict()
     grows = new["added_envs"][: len(old["added_envs"])] == old["added_envs"]
     changed = [
         f"{key} (the run has {old[key]!r})"
         for key in new
-        if key != "n_episodes" and old[key] != new[key] and not (key == "added_envs" and grows)
+        if key not in BUDGETS and old[key] != new[key] and not (key == "added_envs" and grows)
     ]
     if changed:
         raise RunFolderError(f"{out}: resuming cannot change {', '.join(changed)}; start a new run with --out DIR")
     dependent = budget_dependent_keys(saved)
-    if config.n_episodes != saved.n_episodes and dependent:
+    if any(old[key] != new[key] for key in BUDGETS) and dependent:
         schedules = ", ".join(f"{key}={old[key]!r}" for key in dependent)
         raise RunFolderError(
-            f"{out}: cannot change the episode budget of this run: {schedules} is a schedule over the budget, so its "
-            "rows would differ from a run started with the new budget; start a new run with --out DIR and --episodes"
+            f"{out}: cannot change the budget of this run: {schedules} is a schedule over the budget, so its "
+            "rows would differ from a run started with the new budget; start a new run with --out DIR and the budget"
         )
+
+
+def _extend_budgets(config: TrainConfig, saved: TrainConfig, out: Path, episodes: int, timesteps: int) -> None:
+    """A resumed run's new budgets, checked against what it has done and saved as its config."""
+    if config.n_episodes != saved.n_episodes and (config.n_episodes is None or config.n_episodes < episodes):
+        raise RunFolderError(f"{out}: the run has already done {episodes} episodes, more than --episodes {config.n_episodes}")
+    if config.n_timesteps != saved.n_timesteps and (config.n_timesteps is None or config.n_timesteps < timesteps):
+        raise RunFolderError(
+            f"{out}: the run has already taken {timesteps:,} steps, more than --timesteps {config.n_timesteps}"
+        )
+    if any(getattr(config, key) != getattr(saved, key) for key in BUDGETS):
+        save_config(config, out / CONFIG)  # the run's budget is now this one
+
+
+#: The config keys of a run's budget, which a resume may extend.
+BUDGETS = ("n_episodes", "n_timesteps")
+
+
+def with_a_tasks_share(config: TrainConfig) -> TrainConfig:
+    """``config`` with each budget it has grown by one task's share (the budget over its tasks,
+    rounded up): what a task added to a finished run gets to train and be evaluated in.
+
+    :param config: the run's config, before the task is added.
+    """
+    import dataclasses
+
+    n = len(config.envs) + len(config.added_envs)
+    grown = {key: -(-getattr(config, key) * (n + 1) // n) for key in BUDGETS if getattr(config, key) is not None}
+    return dataclasses.replace(config, **grown)
 
 
 def _resumed(config: TrainConfig, envs: list[VecEnv], checkpoint: Path, legacy: Path, verbose: int) -> MultiTaskPPO:
@@ -278,8 +307,9 @@ def train(
     The folder is locked while the run writes it (:class:`~sb3_erp.experiments.run_folder.RunLock`).
     A new run into a folder that holds another is refused unless ``overwrite``. With ``resume``,
     training continues from ``out``'s checkpoint exactly as if it had never stopped (same
-    ``metrics.csv``); ``config`` is then the run's own, except that ``n_episodes`` may extend (or
-    shorten, down to what is done) the budget of a finished or unfinished run.
+    ``metrics.csv``); ``config`` is then the run's own, except that ``n_episodes`` and
+    ``n_timesteps`` may extend (or shorten, down to what is done) the budget of a finished or
+    unfinished run, and ``added_envs`` may grow.
 
     :param config: the validated config.
     :param out: the run folder (created).
@@ -339,10 +369,8 @@ def _train_locked(
     done = model.history[-1]["episodes"] if model.history else 0
     if resume and config.added_envs != saved.added_envs:
         save_config(config, out / CONFIG)  # the run's tasks are now these
-    if resume and config.n_episodes != saved.n_episodes:
-        if config.n_episodes is None or config.n_episodes < done:
-            raise RunFolderError(f"{out}: the run has already done {done} episodes, more than --episodes {config.n_episodes}")
-        save_config(config, out / CONFIG)  # the run's budget is now this one
+    if resume:
+        _extend_budgets(config, saved, out, done, model.num_timesteps)
     unfinished = (config.n_episodes is None or done < config.n_episodes) and (
         config.n_timesteps is None or model.num_timesteps < config.n_timesteps
     )

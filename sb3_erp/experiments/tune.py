@@ -4,7 +4,9 @@ Each trial is an ``sb3-erp train`` run (its folder ``<out>/trials/<number>``) of
 config with sampled hyperparameters (:func:`sample_params`, ranges below), budgeted in episodes.
 Its objective is the task-mean best return when the budget is reached (``mean/best_return``, the
 paper's Table I value); every ``report_every`` iterations it reports that value so far, and the
-pruner may stop the trial there. A trial that raises is recorded as failed and the study goes on;
+pruner may stop the trial there. A trial whose budget ends inside the jumpstart is not scored (it
+never chose a task): it is recorded as failed, its ``failed_because`` attribute says so. A trial
+that raises is recorded as failed and the study goes on;
 one whose process was killed stays *running* in the storage until the next ``tune`` on the study
 finds its process gone and marks it failed.
 
@@ -98,8 +100,14 @@ def sample_params(trial: Any, base: TrainConfig) -> dict[str, Any]:
     return params
 
 
+class JumpstartOnly(RuntimeError):
+    """A trial whose run never left the jumpstart: its score would not measure the method (Optuna
+    records the trial as failed)."""
+
+
 class _Report(MultiTaskCallback):
-    """Reports the task-mean best return so far every ``every`` iterations; stops a pruned trial."""
+    """Reports the task-mean best return so far every ``every`` main-loop iterations (trials of
+    other jumpstart lengths are compared in the main loop only); stops a pruned trial."""
 
     def __init__(self, trial: Any, every: int) -> None:
         super().__init__()
@@ -107,12 +115,15 @@ class _Report(MultiTaskCallback):
         self.every = every
         self.pruned = False
         self.best: dict[int, float] = {}
+        #: Whether the trial's run reached the main loop (a trial that did not is not scored).
+        self.reached_main = False
 
     def _on_iteration_end(self, record: IterationRecord) -> bool:
         for k, value in enumerate(record["return"]):
             if value is not None:
                 self.best[k] = max(value, self.best.get(k, -np.inf))
-        if record["iteration"] % self.every == 0 and len(self.best) == self.model.n_tasks:
+        self.reached_main = self.reached_main or record["phase"] == "main"
+        if self.reached_main and record["iteration"] % self.every == 0 and len(self.best) == self.model.n_tasks:
             self.trial.report(self.value(), step=int(record["iteration"]))
             if self.trial.should_prune():
                 self.pruned = True
@@ -244,6 +255,12 @@ def tune(
         train(trial_config, out / "trials" / f"{trial.number:04d}", callbacks=[report])
         if report.pruned:
             raise optuna.TrialPruned()
+        if not report.reached_main:
+            trial.set_user_attr("failed_because", "the budget ended inside the jumpstart")
+            raise JumpstartOnly(
+                f"trial {trial.number}: the budget ended inside the jumpstart (jumpstart_iterations "
+                f"{trial_config.jumpstart_iterations}), so no task was chosen: not scored"
+            )
         for key, value in params.items():
             trial.set_user_attr(key, value)
         return report.value()
