@@ -1,7 +1,6 @@
 """Continual World's metrics and the lifelong sequence runner on a tiny budget."""
 
 import json
-import math
 
 import numpy as np
 import pytest
@@ -21,23 +20,6 @@ TINY = lifelong.TaskSequence(
 )
 
 
-def test_continual_metrics_on_a_fixed_matrix():
-    nan = math.nan
-    p = np.array([[0.8, nan, nan], [0.6, 0.9, nan], [0.5, 0.7, 1.0]])
-    m = lifelong.continual_metrics(p, [[0.2, 0.6], [0.5, 0.9], [1.0, 1.0]], [[0.2, 0.2], [0.5, 0.5], [0.5, 1.0]])
-    assert m["average_performance"] == pytest.approx((0.5 + 0.7 + 1.0) / 3)
-    assert m["forgetting_per_task"] == pytest.approx([0.3, 0.2]) and m["forgetting"] == pytest.approx(0.25)
-    # (AUC - AUC_ref) / (1 - AUC_ref): (0.4 - 0.2) / 0.8, (0.7 - 0.5) / 0.5, (1 - 0.75) / 0.25
-    assert m["forward_transfer_per_task"] == pytest.approx([0.25, 0.4, 1.0])
-    assert m["forward_transfer"] == pytest.approx(0.55)
-    assert m["auc_gain_per_task"] == pytest.approx([0.2, 0.2, 0.25]) and m["auc_gain"] == pytest.approx(0.65 / 3)
-
-
-def test_auc_gain_is_defined_where_the_normalised_transfer_is_not():
-    m = lifelong.continual_metrics(np.ones((1, 1)), [[0.5, 0.5]], [[1.0, 1.0]])
-    assert math.isnan(m["forward_transfer_per_task"][0]) and m["auc_gain_per_task"] == pytest.approx([-0.5])
-
-
 def _record(method: str, seed: int, curves: list[list[float]]) -> dict:
     success = [[c[-1] if j <= k else None for j, c in enumerate(curves)] for k in range(len(curves))]
     return {"method": method, "seed": seed, "tasks": ["a", "b"], "success": success, "curves": curves}
@@ -50,10 +32,12 @@ def test_report_pairs_each_method_with_its_seeds_scratch_run(tmp_path):
             record = _record(method, seed, [[1.0, 1.0], list(b)])
             (tmp_path / method / f"seed{seed}.json").write_text(json.dumps(record))
     table = lifelong.report(tmp_path)
-    # seed 0: task b's AUC 0.725 vs 0.45 (gain 0.275, normalised 0.5), task a's scratch AUC is 1: n/a;
-    # seed 1: 0.65 vs 0.3 (gain 0.35, normalised 0.5); gains over both tasks 0.1375 and 0.175
+    # Continual World's forward transfer from seed-averaged AUCs: task b 0.6875 (0.725, 0.65)
+    # against scratch's 0.375 (0.45, 0.3): (0.6875 - 0.375) / 0.625 = 0.5; task a's scratch AUC
+    # is 1: n/a. Forgetting over both tasks: 0. Gains paired by seed over both tasks: 0.1375
+    # and 0.175, mean 0.156.
     row = next(line for line in table.splitlines() if line.startswith("| progressive |"))
-    assert "| 0.50 [0.50, 0.50] (2) |" in row and "| 0.16 [0.14, " in row
+    assert "| 0.00 [0.00, 0.00] | 0.50 [" in row and "| 0.16 [0.14, " in row and "(2) |" in row
     assert "| progressive | n/a | 0.50 |" in table and "| progressive | 0.00 | 0.31 |" in table
 
 
@@ -215,17 +199,27 @@ def test_report_on_records_with_and_without_a_scratch_reference(tmp_path):
     write("progressive", 0, [[0.4, nan], [0.4, 0.8]], [[0.2, 0.4], [0.6, 1.0]])
     write("progressive", 1, [[0.5, nan], [0.5, 0.7]], [[0.1, 0.5], [0.5, 0.9]])  # no scratch seed 1
     table = lifelong.report(tmp_path)
-    summary = table.split("\n\n")[0]
+    summary = table.split("\n\n")[1]
     rows = {line.split(" | ")[0].strip("| "): line for line in summary.splitlines()[2:]}
-    # progressive: average performance over both seeds (0.6, 0.6), forgetting 0; forward transfer
-    # on seed 0 only: task 0 (0.3 - 0.3) / 0.7 = 0, task 1 (0.8 - 0.4) / 0.6 = 2/3, mean 1/3.
-    # One seed's forward transfer: its two sign flips are equally far from 0, so p = 1.
-    # AUC gain: task 0 0, task 1 0.4, mean 0.2.
+    # progressive: average performance over both seeds (0.6, 0.6); Continual World's forgetting
+    # over both tasks 0. Its forward transfer from the seed-averaged AUCs (0.3, 0.75) against
+    # scratch's (0.3, 0.4): task 0 0 / 0.7 = 0, task 1 0.35 / 0.6 = 0.583, mean 0.29; seeds
+    # resampled, task 1's AUC is 0.8, 0.75 or 0.7 (1/4, 1/2, 1/4): the 90% interval [0.25, 0.33].
+    # AUC gain on the one seed with a scratch record: task 0 0, task 1 0.4, mean 0.2 (p = 1).
     assert rows["progressive"] == (
-        "| progressive | 2 | 0.60 ± 0.00 | 0.00 ± 0.00 | 0.33 [0.33, 0.33] (1) | 1.000 | 0.20 [0.20, 0.20] (1) | 1.000 |"
+        "| progressive | 2 | 0.60 ± 0.00 | 0.00 [0.00, 0.00] | 0.29 [0.25, 0.33] | 0.20 [0.20, 0.20] (1) | 1.000 |"
     )
-    assert rows["scratch"] == "| scratch | 1 | 0.50 | n/a | n/a | n/a | n/a | n/a |"
-    assert "| method | task 0 | task 1 |" in table and "| progressive | 0.00 | 0.67 |" in table
+    assert rows["scratch"] == "| scratch | 1 | 0.50 | n/a | n/a | n/a | n/a |"
+    assert "| method | task 0 | task 1 |" in table and "| progressive | 0.00 | 0.58 |" in table
+
+
+def test_continual_worlds_forgetting_counts_every_task():
+    p = np.array([[0.8, np.nan, np.nan], [0.6, 0.9, np.nan], [0.5, 0.7, 1.0]])
+    # (0.3 + 0.2 + 0) / 3, where averaging over the first N - 1 tasks gives 0.25
+    assert lifelong.forgetting_cw(p) == pytest.approx(0.5 / 3)
+    transfer, per_task = lifelong.forward_transfer_cw(np.array([[0.4, 1.0], [0.6, 0.5]]), np.array([[0.2, 1.0], [0.4, 1.0]]))
+    # seed-averaged: task 0 (0.5 - 0.3) / 0.7; task 1's reference AUC is 1: undefined, left out
+    assert per_task[0] == pytest.approx(0.2 / 0.7) and np.isnan(per_task[1]) and transfer == pytest.approx(0.2 / 0.7)
 
 
 def test_joint_trains_its_budget_and_evaluates_once(monkeypatch):

@@ -15,10 +15,15 @@ distance of at most :data:`REACHER_SUCCESS_DISTANCE`). Methods:
 - ``finetune``: one network (one module of the largest action space) trained on each task in
   turn: the forgetting baseline.
 
-Continual World's metrics (Wolczyk et al. 2021) from the success matrix ``p[stage, task]`` and
-the success curve of each task during its own stage: average performance at the end
-``mean_j p[last, j]``; forgetting ``mean_{j < last} (p[j, j] - p[last, j])``; forward transfer
-``(AUC_j - AUC_j^scratch) / (1 - AUC_j^scratch)``, AUC the mean of the curve.
+Continual World's metrics (Wolczyk et al. 2021; ``continualworld/results_processing/tables.py``)
+from the success matrix ``p[stage, task]`` and the success curve of each task during its own
+stage: average performance at the end ``mean_j p[last, j]``; forgetting
+``mean_j (p[j, j] - p[last, j])`` over every task (the last one's term is 0); forward transfer
+``mean_j (AUC_j - AUC_j^scratch) / (1 - AUC_j^scratch)`` with each AUC (the mean of the curve)
+averaged over seeds first; 90% bootstrap intervals over seeds. Beside them, the AUC gain
+``AUC_j - AUC_j^scratch`` of each seed against the same seed's scratch run: where scratch learns
+a task at once, ``1 - AUC^scratch`` is a few hundredths and one curve point decides the
+normalised value (undefined at ``AUC^scratch = 1``); the plain difference is in [-1, 1].
 """
 
 from __future__ import annotations
@@ -139,40 +144,6 @@ def success_rate(
             else:
                 outcomes[i].append(float(info["distance"] <= success_distance))
     return float(np.mean([o for env_outcomes in outcomes for o in env_outcomes[:per_env]]))
-
-
-def continual_metrics(
-    performance: np.ndarray, curves: Sequence[Sequence[float]], scratch_curves: Sequence[Sequence[float]]
-) -> dict[str, Any]:
-    """Continual World's metrics, and forward transfer unnormalised (``auc_gain``).
-
-    Continual World divides a task's gain in area under its success curve by the room the
-    reference left, ``1 - AUC_scratch``: where the scratch run learns a task at once (a
-    Meta-World task solved within a tenth of its stage) that room is a few hundredths, and one
-    curve point decides the value (it is undefined, NaN, at ``AUC_scratch = 1``). The plain
-    difference ``AUC - AUC_scratch``, in [-1, 1], is reported beside it.
-
-    :param performance: ``p[stage, task]``, success of every task after every stage.
-    :param curves: each task's success curve during its own stage.
-    :param scratch_curves: the same for the from-scratch reference.
-    """
-    p = np.asarray(performance, dtype=float)
-    last = p.shape[0] - 1
-    forgetting = [float(p[j, j] - p[last, j]) for j in range(last)]
-    transfer, gain = [], []
-    for curve, reference in zip(curves, scratch_curves):
-        auc, ref = float(np.mean(curve)), float(np.mean(reference))
-        transfer.append((auc - ref) / (1.0 - ref) if ref < 1.0 else float("nan"))
-        gain.append(auc - ref)
-    return {
-        "average_performance": float(p[last].mean()),
-        "forgetting": float(np.mean(forgetting)) if forgetting else 0.0,
-        "forgetting_per_task": forgetting,
-        "forward_transfer": float(np.mean(defined)) if (defined := [t for t in transfer if not np.isnan(t)]) else float("nan"),
-        "forward_transfer_per_task": transfer,
-        "auc_gain": float(np.mean(gain)) if gain else float("nan"),
-        "auc_gain_per_task": gain,
-    }
 
 
 # --- running a sequence -------------------------------------------------------------------------
@@ -441,33 +412,74 @@ def run(
     return written
 
 
-def _per_task_tables(per_task: dict[str, dict[str, np.ndarray]], tasks: Sequence[str] | None) -> list[str]:
-    """Lines of one table per metric (``per_task[metric][method]``: seeds x tasks), task means."""
+#: Continual World's intervals: 90% bootstrap intervals over seeds.
+INTERVAL = 90
+BOOTSTRAP = 2000
+
+
+def forgetting_cw(performance: np.ndarray) -> float:
+    """Continual World's forgetting: ``mean_j (p[j, j] - p[last, j])`` over every task ``j``, the
+    last included (its term is 0), as ``continualworld/results_processing/tables.py`` averages it."""
+    p = np.asarray(performance, dtype=float)
+    last = p.shape[0] - 1
+    return float(np.mean([p[j, j] - p[last, j] for j in range(p.shape[1])]))
+
+
+def forward_transfer_cw(curves: np.ndarray, reference: np.ndarray) -> tuple[float, list[float]]:
+    """Continual World's forward transfer: per task ``(AUC - AUC_ref) / (1 - AUC_ref)`` of the
+    seed-averaged AUCs (a curve's mean), then the mean over tasks (those where ``AUC_ref`` is 1,
+    undefined, left out); and the per-task values.
+
+    :param curves: ``(seeds, tasks)`` AUCs of the method.
+    :param reference: ``(seeds, tasks)`` AUCs of the from-scratch reference.
+    """
+    auc, ref = np.mean(curves, axis=0), np.mean(reference, axis=0)
+    per_task = [float((a - r) / (1.0 - r)) if r < 1.0 else float("nan") for a, r in zip(auc, ref)]
+    defined = [v for v in per_task if not np.isnan(v)]
+    return (float(np.mean(defined)) if defined else float("nan")), per_task
+
+
+def _bootstrap(values: Callable[[np.ndarray], float], n: int, rng: np.random.Generator) -> tuple[float, float]:
+    """The ``INTERVAL``% percentile interval of ``values(seed indices)`` over resampled seeds."""
+    draws = [values(rng.integers(0, n, n)) for _ in range(BOOTSTRAP)]
+    draws = [d for d in draws if not np.isnan(d)]
+    low, high = np.percentile(draws, [(100 - INTERVAL) / 2, 100 - (100 - INTERVAL) / 2])
+    return float(low), float(high)
+
+
+def _aucs(records: Sequence[dict[str, Any]]) -> np.ndarray:
+    """``(seeds, tasks)``: each record's per-task AUC (the mean of its task's success curve)."""
+    return np.array([[float(np.mean(curve)) for curve in r["curves"]] for r in records], dtype=float)
+
+
+def _per_task_tables(per_task: dict[str, dict[str, list[float]]], tasks: Sequence[str] | None) -> list[str]:
+    """Lines of one table per metric (``per_task[metric][method]``: one value per task)."""
     lines: list[str] = []
     titles = {
-        "forward_transfer": "Forward transfer per task (mean over the seeds above; n/a where scratch's AUC is 1):",
-        "auc_gain": "AUC gain over scratch per task (mean over the seeds above):",
+        "forward_transfer": "Forward transfer per task (Continual World's: seed-averaged AUCs; n/a where scratch's AUC is 1):",
+        "auc_gain": "AUC gain over scratch per task (mean over the seed pairs):",
     }
     for key, title in titles.items():
         if not per_task[key]:
             continue
-        names = tasks or [f"task {k}" for k in range(next(iter(per_task[key].values())).shape[1])]
+        names = tasks or [f"task {k}" for k in range(len(next(iter(per_task[key].values()))))]
         lines += ["", title, ""]
         lines.append("| method | " + " | ".join(t.split("/")[-1] for t in names) + " |")
         lines.append("|---|" + "---|" * len(names))
         for method, values in per_task[key].items():
-            means = [np.mean(column[~np.isnan(column)]) if (~np.isnan(column)).any() else np.nan for column in values.T]
-            lines.append(f"| {method} | " + " | ".join("n/a" if np.isnan(v) else f"{v:.2f}" for v in means) + " |")
+            lines.append(f"| {method} | " + " | ".join("n/a" if np.isnan(v) else f"{v:.2f}" for v in values) + " |")
     return lines
 
 
 def report(root: str | Path) -> str:
-    """The table of every sequence's records under ``root``: per method, average performance and
-    forgetting (mean ± sample std over seeds) and forward transfer against the same seed's
-    scratch run, normalised (Continual World's) and as the plain AUC gain (each as mean [95%
-    bootstrap interval over seeds] with the exact sign-flip test of a zero mean), on the seeds
-    that have one; then both task by task. For ``scratch`` itself, average performance is each
-    task's success at the end of its own stage.
+    """The table of every sequence's records under ``root``, with Continual World's metrics by
+    its definitions (``continualworld/results_processing/tables.py``): per method, average
+    performance (mean ± sample std over seeds), forgetting averaged over all tasks and forward
+    transfer of the seed-averaged AUCs against ``scratch``'s, each with its 90% bootstrap
+    interval over seeds (Continual World's); beside them the AUC gain over the same seed's
+    scratch run (the plain difference, not normalised), with the exact sign-flip test of a zero
+    mean; then both task by task. For ``scratch`` itself, average performance is each task's
+    success at the end of its own stage.
 
     :param root: the folder of ``<method>/seed<k>.json`` records.
     """
@@ -475,52 +487,54 @@ def report(root: str | Path) -> str:
     from sb3_erp.experiments.stats import paired_permutation_test, sample_std
 
     def spread(values: Sequence[float]) -> str:
-        values = [v for v in values if not np.isnan(v)]
-        if not values:
-            return "n/a"
         return f"{np.mean(values):.2f} ± {sample_std(values):.2f}" if len(values) > 1 else f"{values[0]:.2f}"
-
-    def interval(values: list[float]) -> tuple[str, str]:
-        values = [v for v in values if not np.isnan(v)]
-        if not values:
-            return "n/a", "n/a"
-        rng = np.random.default_rng(0)
-        boot = [float(np.mean(rng.choice(values, len(values)))) for _ in range(2000)]
-        low, high = np.percentile(boot, [2.5, 97.5])
-        p_value = paired_permutation_test(values, [0.0] * len(values))
-        return f"{np.mean(values):.2f} [{low:.2f}, {high:.2f}] ({len(values)})", f"{p_value:.3f}"
 
     paths = sorted(Path(root).glob("*/seed*.json"))
     if not paths:
         raise ReportError(f"no lifelong records (<method>/seed<k>.json) under {root}")
     records = [json.loads(p.read_text()) for p in paths]
-    scratch = {r["seed"]: r for r in records if r["method"] == "scratch"}
+    scratch = sorted((r for r in records if r["method"] == "scratch"), key=lambda r: r["seed"])
+    reference = _aucs(scratch) if scratch else None
     lines = [
-        "| method | seeds | average performance | forgetting | forward transfer [95% CI] (seeds) | sign-flip p "
-        "| AUC gain over scratch [95% CI] (seeds) | sign-flip p |",
-        "|---|---|---|---|---|---|---|---|",
+        f"Continual World's metrics: forgetting over all tasks, forward transfer of seed-averaged AUCs against scratch's; "
+        f"[{INTERVAL}% bootstrap interval over seeds]. AUC gain: each seed's AUC minus the same seed's scratch AUC, "
+        "mean over tasks, with the exact sign-flip test of a zero mean.",
+        "",
+        f"| method | seeds | average performance | forgetting [{INTERVAL}% CI] | forward transfer [{INTERVAL}% CI] "
+        f"| AUC gain over scratch [{INTERVAL}% CI] (seed pairs) | sign-flip p |",
+        "|---|---|---|---|---|---|---|",
     ]
-    per_task: dict[str, dict[str, np.ndarray]] = {"forward_transfer": {}, "auc_gain": {}}
+    per_task: dict[str, dict[str, list[float]]] = {"forward_transfer": {}, "auc_gain": {}}
+    rng = np.random.default_rng(0)
     for method in METHODS:
-        mine = [r for r in records if r["method"] == method]
+        mine = sorted((r for r in records if r["method"] == method), key=lambda r: r["seed"])
         if not mine:
             continue
-        avg, forg = [], []
-        paired: dict[str, list] = {key: [] for key in per_task}
-        for r in mine:
-            p = np.asarray(r["success"], dtype=float)
-            reference = scratch.get(r["seed"])
-            m = continual_metrics(p, r["curves"], reference["curves"] if reference else r["curves"])
-            avg.append(float(np.mean(np.diag(p))) if method == "scratch" else m["average_performance"])
-            forg.append(float("nan") if method == "scratch" else m["forgetting"])
-            if reference is not None and method != "scratch":
-                for key in per_task:
-                    paired[key].append((m[key], m[f"{key}_per_task"]))
-        cells = []
-        for key, values in paired.items():
-            cells += interval([v for v, _ in values])
-            if values:
-                per_task[key][method] = np.asarray([t for _, t in values], dtype=float)
-        lines.append(f"| {method} | {len(mine)} | {spread(avg)} | {spread(forg)} | " + " | ".join(cells) + " |")
+        p = [np.asarray(r["success"], dtype=float) for r in mine]
+        avg = [float(np.mean(np.diag(x))) if method == "scratch" else float(x[-1].mean()) for x in p]
+        if method == "scratch" or reference is None:
+            lines.append(f"| {method} | {len(mine)} | {spread(avg)} | n/a | n/a | n/a | n/a |")
+            continue
+        forgetting = np.array([forgetting_cw(x) for x in p])
+        f_low, f_high = _bootstrap(lambda i, f=forgetting: float(f[i].mean()), len(forgetting), rng)
+        aucs = _aucs(mine)
+        transfer, transfer_per_task = forward_transfer_cw(aucs, reference)
+        t_low, t_high = _bootstrap(
+            lambda i, a=aucs, ref=reference: forward_transfer_cw(a[i], ref[rng.integers(0, len(ref), len(ref))])[0],
+            len(aucs),
+            rng,
+        )
+        by_seed = {r["seed"]: a for r, a in zip(scratch, reference)}
+        pairs = [(a, by_seed[r["seed"]]) for r, a in zip(mine, aucs) if r["seed"] in by_seed]
+        gains = np.array([np.mean(a - b) for a, b in pairs])
+        g_low, g_high = _bootstrap(lambda i, g=gains: float(g[i].mean()), len(gains), rng)
+        p_value = paired_permutation_test(list(gains), [0.0] * len(gains))
+        lines.append(
+            f"| {method} | {len(mine)} | {spread(avg)} | {forgetting.mean():.2f} [{f_low:.2f}, {f_high:.2f}] "
+            f"| {transfer:.2f} [{t_low:.2f}, {t_high:.2f}] | {gains.mean():.2f} [{g_low:.2f}, {g_high:.2f}] ({len(gains)}) "
+            f"| {p_value:.3f} |"
+        )
+        per_task["forward_transfer"][method] = transfer_per_task
+        per_task["auc_gain"][method] = [float(v) for v in np.mean([a - b for a, b in pairs], axis=0)]
     lines += _per_task_tables(per_task, records[0].get("tasks"))
     return "\n".join(lines) + "\n"
