@@ -435,7 +435,9 @@ class FusedPPOUpdate:
                     f"the fused path's task-first layouts of {policy.n_tasks} tasks exceed their byte budget "
                     f"(FusedPPOUpdate.max_layout_bytes, {self.max_layout_bytes // 2**20} MB) and are rebuilt as "
                     "the tasks take turns; batched_evaluation=True shares one set of hidden layers between all "
-                    "tasks (docs/PERFORMANCE.md)",
+                    "tasks, and with this many tasks low-rank or subset laterals (policy_kwargs lateral_rank=8, or "
+                    "lateral_sources=1 past ~30 tasks) cut the layouts and the arithmetic several-fold "
+                    "(docs/PERFORMANCE.md, docs/RESULTS.md 'Which method when')",
                     RuntimeWarning,
                     stacklevel=2,
                 )
