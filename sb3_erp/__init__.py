@@ -3,6 +3,7 @@ progressive networks (ERP-BPNN), as a Stable-Baselines3 extension."""
 
 from sb3_erp.common.callbacks import MultiTaskCallback, StopTrainingOnEpisodes, TaskEvalCallback
 from sb3_erp.mt_ppo import PAPER_HYPERPARAMS, BPNNPolicy, IndependentMlpPolicy, MultiTaskPPO, SharedMlpPolicy
+from sb3_erp.mt_ppo.success_selection import SuccessProgressCallback
 from sb3_erp.mt_ppo.task_selection import (
     ERPCallback,
     RandomTaskCallback,
@@ -27,6 +28,7 @@ __all__ = [
     "ScriptedTaskCallback",
     "SharedMlpPolicy",
     "StopTrainingOnEpisodes",
+    "SuccessProgressCallback",
     "TSCLOnlineCallback",
     "TSCLSamplingCallback",
     "TSCLWindowCallback",

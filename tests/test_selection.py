@@ -214,3 +214,71 @@ def test_the_command_line_takes_a_short_jumpstart_for_a_random_choice():
             }
         )
         assert config.jumpstart_iterations == 2
+
+
+def _success_record(iteration, rates, phase="main", task=0):
+    return {"iteration": iteration, "phase": phase, "task": task, "success_rate": list(rates), "return_norm": [0.0] * 3}
+
+
+def _success_stub(history, seed=0):
+    stub = _stub(history, seed)
+    stub.task_names = ["a", "b", "c"]
+    return stub
+
+
+# Task 0 climbs 0 -> 0.4 over the window, task 1 stays at 0.3, task 2 is solved (0.95).
+CLIMB = [_success_record(i, [0.1 * (i - 1), 0.3, 0.95]) for i in range(1, 6)]
+
+
+def test_success_progress_draws_what_its_rule_says():
+    from sb3_erp import SuccessProgressCallback
+
+    callback = SuccessProgressCallback(window=5, rule="progress", floor=0.2, solved_threshold=0.9, solved_rate=0.25)
+    callback.model = _success_stub(CLIMB)
+    signal, solved = callback.signals()
+    # progress: the fitted change over the window: 0.4, 0 and 0
+    assert signal == pytest.approx([0.4, 0.0, 0.0]) and solved.tolist() == [False, False, True]
+    # the solved task 0.25 / 3; the rest, 11/12, split 0.2 uniformly over the two unsolved tasks and
+    # 0.8 by signal (all to task 0)
+    rest = 1 - 0.25 / 3
+    p = callback.probabilities()
+    assert p == pytest.approx([rest * (0.1 + 0.8), rest * 0.1, 0.25 / 3])
+    draws = np.bincount([callback.select(CLIMB[-1]) for _ in range(6000)], minlength=3) / 6000
+    assert draws == pytest.approx(p, abs=0.02)
+    assert callback.last_probabilities == pytest.approx(p)
+    hard = SuccessProgressCallback(window=5, rule="difficulty", floor=0.0, solved_rate=0.0)
+    hard.model = _success_stub(CLIMB)
+    # difficulty: 1 - mean success, 0.8 and 0.7; the solved task never drawn
+    assert hard.probabilities() == pytest.approx([0.8 / 1.5, 0.7 / 1.5, 0.0])
+
+
+def test_success_progress_explores_unrecorded_tasks_and_goes_uniform_when_all_are_solved():
+    from sb3_erp import SuccessProgressCallback
+
+    callback = SuccessProgressCallback(window=3)
+    jumpstart = [_success_record(1, [0.0, None, None], "jumpstart"), _success_record(2, [0.2, None, None], "jumpstart")]
+    callback.model = _success_stub(jumpstart)
+    signal, _ = callback.signals()
+    assert signal.tolist() == pytest.approx([0.2, 1.0, 1.0])  # fewer than two records: the largest signal
+    solved = [_success_record(i, [1.0, 0.95, 0.9]) for i in range(1, 4)]
+    callback.model = _success_stub(solved)
+    assert callback.probabilities() == pytest.approx([1 / 3] * 3)
+    none = [_success_record(i, [0.5, None, 0.5]) for i in range(1, 4)]
+    callback.model = _success_stub(none)
+    with pytest.raises(ValueError, match="task 'b' records no success rate"):
+        callback.signals()
+    with pytest.raises(ValueError, match="success_rule must be one of"):
+        SuccessProgressCallback(rule="hardest")
+
+
+def test_the_command_line_builds_the_success_selector_and_checks_its_keys():
+    from sb3_erp import SuccessProgressCallback
+    from sb3_erp.experiments.config import ConfigError, validate
+    from sb3_erp.experiments.run import make_selector
+
+    entry = {"envs": ["CartPole-v1", "Acrobot-v1"], "n_timesteps": 1000, "task_selection": "success-progress"}
+    selector = make_selector(validate({**entry, "success_rule": "difficulty", "floor": 0.5, "window": 4}))
+    assert isinstance(selector, SuccessProgressCallback)
+    assert (selector.rule, selector.floor, selector.success_window) == ("difficulty", 0.5, 4)
+    with pytest.raises(ConfigError, match="floor must be in"):
+        validate({**entry, "floor": 1.5})

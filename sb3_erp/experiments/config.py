@@ -23,7 +23,7 @@ HYPERPARAMS_DIR = Path(__file__).resolve().parent.parent / "hyperparams"
 DEFAULT_CONFIG = HYPERPARAMS_DIR / "reacher.yml"
 
 POLICIES = ("BPNNPolicy", "IndependentMlpPolicy", "SharedMlpPolicy")
-TASK_SELECTIONS = ("erp", "random", "round-robin", "tscl-online", "tscl-window", "tscl-sampling")
+TASK_SELECTIONS = ("erp", "random", "round-robin", "tscl-online", "tscl-window", "tscl-sampling", "success-progress")
 
 
 class ConfigError(ValueError):
@@ -88,6 +88,13 @@ class TrainConfig:
     batched_evaluation: bool = field(default=False, metadata={"model": True})
     #: Step of TSCL's Online teacher (task_selection: tscl-online).
     teacher_alpha: float = 0.1
+    #: task_selection: success-progress (``SuccessProgressCallback``, over the last ``window``
+    #: success records): its signal (``progress`` | ``difficulty``), the unsolved tasks' uniform
+    #: share, the mean success of a solved task, and a solved task's rate against uniform choice.
+    success_rule: str = "progress"
+    floor: float = 0.2
+    solved_threshold: float = 0.9
+    solved_rate: float = 0.25
     fused: bool = field(default=True, metadata={"model": True})
     #: torch's and numpy's BLAS threads for the run (1: one run a core, the default). More help
     #: only where the update's matrix products are large (3 x 400 networks: docs/PERFORMANCE.md);
@@ -235,7 +242,7 @@ _CONFIG_KEY = {"returns": "erp_returns", "alpha": "teacher_alpha"}
 def _check_with_the_library(config: TrainConfig, where: str) -> None:
     """The checks ``MultiTaskPPO`` and the task selectors make when they are built, made here
     before anything is (the same functions, so each is written once), as :class:`ConfigError`."""
-    from sb3_erp.mt_ppo import ppo_update, settings, task_selection
+    from sb3_erp.mt_ppo import ppo_update, settings, success_selection, task_selection
 
     checks = [
         lambda: ppo_update.UpdateOptions(
@@ -247,6 +254,9 @@ def _check_with_the_library(config: TrainConfig, where: str) -> None:
         lambda: task_selection.check_progress_signal(config.window, config.erp_returns),
         lambda: task_selection.check_selection(config.selection, config.temperature, config.epsilon),
         lambda: task_selection.check_teacher_alpha(config.teacher_alpha),
+        lambda: success_selection.check_success_selection(
+            config.window, config.success_rule, config.floor, config.solved_threshold, config.solved_rate
+        ),
     ]
     for check in checks:
         try:

@@ -58,6 +58,7 @@ from sb3_erp.experiments.run_folder import (
     is_finished,
 )
 from sb3_erp.mt_ppo import MultiTaskPPO
+from sb3_erp.mt_ppo.success_selection import SuccessProgressCallback
 from sb3_erp.mt_ppo.task_selection import (
     ERPCallback,
     RandomTaskCallback,
@@ -115,6 +116,14 @@ def make_selector(config: TrainConfig) -> TaskSelectionCallback:
         )
     if config.task_selection == "tscl-window":
         return TSCLWindowCallback(window=config.window, returns=config.erp_returns, absolute=config.erp_absolute, **policy)
+    if config.task_selection == "success-progress":
+        return SuccessProgressCallback(
+            window=config.window,
+            rule=config.success_rule,
+            floor=config.floor,
+            solved_threshold=config.solved_threshold,
+            solved_rate=config.solved_rate,
+        )
     if config.task_selection == "tscl-sampling":
         return TSCLSamplingCallback(
             window=config.window, epsilon=config.epsilon, returns=config.erp_returns, absolute=config.erp_absolute
