@@ -295,3 +295,61 @@ def test_report_of_a_run_inside_its_jumpstart_and_bad_episode_counts(tmp_path, c
     empty.mkdir()
     assert main(["metaworld", str(empty), "--no-evaluate"]) == 2
     assert "no finished, evaluated runs under" in capsys.readouterr().err
+
+
+def test_steps_to_success_from_the_evaluations_every_task_shares():
+    """Only iterations that recorded every task's success count (a trained task's own rollout alone
+    does not), and the first crossing of the mean over tasks is the step count reported."""
+    from sb3_erp.experiments.time_to_success import evaluation_points, steps_to
+
+    rows = [
+        {"timesteps": 1000.0, "a/success_rate": 1.0, "b/success_rate": None},  # a trained alone: no evaluation
+        {"timesteps": 3000.0, "a/success_rate": 0.4, "b/success_rate": 0.4},
+        {"timesteps": 5000.0, "a/success_rate": 0.9, "b/success_rate": 0.7},
+        {"timesteps": 6000.0, "a/success_rate": None, "b/success_rate": 1.0},
+    ]
+    x, y = evaluation_points(rows, ["a", "b"])
+    assert x.tolist() == [3000.0, 5000.0] and y.tolist() == pytest.approx([0.4, 0.8])
+    assert steps_to(rows, ["a", "b"], 0.5) == 5000.0 and steps_to(rows, ["a", "b"], 0.8) == 5000.0
+    assert steps_to(rows, ["a", "b"], 0.9) is None  # 1.0 at 6,000 is b's alone
+
+
+def test_report_of_a_named_pair_with_steps_to_success(tmp_path):
+    """``pairs`` makes the planned family: mean success, task by task and steps to 50% / 80% on
+    the shared seeds; a run that never reaches a threshold counts at its last step."""
+    import json
+
+    from sb3_erp.experiments.cli import main
+
+    # Evaluations at 2M, 4M, 6M steps; "sched" reaches each threshold one evaluation earlier.
+    curves = {
+        "sched": [(0.6, 0.9, 0.9), (0.6, 0.9, 0.9), (0.3, 0.6, 0.9)],
+        "uniform": [(0.3, 0.6, 0.9), (0.3, 0.6, 0.9), (0.1, 0.3, 0.6)],  # seed 2 never reaches 80%
+    }
+    for method, seeds in curves.items():
+        for seed, curve in enumerate(seeds):
+            run = tmp_path / method / f"seed{seed}"
+            run.mkdir(parents=True)
+            (run / "STATUS").write_text("finished\n")
+            (run / "config.yml").write_text("envs: [CartPole-v1]\nn_envs: 1\nn_steps: 1000\npolicy: BPNNPolicy\n")
+            lines = ["iteration,episodes,timesteps,phase,task,a/success_rate,b/success_rate"]
+            for i, rate in enumerate(curve):
+                lines.append(f"{2 * i + 1},1,{2_000_000 * i + 1_000_000},main,a,{rate},")  # a trained: no evaluation
+                lines.append(f"{2 * i + 2},2,{2_000_000 * i + 2_000_000},main,a,{rate},{rate}")
+            (run / "metrics.csv").write_text("\n".join(lines) + "\n")
+            final = curve[-1]
+            (run / "metaworld_eval.json").write_text(
+                json.dumps({"success": {"a": final, "b": final}, "mean_success": final, "timesteps": 6000})
+            )
+    assert main(["metaworld", str(tmp_path), "--no-evaluate", "--bootstrap-reps", "100", "--pair", "sched", "uniform"]) == 0
+    text = (tmp_path / "metaworld.md").read_text()
+    assert "| sched against uniform | sched - uniform | 3 | +10.0 |" in text  # 90, 90, 90 against 90, 90, 60
+    # sched: 50% at 2M, 2M, 4M, 80% at 4M, 4M, 6M; uniform: 50% at 4M, 4M, 6M, 80% at 6M, 6M, never.
+    assert "| sched | 3 | 3 | 2.00 | 3 of 3 | 2.67 | 2.00 | 3 of 3 | 4.67 | 4.00 |" in text
+    assert "| uniform | 3 | 3 | 2.00 | 3 of 3 | 4.67 | 4.00 | 2 of 3 | 6.00 | 6.00 |" in text
+    # Paired: -2, -2, -2 (the smallest p of 3 pairs); 80%: -2, -2 and 0 (uniform's seed 2 counted at its last 6M).
+    assert "| sched against uniform | sched - uniform | 50% | 3 | -2.00 | 0.250 | 3/0 | 0 |" in text
+    assert "| sched against uniform | sched - uniform | 80% | 3 | -1.33 | 0.500 | 2/0 | 1 |" in text
+    # Without pairs, the study's questions: neither arm is in them.
+    assert main(["metaworld", str(tmp_path), "--no-evaluate", "--bootstrap-reps", "100"]) == 0
+    assert "Planned comparisons" not in (tmp_path / "metaworld.md").read_text()

@@ -252,6 +252,38 @@ def test_success_progress_draws_what_its_rule_says():
     assert hard.probabilities() == pytest.approx([0.8 / 1.5, 0.7 / 1.5, 0.0])
 
 
+def test_success_progress_ranks_and_staleness_as_plr():
+    """PLR's rank prioritisation reads only the order of the signals; its staleness share goes to
+    the tasks that have not trained for longest."""
+    from sb3_erp import SuccessProgressCallback
+
+    rest = 1 - 0.25 / 3  # task 2 is solved, as above
+    ranked = SuccessProgressCallback(prioritization="rank", rank_temperature=0.1)
+    ranked.model = _success_stub(CLIMB)
+    # signals 0.4 and 0.0: ranks 1 and 2, weights 1 and (1/2) ** 10
+    share = np.array([1.0, 2.0**-10]) / (1 + 2.0**-10)
+    assert ranked.probabilities()[:2] == pytest.approx(rest * (0.1 + 0.8 * share))
+    # Task 1 climbing 0.2, then 0.01, over the window (task 0: 0.4): the same order and the same draw,
+    # where the proportional rule moves.
+    for climb_b in (0.05, 0.0025):
+        history = [_success_record(i, [0.1 * (i - 1), 0.3 + climb_b * (i - 1), 0.95]) for i in range(1, 6)]
+        ranked.model = _success_stub(history)
+        assert ranked.probabilities()[:2] == pytest.approx(rest * (0.1 + 0.8 * share))
+        proportional = SuccessProgressCallback()
+        proportional.model = _success_stub(history)
+        weights = np.array([0.4, 4 * climb_b]) / (0.4 + 4 * climb_b)
+        assert proportional.probabilities()[:2] == pytest.approx(rest * (0.1 + 0.8 * weights))
+    stale = SuccessProgressCallback(staleness=0.5)
+    stale.model = _success_stub(CLIMB)  # task 0 trained at every iteration, tasks 1 and 2 never
+    assert stale.stalenesses().tolist() == [0, 5, 5]
+    # by signal: all to task 0; by staleness: all to task 1 (task 2 is solved): half each
+    assert stale.probabilities()[:2] == pytest.approx(rest * (0.1 + 0.8 * np.array([0.5, 0.5])))
+    with pytest.raises(ValueError, match="prioritization must be one of"):
+        SuccessProgressCallback(prioritization="softmax")
+    with pytest.raises(ValueError, match="staleness must be in"):
+        SuccessProgressCallback(staleness=2.0)
+
+
 def test_success_progress_explores_unrecorded_tasks_and_goes_uniform_when_all_are_solved():
     from sb3_erp import SuccessProgressCallback
 
@@ -280,5 +312,9 @@ def test_the_command_line_builds_the_success_selector_and_checks_its_keys():
     selector = make_selector(validate({**entry, "success_rule": "difficulty", "floor": 0.5, "window": 4}))
     assert isinstance(selector, SuccessProgressCallback)
     assert (selector.rule, selector.floor, selector.success_window) == ("difficulty", 0.5, 4)
+    plr = make_selector(validate({**entry, "prioritization": "rank", "rank_temperature": 0.3, "staleness": 0.1}))
+    assert (plr.prioritization, plr.rank_temperature, plr.staleness) == ("rank", 0.3, 0.1)
+    with pytest.raises(ConfigError, match="rank_temperature must be > 0"):
+        validate({**entry, "rank_temperature": 0.0})
     with pytest.raises(ConfigError, match="floor must be in"):
         validate({**entry, "floor": 1.5})

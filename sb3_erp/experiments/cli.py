@@ -295,7 +295,12 @@ def _metaworld(args: argparse.Namespace) -> int:
 
     print(
         write_metaworld_report(
-            args.dir, args.out, evaluate=not args.no_evaluate, episodes=args.episodes, bootstrap_reps=args.bootstrap_reps
+            args.dir,
+            args.out,
+            evaluate=not args.no_evaluate,
+            episodes=args.episodes,
+            bootstrap_reps=args.bootstrap_reps,
+            pairs=None if args.pair is None else [tuple(p) for p in args.pair],
         ),
         end="",
     )
@@ -492,6 +497,14 @@ def _add_metaworld(commands: Any) -> None:
         "largest number of copies that divides it)",
     )
     mw.add_argument("--no-evaluate", action="store_true", help="only read the runs' metaworld_eval.json")
+    mw.add_argument(
+        "--pair",
+        nargs=2,
+        action="append",
+        metavar=("ROW", "COLUMN"),
+        help="two methods to compare, paired by seed (repeat for more: one family of planned comparisons, Holm's "
+        "correction over it); default: the 4-task study's questions",
+    )
     _add_bootstrap_reps(mw)
     mw.set_defaults(func=_metaworld)
 

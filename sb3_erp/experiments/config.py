@@ -90,11 +90,16 @@ class TrainConfig:
     teacher_alpha: float = 0.1
     #: task_selection: success-progress (``SuccessProgressCallback``, over the last ``window``
     #: success records): its signal (``progress`` | ``difficulty``), the unsolved tasks' uniform
-    #: share, the mean success of a solved task, and a solved task's rate against uniform choice.
+    #: share, the mean success of a solved task, and a solved task's rate against uniform choice;
+    #: how signals become probabilities (``proportional`` | ``rank``: PLR's, with its temperature),
+    #: and PLR's staleness share.
     success_rule: str = "progress"
     floor: float = 0.2
     solved_threshold: float = 0.9
     solved_rate: float = 0.25
+    prioritization: str = "proportional"
+    rank_temperature: float = 0.1
+    staleness: float = 0.0
     fused: bool = field(default=True, metadata={"model": True})
     #: torch's and numpy's BLAS threads for the run (1: one run a core, the default). More help
     #: only where the update's matrix products are large (3 x 400 networks: docs/PERFORMANCE.md);
@@ -255,7 +260,14 @@ def _check_with_the_library(config: TrainConfig, where: str) -> None:
         lambda: task_selection.check_selection(config.selection, config.temperature, config.epsilon),
         lambda: task_selection.check_teacher_alpha(config.teacher_alpha),
         lambda: success_selection.check_success_selection(
-            config.window, config.success_rule, config.floor, config.solved_threshold, config.solved_rate
+            config.window,
+            config.success_rule,
+            config.floor,
+            config.solved_threshold,
+            config.solved_rate,
+            config.prioritization,
+            config.rank_temperature,
+            config.staleness,
         ),
     ]
     for check in checks:

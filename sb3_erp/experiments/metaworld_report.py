@@ -36,6 +36,7 @@ from sb3_erp.experiments.stats import (
     sample_std,
     smallest_sign_flip_p,
 )
+from sb3_erp.experiments.time_to_success import paired_threshold_table, threshold_table
 
 EVAL_FILE = "metaworld_eval.json"
 ORDER = ("erp-bpnn", "random-bpnn", "random-mlp", "mtppo")
@@ -373,6 +374,7 @@ def write_metaworld_report(
     evaluate: bool = True,
     episodes: int = 50,
     bootstrap_reps: int = BOOTSTRAP_REPS,
+    pairs: Sequence[tuple[str, str]] | None = None,
 ) -> str:
     """Evaluate the finished runs under ``root`` (unless done) and write ``metaworld.md`` and
     ``fig_metaworld_success.png`` into ``out``; return the Markdown.
@@ -382,8 +384,12 @@ def write_metaworld_report(
     :param evaluate: evaluate finished runs that have no ``metaworld_eval.json`` yet.
     :param episodes: evaluation episodes per task.
     :param bootstrap_reps: bootstrap replications of every interval.
+    :param pairs: ``(row, column)`` methods that make the family of planned comparisons (each the
+        row against the column, on the seeds both ran: mean success, task by task, steps to 50%
+        and 80%); default :data:`STUDY_QUESTIONS`, the 4-task study's.
     """
     check_episodes(episodes)
+    questions = STUDY_QUESTIONS if pairs is None else tuple((f"{r} against {c}", r, c) for r, c in pairs)
     root = Path(root)
     out = Path(out) if out is not None else root
     out.mkdir(parents=True, exist_ok=True)
@@ -423,9 +429,14 @@ def write_metaworld_report(
         )
     if len(results) > 1:
         lines += ["", *comparisons(results, names, bootstrap_reps)]
-        planned = planned_comparisons(results)
+        planned = planned_comparisons(results, questions)
         if planned:
-            lines += ["", *planned, "", *planned_by_task(results, names)]
+            lines += ["", *planned, "", *planned_by_task(results, names, questions)]
+    evaluated = {method: {s: runs[method][s] for s in by_seed} for method, by_seed in results.items()}
+    lines += ["", *threshold_table(evaluated, names)]
+    paired = paired_threshold_table(evaluated, names, questions)
+    if paired:
+        lines += ["", *paired]
     lines += ["", *signals_table(runs, names)]
     lines += ["", "Per seed (mean success over tasks, %; steps, all tasks):", ""]
     for method, by_seed in results.items():

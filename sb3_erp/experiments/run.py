@@ -123,6 +123,9 @@ def make_selector(config: TrainConfig) -> TaskSelectionCallback:
             floor=config.floor,
             solved_threshold=config.solved_threshold,
             solved_rate=config.solved_rate,
+            prioritization=config.prioritization,
+            rank_temperature=config.rank_temperature,
+            staleness=config.staleness,
         )
     if config.task_selection == "tscl-sampling":
         return TSCLSamplingCallback(

@@ -8,13 +8,29 @@ from sb3_erp.common.record import IterationRecord
 from sb3_erp.mt_ppo.task_selection import TaskSelectionCallback, least_squares_slope, record_has_no
 
 SUCCESS_RULES = ("progress", "difficulty")
+PRIORITIZATIONS = ("proportional", "rank")
 
 
-def check_success_selection(window: int, rule: str, floor: float, solved_threshold: float, solved_rate: float) -> None:
+def check_success_selection(
+    window: int,
+    rule: str,
+    floor: float,
+    solved_threshold: float,
+    solved_rate: float,
+    prioritization: str = "proportional",
+    rank_temperature: float = 0.1,
+    staleness: float = 0.0,
+) -> None:
     """The settings of :class:`SuccessProgressCallback`.
 
     :raises ValueError: one out of its range, named first in the message.
     """
+    if prioritization not in PRIORITIZATIONS:
+        raise ValueError(f"prioritization must be one of {list(PRIORITIZATIONS)}, got {prioritization!r}")
+    if not rank_temperature > 0:
+        raise ValueError(f"rank_temperature must be > 0, got {rank_temperature}")
+    if not 0 <= staleness <= 1:
+        raise ValueError(f"staleness must be in [0, 1], got {staleness}")
     if window < 2:
         raise ValueError(f"window must be >= 2 (a slope needs two points), got {window}")
     if rule not in SUCCESS_RULES:
@@ -43,8 +59,17 @@ class SuccessProgressCallback(TaskSelectionCallback):
     A solved task is drawn with probability ``solved_rate / N`` (N tasks; ``solved_rate`` 1: as
     often as uniform choice), kept in rotation so that what it shares is not forgotten, at a lower
     rate than a uniform choice gives it. The rest of the probability goes to the unsolved tasks:
-    a share ``floor`` of it uniformly (no task starves), the remainder in proportion to their
-    signals (uniformly where every signal is 0). With every task solved the choice is uniform.
+    a share ``floor`` of it uniformly (no task starves), the remainder by their signals:
+
+    * ``prioritization="proportional"``: in proportion to them (uniformly where every signal is 0);
+    * ``"rank"``: PLR's rank prioritisation (Jiang et al., 2021), ``(1 / rank) ** (1 / rank_temperature)``
+      normalised, rank 1 the largest signal (ties in task order), so only the order of the
+      signals matters, not their size;
+
+    and of that remainder a share ``staleness`` goes by PLR's staleness, in proportion to the
+    iterations since each unsolved task last trained (a task never trained: since the first
+    iteration), so that what has not been practised for a while comes back. With every task
+    solved the choice is uniform.
 
     Draws come from the model's ``task_rng`` and everything is recomputed from ``model.history``,
     so a resumed run chooses as an uninterrupted one. The record's ``erp`` column keeps the paper's
@@ -55,6 +80,10 @@ class SuccessProgressCallback(TaskSelectionCallback):
     :param floor: share of the unsolved tasks' probability spread uniformly over them.
     :param solved_threshold: the mean success rate from which a task counts as solved.
     :param solved_rate: a solved task's probability times N.
+    :param prioritization: ``"proportional"`` or ``"rank"`` (PLR's).
+    :param rank_temperature: PLR's temperature beta of the rank prioritisation (its 0.1 default):
+        smaller, nearer the single top-ranked task.
+    :param staleness: PLR's rho, the share of the signal-driven probability that goes by staleness.
     :param verbose: verbosity.
     """
 
@@ -65,10 +94,18 @@ class SuccessProgressCallback(TaskSelectionCallback):
         floor: float = 0.2,
         solved_threshold: float = 0.9,
         solved_rate: float = 0.25,
+        prioritization: str = "proportional",
+        rank_temperature: float = 0.1,
+        staleness: float = 0.0,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose=verbose)  # the logged ERP is the paper's
-        check_success_selection(window, rule, floor, solved_threshold, solved_rate)
+        check_success_selection(
+            window, rule, floor, solved_threshold, solved_rate, prioritization, rank_temperature, staleness
+        )
+        self.prioritization = prioritization
+        self.rank_temperature = rank_temperature
+        self.staleness = staleness
         self.success_window = window
         self.rule = rule
         self.floor = floor
@@ -110,12 +147,37 @@ class SuccessProgressCallback(TaskSelectionCallback):
         p = np.where(solved, self.solved_rate / n, 0.0)
         unsolved = ~solved
         rest = 1.0 - p.sum()
-        weights = signal[unsolved]
-        share = weights / weights.sum() if weights.sum() > 0 else np.full(len(weights), 1.0 / len(weights))
+        share = self._by_signal(signal[unsolved])
+        if self.staleness > 0:
+            share = (1.0 - self.staleness) * share + self.staleness * _proportional(self.stalenesses()[unsolved])
         p[unsolved] = rest * (self.floor / unsolved.sum() + (1.0 - self.floor) * share)
         return p
+
+    def _by_signal(self, signal: np.ndarray) -> np.ndarray:
+        if self.prioritization == "proportional":
+            return _proportional(signal)
+        ranks = np.empty(len(signal))
+        ranks[np.argsort(-signal, kind="stable")] = np.arange(1, len(signal) + 1)
+        return _proportional((1.0 / ranks) ** (1.0 / self.rank_temperature))
+
+    def stalenesses(self) -> np.ndarray:
+        """Every task's iterations since it last trained (PLR's staleness: 0 for the task trained
+        last, the whole history for one never trained)."""
+        history = self.model.history
+        now = int(history[-1]["iteration"]) if history else 0
+        last = np.zeros(self.model.n_tasks)
+        for record in history:
+            if record["task"] is not None:
+                last[int(record["task"])] = record["iteration"]
+        return now - last
 
     def select(self, record: IterationRecord) -> int:
         p = self.probabilities()
         self.last_probabilities = p.tolist()
         return int(self.model.task_rng.choice(len(p), p=p))
+
+
+def _proportional(weights: np.ndarray) -> np.ndarray:
+    """``weights`` normalised to sum to 1 (uniform where they sum to 0)."""
+    total = weights.sum()
+    return weights / total if total > 0 else np.full(len(weights), 1.0 / len(weights))
