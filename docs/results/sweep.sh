@@ -4,9 +4,12 @@
 # checkpoint is resumed, and each finished run's small record is copied into docs/results and
 # committed on its own.
 #   bash docs/results/sweep.sh LIST RUNS_DIR [CODE_DIR]
-# LIST: lines "CONFIG METHOD SEED RECORD_DIR [metaworld-eval]" (RECORD_DIR relative to the
-# repository root, e.g. docs/results/runs; metaworld-eval: Meta-World's 50-episode evaluation of
-# the final model goes into the record too, as metaworld_eval.json); CODE_DIR: a checkout to
+# LIST: lines "CONFIG METHOD SEED RECORD_DIR [metaworld-eval] [pilot=PILOT]" (RECORD_DIR relative
+# to the repository root, e.g. docs/results/runs; metaworld-eval: Meta-World's 50-episode evaluation
+# of the final model goes into the record too, as metaworld_eval.json; pilot=PILOT: the entry
+# PILOT, the same training at a smaller budget, gets its record from this run's state at that
+# budget, by docs/results/pilot_from_standard.py beside the run, committed when it is done);
+# CODE_DIR: a checkout to
 # import sb3_erp from (a frozen copy, so that editing this one does not change a run under way;
 # default: this checkout).
 #
@@ -63,13 +66,27 @@ while read -r config method seed record extra; do
   else
     args=(--config "$config" --method "$method" --seed "$seed" --out "$out")
   fi
+  pilot=""
+  for word in ${extra:-}; do case "$word" in pilot=*) pilot=${word#pilot=} ;; esac; done
+  pilot_pid=""
+  if [ -n "$pilot" ] && [ "$(cat "$here/$record/$pilot/seed$seed/STATUS" 2>/dev/null)" != "finished" ]; then
+    echo "$(date -u '+%F %T') $pilot seed $seed: from $method seed $seed's state at its budget"
+    (
+      cd "$code" && PYTHONPATH="$code" python "$here/docs/results/pilot_from_standard.py" "$out" "$pilot" "$seed" \
+        "$runs/$pilot-from-standard/seed$seed" "$here/$record" --config "$config" &&
+        commit "Pilot record: $pilot seed $seed ($record), $method seed $seed's state at the pilot's budget" \
+          "$here/$record/$pilot/seed$seed"
+    ) &
+    pilot_pid=$!
+  fi
   echo "$(date -u '+%F %T') $method seed $seed: ${args[*]}"
   (cd "$code" && PYTHONPATH="$code" python -m sb3_erp.experiments.cli train "${args[@]}" --no-progress)
+  if [ -n "$pilot_pid" ]; then wait "$pilot_pid" || echo "$pilot seed $seed: no record from $method seed $seed"; fi
   [ -f "$out/final_model.zip" ] || { echo "$method seed $seed did not finish"; exit 1; }
   mkdir -p "$dest"
   gzip -9 -c "$out/metrics.csv" > "$dest/metrics.csv.gz"
   cp "$out/config.yml" "$out/run_info.json" "$dest/"
-  if [ "${extra:-}" = "metaworld-eval" ]; then
+  if [[ " ${extra:-} " == *" metaworld-eval "* ]]; then
     (cd "$code" && PYTHONPATH="$code" python -c "import sys, pathlib; from sb3_erp.experiments.metaworld_report import evaluate_run; evaluate_run(pathlib.Path(sys.argv[1]))" "$out")
     cp "$out/metaworld_eval.json" "$dest/"
   fi
