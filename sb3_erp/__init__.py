@@ -2,7 +2,7 @@
 progressive networks (ERP-BPNN), as a Stable-Baselines3 extension."""
 
 from sb3_erp.common.callbacks import MultiTaskCallback, StopTrainingOnEpisodes, TaskEvalCallback
-from sb3_erp.mt_ppo import PAPER_HYPERPARAMS, BPNNPolicy, IndependentMlpPolicy, MultiTaskPPO, SharedMlpPolicy
+from sb3_erp.mt_ppo import MTPPO, PAPER_HYPERPARAMS, BPNNPolicy, IndependentMlpPolicy, MultiTaskPPO, SharedMlpPolicy
 from sb3_erp.mt_ppo.success_selection import SuccessProgressCallback
 from sb3_erp.mt_ppo.task_selection import (
     ERPCallback,
@@ -17,6 +17,7 @@ from sb3_erp.mt_ppo.task_selection import (
 from sb3_erp.version import __version__
 
 __all__ = [
+    "MTPPO",
     "PAPER_HYPERPARAMS",
     "BPNNPolicy",
     "ERPCallback",

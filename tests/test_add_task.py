@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_erp import MultiTaskCallback, MultiTaskPPO, ScriptedTaskCallback
+from sb3_erp import MTPPO, MultiTaskCallback, MultiTaskPPO, ScriptedTaskCallback
 from sb3_erp.envs import make_reacher_tasks, make_task_vec_env
 
 SMALL = dict(n_steps=50, batch_size=50, n_epochs=2, policy_kwargs=dict(net_arch=[8, 8]))
@@ -196,9 +196,8 @@ def test_other_spaces_and_errors():
     assert model.predict(np.zeros(4, dtype=np.float32), task="CartPole-v1", deterministic=True)[0] in (0, 1)
     with pytest.raises(ValueError, match="already in the model"):
         model.add_task(make_task_vec_env("CartPole-v1", 2, seed=1))
-    shared = MultiTaskPPO("SharedMlpPolicy", make_reacher_tasks(n_envs=2, seed=0), seed=0, **SMALL)
-    with pytest.raises(TypeError, match="per-task modules"):
-        shared.add_task(make_reacher_tasks(n_envs=2, seed=1, dofs=[4])[0])
+    # An MTPPO network's input and output are fixed by its task set: it has no add_task.
+    assert not hasattr(MTPPO("SharedMlpPolicy", make_reacher_tasks(n_envs=2, seed=0), seed=0, **SMALL), "add_task")
     fresh = MultiTaskPPO("BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0), jumpstart_iterations=2, seed=0, **SMALL)
     with pytest.raises(RuntimeError, match="inside a jumpstart"):
         fresh.add_task(make_reacher_tasks(n_envs=2, seed=1, dofs=[4])[0])

@@ -217,3 +217,22 @@ def test_reproduce_skips_runs_finished_in_committed_records(tmp_path):
     ]
     result = run([*cmd, "--out", str(tmp_path / "runs"), "--records", str(tmp_path)])
     assert "1 of 1 runs already finished, 0 to run" in result.stdout
+
+
+def test_a_command_without_the_harness_extra_says_how_to_install_it(tmp_path, monkeypatch, capsys):
+    """The command line's dependencies are an extra: a command that cannot import one names it
+    and the install command, in one line; a missing module of anything else is still raised."""
+    import sys
+
+    import threadpoolctl
+
+    from sb3_erp.experiments.cli import main
+
+    monkeypatch.setitem(sys.modules, "threadpoolctl", None)  # as if not installed
+    assert main(["metaworld", str(tmp_path), "--no-evaluate"]) == 2
+    err = capsys.readouterr().err
+    assert "sb3-erp metaworld needs threadpoolctl" in err and 'pip install "sb3-erp[harness]"' in err
+    monkeypatch.setitem(sys.modules, "threadpoolctl", threadpoolctl)
+    monkeypatch.setitem(sys.modules, "sb3_erp.experiments.metaworld_report", None)  # not a harness dependency
+    with pytest.raises(ModuleNotFoundError):
+        main(["metaworld", str(tmp_path), "--no-evaluate"])

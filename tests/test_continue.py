@@ -3,7 +3,7 @@
 import pytest
 import torch as th
 
-from sb3_erp import ERPCallback, MultiTaskPPO, StopTrainingOnEpisodes
+from sb3_erp import MTPPO, ERPCallback, MultiTaskPPO, StopTrainingOnEpisodes
 from sb3_erp.envs import make_reacher_tasks
 
 POLICIES = ["BPNNPolicy", "IndependentMlpPolicy", "SharedMlpPolicy"]
@@ -13,8 +13,9 @@ SMALL = dict(n_steps=50, batch_size=50, n_epochs=1, policy_kwargs=dict(net_arch=
 
 
 def _model(policy, seed=0):
-    jumpstart = 0 if policy == "SharedMlpPolicy" else 1
-    return MultiTaskPPO(policy, make_reacher_tasks(n_envs=2, seed=seed), jumpstart_iterations=jumpstart, seed=seed, **SMALL)
+    if policy == "SharedMlpPolicy":
+        return MTPPO(policy, make_reacher_tasks(n_envs=2, seed=seed), seed=seed, **SMALL)
+    return MultiTaskPPO(policy, make_reacher_tasks(n_envs=2, seed=seed), jumpstart_iterations=1, seed=seed, **SMALL)
 
 
 def _phases(model):
@@ -57,11 +58,11 @@ def test_load_with_envs_then_learn_continues(tmp_path, policy):
     first = _model(policy)
     first.learn(900, callback=ERPCallback())
     first.save(tmp_path / "model")
-    loaded = MultiTaskPPO.load(tmp_path / "model.zip", envs=make_reacher_tasks(n_envs=2, seed=0), restore_envs=True)
+    loaded = type(first).load(tmp_path / "model.zip", envs=make_reacher_tasks(n_envs=2, seed=0), restore_envs=True)
     loaded.learn(600, callback=ERPCallback(), reset_num_timesteps=False)
     assert loaded.history == whole.history  # no second jumpstart, laterals not refrozen: exactly the same run
     # A default learn() on a loaded model continues too (its envs reset, as SB3 resets them).
-    again = MultiTaskPPO.load(tmp_path / "model.zip", env=make_reacher_tasks(n_envs=2, seed=0))  # SB3's keyword
+    again = type(first).load(tmp_path / "model.zip", env=make_reacher_tasks(n_envs=2, seed=0))  # SB3's keyword
     again.learn(600, callback=ERPCallback())
     assert len(again.history) == len(first.history) + 2 and _phases(again)[-2:] == ["main", "main"]
     assert again.history[: len(first.history)] == first.history

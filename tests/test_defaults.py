@@ -8,9 +8,10 @@ from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from sb3_erp import PAPER_HYPERPARAMS, MultiTaskPPO
+from sb3_erp import MTPPO, PAPER_HYPERPARAMS, MultiTaskPPO
 from sb3_erp.experiments.config import DEFAULT_CONFIG, TrainConfig, load_config, policy_kwargs
 from sb3_erp.experiments.run import model_kwargs
+from sb3_erp.mt_ppo import algorithm_for
 
 TASKS = ["CartPole-v1", "Acrobot-v1"]  # observations 4 and 6 (padded onto 6), Discrete(2) and Discrete(3)
 PPO_DEFAULTS = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "ent_coef", "vf_coef")
@@ -33,7 +34,7 @@ def _sb3_policy_size(n_inputs, n_actions):
 
 @pytest.mark.parametrize("policy", ["BPNNPolicy", "IndependentMlpPolicy", "SharedMlpPolicy"])
 def test_defaults_are_sb3_ppo(policy):
-    model = MultiTaskPPO(policy, TASKS)
+    model = algorithm_for(policy)(policy, TASKS)
     sb3 = _sb3_ppo_defaults()
     for name in PPO_DEFAULTS:
         assert getattr(model, name) == sb3[name], name
@@ -48,7 +49,7 @@ def test_independent_modules_are_sb3_default_mlps():
     assert _count(model.policy) == _sb3_policy_size(6, 2) + _sb3_policy_size(6, 3)  # 9,027 + 9,092
     bpnn = MultiTaskPPO("BPNNPolicy", TASKS)
     assert _count(bpnn.policy) > _count(model.policy)  # the same modules, and laterals
-    shared = MultiTaskPPO("SharedMlpPolicy", TASKS)
+    shared = MTPPO("SharedMlpPolicy", TASKS)
     # One [64, 64] network on the input and a one-hot task id, one head per action space.
     assert _count(shared.policy) == _sb3_policy_size(8, 2) + (64 * 3 + 3)
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sb3_erp import MultiTaskPPO
+from sb3_erp import MTPPO
 from sb3_erp.envs import make_reacher_tasks, make_task_vec_env
 from tests.test_mt_ppo import StopAfter
 
@@ -11,7 +11,7 @@ from tests.test_mt_ppo import StopAfter
 def _mtppo(fused, batch_size, **kwargs):
     # Two Gaussian heads (2- and 3-DoF arms) and a categorical one (CartPole), mixed in minibatches.
     envs = [*make_reacher_tasks(n_envs=2, seed=0, dofs=(2, 3)), make_task_vec_env("CartPole-v1", 2, seed=5)]
-    model = MultiTaskPPO(
+    model = MTPPO(
         "SharedMlpPolicy", envs, n_steps=32, batch_size=batch_size, n_epochs=3, seed=0, fused=fused, ent_coef=0.01, **kwargs
     )
     model.learn(10**9, callback=[StopAfter(3)])  # trained before the next model is built: same global draws

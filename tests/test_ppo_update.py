@@ -8,7 +8,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import RolloutBuffer
 
-from sb3_erp import MultiTaskPPO
+from sb3_erp import MTPPO, MultiTaskPPO
 from sb3_erp.common.buffers import FastRolloutBuffer, gae
 from sb3_erp.common.popart import PopArt
 from sb3_erp.envs import make_reacher_tasks, make_task_vec_env
@@ -92,9 +92,7 @@ def test_mixed_minibatches_are_sb3s():
 
 def _two_task_mtppo(fused=False, **kwargs):
     envs = [*make_reacher_tasks(n_envs=2, seed=0, dofs=(2,)), make_task_vec_env("CartPole-v1", 2, seed=5)]
-    model = MultiTaskPPO(
-        "SharedMlpPolicy", envs, n_steps=32, batch_size=16, n_epochs=3, seed=0, fused=fused, ent_coef=0.01, **kwargs
-    )
+    model = MTPPO("SharedMlpPolicy", envs, n_steps=32, batch_size=16, n_epochs=3, seed=0, fused=fused, ent_coef=0.01, **kwargs)
     model.learn(10**9, callback=[StopAfter(2)], log_interval=None)  # the last update's train/ entries stay
     return model
 
@@ -208,7 +206,7 @@ def test_recomputed_targets_replace_the_truncation_bootstrap():
 
 def test_recompute_records_truncations_in_rollouts():
     envs = [make_task_vec_env("CartPole-v1", 2, seed=5), make_task_vec_env("Pendulum-v1", 2, seed=1)]
-    model = MultiTaskPPO("SharedMlpPolicy", envs, n_steps=256, batch_size=64, n_epochs=2, seed=0, recompute_advantages=True)
+    model = MTPPO("SharedMlpPolicy", envs, n_steps=256, batch_size=64, n_epochs=2, seed=0, recompute_advantages=True)
     model.learn(10**9, callback=[StopAfter(1)])
     truncated = model._slots[1].rollout_buffer.truncations  # Pendulum's 200-step time limit
     assert [(step, env) for step, env, _ in truncated] == [(199, 0), (199, 1)]
@@ -255,7 +253,7 @@ def test_popart_and_layer_norm_critic_in_the_policy():
 def test_options_round_trip_through_save(tmp_path):
     model = _two_task_mtppo(policy_kwargs=dict(popart=True), **VANILLA)
     model.save(tmp_path / "m")
-    loaded = MultiTaskPPO.load(tmp_path / "m")
+    loaded = MTPPO.load(tmp_path / "m")
     assert loaded.update_options == UpdateOptions("max", "task", True, "stratified")
     np.testing.assert_array_equal(loaded.policy.popart.mu.numpy(), model.policy.popart.mu.numpy())
     for task in (0, 1):

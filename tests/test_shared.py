@@ -5,7 +5,7 @@ import pytest
 import torch as th
 from stable_baselines3 import PPO
 
-from sb3_erp import MultiTaskPPO, StopTrainingOnEpisodes
+from sb3_erp import MTPPO, MultiTaskPPO, StopTrainingOnEpisodes
 from sb3_erp.common.shared_policy import SharedMlpPolicy
 from sb3_erp.envs import make_reacher_tasks
 from tests.test_mt_ppo import StopAfter
@@ -14,7 +14,7 @@ from tests.test_task_sets import _toy
 
 def _model(seed=0, **kwargs):
     envs = [_toy("box", size=3, seed=seed), _toy("discrete", size=4, seed=seed + 1), _toy("box", size=2, seed=seed + 2)]
-    return MultiTaskPPO("SharedMlpPolicy", envs, task_names=["a", "b", "c"], n_steps=20, batch_size=20, seed=seed, **kwargs)
+    return MTPPO("SharedMlpPolicy", envs, task_names=["a", "b", "c"], n_steps=20, batch_size=20, seed=seed, **kwargs)
 
 
 def test_one_network_heads_per_action_space_and_task_ids():
@@ -96,21 +96,61 @@ def test_predict_save_load_per_task(tmp_path):
     model = _model()
     model.learn(10**9, callback=StopTrainingOnEpisodes(30))
     model.save(tmp_path / "mtppo.zip")
-    loaded = MultiTaskPPO.load(tmp_path / "mtppo.zip")
+    loaded = MTPPO.load(tmp_path / "mtppo.zip")
     for task, space in enumerate(model.task_action_spaces):
         obs = model.task_raw_env(task).reset()
         actions = model.predict(obs, task=task, deterministic=True)[0]
         assert all(space.contains(np.asarray(a, dtype=space.dtype)) for a in actions)
         np.testing.assert_array_equal(loaded.predict(obs, task=task, deterministic=True)[0], actions)
-    with pytest.raises(ValueError, match="jumpstart_iterations must be 0"):
-        _model(jumpstart_iterations=5)
+
+
+def test_mtppo_is_its_own_class_and_the_old_spelling_builds_it(tmp_path):
+    """MTPPO and MultiTaskPPO share one base and no other sb3_erp class; each refuses the other's
+    policies with an error naming the other; ``MultiTaskPPO("SharedMlpPolicy", ...)`` still builds
+    an MTPPO that trains as one built directly, and warns; files load as the class that saved them."""
+    from sb3_erp.mt_ppo import MultiTaskPPOBase
+
+    assert issubclass(MTPPO, MultiTaskPPOBase) and issubclass(MultiTaskPPO, MultiTaskPPOBase)
+    assert not issubclass(MTPPO, MultiTaskPPO) and not issubclass(MultiTaskPPO, MTPPO)
+    with pytest.raises(TypeError, match="sb3_erp.MultiTaskPPO"):
+        MTPPO("BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0))
+
+    class Mine(MultiTaskPPO):
+        pass
+
+    with pytest.raises(TypeError, match="sb3_erp.MTPPO"):  # only MultiTaskPPO itself keeps the old spelling
+        Mine(SharedMlpPolicy, make_reacher_tasks(n_envs=2, seed=0))
+    direct = _model(seed=3)
+    direct.learn(10**9, callback=StopAfter(2))  # before the next model is built: the same global draws
+    with pytest.warns(DeprecationWarning, match=r"sb3_erp.MTPPO now"):
+        envs = [_toy("box", size=3, seed=3), _toy("discrete", size=4, seed=4), _toy("box", size=2, seed=5)]
+        old = MultiTaskPPO(
+            "SharedMlpPolicy", envs, task_names=["a", "b", "c"], n_steps=20, batch_size=20, seed=3, jumpstart_iterations=0
+        )
+    assert type(old) is MTPPO
+    old.learn(10**9, callback=StopAfter(2))
+    for a, b in zip(direct.policy.parameters(), old.policy.parameters()):
+        assert th.equal(a, b)
+    with pytest.raises(ValueError, match="jumpstart_iterations must be 0"), pytest.warns(DeprecationWarning):
+        MultiTaskPPO("SharedMlpPolicy", envs, jumpstart_iterations=5)
+    with pytest.raises(TypeError, match="eval_every does not apply"), pytest.warns(DeprecationWarning):
+        MultiTaskPPO("SharedMlpPolicy", envs, eval_every=3)
+    direct.save(tmp_path / "mtppo.zip")
+    bpnn = MultiTaskPPO("BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0), n_steps=8, batch_size=8)
+    bpnn.save(tmp_path / "bpnn.zip")
+    assert type(MultiTaskPPOBase.load(tmp_path / "mtppo.zip")) is MTPPO
+    assert type(MultiTaskPPOBase.load(tmp_path / "bpnn.zip")) is MultiTaskPPO
+    with pytest.warns(DeprecationWarning):
+        assert type(MultiTaskPPO.load(tmp_path / "mtppo.zip")) is MTPPO
+    with pytest.raises(TypeError, match="sb3_erp.MultiTaskPPO"):
+        MTPPO.load(tmp_path / "bpnn.zip")
 
 
 def test_checkpoint_with_env_ids_continues_with_as_many_copies(tmp_path):
-    model = MultiTaskPPO("SharedMlpPolicy", ["CartPole-v1", "Acrobot-v1"], n_envs=2, n_steps=32, batch_size=32, seed=0)
+    model = MTPPO("SharedMlpPolicy", ["CartPole-v1", "Acrobot-v1"], n_envs=2, n_steps=32, batch_size=32, seed=0)
     model.learn(10**9, callback=StopAfter(2))
     model.save_checkpoint(tmp_path / "c.ckpt")
-    resumed = MultiTaskPPO.load_checkpoint(tmp_path / "c.ckpt", envs=["CartPole-v1", "Acrobot-v1"])
+    resumed = MTPPO.load_checkpoint(tmp_path / "c.ckpt", envs=["CartPole-v1", "Acrobot-v1"])
     assert [env.num_envs for env in resumed.task_envs] == [2, 2]
     resumed.learn(10**9, callback=StopAfter(4), reset_num_timesteps=False)
     assert [r["iteration"] for r in resumed.history] == [1, 2, 3, 4] and resumed.shared
@@ -120,9 +160,7 @@ def test_checkpoint_with_env_ids_continues_with_as_many_copies(tmp_path):
 def test_every_task_continues_from_the_observation_its_env_last_gave(fused):
     """After the joint update every task's next rollout starts where its env stands (the last
     task's slot once kept the observation from before its rollout)."""
-    model = MultiTaskPPO(
-        "SharedMlpPolicy", make_reacher_tasks(n_envs=2, seed=0), n_steps=20, batch_size=40, seed=0, fused=fused
-    )
+    model = MTPPO("SharedMlpPolicy", make_reacher_tasks(n_envs=2, seed=0), n_steps=20, batch_size=40, seed=0, fused=fused)
     last = {}
     for k, env in enumerate(model.task_envs):
 

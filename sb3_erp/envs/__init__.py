@@ -22,8 +22,21 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from sb3_erp.common.vec_env import FastDummyVecEnv
-from sb3_erp.envs.reacher import NLinkReacherEnv, reacher_mjcf, reacher_observation_layout
+from sb3_erp.envs.reacher_layout import reacher_observation_layout
 from sb3_erp.envs.wrappers import PadObservation, padding_index
+
+#: What the MuJoCo reacher's module defines: imported when first asked for, so that the library
+#: imports (and trains on any gymnasium task) without MuJoCo installed.
+_REACHER_MODULE_NAMES = ("NLinkReacherEnv", "reacher_mjcf")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _REACHER_MODULE_NAMES:
+        from sb3_erp.envs import reacher
+
+        return getattr(reacher, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 REACHER_DOFS = (2, 3, 4)
 MAX_DOF = max(REACHER_DOFS)

@@ -30,6 +30,8 @@ from gymnasium import utils
 from gymnasium.envs.mujoco import MujocoEnv
 from gymnasium.spaces import Box
 
+from sb3_erp.envs.reacher_layout import reacher_observation_layout
+
 DEFAULT_CAMERA_CONFIG: dict[str, float] = {"trackbodyid": 0}
 #: A top-down view of the arena, used for the documentation figures.
 TOP_DOWN_CAMERA_CONFIG: dict[str, Any] = {
@@ -169,11 +171,6 @@ def _mjcf_file(xml: str) -> str:
         tmp.write_text(xml)
         os.replace(tmp, path)
     return str(path)
-
-
-def reacher_observation_layout(n_links: int) -> dict[str, int]:
-    """Named segments of the observation of an ``n_links`` reacher, in order, with their widths."""
-    return {"cos": n_links, "sin": n_links, "target": 2, "qvel": n_links, "fingertip_to_target": 2}
 
 
 class NLinkReacherEnv(MujocoEnv, utils.EzPickle):

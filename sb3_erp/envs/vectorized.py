@@ -6,7 +6,13 @@ from typing import Any
 
 from sb3_erp.envs.vec_batched import BatchedVecEnv
 from sb3_erp.envs.vec_classic import CLASSIC_ENVS
-from sb3_erp.envs.vec_pendulums import PENDULUM_ENVS
+
+try:
+    from sb3_erp.envs.vec_pendulums import PENDULUM_ENVS
+except ModuleNotFoundError as exc:  # without MuJoCo its pendulums cannot be made at all, batched or not
+    if exc.name != "mujoco":
+        raise
+    PENDULUM_ENVS = {}
 
 #: The gymnasium ids :func:`make_vectorized` builds, and their classes.
 VECTORIZED_ENVS: dict[str, type[BatchedVecEnv]] = {**PENDULUM_ENVS, **CLASSIC_ENVS}

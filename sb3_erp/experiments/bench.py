@@ -27,8 +27,8 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from sb3_erp.common.callbacks import MultiTaskCallback
 from sb3_erp.common.record import IterationRecord
 from sb3_erp.experiments.config import DEFAULT_CONFIG, load_config, policy_kwargs
-from sb3_erp.experiments.run import make_envs, make_selector, model_kwargs
-from sb3_erp.mt_ppo import MultiTaskPPO
+from sb3_erp.experiments.run import build_model, make_envs, make_selector
+from sb3_erp.mt_ppo import MultiTaskPPO, algorithm_for
 from sb3_erp.mt_ppo.fused import kernels
 from sb3_erp.mt_ppo.fused import rollout as fused_rollout
 
@@ -106,11 +106,11 @@ class _Ours:
         laterals: dict[str, int] | None = None,
     ) -> None:
         self.config = scaled_config(method, config_path, tasks, width, batched_evaluation, laterals)
-        kwargs = model_kwargs(self.config)
-        kwargs["jumpstart_iterations"] = 0
-        kwargs["fused"] = fused
         envs, names = scaled_envs(self.config)
-        self.model = MultiTaskPPO(self.config.policy, envs, task_names=names, **kwargs)
+        overrides: dict[str, Any] = {"fused": fused, "task_names": names}
+        if algorithm_for(self.config.policy) is MultiTaskPPO:
+            overrides["jumpstart_iterations"] = 0
+        self.model = build_model(self.config, envs, **overrides)
         self.done = 0
         self.elapsed, self.iterations, self.steps = 0.0, 0, 0
         self.run(warmup)
@@ -122,8 +122,7 @@ class _Ours:
         # Batched evaluation: the shared hidden layers, then each task's head.
         _timed(fused_rollout, "hidden_forward", self.parts, "forward")
         _timed(fused_rollout, "head_forward", self.parts, "forward")
-        _timed(self.model, "train", self.parts, "update")
-        _timed(self.model, "_train_on_every_task", self.parts, "update")  # MTPPO's joint update
+        _timed(self.model, "train", self.parts, "update")  # MTPPO's: the joint update
         self.elapsed, self.iterations, self.steps = 0.0, 0, 0  # the warm-up does not count
 
     def run(self, iterations: int) -> None:
@@ -185,7 +184,7 @@ class _TorchMatmuls(TorchDispatchMode):
 def update_matmul_shapes(ours: _Ours) -> Counter[tuple[tuple[int, ...], tuple[int, ...]]]:
     """The torch update's matrix products in one more (untimed) iteration of ``ours``."""
     model = ours.model
-    names = [n for n in ("train", "_train_on_every_task") if n in vars(model)]
+    names = [n for n in ("train",) if n in vars(model)]
     counter = _TorchMatmuls()
     originals = {n: getattr(model, n) for n in names}
 

@@ -11,7 +11,7 @@ from typing import Any
 
 from sb3_erp.common.checkpoint import CheckpointError
 from sb3_erp.experiments.config import DEFAULT_CONFIG, ConfigError, load_config, validate
-from sb3_erp.experiments.errors import MissingExtraError
+from sb3_erp.experiments.errors import MissingExtraError, missing_harness_module
 from sb3_erp.experiments.report import ReportError
 from sb3_erp.experiments.run_folder import RunFolderError, has_checkpoint
 from sb3_erp.experiments.stats import BOOTSTRAP_REPS
@@ -539,6 +539,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except (CheckpointError, RunFolderError, MissingExtraError, ReportError) as exc:
         print(f"sb3-erp: {exc}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:
+        message = missing_harness_module(exc, args.command)
+        if message is None:
+            raise
+        print(message, file=sys.stderr)
         return 2
     except OSError as exc:
         if exc.errno not in (errno.ENOSPC, errno.EDQUOT):

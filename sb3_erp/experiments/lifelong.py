@@ -251,7 +251,7 @@ class _MethodRun:
 
     def stage_model(self, s: int, previous: Any) -> Any:
         """The model stage ``s`` starts with, from the one stage ``s - 1`` ended with."""
-        from sb3_erp.mt_ppo import MultiTaskPPO
+        from sb3_erp.mt_ppo import MultiTaskPPO, MultiTaskPPOBase
 
         if self.method == "scratch" or previous is None:
             policy = "IndependentMlpPolicy" if self.method == "finetune" else self.config.policy
@@ -263,7 +263,7 @@ class _MethodRun:
 
             with tempfile.TemporaryDirectory() as tmp:
                 previous.save(Path(tmp) / "model.zip")
-                return MultiTaskPPO.load(Path(tmp) / "model.zip", envs=[self.env(s)])
+                return MultiTaskPPOBase.load(Path(tmp) / "model.zip", envs=[self.env(s)])
         return previous
 
 
@@ -280,7 +280,7 @@ def run_sequence(
         after every curve point); a run started again with the same folder continues from it.
         ``None``: nothing kept, a killed run starts over.
     """
-    from sb3_erp.mt_ppo import MultiTaskPPO
+    from sb3_erp.mt_ppo import MultiTaskPPOBase
 
     seq = sequence or SEQUENCES[name]
     run = _MethodRun(seq, method, seed)
@@ -289,7 +289,7 @@ def run_sequence(
     if progress.folder is not None and progress.checkpoint is not None:
         # Mid-stage, the checkpoint is of this stage's model; at a stage's start, of the last one's.
         at = progress.stage if progress.curve else progress.stage - 1
-        model = MultiTaskPPO.load_checkpoint(progress.folder / progress.checkpoint, run.envs_at(at))
+        model = MultiTaskPPOBase.load_checkpoint(progress.folder / progress.checkpoint, run.envs_at(at))
     for s in range(progress.stage, run.n):
         if not progress.curve:
             model = run.stage_model(s, model)

@@ -86,12 +86,12 @@ def evaluate_run(run: Path, episodes: int = 50, n_envs: int | None = None, overw
     check_episodes(episodes)
     n_envs = math.gcd(episodes, EVAL_COPIES) if n_envs is None else n_envs
     from sb3_erp.envs.metaworld import evaluate_success
-    from sb3_erp.mt_ppo import MultiTaskPPO
+    from sb3_erp.mt_ppo import MultiTaskPPOBase
 
     path = run / EVAL_FILE
     if path.is_file() and not overwrite:
         return json.loads(path.read_text())
-    model = MultiTaskPPO.load(run / "final_model.zip")
+    model = MultiTaskPPOBase.load(run / "final_model.zip")
     result = evaluate_success(model, n_episodes=episodes, n_envs=n_envs)
     rows = read_metrics(metrics_file(run))  # type: ignore[arg-type]
     result.update(

@@ -164,7 +164,7 @@ class NaiveMTPPO:
     """MTPPO from stock SB3: one ``PPO("MlpPolicy")`` over :class:`TaskConcatVecEnv` of every
     task's gymnasium envs (one ``VecNormalize`` over all of them when the config normalises).
     Each iteration is one ``learn`` of a rollout of every task and one PPO update on them all:
-    the work of one ``MultiTaskPPO("SharedMlpPolicy")`` iteration.
+    the work of one :class:`~sb3_erp.MTPPO` iteration.
 
     :param config: a :class:`sb3_erp.experiments.config.TrainConfig` whose policy is ``SharedMlpPolicy``.
     :param envs: the tasks' envs, if not the config's (gymnasium stacks, as a user would make them).

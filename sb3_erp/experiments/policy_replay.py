@@ -38,7 +38,7 @@ def _best_models(run: Path, episodes: int | None, n_envs: int, seed: int) -> Ite
     Uses ``best_at_<N>/`` for the smallest saved N >= ``episodes`` when the run saved snapshots,
     else ``best/`` (the best up to the end of the run). Every method sees the same goals (same seed).
     """
-    from sb3_erp.mt_ppo import MultiTaskPPO
+    from sb3_erp.mt_ppo import MultiTaskPPOBase
 
     folder = run / "best"
     if episodes is not None:
@@ -49,7 +49,7 @@ def _best_models(run: Path, episodes: int | None, n_envs: int, seed: int) -> Ite
         return
     envs = evaluation_envs(run, n_envs, seed)
     for task_file in sorted(folder.glob("*.zip")):
-        model = MultiTaskPPO.load(task_file)
+        model = MultiTaskPPOBase.load(task_file)
         view = model.task_policy(task_file.stem)
         yield task_file.stem, view, envs[view.task]
 
@@ -63,11 +63,11 @@ def final_paths(run: Path, episodes: int = 3, seed: int = 12345) -> dict[str, li
     :param episodes: episodes per arm.
     :param seed: seed of the envs (the same goals for every method).
     """
-    from sb3_erp.mt_ppo import MultiTaskPPO
+    from sb3_erp.mt_ppo import MultiTaskPPOBase
 
     if not (run / "final_model.zip").is_file():
         return None
-    model = MultiTaskPPO.load(run / "final_model.zip")
+    model = MultiTaskPPOBase.load(run / "final_model.zip")
     paths: dict[str, list[dict[str, np.ndarray]]] = {}
     for name, env in zip(model.task_names, evaluation_envs(run, 1, seed)):
         view = model.task_policy(name)
@@ -177,11 +177,11 @@ def evaluate_final(run: Path, episodes: int = 10, seed: int = 12345) -> dict[str
     """
     from stable_baselines3.common.evaluation import evaluate_policy
 
-    from sb3_erp.mt_ppo import MultiTaskPPO
+    from sb3_erp.mt_ppo import MultiTaskPPOBase
 
     if not (run / "final_model.zip").is_file():
         return None
-    model = MultiTaskPPO.load(run / "final_model.zip")
+    model = MultiTaskPPOBase.load(run / "final_model.zip")
     return {
         name: float(evaluate_policy(model.task_policy(name), env, n_eval_episodes=episodes, deterministic=True)[0])
         for name, env in zip(model.task_names, evaluation_envs(run, 1, seed))

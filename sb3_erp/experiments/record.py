@@ -130,7 +130,7 @@ def record(
     """
     os.environ.setdefault("MUJOCO_GL", "egl")
     from sb3_erp.experiments.config import ConfigError, read_run_config
-    from sb3_erp.mt_ppo import MultiTaskPPO
+    from sb3_erp.mt_ppo import MultiTaskPPOBase
 
     run = Path(run)
     if fmt not in FORMATS:
@@ -144,7 +144,7 @@ def record(
     final = run / "final_model.zip"
     if model == "final" and not final.is_file():
         raise ConfigError(f"{run}: no final_model.zip (the run has not finished); record --model best instead")
-    loaded = MultiTaskPPO.load(final) if model == "final" else None
+    loaded = MultiTaskPPOBase.load(final) if model == "final" else None
     names = loaded.task_names if loaded is not None else sorted(p.stem for p in (run / "best").glob("*.zip"))
     if task != "all":
         if task not in names:
@@ -154,7 +154,7 @@ def record(
     out.mkdir(parents=True, exist_ok=True)
     clips, fps = {}, 30
     for name in names:
-        policy = loaded if loaded is not None else MultiTaskPPO.load(run / "best" / f"{name}.zip")
+        policy = loaded if loaded is not None else MultiTaskPPOBase.load(run / "best" / f"{name}.zip")
         view = policy.task_policy(name)
         env = envs[view.task]
         fps = int(env.get_attr("metadata")[0].get("render_fps", 30))

@@ -57,7 +57,7 @@ from sb3_erp.experiments.run_folder import (
     holds_run,
     is_finished,
 )
-from sb3_erp.mt_ppo import MultiTaskPPO
+from sb3_erp.mt_ppo import MTPPO, MultiTaskPPOBase, algorithm_for
 from sb3_erp.mt_ppo.success_selection import SuccessProgressCallback
 from sb3_erp.mt_ppo.task_selection import (
     ERPCallback,
@@ -141,8 +141,24 @@ def make_selector(config: TrainConfig) -> TaskSelectionCallback:
     )
 
 
+#: Config keys of MultiTaskPPO's schedule that MTPPO (every task every iteration) does not take.
+NOT_MTPPO_KEYS = ("jumpstart_iterations", "eval_updates_normalization", "eval_rollouts", "eval_every", "batched_evaluation")
+
+
+def build_model(config: TrainConfig, envs: list[VecEnv], **kwargs: Any) -> MultiTaskPPOBase:
+    """The config's algorithm (:func:`~sb3_erp.mt_ppo.algorithm_for` its policy) on ``envs``.
+
+    :param config: the run's config.
+    :param envs: one env per task.
+    :param kwargs: keyword arguments over the config's.
+    """
+    algorithm = algorithm_for(config.policy)
+    return algorithm(config.policy, envs, **{**model_kwargs(config), **kwargs})
+
+
 def model_kwargs(config: TrainConfig) -> dict[str, Any]:
-    """``MultiTaskPPO`` keyword arguments of the config (schedules parsed the rl-zoo3 way)."""
+    """The keyword arguments of the config's algorithm (schedules parsed the rl-zoo3 way; MTPPO
+    gets none of MultiTaskPPO's schedule, which the config checks leave at 0 and the defaults)."""
     hyperparams: dict[str, Any] = {"learning_rate": config.learning_rate, "clip_range": config.clip_range}
     schedules = {key: value for key, value in hyperparams.items() if isinstance(value, str)}
     if schedules:
@@ -151,7 +167,8 @@ def model_kwargs(config: TrainConfig) -> dict[str, Any]:
         from rl_zoo3.exp_manager import ExperimentManager
 
         hyperparams.update(ExperimentManager._preprocess_schedules(schedules))
-    kwargs: dict[str, Any] = {key: getattr(config, key) for key in MODEL_KEYS}
+    skip = NOT_MTPPO_KEYS if algorithm_for(config.policy) is MTPPO else ()
+    kwargs: dict[str, Any] = {key: getattr(config, key) for key in MODEL_KEYS if key not in skip}
     return {**kwargs, "policy_kwargs": policy_kwargs(config), **hyperparams}
 
 
@@ -292,14 +309,14 @@ def with_a_tasks_share(config: TrainConfig) -> TrainConfig:
     return dataclasses.replace(config, **grown)
 
 
-def _resumed(config: TrainConfig, envs: list[VecEnv], checkpoint: Path, legacy: Path, verbose: int) -> MultiTaskPPO:
+def _resumed(config: TrainConfig, envs: list[VecEnv], checkpoint: Path, legacy: Path, verbose: int) -> MultiTaskPPOBase:
     """The run's model from its checkpoint, with every task the config lists: the checkpoint may
     be from before the last addition (one just asked for, or a kill in between), so the tasks it
     does not hold yet are added now."""
     if not checkpoint.exists():
-        return MultiTaskPPO.load(legacy, envs=envs, restore_envs=True, verbose=verbose)
+        return MultiTaskPPOBase.load(legacy, envs=envs, restore_envs=True, verbose=verbose)
     saved_tasks = len(read_checkpoint(checkpoint)["data"]["task_names"])
-    model = MultiTaskPPO.load_checkpoint(checkpoint, envs=envs[:saved_tasks], verbose=verbose)
+    model = MultiTaskPPOBase.load_checkpoint(checkpoint, envs=envs[:saved_tasks], verbose=verbose)
     for env in envs[saved_tasks:]:
         model.add_task(env, alone=config.added_alone, backward_transfer=config.backward_transfer)
     return model
@@ -313,7 +330,7 @@ def train(
     resume: bool = False,
     overwrite: bool = False,
     callbacks: Sequence[Any] = (),
-) -> tuple[MultiTaskPPO, int | None]:
+) -> tuple[MultiTaskPPOBase, int | None]:
     """Train one run into ``out`` (see the module docstring for what it writes).
 
     The folder is locked while the run writes it (:class:`~sb3_erp.experiments.run_folder.RunLock`).
@@ -340,7 +357,7 @@ def train(
 
 def _train_locked(
     config: TrainConfig, out: Path, progress_bar: bool, verbose: int, resume: bool, overwrite: bool, extra: list[Any]
-) -> tuple[MultiTaskPPO, int | None]:
+) -> tuple[MultiTaskPPOBase, int | None]:
     # Small networks, and runs go one per core: threads only add overhead (numpy's BLAS too: with
     # two runs on two cores its threads contend, matmuls of width-64 modules ran 1.8x slower);
     # ``threads`` gives a run with large products more.
@@ -372,7 +389,7 @@ def _train_locked(
         model = _resumed(config, envs, checkpoint, legacy, verbose)
     else:
         try:
-            model = MultiTaskPPO(config.policy, envs, verbose=verbose, **model_kwargs(config))
+            model = build_model(config, envs, verbose=verbose)
         except (TypeError, ValueError) as exc:
             # Before anything is written: the folder holds no run, so the corrected config can start in it.
             raise ConfigError(f"the model cannot be built from this config: {exc}") from exc

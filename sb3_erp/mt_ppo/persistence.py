@@ -42,8 +42,13 @@ def _without_normalization(params: dict[str, Any]) -> dict[str, Any]:
 
 
 class MultiTaskPersistence(PPO):
-    """The persistence half of :class:`~sb3_erp.MultiTaskPPO` (its base class): everything that
-    writes a model or a checkpoint and builds a model back from one."""
+    """The persistence half of :class:`~sb3_erp.mt_ppo.base.MultiTaskPPOBase` (its base class):
+    everything that writes a model or a checkpoint and builds a model back from one."""
+
+    @classmethod
+    def _class_for(cls, policy_class: type) -> type:
+        """The class that builds a saved model of ``policy_class`` when ``cls`` loads it."""
+        return cls
 
     def save(
         self,
@@ -298,7 +303,7 @@ class MultiTaskPersistence(PPO):
                 )
             envs = [envs]
         kwargs = dict(kwargs)
-        model = cls(
+        model = cls._class_for(data["policy_class"])(
             policy=data["policy_class"],
             envs=envs,
             # Env ids become as many copies as at training (the active task's count was saved).
@@ -367,7 +372,9 @@ class MultiTaskPersistence(PPO):
         kwargs: dict[str, Any],
     ) -> SelfPersistent:
         """A model for inference from saved attributes: no envs, every task's statistics detached."""
-        model = cls(policy=data["policy_class"], envs=None, device=device, _init_setup_model=False)
+        model = cls._class_for(data["policy_class"])(
+            policy=data["policy_class"], envs=None, device=device, _init_setup_model=False
+        )
         model.__dict__.update(data)
         # Files from before per-task observation spaces: every task observed the shared space.
         model.task_observation_spaces = data.get("task_observation_spaces", [model.task_observation_space] * model.n_tasks)
