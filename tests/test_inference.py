@@ -183,7 +183,7 @@ def test_checkpoint_callback_saves_every_tasks_normalization(tmp_path):
 def test_progress_bar_counts_episodes_against_the_budget():
     from stable_baselines3.common.callbacks import ProgressBarCallback
 
-    from sb3_erp.mt_ppo.task_envs import iter_callbacks
+    from sb3_erp.mt_ppo.learn_callbacks import iter_callbacks
 
     model = small_model(jumpstart=1)
     roots = []

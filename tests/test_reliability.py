@@ -396,15 +396,16 @@ def test_a_run_uses_the_threads_its_config_gives(tmp_path, monkeypatch):
     import torch as th
 
     from sb3_erp.experiments import run as run_module
+    from sb3_erp.mt_ppo import MultiTaskPPO
 
     seen = []
-    original = run_module.MultiTaskPPO.learn
+    original = MultiTaskPPO.learn
 
     def learn(self, *args, **kwargs):
         seen.append(th.get_num_threads())
         return original(self, *args, **kwargs)
 
-    monkeypatch.setattr(run_module.MultiTaskPPO, "learn", learn)
+    monkeypatch.setattr(MultiTaskPPO, "learn", learn)
     before = th.get_num_threads()
     try:
         for threads in (2, 1):

@@ -112,13 +112,13 @@ def test_mtppo_is_its_own_class_and_the_old_spelling_builds_it(tmp_path):
 
     assert issubclass(MTPPO, MultiTaskPPOBase) and issubclass(MultiTaskPPO, MultiTaskPPOBase)
     assert not issubclass(MTPPO, MultiTaskPPO) and not issubclass(MultiTaskPPO, MTPPO)
-    with pytest.raises(TypeError, match="sb3_erp.MultiTaskPPO"):
+    with pytest.raises(TypeError, match=r"sb3_erp\.MultiTaskPPO"):
         MTPPO("BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0))
 
     class Mine(MultiTaskPPO):
         pass
 
-    with pytest.raises(TypeError, match="sb3_erp.MTPPO"):  # only MultiTaskPPO itself keeps the old spelling
+    with pytest.raises(TypeError, match=r"sb3_erp\.MTPPO"):  # only MultiTaskPPO itself keeps the old spelling
         Mine(SharedMlpPolicy, make_reacher_tasks(n_envs=2, seed=0))
     direct = _model(seed=3)
     direct.learn(10**9, callback=StopAfter(2))  # before the next model is built: the same global draws
@@ -142,7 +142,7 @@ def test_mtppo_is_its_own_class_and_the_old_spelling_builds_it(tmp_path):
     assert type(MultiTaskPPOBase.load(tmp_path / "bpnn.zip")) is MultiTaskPPO
     with pytest.warns(DeprecationWarning):
         assert type(MultiTaskPPO.load(tmp_path / "mtppo.zip")) is MTPPO
-    with pytest.raises(TypeError, match="sb3_erp.MultiTaskPPO"):
+    with pytest.raises(TypeError, match=r"sb3_erp\.MultiTaskPPO"):
         MTPPO.load(tmp_path / "bpnn.zip")
 
 

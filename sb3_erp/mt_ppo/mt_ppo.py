@@ -12,12 +12,12 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
-from sb3_erp.mt_ppo.base import MultiTaskPPOBase
+from sb3_erp.mt_ppo import growth
+from sb3_erp.mt_ppo.base import ALGORITHMS, MultiTaskPPOBase
 from sb3_erp.mt_ppo.fused.support import unsupported_reason
-from sb3_erp.mt_ppo.growth import TaskGrowth
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
 from sb3_erp.mt_ppo.ppo_update import TaskRollout
-from sb3_erp.mt_ppo.record import JUMPSTART, MAIN, IterationRecord, new_record
+from sb3_erp.mt_ppo.record import ALONE, JUMPSTART, MAIN, IterationRecord, episode_stats, new_record
 from sb3_erp.mt_ppo.settings import check_evaluation, resolve_jumpstart
 from sb3_erp.mt_ppo.task_selection import TaskSelectionCallback, jumpstart_shortfall
 from sb3_erp.mt_ppo.task_state import StateView
@@ -27,7 +27,7 @@ from sb3_erp.mt_ppo.task_state import StateView
 _NOT_MTPPO = {"eval_updates_normalization": True, "eval_rollouts": 1, "eval_every": 1, "batched_evaluation": False}
 
 
-class MultiTaskPPO(TaskGrowth, MultiTaskPPOBase):
+class MultiTaskPPO(MultiTaskPPOBase):
     """PPO on several tasks that share one policy of per-task modules (ERP-BPNN and its baselines).
 
     An *iteration* is one PPO iteration on the selected task (``n_steps`` x ``n_envs`` transitions
@@ -258,6 +258,50 @@ class MultiTaskPPO(TaskGrowth, MultiTaskPPOBase):
         else:
             super().train()
 
+    # --- adding tasks ----------------------------------------------------------------------
+
+    #: Each added task: ``{"task": index, "start": iteration its jumpstart starts, "jumpstart":
+    #: iterations, "alone": bool}``, in order.
+    task_additions: list[dict[str, Any]]
+
+    @property
+    def initial_n_tasks(self) -> int:
+        """The number of tasks the model was built with."""
+        return self.n_tasks - len(self.task_additions)
+
+    def add_task(
+        self,
+        env: VecEnv | str,
+        name: str | None = None,
+        jumpstart_iterations: int | None = None,
+        alone: bool = False,
+        backward_transfer: bool = False,
+    ) -> int:
+        """Add a task to this model: a new actor and critic module and head for ``env``'s own
+        observation and action spaces, its own normalisation, the optimizer grown to match.
+
+        Laterals from every existing module into the new one train with it; nothing flows from
+        the new module into the existing ones unless ``backward_transfer`` (then those laterals
+        start at exactly zero and train when an existing task trains again). Every existing
+        task's ``predict`` and values are unchanged by the addition, bit for bit, and so are its
+        module's tensors and Adam moments while the new task trains.
+
+        The next ``learn()`` runs ``jumpstart_iterations`` iterations of the new task alone
+        (default: the model's ``jumpstart_iterations``), then the main loop over all tasks with
+        the task selection passed to it, or with ``alone`` the new task alone from then on
+        (phase ``"alone"``, the progressive-network protocol; the other tasks are not evaluated).
+
+        :param env: the new task's env (a VecEnv, or a gymnasium id made into as many copies as
+            the first task has), without ``VecNormalize`` (the model adds one if it normalises).
+        :param name: its name (default: from the env's id); must differ from every task's.
+        :param jumpstart_iterations: iterations of the new task alone first.
+        :param alone: train only the new task after its jumpstart.
+        :param backward_transfer: laterals from the new module into the existing ones (set at a
+            model's first addition, kept for the next ones).
+        :return: the new task's index.
+        """
+        return growth.add_task(self, env, name, jumpstart_iterations, alone, backward_transfer)
+
     # --- the schedule ----------------------------------------------------------------------
 
     def _check_budget(self, budget: int) -> None:
@@ -287,7 +331,7 @@ class MultiTaskPPO(TaskGrowth, MultiTaskPPOBase):
             f"in task order) needs {needed:,}: training stops inside it"
             + (f", and {', '.join(untrained)} will not train at all" if untrained else "")
             + ". Give learn() at least that many steps, or a smaller jumpstart_iterations.",
-            stacklevel=5,
+            stacklevel=4,
         )
 
     def _check_selector(self, selector: TaskSelectionCallback) -> None:
@@ -301,15 +345,34 @@ class MultiTaskPPO(TaskGrowth, MultiTaskPPOBase):
                 self.jumpstart_iterations, selector.window, selector.needs_window, type(selector).__name__
             )
             if shortfall is not None:
-                warnings.warn(shortfall + ".", stacklevel=5)
+                warnings.warn(shortfall + ".", stacklevel=6)
+
+    def _jumpstart_end(self) -> int:
+        """The iteration at which the last jumpstart (the model's or an added task's) ends."""
+        if self.task_additions:
+            last = self.task_additions[-1]
+            return int(last["start"] + last["jumpstart"])
+        return self.jumpstart_iterations * self.initial_n_tasks
+
+    def _main_iteration(self) -> int:
+        """How many main-loop iterations came before this one (``eval_every``'s count)."""
+        if not self.task_additions:
+            return self.iteration - self._jumpstart_end()
+        return sum(record["phase"] == MAIN for record in self.history)
 
     def _phase_and_task(self) -> tuple[str, int]:
-        """Phase and task of the iteration about to run (Algorithm 1)."""
+        """Phase and task of the iteration about to run (Algorithm 1, and the tasks added since)."""
         if self.iteration < self.jumpstart_iterations * self.initial_n_tasks:
             return JUMPSTART, self.iteration // self.jumpstart_iterations
-        grown = self._grown_phase_and_task()
-        if grown is not None:
-            return grown
+        for addition in reversed(self.task_additions):  # the latest addition that has started
+            start, length = addition["start"], addition["jumpstart"]
+            if self.iteration < start:
+                continue
+            if self.iteration < start + length:
+                return JUMPSTART, int(addition["task"])
+            if addition["alone"]:
+                return ALONE, int(addition["task"])
+            break
         if self._requested_task is None and not self.history:
             return MAIN, 0  # no jumpstart: nothing to choose from yet
         if self._requested_task is None:
@@ -350,7 +413,7 @@ class MultiTaskPPO(TaskGrowth, MultiTaskPPOBase):
             for slot, result in zip(slots, results)
         ]
         finished = self._fused_rollout.collect_lockstep(self, tasks, streams, callback, self.n_steps, self.eval_rollouts)
-        return [self._episode_stats(*r) for r in results] if finished else None
+        return [episode_stats(*r, self.episode_info_keys) for r in results] if finished else None
 
     def _batches_evaluation(self) -> bool:
         """Whether evaluations run side by side: asked for, on the fused path, and a BPNN whose
@@ -399,3 +462,6 @@ def _is_shared(policy: Any) -> bool:
     if isinstance(policy, str):
         return policy == "SharedMlpPolicy"
     return bool(getattr(policy, "task_id_inputs", False))
+
+
+ALGORITHMS[False] = MultiTaskPPO

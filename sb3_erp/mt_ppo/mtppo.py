@@ -18,7 +18,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_erp.common.shared_policy import SharedMlpPolicy
-from sb3_erp.mt_ppo.base import MultiTaskPPOBase
+from sb3_erp.mt_ppo.base import ALGORITHMS, MultiTaskPPOBase
 from sb3_erp.mt_ppo.fused import shared_update as fused_shared
 from sb3_erp.mt_ppo.ppo_update import TaskRollout
 from sb3_erp.mt_ppo.record import MAIN, IterationRecord, new_record
@@ -199,3 +199,6 @@ class MTPPO(MultiTaskPPOBase):
             PPO.train(self)
         finally:
             self.rollout_buffer, self.action_space = bound
+
+
+ALGORITHMS[True] = MTPPO

@@ -1,20 +1,19 @@
-"""Saving and loading a :class:`~sb3_erp.MultiTaskPPO`: SB3 model archives (``save``/``load``,
-with or without envs) and run checkpoints (``save_checkpoint``/``load_checkpoint``), each holding
-the attributes SB3 saves, the state dicts and the run state (history, every task's normalisation,
-random states, where the envs stand)."""
+"""Saving and loading a multi-task model: SB3 model archives (``save``/``load``, with or without
+envs) and run checkpoints (``save_checkpoint``/``load_checkpoint``), each holding the attributes
+SB3 saves, the state dicts and the run state (history, every task's normalisation, random
+states, where the envs stand). The functions behind
+:class:`~sb3_erp.mt_ppo.base.MultiTaskPPOBase`'s methods of those names."""
 
 from __future__ import annotations
 
-import io
 import pathlib
 import pickle
 import random
-from collections.abc import Iterable, Sequence
-from typing import Any, TypeVar
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch as th
-from stable_baselines3 import PPO
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
 
@@ -30,400 +29,282 @@ from sb3_erp.common.normalization import SETTINGS, NormalizationStatistics
 from sb3_erp.common.record import IterationRecord
 from sb3_erp.common.vec_env import VecEpisodeReturn, fast_statistics, get_env_state, set_env_state
 
-SelfPersistent = TypeVar("SelfPersistent", bound="MultiTaskPersistence")
-
-#: The key of every task's normalisation statistics in :meth:`MultiTaskPersistence.get_parameters`.
+#: The key of every task's normalisation statistics in ``get_parameters``.
 NORMALIZATION_PARAMETERS = "task_normalization"
 
 
-def _without_normalization(params: dict[str, Any]) -> dict[str, Any]:
-    """``params`` less the normalisation statistics :meth:`MultiTaskPersistence.get_parameters` adds."""
+def without_normalization(params: dict[str, Any]) -> dict[str, Any]:
+    """``params`` less the normalisation statistics ``get_parameters`` adds."""
     return {key: value for key, value in params.items() if key != NORMALIZATION_PARAMETERS}
 
 
-class MultiTaskPersistence(PPO):
-    """The persistence half of :class:`~sb3_erp.mt_ppo.base.MultiTaskPPOBase` (its base class):
-    everything that writes a model or a checkpoint and builds a model back from one."""
+def with_normalization(model: Any, params: dict[str, dict]) -> dict[str, dict]:
+    """SB3's ``get_parameters`` of ``model`` and every task's normalisation statistics under
+    ``"task_normalization"`` (float64 tensors ``"{task}.obs_mean"``, ``"{task}.obs_var"``,
+    ``"{task}.obs_count"`` and the same of ``ret``)."""
+    stats: dict[str, th.Tensor] = {}
+    for k in range(model.n_tasks):
+        normalizer = model.task_normalization(k)
+        if normalizer is None:
+            continue
+        for name, rms in (("obs", normalizer.obs_rms), ("ret", normalizer.ret_rms)):
+            stats[f"{k}.{name}_mean"] = th.as_tensor(np.array(rms.mean, dtype=np.float64))
+            stats[f"{k}.{name}_var"] = th.as_tensor(np.array(rms.var, dtype=np.float64))
+            stats[f"{k}.{name}_count"] = th.tensor(float(rms.count), dtype=th.float64)
+    if stats:
+        params[NORMALIZATION_PARAMETERS] = stats
+    return params
 
-    @classmethod
-    def _class_for(cls, policy_class: type) -> type:
-        """The class that builds a saved model of ``policy_class`` when ``cls`` loads it."""
-        return cls
 
-    def save(
-        self,
-        path: str | pathlib.Path | io.BufferedIOBase,
-        exclude: Iterable[str] | None = None,
-        include: Iterable[str] | None = None,
-    ) -> None:
-        """Save the model: every module, the optimizer, each task's normalisation statistics, the
-        history and the random states (python, numpy, torch, task choice).
+def parameters_of(load_path_or_dict: str | dict[str, Any], device: th.device | str) -> dict[str, Any]:
+    """The parameters ``set_parameters`` is given: a dict, or a saved model's."""
+    if isinstance(load_path_or_dict, dict):
+        return dict(load_path_or_dict)
+    _, params, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
+    return dict(params)
 
-        :param path: where to save (a ``.zip`` is added if missing, as SB3 does).
-        :param exclude: attributes not to save.
-        :param include: attributes to save that would be excluded.
-        """
-        # One pickled blob rather than attributes: SB3 writes every attribute as indented JSON
-        # (plus the repr of every array in it), which made a save's cost grow with the history.
-        self._run_state = pickle.dumps(self._collect_run_state(), protocol=pickle.HIGHEST_PROTOCOL)
-        try:
-            super().save(path, exclude=exclude, include=include)
-        finally:
-            del self._run_state
 
-    def get_parameters(self) -> dict[str, dict]:
-        """SB3's ``get_parameters`` (the policy's and optimizer's state dicts) and every task's
-        normalisation statistics under ``"task_normalization"`` (float64 tensors ``"{task}.obs_mean"``,
-        ``"{task}.obs_var"``, ``"{task}.obs_count"`` and the same of ``ret``), so that
-        ``set_parameters`` gives a model that predicts as this one does."""
-        params = super().get_parameters()
-        stats: dict[str, th.Tensor] = {}
-        for k in range(self.n_tasks):
-            normalizer = self.task_normalization(k)
-            if normalizer is None:
-                continue
-            for name, rms in (("obs", normalizer.obs_rms), ("ret", normalizer.ret_rms)):
-                stats[f"{k}.{name}_mean"] = th.as_tensor(np.array(rms.mean, dtype=np.float64))
-                stats[f"{k}.{name}_var"] = th.as_tensor(np.array(rms.var, dtype=np.float64))
-                stats[f"{k}.{name}_count"] = th.tensor(float(rms.count), dtype=th.float64)
-        if stats:
-            params[NORMALIZATION_PARAMETERS] = stats
-        return params
-
-    def set_parameters(
-        self,
-        load_path_or_dict: str | dict[str, Any],
-        exact_match: bool = True,
-        device: th.device | str = "auto",
-    ) -> None:
-        """SB3's ``set_parameters``, every task's normalisation statistics included when the
-        parameters hold them (see :meth:`get_parameters`; a file written by :meth:`save` does).
-
-        :param load_path_or_dict: a saved model's path, or a dict as :meth:`get_parameters` returns.
-        :param exact_match: SB3's: every state dict must be given, with exactly its keys.
-        :param device: where to load the parameters.
-        """
-        if not isinstance(load_path_or_dict, dict):
-            _, load_path_or_dict, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
-        params = dict(load_path_or_dict)
-        stats = params.pop(NORMALIZATION_PARAMETERS, None)
-        super().set_parameters(params, exact_match=exact_match, device=device)
-        if stats is not None:
-            self._set_normalization(stats)
-
-    def _set_normalization(self, stats: dict[str, Any]) -> None:
-        """Every task's normalisation statistics from :meth:`get_parameters`' tensors."""
-        for k in range(self.n_tasks):
-            normalizer = self.task_normalization(k)
-            given = f"{k}.obs_mean" in stats
-            if (normalizer is None) != (not given):
+def set_normalization(model: Any, stats: dict[str, Any]) -> None:
+    """Every task's normalisation statistics from :func:`with_normalization`'s tensors."""
+    for k in range(model.n_tasks):
+        normalizer = model.task_normalization(k)
+        given = f"{k}.obs_mean" in stats
+        if (normalizer is None) != (not given):
+            raise ValueError(
+                f"task {k} ({model.task_names[k]}): the parameters {'hold' if given else 'lack'} normalisation "
+                f"statistics and this model {'does not normalise' if normalizer is None else 'normalises'} it"
+            )
+        if normalizer is None:
+            continue
+        for name in ("obs", "ret"):
+            rms = getattr(normalizer, f"{name}_rms")
+            mean = np.asarray(stats[f"{k}.{name}_mean"], dtype=np.float64)
+            if np.shape(mean) != np.shape(rms.mean):
                 raise ValueError(
-                    f"task {k} ({self.task_names[k]}): the parameters {'hold' if given else 'lack'} normalisation "
-                    f"statistics and this model {'does not normalise' if normalizer is None else 'normalises'} it"
+                    f"task {k} ({model.task_names[k]}): {name} statistics of shape {np.shape(mean)}, "
+                    f"the model's are {np.shape(rms.mean)}"
                 )
-            if normalizer is None:
-                continue
-            for name in ("obs", "ret"):
-                rms = getattr(normalizer, f"{name}_rms")
-                mean = np.asarray(stats[f"{k}.{name}_mean"], dtype=np.float64)
-                if np.shape(mean) != np.shape(rms.mean):
-                    raise ValueError(
-                        f"task {k} ({self.task_names[k]}): {name} statistics of shape {np.shape(mean)}, "
-                        f"the model's are {np.shape(rms.mean)}"
-                    )
-                var = np.asarray(stats[f"{k}.{name}_var"], dtype=np.float64)
-                # Scalar statistics (the returns') as the np.float64 SB3 keeps them.
-                rms.mean, rms.var = (x.copy() if x.ndim else x[()] for x in (mean, var))
-                rms.count = float(stats[f"{k}.{name}_count"])
+            var = np.asarray(stats[f"{k}.{name}_var"], dtype=np.float64)
+            # Scalar statistics (the returns') as the np.float64 SB3 keeps them.
+            rms.mean, rms.var = (x.copy() if x.ndim else x[()] for x in (mean, var))
+            rms.count = float(stats[f"{k}.{name}_count"])
 
-    def _collect_run_state(self) -> dict[str, Any]:
-        """What a save holds beyond SB3's attributes and state dicts: the history, every task's
-        normalisation statistics, the global random states and where every task's envs stand."""
-        task_normalization: list[dict[str, Any] | None] = []
-        for k in range(self.n_tasks):
-            n = self.task_normalization(k)
-            state = None if n is None else {"obs_rms": n.obs_rms, "ret_rms": n.ret_rms, **{s: getattr(n, s) for s in SETTINGS}}
-            if state is not None and isinstance(n, VecNormalize):
-                state["returns"] = n.returns.copy()
-            task_normalization.append(state)
-        global_rng_state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": th.get_rng_state()}
-        if not self._task_envs:  # loaded without envs: nothing stands anywhere
-            return {
-                "history": self.history,
-                "task_normalization": task_normalization,
-                "global_rng_state": global_rng_state,
-                "task_envs_state": None,
-            }
+
+def pickled_run_state(model: Any) -> bytes:
+    """:func:`run_state` as the one blob ``save`` writes: SB3 writes every attribute as indented
+    JSON (plus the repr of every array in it), which made a save's cost grow with the history."""
+    return pickle.dumps(run_state(model), protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def run_state(model: Any) -> dict[str, Any]:
+    """What a save holds beyond SB3's attributes and state dicts: the history, every task's
+    normalisation statistics, the global random states and where every task's envs stand."""
+    task_normalization: list[dict[str, Any] | None] = []
+    for k in range(model.n_tasks):
+        n = model.task_normalization(k)
+        state = None if n is None else {"obs_rms": n.obs_rms, "ret_rms": n.ret_rms, **{s: getattr(n, s) for s in SETTINGS}}
+        if state is not None and isinstance(n, VecNormalize):
+            state["returns"] = n.returns.copy()
+        task_normalization.append(state)
+    global_rng_state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": th.get_rng_state()}
+    envs_state = None
+    if model._task_envs:  # loaded without envs: nothing stands anywhere
         # Where every task's envs stand, so that a checkpoint continues exactly (see ``load``).
         last = [
-            (self._last_obs, self._last_episode_starts) if k == self._bound_task else (s.last_obs, s.last_episode_starts)
-            for k, s in enumerate(self._slots)
+            (model._last_obs, model._last_episode_starts) if k == model._bound_task else (s.last_obs, s.last_episode_starts)
+            for k, s in enumerate(model._slots)
         ]
-        task_envs_state = {
+        envs_state = {
             "last_obs": [o for o, _ in last],
             "last_episode_starts": [e for _, e in last],
-            "episode_sums": [env._sums.copy() if isinstance(env, VecEpisodeReturn) else None for env in self._task_envs],
-            "envs": [get_env_state(env) for env in self._task_envs],
+            "episode_sums": [env._sums.copy() if isinstance(env, VecEpisodeReturn) else None for env in model._task_envs],
+            "envs": [get_env_state(env) for env in model._task_envs],
         }
-        return {
-            "history": self.history,
-            "task_normalization": task_normalization,
-            "global_rng_state": global_rng_state,
-            "task_envs_state": task_envs_state,
+    return {
+        "history": model.history,
+        "task_normalization": task_normalization,
+        "global_rng_state": global_rng_state,
+        "task_envs_state": envs_state,
+    }
+
+
+def save_checkpoint(model: Any, path: str | pathlib.Path) -> None:
+    """``model.save_checkpoint(path)``: what ``save`` writes as one checksummed pickle, atomically."""
+    state_dicts, torch_variables = model._get_torch_save_params()
+    if torch_variables:
+        raise NotImplementedError(f"checkpoints do not hold torch variables {torch_variables}")
+    # The attributes BaseAlgorithm.save writes to its "data" member, with the same exclusions.
+    excluded = set(model._excluded_save_params()) | {name.split(".")[0] for name in state_dicts}
+    write_checkpoint(
+        path,
+        {
+            "data": {key: value for key, value in model.__dict__.items() if key not in excluded},
+            "params": to_arrays(model.get_parameters()),
+            "run_state": run_state(model),
+        },
+    )
+
+
+def read_model(
+    path: Any, device: th.device | str, custom_objects: dict[str, Any] | None, print_system_info: bool
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """A saved model's attributes, state dicts and run state."""
+    if not hasattr(path, "read"):
+        check_model_file(path if str(path).endswith(".zip") or pathlib.Path(path).exists() else f"{path}.zip")
+    data, params, _ = load_from_zip_file(
+        path, device=device, custom_objects=custom_objects, print_system_info=print_system_info
+    )
+    if data is None or params is None or "task_action_spaces" not in data:
+        raise CheckpointError(f"{path} is not a MultiTaskPPO model file")
+    if "_run_state" in data:
+        state = pickle.loads(data.pop("_run_state"))
+    else:  # files saved before the run state was one blob
+        state = {
+            "history": data.pop("history", []),
+            "task_normalization": data.pop("_task_normalization"),
+            "global_rng_state": data.pop("_global_rng_state"),
+            "task_envs_state": data.pop("_task_envs_state", None),
         }
+    return data, params, state
 
-    def save_checkpoint(self, path: str | pathlib.Path) -> None:
-        """Write a run checkpoint: what :meth:`save` writes (the attributes SB3 saves, the state
-        dicts, the run state), as one checksummed pickle instead of SB3's archive, atomically.
 
-        It takes a few milliseconds where :meth:`save` takes about 15, so it can be written after
-        every iteration. Continue from it with :meth:`load_checkpoint`; for a model to share or
-        evaluate, use :meth:`save`.
+def read_run_checkpoint(path: str | pathlib.Path) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """A run checkpoint's attributes, state dicts and run state."""
+    state = read_checkpoint(path)
+    if not {"data", "params", "run_state"} <= state.keys() or "task_action_spaces" not in state["data"]:
+        raise CheckpointError(f"{path}: not a MultiTaskPPO checkpoint")
+    return state["data"], to_tensors(state["params"]), state["run_state"]
 
-        :param path: the checkpoint file (written as given, no suffix added).
-        """
-        state_dicts, torch_variables = self._get_torch_save_params()
-        if torch_variables:
-            raise NotImplementedError(f"checkpoints do not hold torch variables {torch_variables}")
-        # The attributes BaseAlgorithm.save writes to its "data" member, with the same exclusions.
-        excluded = set(self._excluded_save_params()) | {name.split(".")[0] for name in state_dicts}
-        write_checkpoint(
-            path,
-            {
-                "data": {key: value for key, value in self.__dict__.items() if key not in excluded},
-                "params": to_arrays(self.get_parameters()),
-                "run_state": self._collect_run_state(),
-            },
-        )
 
-    @classmethod
-    def load(  # type: ignore[override]
-        cls: type[SelfPersistent],
-        path: str | pathlib.Path | io.BufferedIOBase,
-        envs: Sequence[VecEnv | str] | None = None,
-        device: th.device | str = "auto",
-        custom_objects: dict[str, Any] | None = None,
-        print_system_info: bool = False,
-        restore_rng: bool = True,
-        restore_envs: bool = False,
-        **kwargs: Any,
-    ) -> SelfPersistent:
-        """Load a model saved with :meth:`save`, onto ``envs`` (one per task, as at training) to
-        train or evaluate it, or without envs to :meth:`predict`: the task names, spaces and every
-        task's normalisation statistics are in the file.
-
-        SB3 model files hold pickles: load only files from a trusted source.
-
-        :param path: the saved model.
-        :param envs: the tasks' environments, in the saved order and with the saved spaces; ``None``
-            for a model that predicts (every task, raw observations in) but cannot ``learn``.
-        :param device: torch device.
-        :param custom_objects: objects to use instead of the saved ones (see SB3).
-        :param print_system_info: print the saving and loading systems' info.
-        :param restore_rng: restore the random states saved with the model, to continue training.
-        :param restore_envs: put ``envs`` back where the saved ones stood (physics, random
-            generators, last observations), to continue a run exactly; needs envs that can save
-            their state (the ``BatchedVecEnv`` subclasses: reachers, pendulums, CartPole, Acrobot). Otherwise every
-            env is reset before training.
-        :param kwargs: attributes to change on the loaded model; ``env`` (SB3's keyword) is taken
-            as ``envs``.
-        """
-        if "env" in kwargs:
-            env = kwargs.pop("env")
-            if envs is not None:
-                raise TypeError("give the tasks' envs once: envs=[...] (env= is SB3's name for the same argument)")
-            envs = env
-        if not isinstance(path, io.BufferedIOBase):
-            check_model_file(path if str(path).endswith(".zip") or pathlib.Path(path).exists() else f"{path}.zip")
-        data, params, _ = load_from_zip_file(
-            path, device=device, custom_objects=custom_objects, print_system_info=print_system_info
-        )
-        if data is None or params is None or "task_action_spaces" not in data:
-            raise CheckpointError(f"{path} is not a MultiTaskPPO model file")
-        if "_run_state" in data:
-            run_state = pickle.loads(data.pop("_run_state"))
-        else:  # files saved before the run state was one blob
-            run_state = {
-                "history": data.pop("history", []),
-                "task_normalization": data.pop("_task_normalization"),
-                "global_rng_state": data.pop("_global_rng_state"),
-                "task_envs_state": data.pop("_task_envs_state", None),
-            }
-        return cls._restore(path, data, params, run_state, envs, device, restore_rng, restore_envs, kwargs)
-
-    @classmethod
-    def load_checkpoint(
-        cls: type[SelfPersistent],
-        path: str | pathlib.Path,
-        envs: Sequence[VecEnv | str],
-        device: th.device | str = "auto",
-        restore_envs: bool = True,
-        **kwargs: Any,
-    ) -> SelfPersistent:
-        """Load a checkpoint written by :meth:`save_checkpoint`, to continue the run exactly.
-
-        Like :meth:`load` with ``restore_rng=True``. Checkpoints hold pickles: load only files
-        from a trusted source.
-
-        :param path: the checkpoint file.
-        :param envs: the tasks' environments, in the saved order and with the saved spaces.
-        :param device: torch device.
-        :param restore_envs: put ``envs`` back where the saved ones stood (see :meth:`load`).
-        :param kwargs: attributes to change on the loaded model.
-        """
-        state = read_checkpoint(path)
-        if not {"data", "params", "run_state"} <= state.keys() or "task_action_spaces" not in state["data"]:
-            raise CheckpointError(f"{path}: not a MultiTaskPPO checkpoint")
-        return cls._restore(
-            path, state["data"], to_tensors(state["params"]), state["run_state"], envs, device, True, restore_envs, kwargs
-        )
-
-    @classmethod
-    def _restore(
-        cls: type[SelfPersistent],
-        path: Any,
-        data: dict[str, Any],
-        params: dict[str, Any],
-        run_state: dict[str, Any],
-        envs: Sequence[VecEnv | str],
-        device: th.device | str,
-        restore_rng: bool,
-        restore_envs: bool,
-        kwargs: dict[str, Any],
-    ) -> SelfPersistent:
-        """A model on ``envs`` from saved attributes, state dicts and run state (see :meth:`load`)."""
-        if envs is None:
-            return cls._restore_without_envs(path, data, params, run_state, device, kwargs)
-        saved_spaces = data["task_action_spaces"]
-        if isinstance(envs, (VecEnv, str)):
-            if len(saved_spaces) != 1:
-                raise TypeError(
-                    f"{path} holds {len(saved_spaces)} tasks ({data.get('task_names')}): load it with one env per task, "
-                    "in this order, as a list: MultiTaskPPO.load(path, envs=[...])"
-                )
-            envs = [envs]
-        kwargs = dict(kwargs)
-        model = cls._class_for(data["policy_class"])(
-            policy=data["policy_class"],
-            envs=envs,
-            # Env ids become as many copies as at training (the active task's count was saved).
-            n_envs=kwargs.pop("n_envs", data.get("n_envs", 8)),
-            normalize=data["normalize"],
-            normalize_kwargs=data["normalize_kwargs"],
-            gamma=data["gamma"],
-            n_steps=data["n_steps"],
-            batch_size=data["batch_size"],
-            # The saved names (an added task's may not be its env's id), if they fit the envs.
-            task_names=data["task_names"] if len(data.get("task_names") or []) == len(envs) else None,
-            device=device,
-            _init_setup_model=False,
-        )
-        if model.n_tasks != len(saved_spaces):
-            raise ValueError(f"{path} was saved with {len(saved_spaces)} tasks, got {model.n_tasks} envs")
-        for k, (saved, env) in enumerate(zip(saved_spaces, model._task_envs)):
-            if saved != env.action_space:
-                raise ValueError(f"task {k}: saved action space {saved}, env has {env.action_space}")
-        if data["task_observation_space"].shape != model.task_observation_space.shape:
-            raise ValueError(
-                f"saved observation shape {data['task_observation_space'].shape}, "
-                f"envs have {model.task_observation_space.shape}"
+def restore(
+    cls: Any,
+    path: Any,
+    data: dict[str, Any],
+    params: dict[str, Any],
+    state: dict[str, Any],
+    envs: Sequence[VecEnv | str] | VecEnv | str | None,
+    device: th.device | str,
+    restore_rng: bool,
+    restore_envs: bool,
+    kwargs: dict[str, Any],
+) -> Any:
+    """A model of class ``cls`` on ``envs`` from saved attributes, state dicts and run state (see ``load``)."""
+    if envs is None:
+        return _restore_without_envs(cls, data, params, state, device, kwargs)
+    saved_spaces = data["task_action_spaces"]
+    if isinstance(envs, (VecEnv, str)):
+        if len(saved_spaces) != 1:
+            raise TypeError(
+                f"{path} holds {len(saved_spaces)} tasks ({data.get('task_names')}): load it with one env per task, "
+                "in this order, as a list: MultiTaskPPO.load(path, envs=[...])"
             )
-        task_normalization = run_state["task_normalization"]
-        global_rng_state = run_state["global_rng_state"]
-        envs_state = run_state["task_envs_state"]
-        if restore_envs and envs_state is None:
-            raise ValueError(f"{path} holds no env state to restore")
-        for k, (saved, space) in enumerate(zip(data.get("task_observation_spaces", []), model.task_observation_spaces)):
-            if saved != space:
-                raise ValueError(f"task {k} ({model.task_names[k]}): saved observation space {saved}, env has {space}")
-        data = dict(data)
-        for key in (
-            "task_names",
-            "observation_space",
-            "action_space",
-            "n_envs",
-            "task_observation_spaces",
-            "observation_layout",
-        ):
-            data.pop(key, None)
-        model.__dict__.update(data)
-        model.history = [IterationRecord.from_mapping(r) for r in run_state["history"]]
-        model.__dict__.update(kwargs)
-        task_rng = model.task_rng  # _setup_model reseeds everything from the seed: keep the saved state
-        model._setup_model()
-        model.task_rng = task_rng
-        # The normalisation comes from the run state (with its settings), below.
-        model.set_parameters(_without_normalization(params), exact_match=True, device=device)
-        model._restore_task_state(path, task_normalization, envs_state if restore_envs else None)
-        if restore_rng:
-            random.setstate(global_rng_state["python"])
-            np.random.set_state(global_rng_state["numpy"])
-            th.set_rng_state(global_rng_state["torch"])
-        return model
-
-    @classmethod
-    def _restore_without_envs(
-        cls: type[SelfPersistent],
-        path: Any,
-        data: dict[str, Any],
-        params: dict[str, Any],
-        run_state: dict[str, Any],
-        device: th.device | str,
-        kwargs: dict[str, Any],
-    ) -> SelfPersistent:
-        """A model for inference from saved attributes: no envs, every task's statistics detached."""
-        model = cls._class_for(data["policy_class"])(
-            policy=data["policy_class"], envs=None, device=device, _init_setup_model=False
+        envs = [envs]
+    kwargs = dict(kwargs)
+    model = cls(
+        policy=data["policy_class"],
+        envs=envs,
+        # Env ids become as many copies as at training (the active task's count was saved).
+        n_envs=kwargs.pop("n_envs", data.get("n_envs", 8)),
+        normalize=data["normalize"],
+        normalize_kwargs=data["normalize_kwargs"],
+        gamma=data["gamma"],
+        n_steps=data["n_steps"],
+        batch_size=data["batch_size"],
+        # The saved names (an added task's may not be its env's id), if they fit the envs.
+        task_names=data["task_names"] if len(data.get("task_names") or []) == len(envs) else None,
+        device=device,
+        _init_setup_model=False,
+    )
+    if model.n_tasks != len(saved_spaces):
+        raise ValueError(f"{path} was saved with {len(saved_spaces)} tasks, got {model.n_tasks} envs")
+    for k, (saved, env) in enumerate(zip(saved_spaces, model._task_envs)):
+        if saved != env.action_space:
+            raise ValueError(f"task {k}: saved action space {saved}, env has {env.action_space}")
+    if data["task_observation_space"].shape != model.task_observation_space.shape:
+        raise ValueError(
+            f"saved observation shape {data['task_observation_space'].shape}, envs have {model.task_observation_space.shape}"
         )
-        model.__dict__.update(data)
-        # Files from before per-task observation spaces: every task observed the shared space.
-        model.task_observation_spaces = data.get("task_observation_spaces", [model.task_observation_space] * model.n_tasks)
-        layout = data.get("observation_layout")  # SB3's JSON made its pairs lists
-        model.observation_layout = None if layout is None else {name: tuple(span) for name, span in layout.items()}
-        model.history = [IterationRecord.from_mapping(r) for r in run_state["history"]]
-        model.__dict__.update(kwargs)
-        # No training loop to continue: the policy is built on task 0 (predict names its task).
-        model.action_space = model.task_action_spaces[0]
-        model._setup_model()
-        # The normalisation comes from the run state (with its settings), below.
-        model.set_parameters(_without_normalization(params), exact_match=True, device=device)
-        defaults = {"gamma": model.gamma, **model.normalize_kwargs}
-        model._detached_normalization = [
-            None
-            if stats is None
-            else NormalizationStatistics(
-                stats["obs_rms"],
-                stats["ret_rms"],
-                # Files of earlier versions hold the statistics only: the settings are the model's.
-                **{s: stats[s] if s in stats else defaults[s] for s in SETTINGS if s in stats or s in defaults},
-            )
-            for stats in run_state["task_normalization"]
-        ]
-        return model
+    envs_state = state["task_envs_state"]
+    if restore_envs and envs_state is None:
+        raise ValueError(f"{path} holds no env state to restore")
+    for k, (saved, space) in enumerate(zip(data.get("task_observation_spaces", []), model.task_observation_spaces)):
+        if saved != space:
+            raise ValueError(f"task {k} ({model.task_names[k]}): saved observation space {saved}, env has {space}")
+    data = dict(data)
+    for key in ("task_names", "observation_space", "action_space", "n_envs", "task_observation_spaces", "observation_layout"):
+        data.pop(key, None)
+    model.__dict__.update(data)
+    model.history = [IterationRecord.from_mapping(r) for r in state["history"]]
+    model.__dict__.update(kwargs)
+    task_rng = model.task_rng  # _setup_model reseeds everything from the seed: keep the saved state
+    model._setup_model()
+    model.task_rng = task_rng
+    # The normalisation comes from the run state (with its settings), below.
+    model.set_parameters(without_normalization(params), exact_match=True, device=device)
+    _restore_task_state(model, state["task_normalization"], envs_state if restore_envs else None)
+    if restore_rng:
+        global_rng_state = state["global_rng_state"]
+        random.setstate(global_rng_state["python"])
+        np.random.set_state(global_rng_state["numpy"])
+        th.set_rng_state(global_rng_state["torch"])
+    return model
 
-    def _restore_task_state(self, path: Any, task_normalization: list[Any], envs_state: dict[str, Any] | None) -> None:
-        """Per-task normalisation statistics and, given ``envs_state``, where the envs stood."""
-        for env, stats in zip(self._task_envs, task_normalization):
-            normalizer = unwrap_vec_normalize(env)
-            if (normalizer is None) != (stats is None):
-                raise ValueError("normalisation of the envs does not match the saved model's")
-            if normalizer is not None:
-                normalizer.obs_rms, normalizer.ret_rms = stats["obs_rms"], stats["ret_rms"]
-                fast_statistics(normalizer)
-                if envs_state is not None:
-                    normalizer.returns = stats["returns"].copy()
-        for slot in self._slots:
+
+def _restore_without_envs(
+    cls: Any, data: dict[str, Any], params: dict[str, Any], state: dict[str, Any], device: th.device | str, kwargs: dict
+) -> Any:
+    """A model for inference from saved attributes: no envs, every task's statistics detached."""
+    model = cls(policy=data["policy_class"], envs=None, device=device, _init_setup_model=False)
+    model.__dict__.update(data)
+    # Files from before per-task observation spaces: every task observed the shared space.
+    model.task_observation_spaces = data.get("task_observation_spaces", [model.task_observation_space] * model.n_tasks)
+    layout = data.get("observation_layout")  # SB3's JSON made its pairs lists
+    model.observation_layout = None if layout is None else {name: tuple(span) for name, span in layout.items()}
+    model.history = [IterationRecord.from_mapping(r) for r in state["history"]]
+    model.__dict__.update(kwargs)
+    # No training loop to continue: the policy is built on task 0 (predict names its task).
+    model.action_space = model.task_action_spaces[0]
+    model._setup_model()
+    # The normalisation comes from the run state (with its settings), below.
+    model.set_parameters(without_normalization(params), exact_match=True, device=device)
+    defaults = {"gamma": model.gamma, **model.normalize_kwargs}
+    model._detached_normalization = [
+        None
+        if stats is None
+        else NormalizationStatistics(
+            stats["obs_rms"],
+            stats["ret_rms"],
+            # Files of earlier versions hold the statistics only: the settings are the model's.
+            **{s: stats[s] if s in stats else defaults[s] for s in SETTINGS if s in stats or s in defaults},
+        )
+        for stats in state["task_normalization"]
+    ]
+    return model
+
+
+def _restore_task_state(model: Any, task_normalization: list[Any], envs_state: dict[str, Any] | None) -> None:
+    """Per-task normalisation statistics and, given ``envs_state``, where the envs stood."""
+    for env, stats in zip(model._task_envs, task_normalization):
+        normalizer = unwrap_vec_normalize(env)
+        if (normalizer is None) != (stats is None):
+            raise ValueError("normalisation of the envs does not match the saved model's")
+        if normalizer is not None:
+            normalizer.obs_rms, normalizer.ret_rms = stats["obs_rms"], stats["ret_rms"]
+            fast_statistics(normalizer)
+            if envs_state is not None:
+                normalizer.returns = stats["returns"].copy()
+    for slot in model._slots:
+        slot.last_obs = None
+    if envs_state is None:
+        return
+    for k, (env, slot) in enumerate(zip(model._task_envs, model._slots)):
+        if envs_state["envs"][k] is None:
+            # An env that cannot save its state (any but a BatchedVecEnv) starts its episodes
+            # afresh: reset when training starts, so the run continues, though not bit for bit.
             slot.last_obs = None
-        if envs_state is None:
-            return
-        for k, (env, slot) in enumerate(zip(self._task_envs, self._slots)):
-            if envs_state["envs"][k] is None:
-                # An env that cannot save its state (any but a BatchedVecEnv) starts its episodes
-                # afresh: reset when training starts, so the run continues, though not bit for bit.
-                slot.last_obs = None
-                continue
-            set_env_state(env, envs_state["envs"][k])
-            if isinstance(env, VecEpisodeReturn) and envs_state["episode_sums"][k] is not None:
-                env._sums[:] = envs_state["episode_sums"][k]
-            slot.last_obs = envs_state["last_obs"][k]
-            slot.last_episode_starts = envs_state["last_episode_starts"][k]
+            continue
+        set_env_state(env, envs_state["envs"][k])
+        if isinstance(env, VecEpisodeReturn) and envs_state["episode_sums"][k] is not None:
+            env._sums[:] = envs_state["episode_sums"][k]
+        slot.last_obs = envs_state["last_obs"][k]
+        slot.last_episode_starts = envs_state["last_episode_starts"][k]

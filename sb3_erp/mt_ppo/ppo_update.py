@@ -307,6 +307,10 @@ def ppo_update(model: PPO, parts: Sequence[TaskRollout], options: UpdateOptions,
     :param joint: MTPPO's update on every task's rollout (rows in the order of SB3's joint
         buffer), else one task's (SB3's order).
     """
+    if options.recompute_advantages and not all(hasattr(p.buffer, "truncations") for p in parts):
+        raise ValueError(
+            "recompute_advantages needs sb3_erp's FastRolloutBuffer (Box inputs, no rollout_buffer_class of your own)"
+        )
     policy = model.policy
     policy.set_training_mode(True)
     model._update_learning_rate(policy.optimizer)

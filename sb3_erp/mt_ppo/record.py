@@ -3,12 +3,15 @@
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 from sb3_erp.common.record import ALONE, JUMPSTART, MAIN, IterationRecord
 
-__all__ = ["ALONE", "JUMPSTART", "MAIN", "IterationRecord", "new_record"]
+__all__ = ["ALONE", "JUMPSTART", "MAIN", "IterationRecord", "episode_stats", "log_record", "new_record", "record_episodes"]
 
 
 def new_record(model: Any, phase: str, task: int | None, stats: Sequence[dict[str, float | None] | None]) -> IterationRecord:
@@ -22,3 +25,62 @@ def new_record(model: Any, phase: str, task: int | None, stats: Sequence[dict[st
     """
     metrics = ("return", "return_norm", *model.episode_info_keys, "success_rate")
     return IterationRecord.from_stats(model.iteration, model.num_episodes, model.num_timesteps, phase, task, stats, metrics)
+
+
+def record_episodes(
+    ep_info_buffer: deque,
+    ep_success_buffer: deque,
+    episodes: list[dict[str, Any]],
+    successes: list[float],
+    infos: list[dict[str, Any]],
+    dones: np.ndarray | None = None,
+) -> int:
+    """A step's finished episodes into one task's SB3 buffers and its iteration's lists; how many.
+
+    Given ``dones``, only the finished envs' infos are read: SB3 records a success only at
+    an episode's end (never without ``dones``), and Monitor (and ``BatchedVecEnv``) report
+    ``episode`` only there, so the result is SB3's without two dict lookups per env and step.
+    """
+    count = 0
+    for i in range(len(infos)) if dones is None else np.asarray(dones).nonzero()[0]:
+        info = infos[i]
+        episode = info.get("episode")
+        if episode is not None:
+            ep_info_buffer.append(episode)
+            episodes.append(episode)
+            count += 1
+        success = info.get("is_success")
+        if success is not None and dones is not None:
+            ep_success_buffer.append(success)
+            successes.append(float(success))
+    return count
+
+
+def episode_stats(episodes: list[dict[str, Any]], successes: list[float], info_keys: Sequence[str]) -> dict[str, float | None]:
+    """A rollout's record entries: the means over its finished episodes (``None``: none, or not reported)."""
+    keys = {"return": "r", "return_norm": "r_norm", **{k: k for k in info_keys}}
+    stats: dict[str, float | None] = {
+        name: float(np.mean([e[key] for e in episodes])) if episodes and all(key in e for e in episodes) else None
+        for name, key in keys.items()
+    }
+    # SB3's is_success, reported at an episode's end (Meta-World, goal envs, ...).
+    stats["success_rate"] = float(np.mean(successes)) if successes else None
+    return stats
+
+
+def log_record(logger: Any, record: IterationRecord, names: Sequence[str], info_keys: Sequence[str]) -> None:
+    """An iteration's record into SB3's logger: ``multitask/...`` and ``task/<name>/<key>``.
+
+    :param logger: the model's logger.
+    :param record: the iteration's record.
+    :param names: the task names.
+    :param info_keys: the step-info keys recorded per episode.
+    """
+    logger.record("multitask/iteration", record["iteration"])
+    logger.record("multitask/episodes", record["episodes"])
+    logger.record("multitask/trained_task", -1 if record["task"] is None else record["task"])  # -1: all
+    logger.record("multitask/jumpstart", int(record["phase"] == JUMPSTART))
+    for k, name in enumerate(names):
+        for key in ("return", "return_norm", *info_keys, "success_rate", "erp"):
+            if record.get(key) is not None and record[key][k] is not None:
+                logger.record(f"task/{name}/{key}", record[key][k])

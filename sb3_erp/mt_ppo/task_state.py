@@ -3,13 +3,40 @@
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from stable_baselines3.common.buffers import RolloutBuffer
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
+
+
+def task_buffer(model: Any, env: VecEnv) -> RolloutBuffer:
+    """A rollout buffer for one task's ``env`` on ``model``'s input, of the model's buffer class."""
+    return model.rollout_buffer_class(
+        model.n_steps,
+        model.observation_space,
+        env.action_space,
+        device=model.device,
+        gamma=model.gamma,
+        gae_lambda=model.gae_lambda,
+        n_envs=env.num_envs,
+        **model.rollout_buffer_kwargs,
+    )
+
+
+def reset_slots(slots: list[TaskSlot], start_over: bool, window: int) -> None:
+    """What SB3's ``_setup_learn`` does for its env, for each task in ``slots``: reset its env
+    when starting over or when never reset, and its episode buffers (of ``window`` episodes)."""
+    for slot in slots:
+        if start_over or slot.last_obs is None:
+            slot.last_obs = slot.env.reset()
+            slot.last_episode_starts = np.ones((slot.env.num_envs,), dtype=bool)
+        if start_over or not slot.ep_info_buffer.maxlen:
+            slot.ep_info_buffer = deque(maxlen=window)
+            slot.ep_success_buffer = deque(maxlen=window)
 
 
 @dataclass
@@ -74,3 +101,26 @@ class StateView:
     @last_episode_starts.setter
     def last_episode_starts(self, value: Any) -> None:
         setattr(self._owner, self._starts_attr, value)
+
+
+@contextmanager
+def lend_slot(model: Any, index: int) -> Iterator[None]:
+    """Lend task ``index``'s slot to ``model``'s SB3 attributes (``env``, ``n_envs``,
+    ``action_space``, ``rollout_buffer``, ``_last_obs``, episode buffers) and select its head;
+    take back what the calls inside advanced (see ``task_context``)."""
+    if model._bound_task is not None:
+        raise RuntimeError(f"task {model._bound_task}'s context is open: task contexts do not nest")
+    slot = model._slots[index]
+    model._bound_task = index
+    model.env, model._vec_normalize_env = slot.env, unwrap_vec_normalize(slot.env)
+    model.rollout_buffer = slot.rollout_buffer
+    model._last_obs, model._last_episode_starts = slot.last_obs, slot.last_episode_starts
+    model.ep_info_buffer, model.ep_success_buffer = slot.ep_info_buffer, slot.ep_success_buffer
+    model.action_space, model.n_envs = slot.env.action_space, slot.env.num_envs
+    model.policy.set_task(index)
+    try:
+        yield
+    finally:
+        slot.last_obs, slot.last_episode_starts = model._last_obs, model._last_episode_starts
+        slot.ep_info_buffer, slot.ep_success_buffer = model.ep_info_buffer, model.ep_success_buffer
+        model._bound_task = None

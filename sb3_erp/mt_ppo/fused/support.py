@@ -3,7 +3,8 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import torch as th
 from gymnasium import spaces
@@ -12,6 +13,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
 from sb3_erp.common.buffers import FastRolloutBuffer
+from sb3_erp.mt_ppo.fused.update import PPOSettings
 
 if TYPE_CHECKING:
     # The algorithm these serve, named by SB3's class: the fused path does not import its owner.
@@ -69,3 +71,18 @@ def training_unsupported_reason(model: PPO) -> str | None:
     if any(p.dtype != th.float32 or p.device.type != "cpu" for p in policy.parameters()):
         return "parameters that are not float32 on the CPU"
     return None
+
+
+def fused_train(model: PPO, update: Callable[..., int], buffer: RolloutBuffer, **kwargs: Any) -> None:
+    """``PPO.train``'s bookkeeping around a fused ``update`` of ``buffer``: the learning rate and
+    clip range of this point of the schedule in, the update count and its log entry out.
+
+    :param model: the algorithm.
+    :param update: the fused update (``FusedPPOUpdate.train``, ``FusedSharedUpdate.train``).
+    :param buffer: the rollout buffer to train on.
+    :param kwargs: the update's other keyword arguments.
+    """
+    model._update_learning_rate(model.policy.optimizer)
+    settings = PPOSettings.of(model, model.clip_range(model._current_progress_remaining))  # type: ignore[operator]
+    model._n_updates += update(model.policy, buffer, settings, model.logger, **kwargs)
+    model.logger.record("train/n_updates", model._n_updates, exclude="tensorboard")
