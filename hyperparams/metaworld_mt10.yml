@@ -172,3 +172,27 @@ pilot-random-mlp-vanilla-64:
   <<: *random_mlp_vanilla
   policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
   n_timesteps: 5000000
+
+# The learner's choice of task (docs/METAWORLD.md, "Choosing the task"): pilots at 5M steps of per-task
+# modules with the settings of pilot-random-mlp (the committed random-mlp: 64 x 64 tanh modules, SB3's
+# loss weights), one task selector an arm against pilot-random-mlp's uniform choice. Every selector reads
+# the success rates the run records (the trained task's rollouts, and the other tasks' evaluations every
+# 100th main-loop iteration, the same in every arm).
+pilot-choice-progress: &choice      # learning progress on the success rate (TSCL's absolute progress)
+  <<: *random_mlp
+  n_timesteps: 5000000
+  task_selection: success-progress
+  success_rule: progress
+pilot-choice-difficulty:            # hard tasks first (1 - mean success; SMT's prioritisation)
+  <<: *choice
+  success_rule: difficulty
+pilot-choice-plr:                   # PLR's rank prioritisation (temperature 0.1) of the progress, staleness 0.1
+  <<: *choice
+  prioritization: rank
+  rank_temperature: 0.1
+  staleness: 0.1
+pilot-choice-erp-success:           # ERP (argmax of the 5-point slope) on the success rate
+  <<: *random_mlp
+  n_timesteps: 5000000
+  task_selection: erp
+  erp_returns: success
