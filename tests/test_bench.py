@@ -1,4 +1,9 @@
+import pytest
+
 from sb3_erp.experiments.bench import bench
+
+# The command line and the harness behind it (pytest -m harness; -m 'not slow and not harness': the library).
+pytestmark = pytest.mark.harness
 
 
 def test_bench_reports_every_figure():

@@ -10,6 +10,9 @@ from sb3_erp.common.metrics import read_metrics
 from sb3_erp.experiments.run import CHECKPOINT
 from tests.test_reliability import tiny_config
 
+# The command line and the harness behind it (pytest -m harness; -m 'not slow and not harness': the library).
+pytestmark = pytest.mark.harness
+
 
 def run(cmd, **kwargs):
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=600, **kwargs)

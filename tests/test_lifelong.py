@@ -8,6 +8,9 @@ import pytest
 from sb3_erp.experiments import lifelong
 from sb3_erp.experiments.report import ReportError
 
+# The command line and the harness behind it (pytest -m harness; -m 'not slow and not harness': the library).
+pytestmark = pytest.mark.harness
+
 TINY = lifelong.TaskSequence(
     ("sb3_erp/Reacher2DoF-v0", "sb3_erp/Reacher3DoF-v0"),
     "hyperparams/reacher.yml",

@@ -16,6 +16,9 @@ from sb3_erp.experiments.errors import MissingExtraError
 from sb3_erp.experiments.ray_backend import require_ray
 from tests.test_reliability import tiny_config
 
+# The command line and the harness behind it (pytest -m harness; -m 'not slow and not harness': the library).
+pytestmark = pytest.mark.harness
+
 # Guards against a hang, not speed limits: a Ray cluster starting beside other tests (pytest-xdist)
 # on a loaded 2-core machine has taken over 15 minutes for the 6-run protocol.
 HANG_S = 1800

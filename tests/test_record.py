@@ -8,6 +8,9 @@ import yaml
 from sb3_erp.experiments.cli import main
 from tests.test_reliability import tiny_config
 
+# The command line and the harness behind it (pytest -m harness; -m 'not slow and not harness': the library).
+pytestmark = pytest.mark.harness
+
 
 def _frames(path):
     return [np.asarray(f)[..., :3].astype(int) for f in imageio.mimread(path)]

@@ -23,6 +23,9 @@ from sb3_erp.envs import make_reacher_tasks
 from sb3_erp.experiments.config import DEFAULT_CONFIG, ConfigError, TrainConfig, load_config, validate
 from sb3_erp.experiments.run import CHECKPOINT, LEGACY_CHECKPOINT
 
+# The command line and the harness behind it (pytest -m harness; -m 'not slow and not harness': the library).
+pytestmark = pytest.mark.harness
+
 # A tiny protocol: 2 envs x 50 steps, jumpstart 5 per task, then ~6 main-loop iterations.
 TINY = dict(n_envs=2, n_steps=50, batch_size=50, n_epochs=1, jumpstart_iterations=5, window=5, n_episodes=66)
 

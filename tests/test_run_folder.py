@@ -15,6 +15,9 @@ from sb3_erp.experiments.cli import main
 from sb3_erp.experiments.run_folder import LOCK, RunFolderError, RunLock, run_command
 from tests.test_reliability import _wait_for_rows, tiny_config, train_cmd
 
+# The command line and the harness behind it (pytest -m harness; -m 'not slow and not harness': the library).
+pytestmark = pytest.mark.harness
+
 
 def _train(config, out, *extra, method="erp-bpnn", seed=0):
     return main(

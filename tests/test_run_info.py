@@ -5,7 +5,12 @@ import io
 import json
 import platform
 
+import pytest
+
 from sb3_erp.experiments import run as run_module
+
+# The command line and the harness behind it (pytest -m harness; -m 'not slow and not harness': the library).
+pytestmark = pytest.mark.harness
 
 
 def _fake_cpuinfo(monkeypatch, text):

@@ -17,6 +17,9 @@ from sb3_erp.experiments.stats import (
     smallest_sign_flip_p,
 )
 
+# The command line and the harness behind it (pytest -m harness; -m 'not slow and not harness': the library).
+pytestmark = pytest.mark.harness
+
 
 def test_sample_std_is_ddof_1():
     assert sample_std([1.0, 2.0, 3.0, 4.0]) == pytest.approx(math.sqrt(5 / 3))  # population std: sqrt(5/4)

@@ -16,6 +16,9 @@ import pytest
 from sb3_erp.experiments.run import CHECKPOINT
 from tests.test_reliability import tiny_config, train_cmd
 
+# The command line and the harness behind it (pytest -m harness; -m 'not slow and not harness': the library).
+pytestmark = pytest.mark.harness
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -6,11 +6,15 @@ import sys
 import time
 
 import optuna
+import pytest
 import yaml
 
 from sb3_erp.experiments.cli import main
 from sb3_erp.experiments.tune import _storage
 from tests.test_reliability import tiny_config
+
+# The command line and the harness behind it (pytest -m harness; -m 'not slow and not harness': the library).
+pytestmark = pytest.mark.harness
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 #: A budget past the longest jumpstart a trial samples (40 iterations x 3 tasks x 2 episodes):
