@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from sb3_erp.common.metrics import read_metrics
+from sb3_erp.experiments.metrics import read_metrics
 from sb3_erp.experiments.run import CHECKPOINT
 from tests.test_reliability import tiny_config
 

@@ -13,9 +13,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_erp import ERPCallback, MultiTaskPPO, StopTrainingOnEpisodes, TaskEvalCallback
 from sb3_erp.common.callbacks import TimestepProgressBarCallback
 from sb3_erp.common.checkpoint import DiskFullError, write_checkpoint
-from sb3_erp.common.metrics import read_metrics
 from sb3_erp.envs import make_reacher_tasks
 from sb3_erp.experiments.cli import main
+from sb3_erp.experiments.metrics import read_metrics
 from sb3_erp.experiments.report import ReportError, report
 from sb3_erp.experiments.run_folder import CONFIG, holds_run
 
@@ -169,7 +169,7 @@ def test_a_classic_control_run_records(tmp_path):
 def test_report_says_why_table_cells_are_empty(tmp_path):
     out = tmp_path / "runs" / "erp-bpnn" / "seed0"
     model = MultiTaskPPO("BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0), jumpstart_iterations=1, **SMALL)
-    from sb3_erp.common.metrics import MetricsCallback
+    from sb3_erp.experiments.metrics import MetricsCallback
 
     model.learn(900, callback=[ERPCallback(), MetricsCallback(out / "metrics.csv")])
     with pytest.warns(UserWarning, match=r"longest run has 1[0-9]: every cell is n/a"):

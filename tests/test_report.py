@@ -7,7 +7,7 @@ import shutil
 import numpy as np
 import pytest
 
-from sb3_erp.common.metrics import MetricRows, read_metrics
+from sb3_erp.experiments.metrics import MetricRows, read_metrics
 from sb3_erp.experiments.report import find_runs, report, score_matrix, value_at
 
 # The command line and the harness behind it (pytest -m harness; -m 'not slow and not harness': the library).

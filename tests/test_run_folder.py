@@ -10,8 +10,8 @@ import time
 import pytest
 import yaml
 
-from sb3_erp.common.metrics import read_metrics
 from sb3_erp.experiments.cli import main
+from sb3_erp.experiments.metrics import read_metrics
 from sb3_erp.experiments.run_folder import LOCK, RunFolderError, RunLock, run_command
 from tests.test_reliability import _wait_for_rows, tiny_config, train_cmd
 

@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from sb3_erp.common.metrics import read_metrics
 from sb3_erp.experiments.figures import pyplot as _pyplot
 from sb3_erp.experiments.figures import save_figure as _save
+from sb3_erp.experiments.metrics import read_metrics
 from sb3_erp.experiments.report import ReportError, find_runs, metrics_file
 from sb3_erp.experiments.stats import (
     BOOTSTRAP_REPS,
@@ -140,7 +140,7 @@ def selection_signals(rows: Sequence[dict[str, Any]], names: Sequence[str], wind
     over its last ``window`` recorded values as of each iteration, both over the main loop's
     iterations (so with ``erp_returns: raw`` the two medians are the same).
 
-    :param rows: the run's rows (:func:`~sb3_erp.common.metrics.read_metrics`).
+    :param rows: the run's rows (:func:`~sb3_erp.experiments.metrics.read_metrics`).
     :param names: task names.
     :param window: points per raw slope (ERP's window).
     """

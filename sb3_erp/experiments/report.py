@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from sb3_erp.common.metrics import HIGHER_IS_BETTER, METRICS, read_metrics
 from sb3_erp.experiments.figures import pyplot, save_figure
+from sb3_erp.experiments.metrics import HIGHER_IS_BETTER, METRICS, read_metrics
 from sb3_erp.experiments.policy_replay import plot_final_paths, plot_paths, write_final_eval, write_policy_eval
 from sb3_erp.experiments.stats import (
     BOOTSTRAP_REPS,

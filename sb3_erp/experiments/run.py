@@ -3,7 +3,7 @@
 A run folder holds::
 
     config.yml          the config used (every hyperparameter)
-    metrics.csv         one row per iteration (see sb3_erp.common.metrics)
+    metrics.csv         one row per iteration (see sb3_erp.experiments.metrics)
     best/<task>.zip     the model at each task's best return so far
     best_at_<N>/        best/ as it was when the run reached N episodes (60K, 75K, 80K, 100K)
     checkpoint.ckpt     the latest checkpoint: everything needed to continue exactly
@@ -30,8 +30,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from threadpoolctl import threadpool_limits
 
 from sb3_erp.common.callbacks import StopTrainingOnEpisodes
-from sb3_erp.common.checkpoint import CheckpointEvery, StopOnSignal, atomic_save, read_checkpoint
-from sb3_erp.common.metrics import MetricsCallback
+from sb3_erp.common.checkpoint import atomic_save, read_checkpoint
 from sb3_erp.envs import EPISODE_STEPS, REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, make_task_vec_env, reacher_id
 from sb3_erp.experiments.config import (
     MODEL_KEYS,
@@ -42,6 +41,8 @@ from sb3_erp.experiments.config import (
     read_run_config,
     resolve_goal,
 )
+from sb3_erp.experiments.metrics import MetricsCallback
+from sb3_erp.experiments.run_callbacks import CheckpointEvery, StopOnSignal
 from sb3_erp.experiments.run_folder import (
     CHECKPOINT,
     CONFIG,

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_erp.common.metrics import read_metrics
+from sb3_erp.experiments.metrics import read_metrics
 from sb3_erp.experiments.report import metrics_file
 from sb3_erp.experiments.stats import paired_permutation_test
 
@@ -30,7 +30,7 @@ def evaluation_points(rows: Sequence[dict[str, Any]], names: Sequence[str]) -> t
     """Timesteps and mean success rate over tasks at the iterations that recorded every task's
     success rate (evaluations during training; sampled actions).
 
-    :param rows: a run's ``metrics.csv`` rows (:func:`~sb3_erp.common.metrics.read_metrics`).
+    :param rows: a run's ``metrics.csv`` rows (:func:`~sb3_erp.experiments.metrics.read_metrics`).
     :param names: the task names.
     """
     xs, ys = [], []

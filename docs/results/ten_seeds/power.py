@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_erp.common.metrics import read_metrics
+from sb3_erp.experiments.metrics import read_metrics
 from sb3_erp.experiments.report import LABELS, METRICS, SCALE, THRESHOLDS, find_runs, metrics_file, value_at
 from sb3_erp.experiments.stats import detectable_difference, paired_permutation_test, sample_std
 
