@@ -1,6 +1,8 @@
 """Adding a task to a trained model: nothing old changes, the new task trains, the grown model
 saves, loads and resumes exactly."""
 
+import warnings
+
 import numpy as np
 import pytest
 import torch as th
@@ -263,3 +265,27 @@ def test_train_grows_a_run_recorded_in_its_folder(tmp_path):
     assert (out / METRICS).read_text().splitlines()[0].split(",") == header
     other = ["train", "--config", str(config), "--out", str(tmp_path / "other"), "--add-task", "sb3_erp/Reacher3DoF-v0"]
     assert main(other) != 0 and not (tmp_path / "other").exists()  # --add-task grows an existing run only
+
+
+def test_adding_a_task_says_it_turns_batched_evaluation_off():
+    """A grown network runs SB3's own rollouts, so a side-by-side evaluation asked for is off from
+    then on, and the call says so instead of changing it quietly."""
+    model = MultiTaskPPO(
+        "BPNNPolicy",
+        make_reacher_tasks(n_envs=2, seed=0, dofs=(2, 3)),
+        jumpstart_iterations=1,
+        batched_evaluation=True,
+        seed=0,
+        **SMALL,
+    )
+    model.learn(10**9, callback=[ScriptedTaskCallback([0]), StopAfter(3)])
+    with pytest.warns(UserWarning, match="turns batched_evaluation off"):
+        model.add_task(make_reacher_tasks(n_envs=2, seed=1, dofs=[4])[0])
+    assert not model.batched_evaluation
+    plain = MultiTaskPPO(
+        "BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0, dofs=(2, 3)), jumpstart_iterations=1, seed=0, **SMALL
+    )
+    plain.learn(10**9, callback=[ScriptedTaskCallback([0]), StopAfter(3)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plain.add_task(make_reacher_tasks(n_envs=2, seed=1, dofs=[4])[0])

@@ -12,6 +12,7 @@ progressive-network protocol.
 from __future__ import annotations
 
 import copy
+import warnings
 from typing import Any
 
 import numpy as np
@@ -90,7 +91,14 @@ def add_task(
         raise ValueError(
             f"task {name!r}: its input {wrapped.observation_space.shape} is not the model's {model.observation_space.shape}"
         )
-    model.batched_evaluation = False
+    if model.batched_evaluation:
+        # A grown network runs SB3's own rollouts (the fused path stacks the modules as built).
+        warnings.warn(
+            "add_task turns batched_evaluation off: a grown network evaluates its tasks one after the other "
+            "(docs/LIFELONG.md, Limits)",
+            stacklevel=3,
+        )
+        model.batched_evaluation = False
 
     model.policy = policy.with_task(
         wrapped.action_space, input_size=wrapped.observation_space.shape[0], backward=backward_transfer
