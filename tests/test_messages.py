@@ -137,7 +137,7 @@ def test_a_config_without_a_budget_is_refused(tmp_path, capsys):
 
 def test_rendering_without_its_package_names_the_extra():
     from sb3_erp.experiments.errors import MissingExtraError
-    from sb3_erp.experiments.record import play
+    from sb3_erp.experiments.video import play
 
     class NoPygame:
         def reset(self):
@@ -154,7 +154,7 @@ def test_rendering_without_its_package_names_the_extra():
 
 
 def test_a_classic_control_run_records(tmp_path):
-    from sb3_erp.experiments.record import record
+    from sb3_erp.experiments.video import record
 
     out = tmp_path / "run"
     assert _train(_write_config(tmp_path, n_timesteps=640), out) == 0

@@ -157,7 +157,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from sb3_erp.experiments.record import record
+    from sb3_erp.experiments.video import record
 
     for path in record(
         args.run, args.task, args.model, args.episodes, args.format, args.out, args.seed, args.together, args.size

@@ -33,7 +33,7 @@ def reacher_run(tmp_path_factory):
 
 
 def test_record_the_reachers(reacher_run, tmp_path):
-    from sb3_erp.experiments.record import record
+    from sb3_erp.experiments.video import record
 
     paths = record(reacher_run, episodes=1, fmt="gif", out=tmp_path)
     _check(paths, ["Reacher2DoF-v0", "Reacher3DoF-v0", "Reacher4DoF-v0"])
@@ -45,7 +45,7 @@ def test_record_the_reachers(reacher_run, tmp_path):
 
 
 def test_record_a_non_reacher_task_set(tmp_path):
-    from sb3_erp.experiments.record import record
+    from sb3_erp.experiments.video import record
 
     base = yaml.safe_load(open("hyperparams/inverted_pendulums.yml"))["erp-bpnn"]
     small = {**base, "n_envs": 2, "n_steps": 32, "batch_size": 32, "n_timesteps": 2000, "jumpstart_iterations": 2, "window": 2}
