@@ -247,15 +247,16 @@ _CONFIG_KEY = {"returns": "erp_returns", "alpha": "teacher_alpha"}
 def _check_with_the_library(config: TrainConfig, where: str) -> None:
     """The checks ``MultiTaskPPO`` and the task selectors make when they are built, made here
     before anything is (the same functions, so each is written once), as :class:`ConfigError`."""
-    from sb3_erp.mt_ppo import ppo_update, settings, success_selection, task_selection
+    from sb3_erp.mt_ppo import checks as model_checks
+    from sb3_erp.mt_ppo import ppo_update, success_selection, task_selection
 
     checks = [
         lambda: ppo_update.UpdateOptions(
             config.value_clip_loss, config.advantage_normalization, config.recompute_advantages, config.minibatch_sampling
         ),
-        lambda: settings.resolve_jumpstart(config.jumpstart_iterations, config.policy == "SharedMlpPolicy"),
-        lambda: settings.check_evaluation(config.eval_rollouts, config.eval_every),
-        lambda: settings.check_batch_size(config.batch_size, config.n_steps, config.n_envs),
+        lambda: model_checks.resolve_jumpstart(config.jumpstart_iterations, config.policy == "SharedMlpPolicy"),
+        lambda: model_checks.check_evaluation(config.eval_rollouts, config.eval_every),
+        lambda: model_checks.check_batch_size(config.batch_size, config.n_steps, config.n_envs),
         lambda: task_selection.check_progress_signal(config.window, config.erp_returns),
         lambda: task_selection.check_selection(config.selection, config.temperature, config.epsilon),
         lambda: task_selection.check_teacher_alpha(config.teacher_alpha),

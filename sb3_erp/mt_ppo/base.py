@@ -25,12 +25,12 @@ from sb3_erp.common.callbacks import StopTrainingOnEpisodes
 from sb3_erp.common.normalization import NormalizationStatistics, TaskNormalizers
 from sb3_erp.envs import TASK_SEED_STRIDE
 from sb3_erp.mt_ppo import inference, learn_callbacks, persistence
+from sb3_erp.mt_ppo.checks import check_batch_size
 from sb3_erp.mt_ppo.fused.rollout import FusedRollout
 from sb3_erp.mt_ppo.fused.support import fused_train
 from sb3_erp.mt_ppo.fused.update import FusedPPOUpdate
 from sb3_erp.mt_ppo.ppo_update import TaskRollout, UpdateOptions, ppo_update
 from sb3_erp.mt_ppo.record import IterationRecord, episode_stats, log_record, record_episodes
-from sb3_erp.mt_ppo.settings import check_batch_size
 from sb3_erp.mt_ppo.task_envs import build_tasks, layout_description
 from sb3_erp.mt_ppo.task_policy import TaskPolicy
 from sb3_erp.mt_ppo.task_selection import TaskSelectionCallback

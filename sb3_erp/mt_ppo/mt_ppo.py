@@ -14,11 +14,11 @@ from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_erp.mt_ppo import growth
 from sb3_erp.mt_ppo.base import ALGORITHMS, MultiTaskPPOBase
+from sb3_erp.mt_ppo.checks import check_evaluation, resolve_jumpstart
 from sb3_erp.mt_ppo.fused.support import unsupported_reason
 from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
 from sb3_erp.mt_ppo.ppo_update import TaskRollout
 from sb3_erp.mt_ppo.record import ALONE, JUMPSTART, MAIN, IterationRecord, episode_stats, new_record
-from sb3_erp.mt_ppo.settings import check_evaluation, resolve_jumpstart
 from sb3_erp.mt_ppo.task_selection import TaskSelectionCallback, jumpstart_shortfall
 from sb3_erp.mt_ppo.task_state import StateView
 
