@@ -54,10 +54,11 @@ def test_batched_evaluation_is_the_sequential_one(eval_rollouts):
     for a, b in zip(batched.history, sequential.history):
         for key in ("return", "return_norm", "distance", "path_deviation"):
             np.testing.assert_allclose(np.array(a[key], float), np.array(b[key], float), rtol=1e-4, atol=1e-4, err_msg=key)
-    for (name, a), b in zip(batched.policy.state_dict().items(), sequential.policy.state_dict().values()):
-        np.testing.assert_allclose(a.float().numpy(), b.float().numpy(), rtol=0, atol=1e-4, err_msg=name)
+    # The parameters (the policy's selected task is where the last rollout left it: not compared).
+    for (name, a), b in zip(batched.policy.named_parameters(), sequential.policy.parameters()):
+        np.testing.assert_allclose(a.detach().numpy(), b.detach().numpy(), rtol=0, atol=1e-4, err_msg=name)
     for k in range(batched.n_tasks):
-        a, b = batched._slots[k], sequential._slots[k]
+        a, b = batched.task_state(k), sequential.task_state(k)
         np.testing.assert_allclose(batched.task_envs[k].obs_rms.mean, sequential.task_envs[k].obs_rms.mean, atol=1e-5)
         assert len(a.ep_info_buffer) == len(b.ep_info_buffer)
         np.testing.assert_allclose(
@@ -89,9 +90,8 @@ def test_canonical_layout_update_equals_autograd():
     """With batched evaluation the modules stack in task order: the fused update is still SB3's."""
     model = _model("BPNNPolicy")
     model.batched_evaluation = True
-    with model.task_context(1):
-        moved = _compare(model, False)
-        assert "actor.task_modules.1.layer1_weight" in moved
+    moved = _compare(model, 1, False)
+    assert "actor.task_modules.1.layer1_weight" in moved
 
 
 def test_a_callback_stopping_mid_evaluation_ends_the_run():

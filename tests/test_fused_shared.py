@@ -27,7 +27,7 @@ def test_fused_shared_update_matches_sb3(batch_size):
     """Same parameters, Adam moments and step counts as PPO.train after three iterations; with
     minibatches of 8 some hold no sample of a head, which then must neither move nor count a step."""
     fused, sb3 = _mtppo(True, batch_size), _mtppo(False, batch_size)
-    assert fused._use_fused() and not sb3._use_fused()
+    assert fused.uses_fused_path and not sb3.uses_fused_path
     for (name, a), b in zip(fused.policy.named_parameters(), sb3.policy.parameters()):
         np.testing.assert_allclose(a.detach().numpy(), b.detach().numpy(), atol=2e-6, err_msg=name)
         if a.numel():
@@ -48,5 +48,5 @@ def test_fused_shared_update_matches_sb3(batch_size):
 
 def test_fused_shared_falls_back_and_says_why():
     model = _mtppo(True, 64, clip_range_vf=0.2)
-    assert not model._use_fused()
-    assert "clip_range_vf" in model._fused_reason
+    assert not model.uses_fused_path
+    assert "clip_range_vf" in model.backend.reason

@@ -35,25 +35,25 @@ def _model(policy="BPNNPolicy", jumpstart=1, iterations=5, policy_kwargs=None, *
     return model
 
 
-def _update(model, fused, state):
-    """Restore ``state`` (policy, optimizer, buffer, numpy RNG) and run one update; what it produced."""
+def _update(model, task, fused, state):
+    """Restore ``state`` (policy, optimizer, ``task``'s buffer, numpy RNG) and run one update of ``task``; what it produced."""
     policy_state, optimizer_state, buffer_state, rng, n_updates = copy.deepcopy(state)
     model.policy.load_state_dict(policy_state)
     model.policy.optimizer.load_state_dict(optimizer_state)
-    model.rollout_buffer.__dict__.update(buffer_state)
+    model.task_state(task).rollout_buffer.__dict__.update(buffer_state)
     np.random.set_state(rng)
     model._n_updates = n_updates
     model.fused = fused
     model.set_logger(_Capture())
-    model.train()
+    model.train(task)
     params = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
     optim = {id(p): {k: v.clone() for k, v in model.policy.optimizer.state[p].items()} for p in model.policy.parameters()}
     optim = [optim[id(p)] for p in model.policy.parameters()]
     return params, optim, dict(model.logger.name_to_value), model._n_updates, np.random.get_state()[1].copy()
 
 
-def _snapshot(model):
-    buffer = model.rollout_buffer
+def _snapshot(model, task):
+    buffer = model.task_state(task).rollout_buffer
     arrays = {k: copy.deepcopy(v) for k, v in buffer.__dict__.items() if isinstance(v, np.ndarray)}
     arrays["generator_ready"] = buffer.generator_ready
     return (
@@ -65,14 +65,15 @@ def _snapshot(model):
     )
 
 
-def _compare(model, phase_laterals_frozen, atol=2e-6, moment_atol=1e-9):
+def _compare(model, task, phase_laterals_frozen, atol=2e-6, moment_atol=1e-9):
     assert unsupported_reason(model) is None
+    model.policy.set_task(task)  # as train(task) selects it: trainable_parameters below are task's
     model.policy.freeze_laterals(phase_laterals_frozen)
-    state = _snapshot(model)
+    state = _snapshot(model, task)
     before = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
     before_optim = copy.deepcopy(model.policy.optimizer.state_dict())
-    fused = _update(model, True, state)
-    reference = _update(model, False, state)
+    fused = _update(model, task, True, state)
+    reference = _update(model, task, False, state)
     trainable = {id(p) for p in model.policy.trainable_parameters()}
     names = {id(p): n for n, p in model.policy.named_parameters()}
     moved = set()
@@ -113,25 +114,23 @@ def _compare(model, phase_laterals_frozen, atol=2e-6, moment_atol=1e-9):
 def test_fused_equals_autograd(policy, laterals_frozen):
     # Frozen: mid-jumpstart (task 1 trained once, laterals never); else in the main loop.
     model = _model(policy, jumpstart=2, iterations=3) if laterals_frozen else _model(policy)
-    with model.task_context(1):
-        moved = _compare(model, laterals_frozen)
-        assert "actor.task_modules.1.layer1_weight" in moved
-        assert "log_stds.1" in moved
+    moved = _compare(model, 1, laterals_frozen)
+    assert "actor.task_modules.1.layer1_weight" in moved
+    assert "log_stds.1" in moved
 
 
 def test_fused_laterals_frozen_do_not_move():
     model = _model("BPNNPolicy", iterations=3)  # still in the jumpstart: laterals never trained
-    with model.task_context(2):
-        model.policy.freeze_laterals(True)
-        module = model.policy.actor.task_modules[2]
-        before = [module.lateral_weight(layer, 0).detach().clone() for layer in (1, 2, 3)]
-        own_before = module.own_weight(1).detach().clone()
-        model.fused = True
-        model.set_logger(_Capture())
-        model.train()
-        for layer, b in zip((1, 2, 3), before):
-            assert th.equal(module.lateral_weight(layer, 0), b)
-        assert not th.equal(module.own_weight(1), own_before)
+    model.policy.freeze_laterals(True)
+    module = model.policy.actor.task_modules[2]
+    before = [module.lateral_weight(layer, 0).detach().clone() for layer in (1, 2, 3)]
+    own_before = module.own_weight(1).detach().clone()
+    model.fused = True
+    model.set_logger(_Capture())
+    model.train(2)
+    for layer, b in zip((1, 2, 3), before):
+        assert th.equal(module.lateral_weight(layer, 0), b)
+    assert not th.equal(module.own_weight(1), own_before)
 
 
 @pytest.mark.parametrize(
@@ -147,8 +146,7 @@ def test_fused_laterals_frozen_do_not_move():
 def test_fused_equals_autograd_settings(settings):
     policy_kwargs = settings.pop("policy_kwargs", None)
     model = _model("BPNNPolicy", policy_kwargs=policy_kwargs, **settings)
-    with model.task_context(0):
-        _compare(model, False)
+    _compare(model, 0, False)
 
 
 def test_fused_equals_autograd_through_torchs_blas(monkeypatch):
@@ -160,18 +158,17 @@ def test_fused_equals_autograd_through_torchs_blas(monkeypatch):
     monkeypatch.setattr(kernels, "TORCH_MATMUL_MIN", 0)
     monkeypatch.setattr(kernels.th, "matmul", lambda a, b: calls.append(1) or original(a, b))
     model = _model("BPNNPolicy")
-    with model.task_context(2):
-        _compare(model, False)
-        calls.clear()
-        _update(model, True, _snapshot(model))
-        assert calls  # the fused update went through torch
+    _compare(model, 2, False)
+    calls.clear()
+    _update(model, 2, True, _snapshot(model, 2))
+    assert calls  # the fused update went through torch
 
 
 def test_unsupported_falls_back():
     model = _model("BPNNPolicy", iterations=1, clip_range_vf=0.2)
     assert "clip_range_vf" in unsupported_reason(model)
     model.set_logger(_Capture())
-    model.train()  # SB3's train runs
+    model.train(0)  # SB3's train runs
     assert "train/clip_range_vf" in model.logger.name_to_value
 
 
@@ -315,16 +312,18 @@ def test_info_buffer_matches_sb3():
         {},
     ]
     steps = [(infos, np.array([True, False, True, False])), (infos[1:2], None), (infos[:1], None)]
-    for method in (MultiTaskPPO._update_info_buffer, BaseAlgorithm._update_info_buffer):
-        model.ep_info_buffer, model.ep_success_buffer = deque(maxlen=100), deque(maxlen=100)
-        model._iteration_episodes, model.num_episodes = [], 0
-        for step_infos, dones in steps:
-            method(model, step_infos, dones)
-        buffers = (list(model.ep_info_buffer), list(model.ep_success_buffer))
-        if method is MultiTaskPPO._update_info_buffer:
-            ours = buffers
-            assert model.num_episodes == 3 and model._iteration_episodes == buffers[0]
-    assert ours == buffers
+    slot = model.task_state(1)
+    slot.ep_info_buffer, slot.ep_success_buffer = deque(maxlen=100), deque(maxlen=100)
+    episodes, successes = [], []
+    record = model._step_recorder(slot, episodes, successes)
+    for step_infos, dones in steps:
+        record(step_infos, dones)
+    ours = (list(slot.ep_info_buffer), list(slot.ep_success_buffer))
+    assert model.num_episodes == 3 and episodes == ours[0] and successes == ours[1]
+    model.ep_info_buffer, model.ep_success_buffer = deque(maxlen=100), deque(maxlen=100)
+    for step_infos, dones in steps:
+        BaseAlgorithm._update_info_buffer(model, step_infos, dones)
+    assert ours == (list(model.ep_info_buffer), list(model.ep_success_buffer))
     assert [e["r"] for e in ours[0]] == [1.0, 2.0, 1.0] and ours[1] == [True]
 
 
@@ -350,10 +349,9 @@ def _discrete_model(fused=True, iterations=5, seed=3):
 @pytest.mark.parametrize("task", [0, 1])
 def test_fused_equals_autograd_for_categorical_heads(task):
     model = _discrete_model()
-    with model.task_context(task):
-        moved = _compare(model, phase_laterals_frozen=False)
-        assert f"actor.task_modules.{task}.head_weight" in moved
-        assert "train/std" not in _update(model, True, _snapshot(model))[2]  # no Gaussian: SB3 logs no std
+    moved = _compare(model, task, phase_laterals_frozen=False)
+    assert f"actor.task_modules.{task}.head_weight" in moved
+    assert "train/std" not in _update(model, task, True, _snapshot(model, task))[2]  # no Gaussian: SB3 logs no std
 
 
 def test_fused_categorical_training_equals_sb3():
@@ -379,7 +377,7 @@ def test_layouts_over_their_budget_say_so_once(batched):
         "BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0), jumpstart_iterations=1, n_steps=50, batch_size=50,
         n_epochs=1, seed=0, batched_evaluation=batched,
     )  # fmt: skip
-    model._fused.max_layout_bytes = 1  # room for one layout at a time
+    model._fused_backend.update.max_layout_bytes = 1  # room for one layout at a time
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         model.learn(10**9, callback=[ScriptedTaskCallback([0, 1, 2, 0, 1]), StopAfter(8)])
@@ -392,8 +390,8 @@ def test_layouts_over_their_budget_say_so_once(batched):
 @pytest.mark.parametrize("fused", [True, False])
 @pytest.mark.parametrize("batched_evaluation", [False, True])
 def test_callbacks_see_the_algorithms_last_observations_advance_at_every_step(fused, batched_evaluation):
-    """As in SB3's collect_rollouts, at a step's on_step the algorithm's _last_obs (the trained
-    task's) or the task's slot (an evaluated one) holds the previous step's new_obs."""
+    """As in SB3's collect_rollouts, at a step's on_step the task's state (its slot, trained or
+    evaluated) holds the previous step's new_obs."""
 
     class Watch(BaseCallback):
         def __init__(self):
@@ -403,7 +401,7 @@ def test_callbacks_see_the_algorithms_last_observations_advance_at_every_step(fu
         def _on_step(self):
             env = self.locals["env"]
             task = next(k for k, e in enumerate(self.model.task_envs) if e is env)
-            current = self.model._last_obs if self.model.active_task == task else self.model._slots[task].last_obs
+            current = self.model.task_state(task).last_obs
             if task in self.previous and self.locals["n_steps"] > 0:
                 np.testing.assert_array_equal(current, self.previous[task])
                 self.seen += 1
@@ -442,8 +440,7 @@ def test_fused_split_of_the_frozen_block_equals_autograd(monkeypatch, policy_kwa
     if not laterals_frozen:
         model = _model("BPNNPolicy", policy_kwargs=policy_kwargs)
     taken.clear()
-    with model.task_context(1):
-        moved = _compare(model, laterals_frozen)
+    moved = _compare(model, 1, laterals_frozen)
     assert taken and all(taken)
     assert "actor.task_modules.1.layer0_weight" in moved or "actor.task_modules.1.layer1_weight" in moved
 
@@ -453,10 +450,9 @@ def test_fused_split_applies_to_wide_modules_by_default():
     from sb3_erp.mt_ppo.fused import update
 
     model = _model("BPNNPolicy", policy_kwargs=dict(net_arch=[64, 64]))
-    with model.task_context(0):
-        net = update._FlatNet(update.FusedPPOUpdate().layout(model.policy, 0), model.policy.optimizer, False)
-        assert net.split is not None
-        _compare(model, False, atol=1e-5)
+    net = update._FlatNet(update.FusedPPOUpdate().layout(model.policy, 0), model.policy.optimizer, False)
+    assert net.split is not None
+    _compare(model, 0, False, atol=1e-5)
 
 
 def test_fused_split_is_off_for_the_papers_modules():
@@ -464,3 +460,19 @@ def test_fused_split_is_off_for_the_papers_modules():
 
     model = _model("BPNNPolicy", iterations=1)
     assert update._frozen_split(update.FusedPPOUpdate().layout(model.policy, 0)) is None
+
+
+def test_the_backend_is_chosen_once_per_learn():
+    """One place decides what runs rollouts and updates, at each learn() (or the first call outside one)."""
+    model = MultiTaskPPO(
+        "BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0), jumpstart_iterations=1, n_steps=50, batch_size=50, seed=0
+    )
+    backend = model.backend
+    assert backend.name == "fused" and backend.reason is None and model.backend is backend
+    model.fused = False
+    assert model.backend is backend  # until the next learn() chooses again
+    model.learn(100)
+    assert model.backend.name == "sb3" and model.backend.reason == "fused=False" and not model.uses_fused_path
+    model.fused = True
+    model.learn(100, reset_num_timesteps=False)
+    assert model.backend is backend  # the fused backend again, its layouts kept

@@ -50,8 +50,8 @@ def test_predict_normalises_raw_observations_with_the_tasks_statistics(trained, 
 def test_predict_does_not_depend_on_the_training_loops_task(trained):
     obs = _raw_obs(0)
     before = trained.predict(obs, deterministic=True, task=0)[0]
-    with trained.task_context(2):  # SB3's attributes and the policy's head on task 2
-        np.testing.assert_array_equal(trained.predict(obs, deterministic=True, task=0)[0], before)
+    trained.policy.set_task(2)  # the training loop's head and freezing on task 2
+    np.testing.assert_array_equal(trained.predict(obs, deterministic=True, task=0)[0], before)
 
 
 def test_predict_without_a_task_is_an_error_listing_the_tasks(trained):

@@ -131,14 +131,13 @@ def test_fused_update_equals_autograd(kwargs, laterals_frozen, canonical):
     steps = dict(jumpstart=2, iterations=3) if laterals_frozen else {}
     model = _fused_model(policy_kwargs=kwargs, **steps)
     model.batched_evaluation = canonical  # modules stacked in task order
-    with model.task_context(1):
-        # Moments to 1e-8 absolute: an entry that sums to ~3e-5 from terms of ~1e-2 (a head bias)
-        # differs by a few float32 ulps of its terms between the two summation orders.
-        moved = _compare(model, laterals_frozen, moment_atol=1e-8)
-        assert "actor.task_modules.1.layer0_weight" in moved and "log_stds.1" in moved
-        factors = {n for n in moved if n.endswith(("_down", "_up"))}
-        assert bool(factors) != laterals_frozen
-        assert isinstance(model._fused.layout(model.policy, 1, canonical).weights[1], Factored)
+    # Moments to 1e-8 absolute: an entry that sums to ~3e-5 from terms of ~1e-2 (a head bias)
+    # differs by a few float32 ulps of its terms between the two summation orders.
+    moved = _compare(model, 1, laterals_frozen, moment_atol=1e-8)
+    assert "actor.task_modules.1.layer0_weight" in moved and "log_stds.1" in moved
+    factors = {n for n in moved if n.endswith(("_down", "_up"))}
+    assert bool(factors) != laterals_frozen
+    assert isinstance(model._fused_backend.update.layout(model.policy, 1, canonical).weights[1], Factored)
 
 
 def test_fused_training_run_equals_sb3():
@@ -152,7 +151,7 @@ def test_fused_training_run_equals_sb3():
         return model.learn(10**9, callback=[ERPCallback(), StopAfter(10)])
 
     fused, reference = run(True), run(False)
-    assert fused._use_fused() and not reference._use_fused()
+    assert fused.uses_fused_path and not reference.uses_fused_path
     assert [r["task"] for r in fused.history] == [r["task"] for r in reference.history]
     assert fused.history[-1]["phase"] == "main"
     for a, b in zip(fused.history, reference.history):

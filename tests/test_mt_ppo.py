@@ -50,16 +50,20 @@ class Trace(BaseCallback):
     def _on_training_start(self):
         original = self.model.train
 
-        def train():
-            self.events.append(("train", self.model.active_task, self.model.policy.laterals_frozen))
-            original()
+        def train(task=None):
+            self.events.append(("train", task, self.model.policy.laterals_frozen))
+            original(task)
 
         self.model.train = train
 
     def _on_rollout_start(self):
-        self.events.append(("rollout", self.model.active_task))
+        self.starting = True
 
     def _on_step(self):
+        if self.starting:  # a rollout's task: the env its first step's locals name
+            env = self.locals["env"]
+            self.events.append(("rollout", next(k for k, e in enumerate(self.model.task_envs) if e is env)))
+            self.starting = False
         return True
 
 

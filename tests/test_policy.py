@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_erp import BPNNPolicy, IndependentMlpPolicy, MultiTaskPPO, ScriptedTaskCallback
 from sb3_erp.common.bpnn import BPNN
@@ -248,10 +249,9 @@ def test_save_load_predict_roundtrip(tmp_path, policy):
     expected = [model.predict(obs, deterministic=True, task=task)[0] for task in range(3)]
     model.save(tmp_path / "model.zip")
     loaded = MultiTaskPPO.load(tmp_path / "model.zip", envs=make_reacher_tasks(n_envs=2, seed=0))
-    assert loaded.active_task is None  # no task context is open outside the training loop's calls
-    # Freezing follows a task context: inside task 1's, only task 1's parameters are trainable.
-    with loaded.task_context(1):
-        assert {n for n, p in loaded.policy.named_parameters() if p.requires_grad} == _expected_trainable(loaded, 1)
+    # Freezing follows the task the policy trains: on task 1, only task 1's parameters are trainable.
+    loaded.policy.set_task(1)
+    assert {n for n, p in loaded.policy.named_parameters() if p.requires_grad} == _expected_trainable(loaded, 1)
     for task in range(3):
         actions = loaded.predict(obs, deterministic=True, task=task)[0]
         assert actions.shape == (6, task + 2)
@@ -307,23 +307,37 @@ def test_sb3_methods_take_the_task_as_an_argument(policy_class):
         policy.predict_values(obs, task=3)
 
 
-def test_task_context_lends_a_tasks_state_and_takes_it_back():
+@pytest.mark.parametrize("fused", [True, False])
+def test_collect_rollouts_advances_only_the_named_tasks_state(fused):
+    """A rollout of one task, named by the call, fills that task's buffer from its own last
+    observations and advances them; no other task's state moves, and SB3's attributes are no task's."""
     model = MultiTaskPPO(
-        "BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0), n_steps=10, batch_size=20, jumpstart_iterations=1, seed=0
-    )
-    model.learn(60)  # one jumpstart iteration per task: every slot has run
-    assert model.active_task is None
-    slot = model._slots[2]
-    with model.task_context("Reacher4DoF-v0"):
-        assert model.active_task == 2 and model.policy.active_task == 2
-        assert model.env is slot.env and model.rollout_buffer is slot.rollout_buffer
-        with pytest.raises(RuntimeError, match="do not nest"):
-            with model.task_context(0):
-                pass
-        model.collect_rollouts(model.env, model._init_callback(None), model.rollout_buffer, n_rollout_steps=3)
-        advanced = model._last_obs
-    assert model.active_task is None
-    assert slot.last_obs is advanced  # what the call advanced went back to the task's slot
+        "BPNNPolicy", make_reacher_tasks(n_envs=2, seed=0), n_steps=10, batch_size=20, jumpstart_iterations=1,
+        seed=0, fused=fused,
+    )  # fmt: skip
+    model.learn(60)  # one jumpstart iteration per task: every task's env has run
+    assert model._last_obs is None
+    before = [(model.task_state(k).last_obs.copy(), len(model.task_state(k).ep_info_buffer)) for k in range(3)]
+    start = before[2][0]
+    seen = []
+
+    class Steps(BaseCallback):
+        def _on_step(self):
+            seen.append((self.locals["env"] is self.model.task_envs[2], self.locals["rollout_buffer"]))
+            return True
+
+    callback = Steps()
+    callback.init_callback(model)
+    episodes = []
+    assert model.collect_rollouts("Reacher4DoF-v0", callback, 3, episodes=episodes)
+    buffer = model.task_state(2).rollout_buffer
+    assert len(seen) == 3 and all(env and b is buffer for env, b in seen)
+    assert buffer.pos == 3 and buffer.observations.shape[-1] == 16
+    np.testing.assert_array_equal(buffer.observations[0], start)  # the rollout starts where the task stood
+    assert not np.array_equal(model.task_state(2).last_obs, start)  # and advances it
+    for k in (0, 1):
+        np.testing.assert_array_equal(model.task_state(k).last_obs, before[k][0])
+        assert len(model.task_state(k).ep_info_buffer) == before[k][1]
+    assert model._last_obs is None and episodes == []  # 3 steps finish no 50-step episode
     with pytest.raises(ValueError):
-        with model.task_context("no-such-task"):
-            pass
+        model.collect_rollouts("no-such-task", callback, 3)

@@ -208,7 +208,7 @@ def test_recompute_records_truncations_in_rollouts():
     envs = [make_task_vec_env("CartPole-v1", 2, seed=5), make_task_vec_env("Pendulum-v1", 2, seed=1)]
     model = MTPPO("SharedMlpPolicy", envs, n_steps=256, batch_size=64, n_epochs=2, seed=0, recompute_advantages=True)
     model.learn(10**9, callback=[StopAfter(1)])
-    truncated = model._slots[1].rollout_buffer.truncations  # Pendulum's 200-step time limit
+    truncated = model.task_state(1).rollout_buffer.truncations  # Pendulum's 200-step time limit
     assert [(step, env) for step, env, _ in truncated] == [(199, 0), (199, 1)]
 
 
@@ -238,13 +238,13 @@ def test_popart_preserves_values_and_tracks_returns():
 
 def test_popart_and_layer_norm_critic_in_the_policy():
     model = _two_task_mtppo(policy_kwargs=dict(popart=True, critic_layer_norm=True), fused=True)
-    assert "LayerNorm critic or PopArt" in (model._fused_reason or "")
+    assert "LayerNorm critic or PopArt" in (model.backend.reason or "")
     policy = model.policy
     linears = [m for m in policy.mlp_extractor.value_net if isinstance(m, th.nn.Linear)]
     norms = [m for m in policy.mlp_extractor.value_net if isinstance(m, th.nn.LayerNorm)]
     assert len(linears) == len(norms) == 2 and all(m.bias is None for m in linears)
     assert all(float(policy.popart.count[k]) == 2 * 64 for k in range(2))  # two updates of 64 rows a task
-    obs = th.as_tensor(model._slots[1].rollout_buffer.observations[:4, 0], dtype=th.float32)
+    obs = th.as_tensor(model.task_state(1).rollout_buffer.observations[:4, 0], dtype=th.float32)
     raw = policy.value_net(policy.mlp_extractor.forward_critic(obs)).flatten()
     expected = policy.popart.sigma[1] * (policy.popart.weight[1] * raw + policy.popart.bias[1]) + policy.popart.mu[1]
     np.testing.assert_allclose(policy.predict_values(obs).flatten().detach().numpy(), expected.detach().numpy(), rtol=1e-5)
@@ -261,7 +261,7 @@ def test_options_round_trip_through_save(tmp_path):
         np.testing.assert_array_equal(
             loaded.predict(obs, task=task, deterministic=True)[0], model.predict(obs, task=task, deterministic=True)[0]
         )
-    rows = th.as_tensor(model._slots[1].rollout_buffer.observations[:5, 0], dtype=th.float32)
+    rows = th.as_tensor(model.task_state(1).rollout_buffer.observations[:5, 0], dtype=th.float32)
     np.testing.assert_array_equal(loaded.policy.predict_values(rows).detach(), model.policy.predict_values(rows).detach())
     assert loaded.clip_range_vf(1.0) == 0.2
 

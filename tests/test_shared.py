@@ -61,7 +61,7 @@ def test_each_tasks_gradient_reaches_only_its_head():
     model = _model()
     model.learn(10**9, callback=StopAfter(1))
     policy = model.policy
-    buffer = model._slots[1].rollout_buffer  # task b: the discrete head
+    buffer = model.task_state(1).rollout_buffer  # task b: the discrete head
     obs = th.as_tensor(buffer.observations.reshape(-1, 7), dtype=th.float32)
     actions = th.as_tensor(buffer.actions.reshape(-1, 1), dtype=th.float32)
     policy.optimizer.zero_grad()
@@ -78,7 +78,7 @@ def test_mixed_minibatches_are_routed_to_each_tasks_head():
     policy = model.policy
     parts = []
     for k in range(3):
-        buffer = model._slots[k].rollout_buffer
+        buffer = model.task_state(k).rollout_buffer
         obs = th.as_tensor(buffer.observations.reshape(-1, 7)[:6], dtype=th.float32)
         acts = th.as_tensor(buffer.actions.reshape(-1, buffer.action_dim)[:6], dtype=th.float32)
         policy.set_task(k)
@@ -171,5 +171,5 @@ def test_every_task_continues_from_the_observation_its_env_last_gave(fused):
 
         env.step_wait = step_wait
     model.learn(10**9, callback=StopAfter(2))
-    for k, slot in enumerate(model._slots):
+    for k, slot in enumerate(map(model.task_state, range(model.n_tasks))):
         np.testing.assert_array_equal(slot.last_obs, last[k], err_msg=f"task {k}")

@@ -56,11 +56,10 @@ def test_absent_laterals_stay_zero_through_training(fused):
 def test_fused_equals_autograd_with_subset_laterals():
     # 3 tasks, one hidden layer: task 1's head reads modules 1 and 0 only.
     model = _model(policy_kwargs=dict(net_arch=[8], lateral_sources=1))
-    with model.task_context(1):
-        moved = _compare(model, False)
-        assert "actor.task_modules.1.head_weight" in moved
-        layout = model._fused.layout(model.policy, 1)
-        assert layout.weights[0].shape[2] == 2 * 8  # two modules stacked, not three
+    moved = _compare(model, 1, False)
+    assert "actor.task_modules.1.head_weight" in moved
+    layout = model._fused_backend.update.layout(model.policy, 1)
+    assert layout.weights[0].shape[2] == 2 * 8  # two modules stacked, not three
 
 
 def test_subset_laterals_round_trip(tmp_path):

@@ -114,7 +114,7 @@ def test_mixed_action_spaces_train_save_load_and_predict(tmp_path):
     # And a checkpoint continues training (envs that cannot save their state are reset).
     model.save_checkpoint(tmp_path / "mixed.ckpt")
     resumed = MultiTaskPPO.load_checkpoint(tmp_path / "mixed.ckpt", envs=_mixed(0)._raw_envs)
-    assert all(slot.last_obs is None for slot in resumed._slots)
+    assert all(slot.last_obs is None for slot in map(resumed.task_state, range(resumed.n_tasks)))
     resumed.learn(10**9, callback=[ScriptedTaskCallback([2]), StopAfter(10)], reset_num_timesteps=False)
     assert [r["task"] for r in resumed.history][-2:] == [1, 2]  # the request saved with it, then the new script
 

@@ -5,19 +5,18 @@ from __future__ import annotations
 
 import io
 import pathlib
-from collections import deque
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+import time
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
-from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.utils import configure_logger
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
 
 from sb3_erp.common.buffers import FastRolloutBuffer, record_truncations
@@ -26,15 +25,14 @@ from sb3_erp.common.normalization import NormalizationStatistics, TaskNormalizer
 from sb3_erp.envs import TASK_SEED_STRIDE
 from sb3_erp.mt_ppo import inference, learn_callbacks, persistence
 from sb3_erp.mt_ppo.checks import check_batch_size
-from sb3_erp.mt_ppo.fused.rollout import FusedRollout
-from sb3_erp.mt_ppo.fused.support import fused_train
-from sb3_erp.mt_ppo.fused.update import FusedPPOUpdate
+from sb3_erp.mt_ppo.fused.engine import FusedBackend
 from sb3_erp.mt_ppo.ppo_update import TaskRollout, UpdateOptions, ppo_update
-from sb3_erp.mt_ppo.record import IterationRecord, episode_stats, log_record, record_episodes
+from sb3_erp.mt_ppo.record import IterationRecord, dump_logs, episode_stats, log_record, record_episodes
+from sb3_erp.mt_ppo.sb3_backend import Backend, choose_backend
 from sb3_erp.mt_ppo.task_envs import build_tasks, layout_description
 from sb3_erp.mt_ppo.task_policy import TaskPolicy
 from sb3_erp.mt_ppo.task_selection import TaskSelectionCallback
-from sb3_erp.mt_ppo.task_state import StateView, TaskSlot, lend_slot, reset_slots, task_buffer
+from sb3_erp.mt_ppo.task_state import StepRecorder, TaskSlot, reset_slots, task_buffer
 
 SelfMultiTaskPPOBase = TypeVar("SelfMultiTaskPPOBase", bound="MultiTaskPPOBase")
 
@@ -44,9 +42,8 @@ ALGORITHMS: dict[bool, type] = {}
 #: Attributes a save leaves out: envs, per-run state, the history (in the run state) and caches.
 # fmt: off
 _NOT_SAVED = (
-    "_task_envs", "_raw_envs", "_detached_normalization", "_slots", "_bound_task", "_iteration_episodes",
-    "_iteration_successes", "_iteration_callbacks", "history", "_fused", "_fused_rollout", "_fused_checked",
-    "_fused_reason", "_fused_shared",
+    "_task_envs", "_raw_envs", "_detached_normalization", "_slots", "_iteration_callbacks", "history",
+    "_fused_backend", "_backend",
 )
 # fmt: on
 
@@ -118,10 +115,8 @@ class MultiTaskPPOBase(PPO):
         self.fused = fused
         #: How the PPO update differs from SB3's (:mod:`sb3_erp.mt_ppo.ppo_update`).
         self.update_options = UpdateOptions(value_clip_loss, advantage_normalization, recompute_advantages, minibatch_sampling)
-        self._fused = FusedPPOUpdate()
-        self._fused_rollout = FusedRollout(self._fused)
-        self._fused_checked = False
-        self._fused_reason: str | None = None
+        self._fused_backend = FusedBackend()
+        self._backend: Backend | None = None
         tasks = build_tasks(
             envs, n_envs, seed, task_names, episode_info_keys, normalize, self.normalize_kwargs, gamma, self.shared
         )
@@ -146,10 +141,7 @@ class MultiTaskPPOBase(PPO):
         self.history: list[IterationRecord] = []
         self.iteration = 0
         self.num_episodes = 0
-        self._bound_task: int | None = None
         self._requested_task: int | None = None
-        self._iteration_episodes: list[dict[str, Any]] = []
-        self._iteration_successes: list[float] = []
         self._slots: list[TaskSlot] = []
         self.task_additions: list[dict[str, Any]] = []
         super().__init__(
@@ -190,19 +182,16 @@ class MultiTaskPPOBase(PPO):
     @property
     def uses_fused_path(self) -> bool:
         """Whether rollouts and updates take the fused numpy path for this policy (if not, the log says why)."""
-        return self._use_fused()
+        return self.backend.name == "fused"
 
-    def _use_fused(self) -> bool:
-        """Whether rollouts and updates take the fused numpy path."""
-        if not self.fused:
-            return False
-        if not self._fused_checked:
-            # Once per learn() call (the policy's structure does not change within one).
-            self._fused_checked = True
-            self._fused_reason = self._fused_unsupported_reason()
-            if self._fused_reason is not None:
-                self.logger.log(f"{type(self).__name__}: SB3's rollouts and updates, not the fused ones: {self._fused_reason}")
-        return self._fused_reason is None
+    @property
+    def backend(self) -> Backend:
+        """What runs the rollouts and updates: the fused engine where the policy allows it
+        (``fused``), else SB3's loops (the log says why); chosen once per ``learn()``, or at
+        the first call outside one, in :func:`~sb3_erp.mt_ppo.sb3_backend.choose_backend`."""
+        if self._backend is None:
+            self._backend = choose_backend(self, self._fused_backend, self._fused_unsupported_reason() if self.fused else None)
+        return self._backend
 
     def _fused_unsupported_reason(self) -> str | None:
         """Why this model's policy cannot take the fused path (``None``: it can)."""
@@ -216,24 +205,46 @@ class MultiTaskPPOBase(PPO):
         """:func:`~sb3_erp.mt_ppo.ppo_update.ppo_update` of ``parts`` (the update options are not SB3's)."""
         ppo_update(self, parts, self.update_options, self.n_tasks, joint=self.shared)
 
-    def _fused_train(self, update: Callable[..., int], buffer: RolloutBuffer, **kwargs: Any) -> None:
-        """A fused ``update`` of ``buffer`` with ``PPO.train``'s bookkeeping (:func:`.fused_train`)."""
-        fused_train(self, update, buffer, **kwargs)
-
-    def collect_rollouts(
-        self, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer, n_rollout_steps: int
+    def collect_rollouts(  # type: ignore[override]
+        self,
+        task: int | str,
+        callback: BaseCallback,
+        n_rollout_steps: int | None = None,
+        episodes: list[dict[str, Any]] | None = None,
+        successes: list[float] | None = None,
     ) -> bool:
-        """SB3's ``collect_rollouts`` (fused when possible, see ``fused``).
+        """SB3's ``collect_rollouts`` on ``task``: ``n_rollout_steps`` steps per env of its env into
+        its rollout buffer with its head, from and back to its own state (last observations,
+        episode starts, episode buffers), fused when possible (see ``fused``).
 
-        :param env: the active task's env.
-        :param callback: callbacks called at every step.
-        :param rollout_buffer: buffer to fill.
-        :param n_rollout_steps: steps per env.
+        :param task: task index or name.
+        :param callback: callbacks called at every step (``on_step`` sees SB3's ``locals``).
+        :param n_rollout_steps: steps per env (default ``n_steps``).
+        :param episodes: where each finished episode's info goes too (besides the task's ``ep_info_buffer``).
+        :param successes: where each finished episode's ``is_success`` goes too.
+        :return: ``False`` if a callback stopped the rollout.
         """
-        if not self._use_fused():
-            return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
-        stream = StateView.of_algorithm(self, env, rollout_buffer)
-        return self._fused_rollout.collect(self, stream, callback, n_rollout_steps, self.batched_evaluation)
+        index = self.task_index(task)
+        slot = self._slots[index]
+        steps = self.n_steps if n_rollout_steps is None else n_rollout_steps
+        record = self._step_recorder(slot, [] if episodes is None else episodes, [] if successes is None else successes)
+        self.policy.set_task(index)
+        return self.backend.collect(self, slot, record, callback, steps)
+
+    def _step_recorder(self, slot: TaskSlot, episodes: list[dict[str, Any]], successes: list[float]) -> StepRecorder:
+        """What records a step of ``slot``'s task (SB3's ``_update_info_buffer``): its finished
+        episodes into its buffers, ``episodes`` and ``successes``, counted in ``num_episodes``, and
+        for ``recompute_advantages`` which of its steps were truncations."""
+        truncations = self.update_options.recompute_advantages and hasattr(slot.rollout_buffer, "truncations")
+
+        def record(infos: list[dict[str, Any]], dones: np.ndarray) -> None:
+            if truncations:
+                record_truncations(slot.rollout_buffer, infos, dones)
+            self.num_episodes += record_episodes(
+                slot.ep_info_buffer, slot.ep_success_buffer, episodes, successes, infos, dones
+            )
+
+        return record
 
     # --- tasks -----------------------------------------------------------------------------
 
@@ -255,29 +266,10 @@ class MultiTaskPPOBase(PPO):
             raise ValueError(f"requested task {task} out of range for {self.n_tasks} tasks")
         self._requested_task = int(task)
 
-    @contextmanager
-    def task_context(self, task: int | str) -> Iterator[None]:
-        """Lend ``task``'s state (env, rollout buffer, last observations, episode buffers, the
-        policy's head) to SB3's attributes for the calls inside, and take back what they advanced:
-        how the training loop calls SB3's own ``collect_rollouts`` and ``train``; to call them yourself::
-
-            with model.task_context("Reacher3DoF-v0"):
-                model.train()
-
-        :param task: task index or name.
-        """
-        with lend_slot(self, self.task_index(task)):
-            yield
-
     @property
     def n_tasks(self) -> int:
         """Number of tasks."""
         return len(self.task_action_spaces)
-
-    @property
-    def active_task(self) -> int | None:
-        """The task whose :meth:`task_context` is open (its state in SB3's attributes), else ``None``."""
-        return self._bound_task
 
     @property
     def task_envs(self) -> list[VecEnv]:
@@ -291,6 +283,16 @@ class MultiTaskPPOBase(PPO):
         :param task: task index or name.
         """
         return inference.task_index(self.task_names, task)
+
+    def task_state(self, task: int | str) -> TaskSlot:
+        """``task``'s training state: its env, the rollout buffer its last rollout filled (what its
+        update reads), its last observations and episode starts, its last episodes. The rollouts
+        and updates read and advance it there; SB3's ``_last_obs``, ``rollout_buffer`` and
+        ``ep_info_buffer`` of the algorithm are no task's.
+
+        :param task: task index or name.
+        """
+        return self._slots[self.task_index(task)]
 
     def task_raw_env(self, task: int | str) -> VecEnv | None:
         """The env of ``task`` as given to the model, below the model's wrappers (raw observations
@@ -482,17 +484,24 @@ class MultiTaskPPOBase(PPO):
                 f"({self.task_names}, in this order): {type(self).__name__}.load(path, envs=[...])"
             )
         # The schedule (iteration, history, requested task) is the model's: never reset here.
-        self._fused_checked = False
-        with self.task_context(0):
-            total_timesteps, callback = super()._setup_learn(
-                total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
-            )
+        # SB3's _setup_learn, with every task's env and episode buffers where it has its one env's.
+        self._backend = None
+        self.start_time = time.time_ns()
+        if reset_num_timesteps:
+            self.num_timesteps = 0
+            self._episode_num = 0
+        else:
+            total_timesteps += self.num_timesteps
+        self._total_timesteps = total_timesteps
+        self._num_timesteps_at_start = self.num_timesteps
+        reset_slots(self._slots, reset_num_timesteps, self._stats_window_size)
+        if not self._custom_logger:
+            self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
+        callback = self._init_callback(callback, progress_bar)
         self._check_budget(total_timesteps - self.num_timesteps)
         if self.observation_layout is not None:
             size = self._input_size()
             self.logger.log(f"{type(self).__name__}: {layout_description(self.observation_layout, size)}")
-        # Task 0 had SB3's _setup_learn above, in its context.
-        reset_slots(self._slots[1:], reset_num_timesteps, self._stats_window_size)
         return total_timesteps, callback
 
     def _check_budget(self, budget: int) -> None:
@@ -509,36 +518,22 @@ class MultiTaskPPOBase(PPO):
     def _check_selector(self, selector: TaskSelectionCallback) -> None:
         """Warn when this ``learn()``'s ``selector`` cannot work as its rule says here (nothing here)."""
 
-    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
-        """SB3's episode and success buffers, and this iteration's finished episodes (the active task's)."""
-        assert self.ep_info_buffer is not None and self.ep_success_buffer is not None
-        if self.update_options.recompute_advantages and dones is not None and hasattr(self.rollout_buffer, "truncations"):
-            record_truncations(self.rollout_buffer, infos, dones)
-        self._record_episodes(
-            self.ep_info_buffer, self.ep_success_buffer, self._iteration_episodes, self._iteration_successes, infos, dones
-        )
-
-    def _record_episodes(
-        self,
-        ep_info_buffer: deque,
-        ep_success_buffer: deque,
-        episodes: list[dict[str, Any]],
-        successes: list[float],
-        infos: list[dict[str, Any]],
-        dones: np.ndarray | None = None,
-    ) -> None:
-        """A step's finished episodes into one task's SB3 buffers and its iteration's lists
-        (:func:`~sb3_erp.mt_ppo.record.record_episodes`), counted in ``num_episodes``."""
-        self.num_episodes += record_episodes(ep_info_buffer, ep_success_buffer, episodes, successes, infos, dones)
-
     def _rollout(self, task: int, callback: BaseCallback, rollouts: int = 1) -> dict[str, float | None] | None:
         """``rollouts`` rollouts of ``n_steps`` on ``task`` into its buffer; the mean of their finished episodes."""
-        self._iteration_episodes, self._iteration_successes = [], []
-        with self.task_context(task):
-            for _ in range(rollouts):
-                if not self.collect_rollouts(self.env, callback, self.rollout_buffer, n_rollout_steps=self.n_steps):
-                    return None
-        return episode_stats(self._iteration_episodes, self._iteration_successes, self.episode_info_keys)
+        episodes: list[dict[str, Any]] = []
+        successes: list[float] = []
+        for _ in range(rollouts):
+            if not self.collect_rollouts(task, callback, self.n_steps, episodes, successes):
+                return None
+        return episode_stats(episodes, successes, self.episode_info_keys)
+
+    def dump_logs(self, iteration: int = 0, task: int | str | None = None) -> None:  # type: ignore[override]
+        """SB3's ``dump_logs``, its ``rollout/`` entries from ``task``'s last episodes.
+
+        :param iteration: the iteration logged as ``time/iterations``.
+        :param task: task index or name (default: the first task).
+        """
+        dump_logs(self, self._slots[0 if task is None else self.task_index(task)], iteration)
 
     def _run_iteration(self, callback: BaseCallback) -> IterationRecord | None:
         """One multi-task iteration; its record, or ``None`` if a callback stopped it midway."""
@@ -549,7 +544,7 @@ class MultiTaskPPOBase(PPO):
         total_timesteps: int,
         callback: MaybeCallback = None,
         log_interval: int = 1,
-        tb_log_name: str = "MultiTaskPPO",
+        tb_log_name: str | None = None,
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfMultiTaskPPOBase:
@@ -559,12 +554,12 @@ class MultiTaskPPOBase(PPO):
         :param total_timesteps: budget of environment steps across tasks.
         :param callback: callbacks: a task selector (default :class:`ERPCallback`), ``StopTrainingOnEpisodes``, any of SB3's.
         :param log_interval: dump the logs every ``log_interval`` iterations.
-        :param tb_log_name: TensorBoard run name.
+        :param tb_log_name: TensorBoard run name (default: the class's name, ``MultiTaskPPO`` or ``MTPPO``).
         :param reset_num_timesteps: start over (history included) rather than continue.
         :param progress_bar: show a progress bar over timesteps.
         """
         total_timesteps, callback = self._setup_learn(
-            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+            total_timesteps, callback, reset_num_timesteps, tb_log_name or type(self).__name__, progress_bar
         )
         callback.on_training_start(locals(), globals())
         spent = learn_callbacks.warn_spent(self._iteration_callbacks, self.num_episodes)
@@ -578,8 +573,7 @@ class MultiTaskPPOBase(PPO):
             keep_going = [c.on_iteration_end(record) for c in self._iteration_callbacks]
             log_record(self.logger, record, self.task_names, self.episode_info_keys)
             if log_interval is not None and self.iteration % log_interval == 0:
-                with self.task_context(0 if record["task"] is None else record["task"]):
-                    self.dump_logs(self.iteration)  # SB3's rollout/ entries: the trained task's episodes
+                self.dump_logs(self.iteration, record["task"])  # SB3's rollout/ entries: the trained task's episodes
             stopped_by_episodes = any(
                 not go and isinstance(c, StopTrainingOnEpisodes) for c, go in zip(self._iteration_callbacks, keep_going)
             )

@@ -47,8 +47,6 @@ def add_task(
         raise RuntimeError(
             "this model was loaded without envs: load it with its tasks' envs to add one (MultiTaskPPO.load(path, envs=[...]))"
         )
-    if model._bound_task is not None:
-        raise RuntimeError("add_task cannot run inside a task context")
     if model.iteration < model._jumpstart_end():
         raise RuntimeError(
             f"the model is inside a jumpstart (iteration {model.iteration} of {model._jumpstart_end()}): "
@@ -116,7 +114,7 @@ def add_task(
         *model.task_additions,
         {"task": k, "start": model.iteration, "jumpstart": jumpstart, "alone": bool(alone)},
     ]
-    model._fused_checked = False
+    model._backend = None
     return k
 
 

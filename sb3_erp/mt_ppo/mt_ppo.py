@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Mapping, Sequence
-from functools import partial
 from typing import Any, ClassVar
 
 from stable_baselines3.common.callbacks import BaseCallback
@@ -20,7 +19,6 @@ from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
 from sb3_erp.mt_ppo.ppo_update import TaskRollout
 from sb3_erp.mt_ppo.record import ALONE, JUMPSTART, MAIN, IterationRecord, episode_stats, new_record
 from sb3_erp.mt_ppo.task_selection import TaskSelectionCallback, jumpstart_shortfall
-from sb3_erp.mt_ppo.task_state import StateView
 
 #: Keyword arguments of MultiTaskPPO that MTPPO does not take, with their defaults (the old
 #: spelling ``MultiTaskPPO("SharedMlpPolicy", ...)`` accepted and ignored them at these values).
@@ -247,16 +245,20 @@ class MultiTaskPPO(MultiTaskPPOBase):
     def _fused_unsupported_reason(self) -> str | None:
         return unsupported_reason(self)
 
-    def train(self) -> None:
-        """One PPO update on the active task's rollout buffer (fused when possible, see ``fused``)."""
+    def train(self, task: int | str | None = None) -> None:  # type: ignore[override]
+        """One PPO update of ``task``'s module (only its parameters trainable) on its rollout
+        buffer: fused when possible (see ``fused``), :func:`~sb3_erp.mt_ppo.ppo_update.ppo_update`
+        when an update option is not SB3's, else SB3's ``PPO.train``.
+
+        :param task: task index or name; optional for a one-task model.
+        """
+        index = self.task_index(task) if task is not None or self.n_tasks != 1 else 0
+        slot = self._slots[index]
+        self.policy.set_task(index)
         if self._needs_options_update():
-            self._options_update(
-                [TaskRollout(self._bound_task or 0, self.rollout_buffer, self._last_obs, self._last_episode_starts)]
-            )  # type: ignore[arg-type]
-        elif self._use_fused():
-            self._fused_train(self._fused.train, self.rollout_buffer, canonical=self.batched_evaluation)
+            self._options_update([TaskRollout(index, slot.rollout_buffer, slot.last_obs, slot.last_episode_starts)])  # type: ignore[arg-type]
         else:
-            super().train()
+            self.backend.train(self, slot.rollout_buffer, slot.env.action_space)
 
     # --- adding tasks ----------------------------------------------------------------------
 
@@ -408,17 +410,16 @@ class MultiTaskPPO(MultiTaskPPOBase):
         """:meth:`_evaluate` by :meth:`FusedRollout.collect_lockstep`, each task's state from and back to its slot."""
         slots = [self._slots[task] for task in tasks]
         results: list[tuple[list[dict[str, Any]], list[float]]] = [([], []) for _ in tasks]
-        streams = [
-            StateView.of_slot(slot, partial(self._record_episodes, slot.ep_info_buffer, slot.ep_success_buffer, *result))
-            for slot, result in zip(slots, results)
-        ]
-        finished = self._fused_rollout.collect_lockstep(self, tasks, streams, callback, self.n_steps, self.eval_rollouts)
+        records = [self._step_recorder(slot, *result) for slot, result in zip(slots, results)]
+        finished = self._fused_backend.collect_lockstep(
+            self, tasks, slots, records, callback, self.n_steps, self.eval_rollouts
+        )
         return [episode_stats(*r, self.episode_info_keys) for r in results] if finished else None
 
     def _batches_evaluation(self) -> bool:
         """Whether evaluations run side by side: asked for, on the fused path, and a BPNN whose
         tasks share their hidden layers (laterals)."""
-        return self.batched_evaluation and self._use_fused() and bool(getattr(self.policy.actor, "lateral", False))
+        return self.batched_evaluation and self.uses_fused_path and bool(getattr(self.policy.actor, "lateral", False))
 
     def _run_iteration(self, callback: BaseCallback) -> IterationRecord | None:
         """One iteration of Algorithm 1; its record, or ``None`` if a callback stopped it midway."""
@@ -430,8 +431,7 @@ class MultiTaskPPO(MultiTaskPPOBase):
         if stats[task] is None:
             return None
         self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
-        with self.task_context(task):
-            self.train()
+        self.train(task)
         if phase == MAIN and self._main_iteration() % self.eval_every == 0:
             others = [other for other in range(self.n_tasks) if other != task]
             evaluated = self._evaluate(others, callback)

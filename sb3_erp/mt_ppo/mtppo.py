@@ -9,7 +9,6 @@ from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
@@ -113,7 +112,6 @@ class MTPPO(MultiTaskPPOBase):
             )
         #: The jumpstart's length, for the callbacks and reports that read it: MTPPO has none.
         self.jumpstart_iterations = 0
-        self._fused_shared = fused_shared.FusedSharedUpdate()
         super().__init__(
             policy,
             envs,
@@ -190,15 +188,7 @@ class MTPPO(MultiTaskPPOBase):
                 getattr(joint, name)[part, 0] = getattr(buffer, name).reshape(n)
             start += n
         joint.pos, joint.full = rows, True
-        if self._use_fused():
-            self._fused_train(self._fused_shared.train, joint)
-            return
-        bound = self.rollout_buffer, self.action_space
-        self.rollout_buffer, self.action_space = joint, padded  # what SB3's PPO.train reads, for this call
-        try:
-            PPO.train(self)
-        finally:
-            self.rollout_buffer, self.action_space = bound
+        self.backend.train_joint(self, joint, padded)
 
 
 ALGORITHMS[True] = MTPPO

@@ -110,13 +110,9 @@ def run_state(model: Any) -> dict[str, Any]:
     envs_state = None
     if model._task_envs:  # loaded without envs: nothing stands anywhere
         # Where every task's envs stand, so that a checkpoint continues exactly (see ``load``).
-        last = [
-            (model._last_obs, model._last_episode_starts) if k == model._bound_task else (s.last_obs, s.last_episode_starts)
-            for k, s in enumerate(model._slots)
-        ]
         envs_state = {
-            "last_obs": [o for o, _ in last],
-            "last_episode_starts": [e for _, e in last],
+            "last_obs": [slot.last_obs for slot in model._slots],
+            "last_episode_starts": [slot.last_episode_starts for slot in model._slots],
             "episode_sums": [env._sums.copy() if isinstance(env, VecEpisodeReturn) else None for env in model._task_envs],
             "envs": [get_env_state(env) for env in model._task_envs],
         }

@@ -3,15 +3,29 @@
 
 from __future__ import annotations
 
+import sys
+import time
 from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from stable_baselines3.common.utils import safe_mean
 
 from sb3_erp.common.record import ALONE, JUMPSTART, MAIN, IterationRecord
+from sb3_erp.mt_ppo.task_state import TaskSlot
 
-__all__ = ["ALONE", "JUMPSTART", "MAIN", "IterationRecord", "episode_stats", "log_record", "new_record", "record_episodes"]
+__all__ = [
+    "ALONE",
+    "JUMPSTART",
+    "MAIN",
+    "IterationRecord",
+    "dump_logs",
+    "episode_stats",
+    "log_record",
+    "new_record",
+    "record_episodes",
+]
 
 
 def new_record(model: Any, phase: str, task: int | None, stats: Sequence[dict[str, float | None] | None]) -> IterationRecord:
@@ -84,3 +98,26 @@ def log_record(logger: Any, record: IterationRecord, names: Sequence[str], info_
         for key in ("return", "return_norm", *info_keys, "success_rate", "erp"):
             if record.get(key) is not None and record[key][k] is not None:
                 logger.record(f"task/{name}/{key}", record[key][k])
+
+
+def dump_logs(model: Any, slot: TaskSlot, iteration: int) -> None:
+    """SB3's ``OnPolicyAlgorithm.dump_logs`` with the ``rollout/`` entries from ``slot``'s task's
+    last episodes (SB3 reads them from the algorithm's own buffers, which are no task's).
+
+    :param model: the algorithm (its logger, counters and start time).
+    :param slot: the task whose episodes are logged.
+    :param iteration: the iteration logged as ``time/iterations`` (nothing when 0, as SB3).
+    """
+    elapsed = max((time.time_ns() - model.start_time) / 1e9, sys.float_info.epsilon)
+    logger = model.logger
+    if iteration > 0:
+        logger.record("time/iterations", iteration, exclude="tensorboard")
+    if len(slot.ep_info_buffer) > 0 and len(slot.ep_info_buffer[0]) > 0:
+        logger.record("rollout/ep_rew_mean", safe_mean([info["r"] for info in slot.ep_info_buffer]))
+        logger.record("rollout/ep_len_mean", safe_mean([info["l"] for info in slot.ep_info_buffer]))
+    logger.record("time/fps", int((model.num_timesteps - model._num_timesteps_at_start) / elapsed))
+    logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
+    logger.record("time/total_timesteps", model.num_timesteps, exclude="tensorboard")
+    if len(slot.ep_success_buffer) > 0:
+        logger.record("rollout/success_rate", safe_mean(slot.ep_success_buffer))
+    logger.dump(step=model.num_timesteps)

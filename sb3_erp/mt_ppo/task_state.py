@@ -1,16 +1,19 @@
-"""Where a task's training state lives (its slot) and the views the fused rollouts advance it through."""
+"""Where a task's training state lives (its slot), passed to the calls that read or advance it."""
 
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from stable_baselines3.common.buffers import RolloutBuffer
-from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
+from stable_baselines3.common.vec_env import VecEnv
+
+#: Records a step's finished episodes, ``record(infos, dones)``, after the callbacks' ``on_step``
+#: (where SB3's ``collect_rollouts`` calls ``_update_info_buffer``).
+StepRecorder = Callable[[list[dict[str, Any]], np.ndarray], None]
 
 
 def task_buffer(model: Any, env: VecEnv) -> RolloutBuffer:
@@ -41,7 +44,18 @@ def reset_slots(slots: list[TaskSlot], start_over: bool, window: int) -> None:
 
 @dataclass
 class TaskSlot:
-    """One task's training state: the only place it is kept (``task_context`` lends it to SB3's attributes for a call)."""
+    """One task's training state, the only place it is kept: the rollouts (SB3's and the fused
+    ones) and the updates are given the slot and read and advance it there, as RecurrentPPO's
+    are given their LSTM states; SB3's ``_last_obs``, ``rollout_buffer`` and episode buffers of the
+    algorithm are not a task's.
+
+    :param env: the task's env (the model's wrappers included).
+    :param rollout_buffer: its rollout buffer.
+    :param last_obs: the observations its next step acts on (SB3's ``_last_obs``).
+    :param last_episode_starts: whether each env's last step began an episode.
+    :param ep_info_buffer: its last episodes' ``Monitor`` infos (SB3's ``ep_info_buffer``).
+    :param ep_success_buffer: its last episodes' successes (SB3's ``ep_success_buffer``).
+    """
 
     env: VecEnv
     rollout_buffer: RolloutBuffer
@@ -49,78 +63,3 @@ class TaskSlot:
     last_episode_starts: np.ndarray | None = None
     ep_info_buffer: deque = field(default_factory=deque)
     ep_success_buffer: deque = field(default_factory=deque)
-
-
-class StateView:
-    """A :class:`~sb3_erp.mt_ppo.fused.rollout.TaskStream` whose last observations and episode
-    starts are two attributes of where the task's state is kept, so that what a fused rollout
-    advances is there at every step.
-
-    :param owner: the holder of the state (a :class:`TaskSlot`, or the algorithm for the task in context).
-    :param obs_attr: the owner's attribute of the last observations.
-    :param starts_attr: the owner's attribute of the last episode starts.
-    :param env: the task's env.
-    :param rollout_buffer: the task's buffer.
-    :param record_episodes: records a step's finished episodes for the task.
-    """
-
-    def __init__(
-        self,
-        owner: Any,
-        obs_attr: str,
-        starts_attr: str,
-        env: VecEnv,
-        rollout_buffer: RolloutBuffer,
-        record_episodes: Callable[[list[dict[str, Any]], np.ndarray], None],
-    ) -> None:
-        self._owner, self._obs_attr, self._starts_attr = owner, obs_attr, starts_attr
-        self.env, self.rollout_buffer, self.record_episodes = env, rollout_buffer, record_episodes
-
-    @classmethod
-    def of_slot(cls, slot: TaskSlot, record_episodes: Callable[[list[dict[str, Any]], np.ndarray], None]) -> StateView:
-        """An evaluated task's view: its slot."""
-        return cls(slot, "last_obs", "last_episode_starts", slot.env, slot.rollout_buffer, record_episodes)
-
-    @classmethod
-    def of_algorithm(cls, algorithm: Any, env: VecEnv, rollout_buffer: RolloutBuffer) -> StateView:
-        """The task in context's view: the algorithm's SB3 attributes."""
-        return cls(algorithm, "_last_obs", "_last_episode_starts", env, rollout_buffer, algorithm._update_info_buffer)
-
-    @property
-    def last_obs(self) -> Any:
-        return getattr(self._owner, self._obs_attr)
-
-    @last_obs.setter
-    def last_obs(self, value: Any) -> None:
-        setattr(self._owner, self._obs_attr, value)
-
-    @property
-    def last_episode_starts(self) -> Any:
-        return getattr(self._owner, self._starts_attr)
-
-    @last_episode_starts.setter
-    def last_episode_starts(self, value: Any) -> None:
-        setattr(self._owner, self._starts_attr, value)
-
-
-@contextmanager
-def lend_slot(model: Any, index: int) -> Iterator[None]:
-    """Lend task ``index``'s slot to ``model``'s SB3 attributes (``env``, ``n_envs``,
-    ``action_space``, ``rollout_buffer``, ``_last_obs``, episode buffers) and select its head;
-    take back what the calls inside advanced (see ``task_context``)."""
-    if model._bound_task is not None:
-        raise RuntimeError(f"task {model._bound_task}'s context is open: task contexts do not nest")
-    slot = model._slots[index]
-    model._bound_task = index
-    model.env, model._vec_normalize_env = slot.env, unwrap_vec_normalize(slot.env)
-    model.rollout_buffer = slot.rollout_buffer
-    model._last_obs, model._last_episode_starts = slot.last_obs, slot.last_episode_starts
-    model.ep_info_buffer, model.ep_success_buffer = slot.ep_info_buffer, slot.ep_success_buffer
-    model.action_space, model.n_envs = slot.env.action_space, slot.env.num_envs
-    model.policy.set_task(index)
-    try:
-        yield
-    finally:
-        slot.last_obs, slot.last_episode_starts = model._last_obs, model._last_episode_starts
-        slot.ep_info_buffer, slot.ep_success_buffer = model.ep_info_buffer, model.ep_success_buffer
-        model._bound_task = None

@@ -36,6 +36,7 @@ from sb3_erp.common.vec_env import clip_ufunc
 from sb3_erp.mt_ppo.fused import shared_update
 from sb3_erp.mt_ppo.fused.kernels import dense_forward, head_forward, hidden_forward, take
 from sb3_erp.mt_ppo.fused.update import FusedPPOUpdate
+from sb3_erp.mt_ppo.task_state import StepRecorder
 
 if TYPE_CHECKING:
     # The algorithm these serve (MultiTaskPPO, an SB3 PPO), named by SB3's class: the fused
@@ -112,22 +113,19 @@ def _bootstrap_truncated(
 
 
 class TaskStream(Protocol):
-    """One task's rollout state as the fused rollouts read and advance it: a view on where the
-    algorithm keeps it (its own attributes for the task it is training, a task's slot for the
-    others), so that what a rollout advances is there at every step, as in SB3's own.
+    """One task's rollout state as the fused rollouts read and advance it (a
+    :class:`~sb3_erp.mt_ppo.task_state.TaskSlot`): what a rollout advances is there at every
+    step, as in SB3's own.
 
     ``env``: the task's env; ``rollout_buffer``: its buffer, filled by the rollout; ``last_obs``:
     the observations the next step acts on (SB3's ``_last_obs``); ``last_episode_starts``: whether
-    each env's last step began an episode; ``record_episodes(infos, dones)``: called after the
-    callbacks at every step, to record the task's finished episodes (SB3's ``_update_info_buffer``).
+    each env's last step began an episode.
     """
 
     env: VecEnv
     rollout_buffer: RolloutBuffer
     last_obs: Any
     last_episode_starts: Any
-
-    def record_episodes(self, infos: list[dict[str, Any]], dones: np.ndarray) -> None: ...
 
 
 @dataclass
@@ -184,6 +182,7 @@ class _Step:
     def __call__(
         self,
         stream: TaskStream,
+        record: StepRecorder,
         head: _Head,
         n_steps: int,
         obs: np.ndarray,
@@ -207,7 +206,7 @@ class _Step:
         self.update_locals(self.step_locals)
         if not self.callback.on_step():
             return False
-        stream.record_episodes(infos, dones)
+        record(infos, dones)
         _bootstrap_truncated(rewards, dones, infos, weights, biases, self.gamma)
         stored = actions.reshape(-1, 1) if head.discrete else actions  # as SB3 stores Discrete actions
         _add(stream.rollout_buffer, stream.last_obs, stored, rewards, stream.last_episode_starts, value, log_prob)
@@ -268,7 +267,13 @@ class FusedRollout:
         return [*hidden[0], head[0]], [*hidden[1], head[1]]
 
     def collect(
-        self, algorithm: PPO, stream: TaskStream, callback: BaseCallback, n_rollout_steps: int, canonical: bool = False
+        self,
+        algorithm: PPO,
+        stream: TaskStream,
+        record: StepRecorder,
+        callback: BaseCallback,
+        n_rollout_steps: int,
+        canonical: bool = False,
     ) -> bool:
         """``collect_rollouts``: ``n_rollout_steps`` steps of ``stream``'s env into its buffer, with
         ``algorithm``'s policy on its active task.
@@ -276,6 +281,7 @@ class FusedRollout:
         :param algorithm: what callbacks see as ``self`` (its ``num_timesteps`` counts the steps;
             its ``policy`` passes ``unsupported_reason``; its ``gamma`` bootstraps truncations).
         :param stream: the active task's env, buffer and last observations (advanced in place).
+        :param record: records each step's finished episodes (after the callbacks, as SB3's ``_update_info_buffer``).
         :param callback: the callbacks, called as SB3 calls them.
         :param n_rollout_steps: steps per env.
         :param canonical: the layouts shared by every task (``batched_evaluation``).
@@ -311,7 +317,7 @@ class FusedRollout:
             out = dense_forward(weights, biases, obs)
             if not head.discrete:
                 noise_tensor.normal_()
-            if not step(stream, head, n_steps, obs, out, None if head.discrete else noise, weights, biases):
+            if not step(stream, record, head, n_steps, obs, out, None if head.discrete else noise, weights, biases):
                 return False
             n_steps += 1
         new_obs, dones = stream.last_obs, stream.last_episode_starts
@@ -328,6 +334,7 @@ class FusedRollout:
         algorithm: PPO,
         tasks: list[int],
         streams: list[TaskStream],
+        records: list[StepRecorder],
         callback: BaseCallback,
         n_rollout_steps: int,
         rollouts: int = 1,
@@ -344,8 +351,8 @@ class FusedRollout:
 
         :param algorithm: what callbacks see as ``self``, its policy with canonical layouts.
         :param tasks: the tasks to run.
-        :param streams: each task's env, buffer and last observations (advanced in place); each
-            stream's ``record_episodes`` records that task's episodes.
+        :param streams: each task's env, buffer and last observations (advanced in place).
+        :param records: each task's recorder of its finished episodes.
         :param callback: the callbacks.
         :param n_rollout_steps: steps per env and rollout.
         :param rollouts: rounds of ``n_rollout_steps``.
@@ -372,11 +379,11 @@ class FusedRollout:
             for n_steps in range(n_rollout_steps):
                 obs = np.concatenate([np.asarray(stream.last_obs, dtype=np.float32) for stream in streams])
                 features = hidden_forward(hidden_w, hidden_b, obs)
-                for i, (stream, head, (weights, biases)) in enumerate(zip(streams, heads, networks)):
+                for i, (stream, record, head, (weights, biases)) in enumerate(zip(streams, records, heads, networks)):
                     out = head_forward(features[:, rows[i] : rows[i + 1]], weights[-1], biases[-1])
                     noise = None if head.discrete else head.noise[round_ * n_rollout_steps + n_steps]
                     step_locals.update(env=stream.env, rollout_buffer=stream.rollout_buffer)
-                    if not step(stream, head, n_steps, obs[rows[i] : rows[i + 1]], out, noise, weights, biases):
+                    if not step(stream, record, head, n_steps, obs[rows[i] : rows[i + 1]], out, noise, weights, biases):
                         return False
             last = np.concatenate([np.asarray(stream.last_obs, dtype=np.float32) for stream in streams])
             features = hidden_forward(hidden_w, hidden_b, last)
