@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch as th
 
-from sb3_erp.common.bpnn import BPNN
+from sb3_erp.common.policies.bpnn import BPNN
 
 # Eq. 1 loop by loop: the tests' reference, from the repository root.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))

@@ -1,7 +1,7 @@
 """sb3-erp: multi-task PPO with Episodic Return Progress task selection and bidirectional
 progressive networks (ERP-BPNN), as a Stable-Baselines3 extension."""
 
-from sb3_erp.common.callbacks import MultiTaskCallback, StopTrainingOnEpisodes, TaskEvalCallback
+from sb3_erp.common.multitask.callbacks import MultiTaskCallback, StopTrainingOnEpisodes, TaskEvalCallback
 from sb3_erp.mt_ppo import MTPPO, PAPER_HYPERPARAMS, BPNNPolicy, IndependentMlpPolicy, MultiTaskPPO, SharedMlpPolicy
 from sb3_erp.mt_ppo.success_selection import SuccessProgressCallback
 from sb3_erp.mt_ppo.task_selection import (

@@ -9,7 +9,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Every
 from stable_baselines3.common.logger import Logger
 
 from sb3_erp import PAPER_HYPERPARAMS, ERPCallback, MultiTaskPPO, ScriptedTaskCallback
-from sb3_erp.common.callbacks import locals_updater
+from sb3_erp.common.multitask.callbacks import locals_updater
 from sb3_erp.envs import make_reacher_tasks
 from sb3_erp.mt_ppo.fused.support import unsupported_reason
 from tests.test_mt_ppo import StopAfter

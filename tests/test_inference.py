@@ -10,8 +10,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
 
 from sb3_erp import MultiTaskPPO, ScriptedTaskCallback, StopTrainingOnEpisodes, TaskEvalCallback
-from sb3_erp.common.callbacks import EpisodeProgressBarCallback
-from sb3_erp.common.normalization import TaskNormalizers
+from sb3_erp.common.multitask.callbacks import EpisodeProgressBarCallback
+from sb3_erp.common.multitask.normalization import TaskNormalizers
 from sb3_erp.envs import make_reacher_tasks
 from tests.test_mt_ppo import SMALL, StopAfter, small_model
 

@@ -4,7 +4,7 @@ import pickle
 
 import pytest
 
-from sb3_erp.common.record import IterationRecord
+from sb3_erp.common.multitask.record import IterationRecord
 
 
 def _record():

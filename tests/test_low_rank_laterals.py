@@ -5,7 +5,7 @@ import pytest
 import torch as th
 
 from sb3_erp import ERPCallback, MultiTaskPPO, ScriptedTaskCallback
-from sb3_erp.common.bpnn import BPNN
+from sb3_erp.common.policies.bpnn import BPNN
 from sb3_erp.envs import make_reacher_tasks
 from sb3_erp.mt_ppo.fused.kernels import Factored
 from tests.test_fused_update import _compare

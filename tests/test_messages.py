@@ -11,8 +11,8 @@ from gymnasium.error import DependencyNotInstalled
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_erp import ERPCallback, MultiTaskPPO, StopTrainingOnEpisodes, TaskEvalCallback
-from sb3_erp.common.callbacks import TimestepProgressBarCallback
 from sb3_erp.common.checkpoint import DiskFullError, write_checkpoint
+from sb3_erp.common.multitask.callbacks import TimestepProgressBarCallback
 from sb3_erp.envs import make_reacher_tasks
 from sb3_erp.experiments.cli import main
 from sb3_erp.experiments.metrics import read_metrics

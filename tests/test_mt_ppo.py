@@ -18,7 +18,7 @@ from sb3_erp import (
     ScriptedTaskCallback,
     StopTrainingOnEpisodes,
 )
-from sb3_erp.common.record import IterationRecord
+from sb3_erp.common.multitask.record import IterationRecord
 from sb3_erp.envs import make_reacher_tasks
 from sb3_erp.mt_ppo.task_selection import least_squares_slope
 

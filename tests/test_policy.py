@@ -5,7 +5,7 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_erp import BPNNPolicy, IndependentMlpPolicy, MultiTaskPPO, ScriptedTaskCallback
-from sb3_erp.common.bpnn import BPNN
+from sb3_erp.common.policies.bpnn import BPNN
 from sb3_erp.envs import make_reacher_tasks
 
 OBS = spaces.Box(-np.inf, np.inf, (16,), dtype=np.float64)
@@ -341,3 +341,21 @@ def test_collect_rollouts_advances_only_the_named_tasks_state(fused):
     assert model._last_obs is None and episodes == []  # 3 steps finish no 50-step episode
     with pytest.raises(ValueError):
         model.collect_rollouts("no-such-task", callback, 3)
+
+
+@pytest.mark.parametrize(
+    "old, name, new",
+    [
+        ("sb3_erp.common.policies", "BPNNPolicy", "sb3_erp.common.policies.bpnn_policy"),
+        ("sb3_erp.common.shared_policy", "SharedMlpPolicy", "sb3_erp.common.policies.shared_policy"),
+        ("sb3_erp.common.buffers", "FastRolloutBuffer", "sb3_erp.common.multitask.buffers"),
+        ("sb3_erp.common.record", "IterationRecord", "sb3_erp.common.multitask.record"),
+        ("sb3_erp.common.vec_env", "FastRunningMeanStd", "sb3_erp.common.multitask.vec_env"),
+    ],
+)
+def test_files_of_earlier_versions_find_their_classes(old, name, new):
+    """Model files and checkpoints pickle classes by module path: the paths earlier versions saved load the classes."""
+    import importlib
+    import pickle
+
+    assert pickle.loads(f"c{old}\n{name}\n.".encode()) is getattr(importlib.import_module(new), name)

@@ -9,8 +9,8 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import RolloutBuffer
 
 from sb3_erp import MTPPO, MultiTaskPPO
-from sb3_erp.common.buffers import FastRolloutBuffer, gae
-from sb3_erp.common.popart import PopArt
+from sb3_erp.common.multitask.buffers import FastRolloutBuffer, gae
+from sb3_erp.common.policies.popart import PopArt
 from sb3_erp.envs import make_reacher_tasks, make_task_vec_env
 from sb3_erp.experiments.config import ConfigError, validate
 from sb3_erp.mt_ppo.ppo_update import (

@@ -6,7 +6,7 @@ import torch as th
 from stable_baselines3 import PPO
 
 from sb3_erp import MTPPO, MultiTaskPPO, StopTrainingOnEpisodes
-from sb3_erp.common.shared_policy import SharedMlpPolicy
+from sb3_erp.common.policies.shared_policy import SharedMlpPolicy
 from sb3_erp.envs import make_reacher_tasks
 from tests.test_mt_ppo import StopAfter
 from tests.test_task_sets import _toy

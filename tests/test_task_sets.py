@@ -15,7 +15,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 
 from sb3_erp import MultiTaskPPO, ScriptedTaskCallback
-from sb3_erp.common.observations import flatten_batch
+from sb3_erp.common.multitask.observations import flatten_batch
 from sb3_erp.experiments.metrics import MetricsCallback, read_metrics
 from tests.test_mt_ppo import StopAfter
 

@@ -3,7 +3,7 @@ import pytest
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from sb3_erp.common.vec_env import FastRunningMeanStd, FastVecNormalize, VecCheckFinite, fast_statistics
+from sb3_erp.common.multitask.vec_env import FastRunningMeanStd, FastVecNormalize, VecCheckFinite, fast_statistics
 from sb3_erp.envs import make_reacher_tasks
 
 
@@ -106,7 +106,7 @@ def test_fast_rollout_buffer_gae_is_sb3s_bit_for_bit(gamma, gae_lambda):
     from gymnasium import spaces
     from stable_baselines3.common.buffers import RolloutBuffer
 
-    from sb3_erp.common.buffers import FastRolloutBuffer
+    from sb3_erp.common.multitask.buffers import FastRolloutBuffer
 
     obs_space, act_space = spaces.Box(-1, 1, (3,)), spaces.Box(-1, 1, (2,))
     buffers = [
@@ -134,7 +134,7 @@ def test_fast_dummy_vec_env_is_sb3s_but_for_the_copies():
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from sb3_erp.common.vec_env import FastDummyVecEnv
+    from sb3_erp.common.multitask.vec_env import FastDummyVecEnv
 
     ours, ref = (make_vec_env("CartPole-v1", n_envs=3, seed=4, vec_env_cls=c) for c in (FastDummyVecEnv, DummyVecEnv))
     np.testing.assert_array_equal(ours.reset(), ref.reset())

@@ -21,7 +21,7 @@ import gymnasium as gym
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
-from sb3_erp.common.vec_env import FastDummyVecEnv
+from sb3_erp.common.multitask.vec_env import FastDummyVecEnv
 from sb3_erp.envs.reacher_layout import reacher_observation_layout
 from sb3_erp.envs.wrappers import PadObservation, padding_index
 
@@ -136,7 +136,7 @@ def make_task_vec_env(
     With ``vectorized``, the ids of :data:`~sb3_erp.envs.vectorized.VECTORIZED_ENVS` (the
     MuJoCo pendulums, CartPole, Acrobot) are batched VecEnvs that give the gymnasium stack's results exactly and
     save their state in checkpoints, and any other id is SB3's ``make_vec_env`` in a
-    :class:`~sb3_erp.common.vec_env.FastDummyVecEnv`; without it, SB3's ``make_vec_env`` stack in
+    :class:`~sb3_erp.common.multitask.vec_env.FastDummyVecEnv`; without it, SB3's ``make_vec_env`` stack in
     its own ``DummyVecEnv``, as a user without sb3-erp would build it (the naive baseline).
     ``Meta-World/<task>`` ids are :func:`~sb3_erp.envs.metaworld.make_metaworld_tasks`'s envs:
     with ``vectorized`` and ``metaworld_fast`` its ``MetaWorldVecEnv``, else metaworld's own envs

@@ -26,7 +26,7 @@ import numpy as np
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from sb3_erp.common.vec_env import FastDummyVecEnv
+from sb3_erp.common.multitask.vec_env import FastDummyVecEnv
 from sb3_erp.envs.metaworld_build import FastUnavailable, import_metaworld, shared_benchmarks
 
 #: Config and ``MultiTaskPPO`` env ids of Meta-World tasks: ``Meta-World/<task>``, e.g.

@@ -35,7 +35,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from sb3_erp.common.vec_env import clip_ufunc
+from sb3_erp.common.multitask.vec_env import clip_ufunc
 from sb3_erp.envs.metaworld_equivalents import replacements
 
 

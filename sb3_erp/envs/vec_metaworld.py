@@ -28,7 +28,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from sb3_erp.common.vec_env import clip_ufunc
+from sb3_erp.common.multitask.vec_env import clip_ufunc
 from sb3_erp.envs.metaworld_batched import CopiesStep
 from sb3_erp.envs.metaworld_build import FastUnavailable, shared_benchmarks
 from sb3_erp.envs.metaworld_fast import _MOCAP_QUAT, fast_env

@@ -24,8 +24,8 @@ import torch as th
 from threadpoolctl import threadpool_limits
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from sb3_erp.common.callbacks import MultiTaskCallback
-from sb3_erp.common.record import IterationRecord
+from sb3_erp.common.multitask.callbacks import MultiTaskCallback
+from sb3_erp.common.multitask.record import IterationRecord
 from sb3_erp.experiments.config import DEFAULT_CONFIG, load_config, policy_kwargs
 from sb3_erp.experiments.run import build_model, make_envs, make_selector
 from sb3_erp.mt_ppo import MultiTaskPPO, algorithm_for

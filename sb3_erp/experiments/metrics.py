@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from sb3_erp.common.callbacks import MultiTaskCallback
 from sb3_erp.common.checkpoint import atomic_save
-from sb3_erp.common.record import IterationRecord
+from sb3_erp.common.multitask.callbacks import MultiTaskCallback
+from sb3_erp.common.multitask.record import IterationRecord
 
 #: The reachers' metrics (the paper's), the columns of their ``metrics.csv`` files.
 METRICS = ("return", "distance", "path_deviation")

@@ -29,8 +29,8 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecEnv
 from threadpoolctl import threadpool_limits
 
-from sb3_erp.common.callbacks import StopTrainingOnEpisodes
 from sb3_erp.common.checkpoint import atomic_save, read_checkpoint
+from sb3_erp.common.multitask.callbacks import StopTrainingOnEpisodes
 from sb3_erp.envs import EPISODE_STEPS, REACHER_DOFS, TASK_SEED_STRIDE, make_reacher_tasks, make_task_vec_env, reacher_id
 from sb3_erp.experiments.config import (
     MODEL_KEYS,

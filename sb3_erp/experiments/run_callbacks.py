@@ -8,8 +8,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from sb3_erp.common.callbacks import MultiTaskCallback
-from sb3_erp.common.record import IterationRecord
+from sb3_erp.common.multitask.callbacks import MultiTaskCallback
+from sb3_erp.common.multitask.record import IterationRecord
 
 
 class CheckpointEvery(MultiTaskCallback):

@@ -44,8 +44,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from sb3_erp.common.callbacks import MultiTaskCallback
-from sb3_erp.common.record import IterationRecord
+from sb3_erp.common.multitask.callbacks import MultiTaskCallback
+from sb3_erp.common.multitask.record import IterationRecord
 from sb3_erp.experiments.config import ConfigError, TrainConfig, load_config, validate
 
 ARCHITECTURES = {

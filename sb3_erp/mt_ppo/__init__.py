@@ -1,10 +1,10 @@
 from typing import Any
 
+from sb3_erp.common.policies import BPNNPolicy, IndependentMlpPolicy, SharedMlpPolicy
 from sb3_erp.mt_ppo.base import MultiTaskPPOBase
 from sb3_erp.mt_ppo.mt_ppo import MultiTaskPPO
 from sb3_erp.mt_ppo.mtppo import MTPPO
 from sb3_erp.mt_ppo.paper import PAPER_HYPERPARAMS
-from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy, SharedMlpPolicy
 
 
 def algorithm_for(policy: Any) -> type[MultiTaskPPOBase]:

@@ -19,9 +19,9 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.utils import configure_logger
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
 
-from sb3_erp.common.buffers import FastRolloutBuffer, record_truncations
-from sb3_erp.common.callbacks import StopTrainingOnEpisodes
-from sb3_erp.common.normalization import NormalizationStatistics, TaskNormalizers
+from sb3_erp.common.multitask.buffers import FastRolloutBuffer, record_truncations
+from sb3_erp.common.multitask.callbacks import StopTrainingOnEpisodes
+from sb3_erp.common.multitask.normalization import NormalizationStatistics, TaskNormalizers
 from sb3_erp.envs import TASK_SEED_STRIDE
 from sb3_erp.mt_ppo import inference, learn_callbacks, persistence
 from sb3_erp.mt_ppo.checks import check_batch_size
@@ -52,7 +52,7 @@ class MultiTaskPPOBase(PPO):
     """The base of :class:`~sb3_erp.MultiTaskPPO` and :class:`~sb3_erp.MTPPO`: PPO on several tasks,
     one env each, each task's state kept apart (:class:`~sb3_erp.mt_ppo.task_state.TaskSlot`);
     ``learn`` runs the subclass's ``_run_iteration``, records each iteration and shows it to the
-    :class:`~sb3_erp.common.callbacks.MultiTaskCallback` s. ``MultiTaskPPOBase.load(path)`` loads
+    :class:`~sb3_erp.common.multitask.callbacks.MultiTaskCallback` s. ``MultiTaskPPOBase.load(path)`` loads
     a file of either subclass as the class that saved it.
 
     :param policy: a policy alias of the subclass, or a policy class.
@@ -130,7 +130,7 @@ class MultiTaskPPOBase(PPO):
         #: The step-info keys recorded per episode (see ``episode_info_keys``).
         self.episode_info_keys = tasks.info_keys
         #: Where each task's (flattened) observation sits in the shared input, ``None`` when the
-        #: tasks already share one layout (see :mod:`sb3_erp.common.observations`).
+        #: tasks already share one layout (see :mod:`sb3_erp.common.multitask.observations`).
         self.observation_layout = tasks.layout
         self._task_envs = tasks.envs
         self.task_observation_space = self._task_envs[0].observation_space if self._task_envs else None
@@ -352,7 +352,7 @@ class MultiTaskPPOBase(PPO):
 
     def get_vec_normalize_env(self, task: int | str | None = None) -> VecNormalize | TaskNormalizers | None:  # type: ignore[override]
         """The normalisation of ``task`` (its ``VecNormalize``), or without ``task`` on a model of
-        several tasks every task's as :class:`~sb3_erp.common.normalization.TaskNormalizers`, whose
+        several tasks every task's as :class:`~sb3_erp.common.multitask.normalization.TaskNormalizers`, whose
         ``save`` writes them to one file (as SB3's ``CheckpointCallback(save_vecnormalize=True)`` and
         rl-zoo3's ``SaveVecNormalizeCallback`` ask); ``None`` when nothing is normalised.
 

@@ -1,7 +1,7 @@
 """Adding a task to a trained model (lifelong learning): what :meth:`sb3_erp.MultiTaskPPO.add_task` does.
 
 The new task gets a module of its own in the actor and the critic (a progressive network's new
-column, :mod:`sb3_erp.common.progressive`), with laterals from every existing module that train
+column, :mod:`sb3_erp.common.policies.progressive`), with laterals from every existing module that train
 with it; the existing modules, their Adam state and their tasks' envs, normalisation and history
 stay as they were, so every existing task acts and values exactly as before. ``learn()`` then
 continues the model's schedule: a jumpstart of the new task alone, then the main loop over all
@@ -19,8 +19,8 @@ import numpy as np
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
 
-from sb3_erp.common.observations import VecFlattenObservation, VecPadObservation, input_layout
-from sb3_erp.common.vec_env import FastRunningMeanStd, VecCheckFinite, VecEpisodeReturn
+from sb3_erp.common.multitask.observations import VecFlattenObservation, VecPadObservation, input_layout
+from sb3_erp.common.multitask.vec_env import FastRunningMeanStd, VecCheckFinite, VecEpisodeReturn
 from sb3_erp.envs import TASK_SEED_STRIDE
 from sb3_erp.mt_ppo.task_envs import as_vec_env, below_model_wrappers, check_task_spaces, task_name, wrap_task_env
 from sb3_erp.mt_ppo.task_state import TaskSlot, task_buffer
@@ -35,7 +35,7 @@ def add_task(
     backward_transfer: bool = False,
 ) -> int:
     """``model.add_task`` (see :meth:`~sb3_erp.MultiTaskPPO.add_task`)."""
-    from sb3_erp.common.policies import BPNNPolicy
+    from sb3_erp.common.policies.bpnn_policy import BPNNPolicy
 
     policy = model.policy
     if not isinstance(policy, BPNNPolicy):

@@ -12,8 +12,8 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_erp.common.normalization import TaskNormalizers
-from sb3_erp.common.observations import to_input
+from sb3_erp.common.multitask.normalization import TaskNormalizers
+from sb3_erp.common.multitask.observations import to_input
 
 
 def task_index(names: Sequence[str], task: int | str) -> int:
@@ -69,7 +69,7 @@ def predict_task(
 
 def every_normalization(model: Any) -> VecNormalize | TaskNormalizers | None:
     """``model.get_vec_normalize_env()`` without a task: one task's ``VecNormalize``, or every
-    task's as :class:`~sb3_erp.common.normalization.TaskNormalizers` (``None``: nothing normalised)."""
+    task's as :class:`~sb3_erp.common.multitask.normalization.TaskNormalizers` (``None``: nothing normalised)."""
     if model.n_tasks == 1:
         return model.task_normalization(0)
     normalizers = [model.task_normalization(k) for k in range(model.n_tasks)]

@@ -9,7 +9,7 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback, EventCallback
 
-from sb3_erp.common.callbacks import (
+from sb3_erp.common.multitask.callbacks import (
     EpisodeProgressBarCallback,
     MultiTaskCallback,
     StopTrainingOnEpisodes,

@@ -11,11 +11,11 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
+from sb3_erp.common.policies import BPNNPolicy, IndependentMlpPolicy
 from sb3_erp.mt_ppo import growth
 from sb3_erp.mt_ppo.base import ALGORITHMS, MultiTaskPPOBase
 from sb3_erp.mt_ppo.checks import check_evaluation, resolve_jumpstart
 from sb3_erp.mt_ppo.fused.support import unsupported_reason
-from sb3_erp.mt_ppo.policies import BPNNPolicy, IndependentMlpPolicy
 from sb3_erp.mt_ppo.ppo_update import TaskRollout
 from sb3_erp.mt_ppo.record import ALONE, JUMPSTART, MAIN, IterationRecord, episode_stats, new_record
 from sb3_erp.mt_ppo.task_selection import TaskSelectionCallback, jumpstart_shortfall
@@ -35,7 +35,7 @@ class MultiTaskPPO(MultiTaskPPOBase):
 
     Schedule (Algorithm 1): first each task alone for ``jumpstart_iterations`` iterations, in task
     order, laterals frozen, the others not evaluated; then the main loop, where the task trained is
-    the one requested by a :class:`~sb3_erp.common.callbacks.TaskSelectionCallback` passed to
+    the one requested by a :class:`~sb3_erp.common.multitask.callbacks.TaskSelectionCallback` passed to
     ``learn`` (an :class:`~sb3_erp.ERPCallback` with the paper's settings is added if there is none).
 
     The PPO defaults are SB3's :class:`~stable_baselines3.PPO` defaults (learning rate 3e-4,
@@ -62,7 +62,7 @@ class MultiTaskPPO(MultiTaskPPOBase):
         here builds an ``MTPPO`` and warns that this spelling is deprecated).
     :param envs: one environment per task: a VecEnv, or a gymnasium id made into ``n_envs`` copies.
         Observation spaces may differ (flattened and zero-padded onto one input, see
-        :mod:`sb3_erp.common.observations`), and so may action spaces (each task has its own
+        :mod:`sb3_erp.common.multitask.observations`), and so may action spaces (each task has its own
         head). Give them without ``VecNormalize``: ``normalize`` adds one per task. ``None`` only
         when loading (see :meth:`load`).
     :param jumpstart_iterations: iterations per task in the jumpstart (the paper's K_init = 20);

@@ -16,7 +16,7 @@ from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_erp.common.shared_policy import SharedMlpPolicy
+from sb3_erp.common.policies.shared_policy import SharedMlpPolicy
 from sb3_erp.mt_ppo.base import ALGORITHMS, MultiTaskPPOBase
 from sb3_erp.mt_ppo.fused import shared_update as fused_shared
 from sb3_erp.mt_ppo.ppo_update import TaskRollout
@@ -24,7 +24,7 @@ from sb3_erp.mt_ppo.record import MAIN, IterationRecord, new_record
 
 
 class MTPPO(MultiTaskPPOBase):
-    """Multi-task PPO with one shared network (:class:`~sb3_erp.common.shared_policy.SharedMlpPolicy`:
+    """Multi-task PPO with one shared network (:class:`~sb3_erp.common.policies.shared_policy.SharedMlpPolicy`:
     the task's observation and a one-hot task id in, every task's action columns out).
 
     An *iteration* is a rollout of ``n_steps`` x ``n_envs`` transitions on every task, in task

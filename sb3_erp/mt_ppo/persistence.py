@@ -25,9 +25,9 @@ from sb3_erp.common.checkpoint import (
     to_tensors,
     write_checkpoint,
 )
-from sb3_erp.common.normalization import SETTINGS, NormalizationStatistics
-from sb3_erp.common.record import IterationRecord
-from sb3_erp.common.vec_env import VecEpisodeReturn, fast_statistics, get_env_state, set_env_state
+from sb3_erp.common.multitask.normalization import SETTINGS, NormalizationStatistics
+from sb3_erp.common.multitask.record import IterationRecord
+from sb3_erp.common.multitask.vec_env import VecEpisodeReturn, fast_statistics, get_env_state, set_env_state
 
 #: The key of every task's normalisation statistics in ``get_parameters``.
 NORMALIZATION_PARAMETERS = "task_normalization"

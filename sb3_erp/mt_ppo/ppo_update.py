@@ -21,7 +21,7 @@ the multi-task PPO of TOPPO (NAIVlab/TOPPO, on Tianshou) and CleanRL's PPO use o
 ``clip_grad_norm_``, the policy's optimizer) with these; with SB3's settings of all four it
 draws the same permutations and computes the same losses as ``PPO.train``
 (``tests/test_ppo_update.py``). A policy with per-task value normalisation (``popart``, see
-:class:`~sb3_erp.common.shared_policy.SharedMlpPolicy`) gets its statistics updated first and
+:class:`~sb3_erp.common.policies.shared_policy.SharedMlpPolicy`) gets its statistics updated first and
 its value loss taken in the normalised space.
 """
 
@@ -37,7 +37,7 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.utils import explained_variance
 
-from sb3_erp.common.buffers import gae
+from sb3_erp.common.multitask.buffers import gae
 
 if TYPE_CHECKING:
     from stable_baselines3 import PPO

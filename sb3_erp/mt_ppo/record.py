@@ -1,5 +1,5 @@
 """The iteration record of :class:`~sb3_erp.MultiTaskPPO` (the type is
-:class:`sb3_erp.common.record.IterationRecord`, which callbacks in ``common`` read too)."""
+:class:`sb3_erp.common.multitask.record.IterationRecord`, which callbacks in ``common`` read too)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.utils import safe_mean
 
-from sb3_erp.common.record import ALONE, JUMPSTART, MAIN, IterationRecord
+from sb3_erp.common.multitask.record import ALONE, JUMPSTART, MAIN, IterationRecord
 from sb3_erp.mt_ppo.task_state import TaskSlot
 
 __all__ = [

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sb3_erp.common.record import IterationRecord
+from sb3_erp.common.multitask.record import IterationRecord
 from sb3_erp.mt_ppo.task_selection import TaskSelectionCallback, least_squares_slope, record_has_no
 
 SUCCESS_RULES = ("progress", "difficulty")

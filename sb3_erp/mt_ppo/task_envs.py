@@ -8,7 +8,7 @@ from typing import Any, NamedTuple
 
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
 
-from sb3_erp.common.observations import (
+from sb3_erp.common.multitask.observations import (
     VecFlattenObservation,
     VecPadObservation,
     VecTaskId,
@@ -16,8 +16,14 @@ from sb3_erp.common.observations import (
     input_layout,
     needs_flattening,
 )
-from sb3_erp.common.policies import check_action_space
-from sb3_erp.common.vec_env import FastVecNormalize, VecCheckFinite, VecEpisodeReturn, declared_info_keys, fast_statistics
+from sb3_erp.common.multitask.vec_env import (
+    FastVecNormalize,
+    VecCheckFinite,
+    VecEpisodeReturn,
+    declared_info_keys,
+    fast_statistics,
+)
+from sb3_erp.common.policies.bpnn_policy import check_action_space
 from sb3_erp.envs import TASK_SEED_STRIDE, make_task_vec_env
 
 

@@ -14,8 +14,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from sb3_erp.common.callbacks import MultiTaskCallback
-from sb3_erp.common.record import IterationRecord
+from sb3_erp.common.multitask.callbacks import MultiTaskCallback
+from sb3_erp.common.multitask.record import IterationRecord
 
 #: What a progress signal is fitted to: the normalised returns (the paper), the raw ones, the raw
 #: ones in units of each task's own recent spread (scale-free across tasks and against a growing

@@ -13,7 +13,7 @@ from gymnasium import spaces
 from sb3_erp.mt_ppo.fused.kernels import Factored, take
 
 if TYPE_CHECKING:
-    from sb3_erp.common.policies import BPNNPolicy
+    from sb3_erp.common.policies.bpnn_policy import BPNNPolicy
 
 
 @dataclass

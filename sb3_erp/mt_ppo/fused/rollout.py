@@ -30,9 +30,9 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_erp.common.callbacks import locals_updater
-from sb3_erp.common.shared_policy import SharedMlpPolicy
-from sb3_erp.common.vec_env import clip_ufunc
+from sb3_erp.common.multitask.callbacks import locals_updater
+from sb3_erp.common.multitask.vec_env import clip_ufunc
+from sb3_erp.common.policies.shared_policy import SharedMlpPolicy
 from sb3_erp.mt_ppo.fused import shared_update
 from sb3_erp.mt_ppo.fused.kernels import dense_forward, head_forward, hidden_forward, take
 from sb3_erp.mt_ppo.fused.update import FusedPPOUpdate

@@ -1,6 +1,6 @@
 """MTPPO's PPO update (one shared actor-critic MLP, per-sample heads) in numpy.
 
-:class:`~sb3_erp.common.shared_policy.SharedMlpPolicy` trains on every task's rollout each iteration,
+:class:`~sb3_erp.common.policies.shared_policy.SharedMlpPolicy` trains on every task's rollout each iteration,
 so its update is most of an MTPPO iteration, and on SB3's path it is autograd's and Adam's
 per-tensor overhead on small minibatches. :class:`FusedSharedUpdate` runs the same update as
 ``PPO.train`` on the joint buffer: the same permutations, minibatches, per-minibatch advantage
@@ -45,7 +45,7 @@ if TYPE_CHECKING:
     from stable_baselines3.common.buffers import RolloutBuffer
     from stable_baselines3.common.logger import Logger
 
-    from sb3_erp.common.shared_policy import SharedMlpPolicy
+    from sb3_erp.common.policies.shared_policy import SharedMlpPolicy
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # as torch's Normal computes it
 
@@ -57,7 +57,7 @@ def unsupported_reason(model: PPO) -> str | None:
 
     :param model: the algorithm, with a ``SharedMlpPolicy``.
     """
-    from sb3_erp.common.shared_policy import SharedMlpPolicy
+    from sb3_erp.common.policies.shared_policy import SharedMlpPolicy
 
     policy = model.policy
     if type(policy) is not SharedMlpPolicy:
@@ -334,7 +334,7 @@ class _Minibatch:
 
 
 class FusedSharedUpdate:
-    """Runs ``PPO.train`` for a :class:`~sb3_erp.common.shared_policy.SharedMlpPolicy` on the model's
+    """Runs ``PPO.train`` for a :class:`~sb3_erp.common.policies.shared_policy.SharedMlpPolicy` on the model's
     (joint) rollout buffer, in numpy."""
 
     def train(self, policy: SharedMlpPolicy, buffer: RolloutBuffer, settings: PPOSettings, logger: Logger) -> int:

@@ -12,7 +12,7 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
-from sb3_erp.common.buffers import FastRolloutBuffer
+from sb3_erp.common.multitask.buffers import FastRolloutBuffer
 from sb3_erp.mt_ppo.fused.update import PPOSettings
 
 if TYPE_CHECKING:
@@ -25,7 +25,7 @@ def unsupported_reason(model: PPO) -> str | None:
 
     :param model: the algorithm.
     """
-    from sb3_erp.common.policies import BPNNPolicy
+    from sb3_erp.common.policies.bpnn_policy import BPNNPolicy
 
     policy = model.policy
     if not isinstance(policy, BPNNPolicy):

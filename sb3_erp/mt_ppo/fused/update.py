@@ -1,4 +1,4 @@
-"""SB3's ``PPO.train`` for :class:`~sb3_erp.common.policies.BPNNPolicy`, fused into a few numpy calls.
+"""SB3's ``PPO.train`` for :class:`~sb3_erp.common.policies.bpnn_policy.BPNNPolicy`, fused into a few numpy calls.
 
 A minibatch step of SB3's PPO on the paper's tiny modules is almost all per-operation overhead:
 autograd nodes, ``torch.distributions`` objects, ``clip_grad_norm_`` and Adam over a dozen small
@@ -46,7 +46,7 @@ import torch as th
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.utils import explained_variance
 
-from sb3_erp.common.vec_env import clip_ufunc
+from sb3_erp.common.multitask.vec_env import clip_ufunc
 from sb3_erp.mt_ppo.fused import kernels
 from sb3_erp.mt_ppo.fused.kernels import LOG_SQRT_2PI, Factored, dense_forward, factored_backward, tanh_slope
 from sb3_erp.mt_ppo.fused.layout import Layout
@@ -58,7 +58,7 @@ if TYPE_CHECKING:
     from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.policies import BasePolicy
 
-    from sb3_erp.common.policies import BPNNPolicy
+    from sb3_erp.common.policies.bpnn_policy import BPNNPolicy
 
 
 #: Entries of the second hidden layer's frozen block (the other modules' rows into their own

@@ -18,7 +18,7 @@ from typing import Any, Protocol
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback, EventCallback, ProgressBarCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_erp.common.record import IterationRecord
+from sb3_erp.common.multitask.record import IterationRecord
 
 
 class MultiTaskModel(Protocol):

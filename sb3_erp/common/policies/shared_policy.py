@@ -15,8 +15,8 @@ from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_erp.common.policies import check_action_space, head_size
-from sb3_erp.common.popart import PopArt
+from sb3_erp.common.policies.bpnn_policy import check_action_space, head_size
+from sb3_erp.common.policies.popart import PopArt
 
 
 def _layer_norm_mlp(mlp: nn.Sequential, activation_fn: type[nn.Module]) -> nn.Sequential:
@@ -55,7 +55,7 @@ class SharedMlpPolicy(ActorCriticPolicy):
     :param critic_layer_norm: a ``LayerNorm`` between each hidden ``Linear`` of the critic and
         its activation (those ``Linear`` without bias, which the norm would cancel), TOPPO's
         critic: one task's large returns then cannot push the shared hidden units' scale.
-    :param popart: per-task value normalisation (:class:`~sb3_erp.common.popart.PopArt`): the
+    :param popart: per-task value normalisation (:class:`~sb3_erp.common.policies.popart.PopArt`): the
         value head's output goes through a per-task affine layer whose returns' statistics the
         update keeps, and the value loss is taken in the normalised space.
     :param popart_min_std: PopArt's smallest standard deviation.

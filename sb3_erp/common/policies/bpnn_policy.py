@@ -15,8 +15,8 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_erp.common.bpnn import BPNN
-from sb3_erp.common.progressive import ProgressiveBPNN
+from sb3_erp.common.policies.bpnn import BPNN
+from sb3_erp.common.policies.progressive import ProgressiveBPNN
 
 #: The action spaces a task may have, each with SB3's distribution for it.
 ACTION_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
@@ -96,14 +96,14 @@ class BPNNPolicy(ActorCriticPolicy):
     :param lateral_init_gain: orthogonal gain of the lateral maps at initialisation; 0 starts them at zero.
     :param lateral_sources: subset laterals (off by default): each module receives laterals from
         the ``k`` modules before it in task order, cyclically, not from every other module
-        (:mod:`sb3_erp.common.bpnn`); the fused path then stacks only the modules a task reads.
+        (:mod:`sb3_erp.common.policies.bpnn`); the fused path then stacks only the modules a task reads.
     :param lateral_rank: low-rank laterals (off by default): the laterals into each layer of a
-        module as one map ``A B`` of this rank (:mod:`sb3_erp.common.bpnn`), computed factored
+        module as one map ``A B`` of this rank (:mod:`sb3_erp.common.policies.bpnn`), computed factored
         on both paths.
     :param task: the task active at construction.
     :param growth: how the network grew by :meth:`with_task` (``MultiTaskPPO.add_task``):
         ``{"initial_tasks": n0, "in_dims": [...], "backward": bool}``, the modules built with
-        the policy and the input size each later one reads (:mod:`sb3_erp.common.progressive`);
+        the policy and the input size each later one reads (:mod:`sb3_erp.common.policies.progressive`);
         ``None``: not grown.
     """
 

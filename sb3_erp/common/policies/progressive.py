@@ -1,9 +1,9 @@
 """A BPNN grown task by task (``MultiTaskPPO.add_task``): the trained network as it was, plus one
 new module per added task, as progressive networks add columns (Rusu et al. 2016).
 
-The network the model was built with is kept as it is, a :class:`~sb3_erp.common.bpnn.BPNN` (the
+The network the model was built with is kept as it is, a :class:`~sb3_erp.common.policies.bpnn.BPNN` (the
 *base*). Added module ``j`` (global index ``j``, after the base's ``n0`` modules and the modules
-added before it) is a :class:`~sb3_erp.common.bpnn.BPNNModule` over ``j + 1`` modules: its
+added before it) is a :class:`~sb3_erp.common.policies.bpnn.BPNNModule` over ``j + 1`` modules: its
 layer ``l`` receives laterals from layer ``l - 1`` of every module before it (or, with subset
 laterals, the ``k`` before it), which train with its task. Nothing flows the other way unless
 ``backward`` is set: the earlier modules then receive laterals from the later ones too, separate
@@ -27,7 +27,7 @@ from collections.abc import Iterator, Sequence
 import torch as th
 from torch import nn
 
-from sb3_erp.common.bpnn import BPNN, BPNNModule, init_module
+from sb3_erp.common.policies.bpnn import BPNN, BPNNModule, init_module
 
 
 class ProgressiveBPNN(nn.Module):

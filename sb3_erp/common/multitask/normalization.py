@@ -21,7 +21,7 @@ import numpy as np
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_erp.common.vec_env import clip_ufunc
+from sb3_erp.common.multitask.vec_env import clip_ufunc
 
 #: VecNormalize's settings that decide how observations and rewards are normalised.
 SETTINGS = ("clip_obs", "clip_reward", "epsilon", "norm_obs", "norm_reward", "gamma")
