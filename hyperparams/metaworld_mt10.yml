@@ -196,3 +196,18 @@ pilot-choice-erp-success:           # ERP (argmax of the 5-point slope) on the s
   n_timesteps: 5000000
   task_selection: erp
   erp_returns: success
+
+# The learner's choice at the standard budget (docs/METAWORLD.md, "Choosing the task"): uniform choice
+# against the pilots' closest rival to it, PLR's rank prioritisation of success-rate progress with
+# staleness (pilot-choice-plr), per-task 64 x 64 tanh modules at random-mlp's settings, 10 seeds each,
+# paired by seed, from one frozen checkout (docs/results/sweep_mt10_choice.txt). choice-uniform is
+# random-mlp under its own name, so that its records are all of one checkout.
+choice-uniform:
+  <<: *random_mlp
+choice-plr:
+  <<: *random_mlp
+  task_selection: success-progress
+  success_rule: progress
+  prioritization: rank
+  rank_temperature: 0.1
+  staleness: 0.1
