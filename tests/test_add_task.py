@@ -289,3 +289,43 @@ def test_adding_a_task_says_it_turns_batched_evaluation_off():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         plain.add_task(make_reacher_tasks(n_envs=2, seed=1, dofs=[4])[0])
+
+
+def test_the_task_set_holds_every_task_and_saves_under_the_model_attributes(tmp_path):
+    """``model.tasks`` is the one place of a task's names, spaces, envs and state: the model's task
+    attributes read it (and cannot be set past it), an added task with larger observations grows
+    every task's input there, and a saved file holds it under the attributes files have always had."""
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    pendulums = [make_task_vec_env(e, 2, seed=0) for e in ("InvertedPendulum-v5", "InvertedDoublePendulum-v5")]
+    model = MultiTaskPPO("BPNNPolicy", pendulums, jumpstart_iterations=1, seed=0, **SMALL)
+    model.learn(10**9, callback=[ScriptedTaskCallback([0, 1]), StopAfter(3)])
+    with pytest.raises(AttributeError):
+        model.task_names = ["x", "y"]
+    k = model.add_task(make_task_vec_env("Reacher-v5", 2, seed=0), name="reacher", jumpstart_iterations=1)
+    tasks = model.tasks
+    assert tasks.names == model.task_names == ["InvertedPendulum-v5", "InvertedDoublePendulum-v5", "reacher"]
+    assert model.observation_layout == {"InvertedPendulum-v5": (0, 4), "InvertedDoublePendulum-v5": (0, 9), "reacher": (0, 10)}
+    assert model.observation_space.shape == tasks.input_space.shape == (10,)  # the input grew to the reacher's
+    for task in range(3):
+        slot = model.task_state(task)
+        assert slot is tasks.slots[task] and slot.env is tasks.envs[task] and slot.env.observation_space.shape == (10,)
+        assert slot.rollout_buffer.observations.shape[-1] == 10
+        assert model.task_raw_env(task) is tasks.raw_envs[task]
+    assert model.task_state(0).last_obs.shape == (2, 10)  # padded where it stood, not reset
+    model.learn(10**9, callback=[ScriptedTaskCallback([k, 0]), StopAfter(model.iteration + 3)], reset_num_timesteps=False)
+    assert model.history[-1]["return"][k] is not None
+    model.save(tmp_path / "m.zip")
+    data, _, _ = load_from_zip_file(tmp_path / "m.zip")
+    assert data["task_names"] == model.task_names and data["task_action_spaces"] == model.task_action_spaces
+    assert data["task_observation_space"].shape == (10,) and "tasks" not in data
+    loaded = MultiTaskPPO.load(tmp_path / "m.zip")
+    assert (
+        loaded.tasks.names == model.task_names
+        and loaded.tasks.envs == []
+        and loaded.episode_info_keys == model.episode_info_keys
+    )
+    obs = make_task_vec_env("Reacher-v5", 1, seed=3).reset()
+    np.testing.assert_array_equal(
+        loaded.predict(obs, task="reacher", deterministic=True)[0], model.predict(obs, task="reacher", deterministic=True)[0]
+    )

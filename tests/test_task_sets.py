@@ -107,13 +107,13 @@ def test_mixed_action_spaces_train_save_load_and_predict(tmp_path):
     model.save(tmp_path / "mixed.zip")
     for loaded in (
         MultiTaskPPO.load(tmp_path / "mixed.zip"),
-        MultiTaskPPO.load(tmp_path / "mixed.zip", envs=_mixed(9)._raw_envs),
+        MultiTaskPPO.load(tmp_path / "mixed.zip", envs=_mixed(9).tasks.raw_envs),
     ):
         for task, (obs, actions) in expected.items():
             np.testing.assert_array_equal(loaded.predict(obs, task=task, deterministic=True)[0], actions)
     # And a checkpoint continues training (envs that cannot save their state are reset).
     model.save_checkpoint(tmp_path / "mixed.ckpt")
-    resumed = MultiTaskPPO.load_checkpoint(tmp_path / "mixed.ckpt", envs=_mixed(0)._raw_envs)
+    resumed = MultiTaskPPO.load_checkpoint(tmp_path / "mixed.ckpt", envs=_mixed(0).tasks.raw_envs)
     assert all(slot.last_obs is None for slot in map(resumed.task_state, range(resumed.n_tasks)))
     resumed.learn(10**9, callback=[ScriptedTaskCallback([2]), StopAfter(10)], reset_num_timesteps=False)
     assert [r["task"] for r in resumed.history][-2:] == [1, 2]  # the request saved with it, then the new script

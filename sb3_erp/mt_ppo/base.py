@@ -17,35 +17,27 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.utils import configure_logger
-from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_erp.common.multitask.buffers import FastRolloutBuffer, record_truncations
 from sb3_erp.common.multitask.callbacks import StopTrainingOnEpisodes
 from sb3_erp.common.multitask.normalization import NormalizationStatistics, TaskNormalizers
-from sb3_erp.envs import TASK_SEED_STRIDE
 from sb3_erp.mt_ppo import inference, learn_callbacks, persistence
 from sb3_erp.mt_ppo.checks import check_batch_size
 from sb3_erp.mt_ppo.fused.engine import FusedBackend
 from sb3_erp.mt_ppo.ppo_update import TaskRollout, UpdateOptions, ppo_update
 from sb3_erp.mt_ppo.record import IterationRecord, dump_logs, episode_stats, log_record, record_episodes
 from sb3_erp.mt_ppo.sb3_backend import Backend, choose_backend
-from sb3_erp.mt_ppo.task_envs import build_tasks, layout_description
+from sb3_erp.mt_ppo.task_envs import layout_description, wrap_task_env
 from sb3_erp.mt_ppo.task_policy import TaskPolicy
 from sb3_erp.mt_ppo.task_selection import TaskSelectionCallback
+from sb3_erp.mt_ppo.task_set import TaskSet
 from sb3_erp.mt_ppo.task_state import StepRecorder, TaskSlot, reset_slots, task_buffer
 
 SelfMultiTaskPPOBase = TypeVar("SelfMultiTaskPPOBase", bound="MultiTaskPPOBase")
 
-#: The algorithm ``MultiTaskPPOBase.load`` builds: of a shared network (True: MTPPO) or not (each registers itself).
-ALGORITHMS: dict[bool, type] = {}
-
 #: Attributes a save leaves out: envs, per-run state, the history (in the run state) and caches.
-# fmt: off
-_NOT_SAVED = (
-    "_task_envs", "_raw_envs", "_detached_normalization", "_slots", "_iteration_callbacks", "history",
-    "_fused_backend", "_backend",
-)
-# fmt: on
+_NOT_SAVED = ("tasks", "_iteration_callbacks", "history", "_fused_backend", "_backend")
 
 
 class MultiTaskPPOBase(PPO):
@@ -117,36 +109,20 @@ class MultiTaskPPOBase(PPO):
         self.update_options = UpdateOptions(value_clip_loss, advantage_normalization, recompute_advantages, minibatch_sampling)
         self._fused_backend = FusedBackend()
         self._backend: Backend | None = None
-        tasks = build_tasks(
-            envs, n_envs, seed, task_names, episode_info_keys, normalize, self.normalize_kwargs, gamma, self.shared
-        )
-        #: The tasks' envs as given, below the model's wrappers (raw observations and rewards).
-        self._raw_envs = tasks.raw_envs
-        #: Each task's normalisation statistics when the model has no envs (loaded for inference).
-        self._detached_normalization: list[NormalizationStatistics | None] = []
-        self.task_names = tasks.names
-        #: Every task's own observation space (what ``predict`` takes for that task).
-        self.task_observation_spaces = tasks.observation_spaces
-        #: The step-info keys recorded per episode (see ``episode_info_keys``).
-        self.episode_info_keys = tasks.info_keys
-        #: Where each task's (flattened) observation sits in the shared input, ``None`` when the
-        #: tasks already share one layout (see :mod:`sb3_erp.common.multitask.observations`).
-        self.observation_layout = tasks.layout
-        self._task_envs = tasks.envs
-        self.task_observation_space = self._task_envs[0].observation_space if self._task_envs else None
-        self.task_action_spaces = [e.action_space for e in self._task_envs]
-        for k, env in enumerate(self._task_envs):
+        self.gamma = gamma  # (SB3 sets it too; the envs' normalisation needs it first)
+        #: Everything the model knows about its tasks, in one place (see :class:`.TaskSet`).
+        self.tasks = TaskSet.build(envs, n_envs, seed, task_names, episode_info_keys, self._wrap, self.shared)
+        for k, env in enumerate(self.tasks.envs):
             check_batch_size(batch_size, n_steps, env.num_envs, k)
         self.task_rng = np.random.default_rng(seed)
         self.history: list[IterationRecord] = []
         self.iteration = 0
         self.num_episodes = 0
         self._requested_task: int | None = None
-        self._slots: list[TaskSlot] = []
         self.task_additions: list[dict[str, Any]] = []
         super().__init__(
             policy,
-            self._task_envs[0] if self._task_envs else None,  # type: ignore[arg-type]
+            self.tasks.envs[0] if self.tasks.envs else None,  # type: ignore[arg-type]
             n_steps=n_steps,
             batch_size=batch_size,
             gamma=gamma,
@@ -163,17 +139,18 @@ class MultiTaskPPOBase(PPO):
         if self.rollout_buffer_class is None and isinstance(self.observation_space, spaces.Box):
             self.rollout_buffer_class = FastRolloutBuffer
         super()._setup_model()
-        buffers = [self.rollout_buffer, *(task_buffer(self, env) for env in self._task_envs[1:])]
-        self._slots = [TaskSlot(env=env, rollout_buffer=buffer) for env, buffer in zip(self._task_envs, buffers)]
+        self.tasks.make_slots([self.rollout_buffer, *(task_buffer(self, env) for env in self.tasks.envs[1:])])
         self.policy.set_task(0)
+
+    def _wrap(self, env: VecEnv, name: str, input_size: int | None, task_id: tuple[int, int] | None = None) -> VecEnv:
+        """A task's ``env`` as this model steps it (:func:`~sb3_erp.mt_ppo.task_envs.wrap_task_env`)."""
+        return wrap_task_env(env, name, input_size, self.normalize, self.normalize_kwargs, self.gamma, task_id)
 
     def set_random_seed(self, seed: int | None = None) -> None:
         if seed is None:
             return
         super().set_random_seed(seed)
-        for k, env in enumerate(self._task_envs):
-            env.seed(seed + k * TASK_SEED_STRIDE)
-            env.action_space.seed(seed + k * TASK_SEED_STRIDE)
+        self.tasks.seed(seed)
         self.task_rng = np.random.default_rng(seed)
 
     def _excluded_save_params(self) -> list[str]:
@@ -225,7 +202,7 @@ class MultiTaskPPOBase(PPO):
         :return: ``False`` if a callback stopped the rollout.
         """
         index = self.task_index(task)
-        slot = self._slots[index]
+        slot = self.tasks.slots[index]
         steps = self.n_steps if n_rollout_steps is None else n_rollout_steps
         record = self._step_recorder(slot, [] if episodes is None else episodes, [] if successes is None else successes)
         self.policy.set_task(index)
@@ -269,20 +246,51 @@ class MultiTaskPPOBase(PPO):
     @property
     def n_tasks(self) -> int:
         """Number of tasks."""
-        return len(self.task_action_spaces)
+        return len(self.tasks)
+
+    @property
+    def task_names(self) -> list[str]:
+        """The tasks' names, in task order (what ``task=`` arguments take besides an index)."""
+        return list(self.tasks.names)
+
+    @property
+    def task_observation_spaces(self) -> list[spaces.Space]:
+        """Every task's own observation space (what ``predict`` takes for that task)."""
+        return list(self.tasks.observation_spaces)
+
+    @property
+    def task_action_spaces(self) -> list[spaces.Space]:
+        """Every task's action space."""
+        return list(self.tasks.action_spaces)
+
+    @property
+    def task_observation_space(self) -> spaces.Space | None:
+        """The shared input every task's observation is put on (the policy's observation space)."""
+        return self.tasks.input_space
+
+    @property
+    def observation_layout(self) -> dict[str, tuple[int, int]] | None:
+        """Where each task's (flattened) observation sits in the shared input, ``None`` when the
+        tasks already share one layout (see :mod:`sb3_erp.common.multitask.observations`)."""
+        return None if self.tasks.layout is None else dict(self.tasks.layout)
+
+    @property
+    def episode_info_keys(self) -> list[str]:
+        """The step-info keys recorded per episode (see ``episode_info_keys``)."""
+        return list(self.tasks.info_keys)
 
     @property
     def task_envs(self) -> list[VecEnv]:
         """The tasks' environments, as wrapped by the algorithm (normalisation included); empty
         for a model loaded without envs."""
-        return list(self._task_envs)
+        return list(self.tasks.envs)
 
     def task_index(self, task: int | str) -> int:
         """The index of ``task``, given as an index or a name from :attr:`task_names`.
 
         :param task: task index or name.
         """
-        return inference.task_index(self.task_names, task)
+        return self.tasks.index(task)
 
     def task_state(self, task: int | str) -> TaskSlot:
         """``task``'s training state: its env, the rollout buffer its last rollout filled (what its
@@ -292,7 +300,7 @@ class MultiTaskPPOBase(PPO):
 
         :param task: task index or name.
         """
-        return self._slots[self.task_index(task)]
+        return self.tasks.slots[self.task_index(task)]
 
     def task_raw_env(self, task: int | str) -> VecEnv | None:
         """The env of ``task`` as given to the model, below the model's wrappers (raw observations
@@ -300,8 +308,7 @@ class MultiTaskPPOBase(PPO):
 
         :param task: task index or name.
         """
-        index = self.task_index(task)
-        return self._raw_envs[index] if self._raw_envs else None
+        return self.tasks.raw_env(task)
 
     def task_normalization(self, task: int | str) -> VecNormalize | NormalizationStatistics | None:
         """The observation (and reward) normalisation of ``task``: its env's ``VecNormalize``, the
@@ -309,10 +316,7 @@ class MultiTaskPPOBase(PPO):
 
         :param task: task index or name.
         """
-        index = self.task_index(task)
-        if self._task_envs:
-            return unwrap_vec_normalize(self._task_envs[index])
-        return self._detached_normalization[index] if self._detached_normalization else None
+        return self.tasks.normalization(task)
 
     def _input_size(self) -> int:
         """Values of the shared observation layout (the policy's input, less the task id if any)."""
@@ -375,11 +379,15 @@ class MultiTaskPPOBase(PPO):
         :param exclude: attributes not to save.
         :param include: attributes to save that would be excluded.
         """
-        self._run_state = persistence.pickled_run_state(self)
+        # SB3's save writes the instance's __dict__: the run state and the task set's attributes
+        # (under the names files have always used) go in for the one call.
+        added = {"_run_state": persistence.pickled_run_state(self), **self.tasks.saved_attributes()}
+        self.__dict__.update(added)
         try:
             super().save(path, exclude=exclude, include=include)
         finally:
-            del self._run_state
+            for key in added:
+                del self.__dict__[key]
 
     def get_parameters(self) -> dict[str, dict]:
         """SB3's ``get_parameters`` and every task's normalisation statistics (``"task_normalization"``),
@@ -442,7 +450,7 @@ class MultiTaskPPOBase(PPO):
                 raise TypeError("give the tasks' envs once: envs=[...] (env= is SB3's name for the same argument)")
             envs = kwargs.pop("env")
         data, params, state = persistence.read_model(path, device, custom_objects, print_system_info)
-        algorithm = _loading_class(cls, data["policy_class"])
+        algorithm = persistence.saved_algorithm(data["policy_class"]) if cls is MultiTaskPPOBase else cls
         return persistence.restore(algorithm, path, data, params, state, envs, device, restore_rng, restore_envs, kwargs)
 
     @classmethod
@@ -464,9 +472,8 @@ class MultiTaskPPOBase(PPO):
         :param kwargs: attributes to change on the loaded model.
         """
         data, params, state = persistence.read_run_checkpoint(path)
-        return persistence.restore(
-            _loading_class(cls, data["policy_class"]), path, data, params, state, envs, device, True, restore_envs, kwargs
-        )
+        algorithm = persistence.saved_algorithm(data["policy_class"]) if cls is MultiTaskPPOBase else cls
+        return persistence.restore(algorithm, path, data, params, state, envs, device, True, restore_envs, kwargs)
 
     # --- learning --------------------------------------------------------------------------
 
@@ -478,7 +485,7 @@ class MultiTaskPPOBase(PPO):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
-        if not self._task_envs:
+        if not self.tasks.envs:
             raise RuntimeError(
                 f"this model was loaded without envs, for predict only; to train it, load it with one env per task "
                 f"({self.task_names}, in this order): {type(self).__name__}.load(path, envs=[...])"
@@ -494,7 +501,7 @@ class MultiTaskPPOBase(PPO):
             total_timesteps += self.num_timesteps
         self._total_timesteps = total_timesteps
         self._num_timesteps_at_start = self.num_timesteps
-        reset_slots(self._slots, reset_num_timesteps, self._stats_window_size)
+        reset_slots(self.tasks.slots, reset_num_timesteps, self._stats_window_size)
         if not self._custom_logger:
             self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
         callback = self._init_callback(callback, progress_bar)
@@ -533,7 +540,7 @@ class MultiTaskPPOBase(PPO):
         :param iteration: the iteration logged as ``time/iterations``.
         :param task: task index or name (default: the first task).
         """
-        dump_logs(self, self._slots[0 if task is None else self.task_index(task)], iteration)
+        dump_logs(self, self.tasks.slots[0 if task is None else self.task_index(task)], iteration)
 
     def _run_iteration(self, callback: BaseCallback) -> IterationRecord | None:
         """One multi-task iteration; its record, or ``None`` if a callback stopped it midway."""
@@ -586,9 +593,3 @@ class MultiTaskPPOBase(PPO):
 
     def _warn_untrained(self) -> None:
         """Warn when an episode budget ended training before some task's first iteration (nothing here)."""
-
-
-def _loading_class(cls: type, policy_class: type) -> type:
-    """The class that builds a saved model of ``policy_class`` when ``cls`` loads it: ``cls``, or
-    for the base the one that saved it (:data:`ALGORITHMS`)."""
-    return ALGORITHMS[bool(getattr(policy_class, "task_id_inputs", False))] if cls is MultiTaskPPOBase else cls

@@ -13,9 +13,10 @@ from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_erp.common.policies import BPNNPolicy, IndependentMlpPolicy
 from sb3_erp.mt_ppo import growth
-from sb3_erp.mt_ppo.base import ALGORITHMS, MultiTaskPPOBase
+from sb3_erp.mt_ppo.base import MultiTaskPPOBase
 from sb3_erp.mt_ppo.checks import check_evaluation, resolve_jumpstart
 from sb3_erp.mt_ppo.fused.support import unsupported_reason
+from sb3_erp.mt_ppo.persistence import ALGORITHMS
 from sb3_erp.mt_ppo.ppo_update import TaskRollout
 from sb3_erp.mt_ppo.record import ALONE, JUMPSTART, MAIN, IterationRecord, episode_stats, new_record
 from sb3_erp.mt_ppo.task_selection import TaskSelectionCallback, jumpstart_shortfall
@@ -253,7 +254,7 @@ class MultiTaskPPO(MultiTaskPPOBase):
         :param task: task index or name; optional for a one-task model.
         """
         index = self.task_index(task) if task is not None or self.n_tasks != 1 else 0
-        slot = self._slots[index]
+        slot = self.tasks.slots[index]
         self.policy.set_task(index)
         if self._needs_options_update():
             self._options_update([TaskRollout(index, slot.rollout_buffer, slot.last_obs, slot.last_episode_starts)])  # type: ignore[arg-type]
@@ -313,7 +314,7 @@ class MultiTaskPPO(MultiTaskPPOBase):
         """
         size = self.jumpstart_iterations
         left = [
-            (i // size, self.n_steps * self._slots[i // size].env.num_envs)
+            (i // size, self.n_steps * self.tasks.slots[i // size].env.num_envs)
             for i in range(self.iteration, size * self.initial_n_tasks)
         ]
         needed = sum(steps for _, steps in left)
@@ -386,7 +387,7 @@ class MultiTaskPPO(MultiTaskPPOBase):
     def _evaluate(self, tasks: list[int], callback: BaseCallback) -> list[dict[str, float | None]] | None:
         """Rollouts of ``tasks`` with the latest parameters and no update: side by side when
         ``batched_evaluation`` can (:meth:`_batches_evaluation`), else one task after the other."""
-        normalizers = [unwrap_vec_normalize(self._slots[task].env) for task in tasks]
+        normalizers = [unwrap_vec_normalize(self.tasks.slots[task].env) for task in tasks]
         training = [n.training if n is not None else False for n in normalizers]
         for normalizer in normalizers:
             if normalizer is not None and not self.eval_updates_normalization:
@@ -408,7 +409,7 @@ class MultiTaskPPO(MultiTaskPPOBase):
 
     def _evaluate_side_by_side(self, tasks: list[int], callback: BaseCallback) -> list[dict[str, float | None]] | None:
         """:meth:`_evaluate` by :meth:`FusedRollout.collect_lockstep`, each task's state from and back to its slot."""
-        slots = [self._slots[task] for task in tasks]
+        slots = [self.tasks.slots[task] for task in tasks]
         results: list[tuple[list[dict[str, Any]], list[float]]] = [([], []) for _ in tasks]
         records = [self._step_recorder(slot, *result) for slot, result in zip(slots, results)]
         finished = self._fused_backend.collect_lockstep(

@@ -17,8 +17,9 @@ from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_erp.common.policies.shared_policy import SharedMlpPolicy
-from sb3_erp.mt_ppo.base import ALGORITHMS, MultiTaskPPOBase
+from sb3_erp.mt_ppo.base import MultiTaskPPOBase
 from sb3_erp.mt_ppo.fused import shared_update as fused_shared
+from sb3_erp.mt_ppo.persistence import ALGORITHMS
 from sb3_erp.mt_ppo.ppo_update import TaskRollout
 from sb3_erp.mt_ppo.record import MAIN, IterationRecord, new_record
 
@@ -168,10 +169,10 @@ class MTPPO(MultiTaskPPOBase):
         """
         if self._needs_options_update():
             self._options_update(
-                [TaskRollout(k, s.rollout_buffer, s.last_obs, s.last_episode_starts) for k, s in enumerate(self._slots)]  # type: ignore[arg-type]
+                [TaskRollout(k, s.rollout_buffer, s.last_obs, s.last_episode_starts) for k, s in enumerate(self.tasks.slots)]  # type: ignore[arg-type]
             )
             return
-        buffers = [slot.rollout_buffer for slot in self._slots]
+        buffers = [slot.rollout_buffer for slot in self.tasks.slots]
         width = max(get_action_dim(space) for space in self.task_action_spaces)
         rows = sum(b.buffer_size * b.n_envs for b in buffers)
         padded = spaces.Box(-np.inf, np.inf, (width,), dtype=np.float32)

@@ -28,9 +28,22 @@ from sb3_erp.common.checkpoint import (
 from sb3_erp.common.multitask.normalization import SETTINGS, NormalizationStatistics
 from sb3_erp.common.multitask.record import IterationRecord
 from sb3_erp.common.multitask.vec_env import VecEpisodeReturn, fast_statistics, get_env_state, set_env_state
+from sb3_erp.mt_ppo.task_set import SAVED_KEYS, TaskSet
+
+#: The algorithm that saved a model, by whether its policy takes a task id (True: MTPPO); each
+#: algorithm registers itself, and ``MultiTaskPPOBase.load`` builds the one a file names.
+ALGORITHMS: dict[bool, type] = {}
+
+#: Saved attributes a model loaded onto envs takes from the envs (after checking them).
+_FROM_ENVS = (*SAVED_KEYS, "observation_space", "action_space", "n_envs")
 
 #: The key of every task's normalisation statistics in ``get_parameters``.
 NORMALIZATION_PARAMETERS = "task_normalization"
+
+
+def saved_algorithm(policy_class: type) -> type:
+    """The algorithm that saved a model of ``policy_class`` (:data:`ALGORITHMS`)."""
+    return ALGORITHMS[bool(getattr(policy_class, "task_id_inputs", False))]
 
 
 def without_normalization(params: dict[str, Any]) -> dict[str, Any]:
@@ -108,13 +121,14 @@ def run_state(model: Any) -> dict[str, Any]:
         task_normalization.append(state)
     global_rng_state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": th.get_rng_state()}
     envs_state = None
-    if model._task_envs:  # loaded without envs: nothing stands anywhere
+    tasks = model.tasks
+    if tasks.envs:  # loaded without envs: nothing stands anywhere
         # Where every task's envs stand, so that a checkpoint continues exactly (see ``load``).
         envs_state = {
-            "last_obs": [slot.last_obs for slot in model._slots],
-            "last_episode_starts": [slot.last_episode_starts for slot in model._slots],
-            "episode_sums": [env._sums.copy() if isinstance(env, VecEpisodeReturn) else None for env in model._task_envs],
-            "envs": [get_env_state(env) for env in model._task_envs],
+            "last_obs": [slot.last_obs for slot in tasks.slots],
+            "last_episode_starts": [slot.last_episode_starts for slot in tasks.slots],
+            "episode_sums": [env._sums.copy() if isinstance(env, VecEpisodeReturn) else None for env in tasks.envs],
+            "envs": [get_env_state(env) for env in tasks.envs],
         }
     return {
         "history": model.history,
@@ -134,7 +148,10 @@ def save_checkpoint(model: Any, path: str | pathlib.Path) -> None:
     write_checkpoint(
         path,
         {
-            "data": {key: value for key, value in model.__dict__.items() if key not in excluded},
+            "data": {
+                **{key: value for key, value in model.__dict__.items() if key not in excluded},
+                **model.tasks.saved_attributes(),
+            },
             "params": to_arrays(model.get_parameters()),
             "run_state": run_state(model),
         },
@@ -213,7 +230,7 @@ def restore(
     )
     if model.n_tasks != len(saved_spaces):
         raise ValueError(f"{path} was saved with {len(saved_spaces)} tasks, got {model.n_tasks} envs")
-    for k, (saved, env) in enumerate(zip(saved_spaces, model._task_envs)):
+    for k, (saved, env) in enumerate(zip(saved_spaces, model.task_envs)):
         if saved != env.action_space:
             raise ValueError(f"task {k}: saved action space {saved}, env has {env.action_space}")
     if data["task_observation_space"].shape != model.task_observation_space.shape:
@@ -226,10 +243,11 @@ def restore(
     for k, (saved, space) in enumerate(zip(data.get("task_observation_spaces", []), model.task_observation_spaces)):
         if saved != space:
             raise ValueError(f"task {k} ({model.task_names[k]}): saved observation space {saved}, env has {space}")
-    data = dict(data)
-    for key in ("task_names", "observation_space", "action_space", "n_envs", "task_observation_spaces", "observation_layout"):
-        data.pop(key, None)
-    model.__dict__.update(data)
+    if "episode_info_keys" in data:
+        model.tasks.info_keys = list(data["episode_info_keys"])
+    # The task set is the envs' (checked against the saved one above); SB3's spaces are task 0's.
+    kept = {key: value for key, value in data.items() if key not in _FROM_ENVS}
+    model.__dict__.update(kept)
     model.history = [IterationRecord.from_mapping(r) for r in state["history"]]
     model.__dict__.update(kwargs)
     task_rng = model.task_rng  # _setup_model reseeds everything from the seed: keep the saved state
@@ -251,20 +269,11 @@ def _restore_without_envs(
 ) -> Any:
     """A model for inference from saved attributes: no envs, every task's statistics detached."""
     model = cls(policy=data["policy_class"], envs=None, device=device, _init_setup_model=False)
-    model.__dict__.update(data)
-    # Files from before per-task observation spaces: every task observed the shared space.
-    model.task_observation_spaces = data.get("task_observation_spaces", [model.task_observation_space] * model.n_tasks)
-    layout = data.get("observation_layout")  # SB3's JSON made its pairs lists
-    model.observation_layout = None if layout is None else {name: tuple(span) for name, span in layout.items()}
+    model.__dict__.update({key: value for key, value in data.items() if key not in SAVED_KEYS})
     model.history = [IterationRecord.from_mapping(r) for r in state["history"]]
     model.__dict__.update(kwargs)
-    # No training loop to continue: the policy is built on task 0 (predict names its task).
-    model.action_space = model.task_action_spaces[0]
-    model._setup_model()
-    # The normalisation comes from the run state (with its settings), below.
-    model.set_parameters(without_normalization(params), exact_match=True, device=device)
     defaults = {"gamma": model.gamma, **model.normalize_kwargs}
-    model._detached_normalization = [
+    detached = [
         None
         if stats is None
         else NormalizationStatistics(
@@ -275,12 +284,18 @@ def _restore_without_envs(
         )
         for stats in state["task_normalization"]
     ]
+    model.tasks = TaskSet.detached(data, detached)
+    # No training loop to continue: the policy is built on task 0 (predict names its task).
+    model.action_space = model.task_action_spaces[0]
+    model._setup_model()
+    # The normalisation is the detached statistics above.
+    model.set_parameters(without_normalization(params), exact_match=True, device=device)
     return model
 
 
 def _restore_task_state(model: Any, task_normalization: list[Any], envs_state: dict[str, Any] | None) -> None:
     """Per-task normalisation statistics and, given ``envs_state``, where the envs stood."""
-    for env, stats in zip(model._task_envs, task_normalization):
+    for env, stats in zip(model.tasks.envs, task_normalization):
         normalizer = unwrap_vec_normalize(env)
         if (normalizer is None) != (stats is None):
             raise ValueError("normalisation of the envs does not match the saved model's")
@@ -289,11 +304,11 @@ def _restore_task_state(model: Any, task_normalization: list[Any], envs_state: d
             fast_statistics(normalizer)
             if envs_state is not None:
                 normalizer.returns = stats["returns"].copy()
-    for slot in model._slots:
+    for slot in model.tasks.slots:
         slot.last_obs = None
     if envs_state is None:
         return
-    for k, (env, slot) in enumerate(zip(model._task_envs, model._slots)):
+    for k, (env, slot) in enumerate(zip(model.tasks.envs, model.tasks.slots)):
         if envs_state["envs"][k] is None:
             # An env that cannot save its state (any but a BatchedVecEnv) starts its episodes
             # afresh: reset when training starts, so the run continues, though not bit for bit.

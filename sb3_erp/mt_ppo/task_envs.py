@@ -1,10 +1,11 @@
-"""A multi-task model's envs: each task's env as given, wrapped the way the algorithm needs it
-(padding onto one input, finite checks, normalisation, task id, episode sums), and named."""
+"""A task's env as a multi-task model steps it: made from an env id, wrapped the way the algorithm
+needs it (padding onto one input, finite checks, normalisation, task id, episode sums), named,
+its spaces checked (:class:`~sb3_erp.mt_ppo.task_set.TaskSet` holds them)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, NamedTuple
+from typing import Any
 
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_normalize
 
@@ -13,77 +14,11 @@ from sb3_erp.common.multitask.observations import (
     VecPadObservation,
     VecTaskId,
     check_observation_space,
-    input_layout,
     needs_flattening,
 )
-from sb3_erp.common.multitask.vec_env import (
-    FastVecNormalize,
-    VecCheckFinite,
-    VecEpisodeReturn,
-    declared_info_keys,
-    fast_statistics,
-)
+from sb3_erp.common.multitask.vec_env import FastVecNormalize, VecCheckFinite, VecEpisodeReturn, fast_statistics
 from sb3_erp.common.policies.bpnn_policy import check_action_space
-from sb3_erp.envs import TASK_SEED_STRIDE, make_task_vec_env
-
-
-class Tasks(NamedTuple):
-    """A model's tasks as :func:`build_tasks` makes them."""
-
-    #: Each task's env as given (env ids made into copies), below the model's wrappers.
-    raw_envs: list[VecEnv]
-    names: list[str]
-    #: Each task's own observation space.
-    observation_spaces: list[Any]
-    #: The step-info keys recorded per episode.
-    info_keys: list[str]
-    #: Where each task's flattened observation sits in the shared input (``None``: one layout already).
-    layout: dict[str, tuple[int, int]] | None
-    #: Each task's env as the model steps it (:func:`wrap_task_env`).
-    envs: list[VecEnv]
-
-
-def build_tasks(
-    envs: Sequence[VecEnv | str],
-    n_envs: int,
-    seed: int | None,
-    names: Sequence[str] | None,
-    info_keys: Sequence[str] | None,
-    normalize: bool,
-    normalize_kwargs: dict[str, Any],
-    gamma: float,
-    task_ids: bool,
-) -> Tasks:
-    """A model's tasks from the envs it is given: env ids made into ``n_envs`` copies (env ``j``
-    of task ``k`` seeded ``seed + k * TASK_SEED_STRIDE + j``), names checked (default: the env
-    ids), spaces checked, the shared input's layout, every env wrapped for the model.
-
-    :param envs: one env (or env id) per task.
-    :param n_envs: copies of an env id.
-    :param seed: the model's seed.
-    :param names: the tasks' names, or ``None`` for the env ids.
-    :param info_keys: step-info keys recorded per episode, or ``None`` for those the envs declare.
-    :param normalize: a ``VecNormalize`` per task.
-    :param normalize_kwargs: its keyword arguments.
-    :param gamma: its default discount.
-    :param task_ids: a one-hot task id appended to every observation (MTPPO's network).
-    """
-    user_envs = [as_vec_env(env, n_envs, None if seed is None else seed + k * TASK_SEED_STRIDE) for k, env in enumerate(envs)]
-    raw_envs = [below_model_wrappers(env) for env in user_envs]
-    names = list(names) if names is not None else [task_name(e, k) for k, e in enumerate(user_envs)]
-    if len(names) != len(user_envs) or len(set(names)) != len(names):
-        raise ValueError(f"task_names must be {len(user_envs)} distinct names, got {names}")
-    observation_spaces = [e.observation_space for e in user_envs]
-    check_task_spaces(user_envs, names)
-    keys = list(info_keys) if info_keys is not None else declared_info_keys(raw_envs)
-    layout = input_layout(names, observation_spaces)
-    size = None if layout is None else max(stop for _, stop in layout.values())
-    n = len(user_envs)
-    wrapped = [
-        wrap_task_env(env, names[k], size, normalize, normalize_kwargs, gamma, (k, n) if task_ids else None)
-        for k, env in enumerate(user_envs)
-    ]
-    return Tasks(raw_envs, names, observation_spaces, keys, layout, wrapped)
+from sb3_erp.envs import make_task_vec_env
 
 
 def below_model_wrappers(env: VecEnv) -> VecEnv:

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -16,11 +17,16 @@ from stable_baselines3.common.vec_env import VecEnv
 StepRecorder = Callable[[list[dict[str, Any]], np.ndarray], None]
 
 
-def task_buffer(model: Any, env: VecEnv) -> RolloutBuffer:
-    """A rollout buffer for one task's ``env`` on ``model``'s input, of the model's buffer class."""
+def task_buffer(model: Any, env: VecEnv, input_space: spaces.Space | None = None) -> RolloutBuffer:
+    """A rollout buffer for one task's ``env``, of ``model``'s buffer class.
+
+    :param model: the model (buffer class, ``n_steps``, device, discount).
+    :param env: the task's env as the model steps it.
+    :param input_space: the observations' space (default: the model's).
+    """
     return model.rollout_buffer_class(
         model.n_steps,
-        model.observation_space,
+        model.observation_space if input_space is None else input_space,
         env.action_space,
         device=model.device,
         gamma=model.gamma,
