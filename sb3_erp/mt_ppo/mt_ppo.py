@@ -315,7 +315,7 @@ class MultiTaskPPO(MultiTaskPPOBase):
         size = self.jumpstart_iterations
         left = [
             (i // size, self.n_steps * self.tasks.slots[i // size].env.num_envs)
-            for i in range(self.iteration, size * self.initial_n_tasks)
+            for i in range(self.iteration, self._jumpstart_end(initial=True))
         ]
         needed = sum(steps for _, steps in left)
         reached, steps, started = set(), 0, 0
@@ -350,9 +350,10 @@ class MultiTaskPPO(MultiTaskPPOBase):
             if shortfall is not None:
                 warnings.warn(shortfall + ".", stacklevel=6)
 
-    def _jumpstart_end(self) -> int:
-        """The iteration at which the last jumpstart (the model's or an added task's) ends."""
-        if self.task_additions:
+    def _jumpstart_end(self, initial: bool = False) -> int:
+        """The iteration at which the last jumpstart (the model's or an added task's) ends, or
+        with ``initial`` the model's own (each of its first tasks in turn), the one place either is computed."""
+        if self.task_additions and not initial:
             last = self.task_additions[-1]
             return int(last["start"] + last["jumpstart"])
         return self.jumpstart_iterations * self.initial_n_tasks
@@ -365,7 +366,7 @@ class MultiTaskPPO(MultiTaskPPOBase):
 
     def _phase_and_task(self) -> tuple[str, int]:
         """Phase and task of the iteration about to run (Algorithm 1, and the tasks added since)."""
-        if self.iteration < self.jumpstart_iterations * self.initial_n_tasks:
+        if self.iteration < self._jumpstart_end(initial=True):
             return JUMPSTART, self.iteration // self.jumpstart_iterations
         for addition in reversed(self.task_additions):  # the latest addition that has started
             start, length = addition["start"], addition["jumpstart"]
