@@ -6,9 +6,10 @@
 #   bash docs/results/sweep.sh LIST RUNS_DIR [CODE_DIR]
 # LIST: lines "CONFIG METHOD SEED RECORD_DIR [metaworld-eval] [pilot=PILOT]" (RECORD_DIR relative
 # to the repository root, e.g. docs/results/runs; metaworld-eval: Meta-World's 50-episode evaluation
-# of the final model goes into the record too, as metaworld_eval.json; pilot=PILOT: the entry
-# PILOT, the same training at a smaller budget, gets its record from this run's state at that
-# budget, by docs/results/pilot_from_standard.py beside the run, committed when it is done);
+# of the final model goes into the record too, as metaworld_eval.json; pilot=PILOT[@PILOT_DIR]: the
+# entry PILOT, the same training at a smaller budget, gets its record (in PILOT_DIR, default
+# RECORD_DIR) from this run's state at that budget, by docs/results/pilot_from_standard.py beside
+# the run, committed when it is done);
 # CODE_DIR: a checkout to
 # import sb3_erp from (a frozen copy, so that editing this one does not change a run under way;
 # default: this checkout).
@@ -68,14 +69,16 @@ while read -r config method seed record extra; do
   fi
   pilot=""
   for word in ${extra:-}; do case "$word" in pilot=*) pilot=${word#pilot=} ;; esac; done
+  pilot_record=$record
+  if [[ "$pilot" == *@* ]]; then pilot_record=${pilot#*@}; pilot=${pilot%%@*}; fi
   pilot_pid=""
-  if [ -n "$pilot" ] && [ "$(cat "$here/$record/$pilot/seed$seed/STATUS" 2>/dev/null)" != "finished" ]; then
+  if [ -n "$pilot" ] && [ "$(cat "$here/$pilot_record/$pilot/seed$seed/STATUS" 2>/dev/null)" != "finished" ]; then
     echo "$(date -u '+%F %T') $pilot seed $seed: from $method seed $seed's state at its budget"
     (
       cd "$code" && PYTHONPATH="$code" python "$here/docs/results/pilot_from_standard.py" "$out" "$pilot" "$seed" \
-        "$runs/$pilot-from-standard/seed$seed" "$here/$record" --config "$config" &&
-        commit "Pilot record: $pilot seed $seed ($record), $method seed $seed's state at the pilot's budget" \
-          "$here/$record/$pilot/seed$seed"
+        "$runs/$pilot-from-standard/seed$seed" "$here/$pilot_record" --config "$config" &&
+        commit "Pilot record: $pilot seed $seed ($pilot_record), $method seed $seed's state at the pilot's budget" \
+          "$here/$pilot_record/$pilot/seed$seed"
     ) &
     pilot_pid=$!
   fi
