@@ -160,17 +160,24 @@ def test_a_lock_left_by_a_dead_process_is_taken_over(tmp_path):
 
     gone = subprocess.Popen([sys.executable, "-c", "pass"])
     gone.wait()
+    assert not RunLock(tmp_path).in_use()  # no lock
     (tmp_path / LOCK).write_text(json.dumps({"pid": gone.pid, "host": socket.gethostname(), "since": time.time()}))
+    assert not RunLock(tmp_path).in_use()  # a stale one: a sweep may take the run
     with RunLock(tmp_path) as lock:
         assert json.loads((tmp_path / LOCK).read_text())["pid"] == os.getpid() and lock.held
+        assert not RunLock(tmp_path).in_use()  # this process's own
     assert not (tmp_path / LOCK).exists()
     # A live holder, or one on another host, keeps it.
     (tmp_path / LOCK).write_text(json.dumps({"pid": os.getppid(), "host": socket.gethostname(), "since": 0}))
+    assert RunLock(tmp_path).in_use()
     with pytest.raises(RunFolderError, match=f"in use by process {os.getppid()}"):
         RunLock(tmp_path).acquire()
     (tmp_path / LOCK).write_text(json.dumps({"pid": 1, "host": "elsewhere", "since": 0}))
+    assert RunLock(tmp_path).in_use()
     with pytest.raises(RunFolderError, match=r"on host elsewhere.*if that process is gone, delete"):
         RunLock(tmp_path).acquire()
+    (tmp_path / LOCK).write_text("{not json")
+    assert RunLock(tmp_path).in_use()  # unreadable: not taken over
 
 
 def test_reproduce_follows_the_run_folder_rules(finished, tmp_path):

@@ -88,3 +88,28 @@ def test_a_run_continues_on_another_machine_from_its_committed_snapshot(tmp_path
         # The same metrics as one uninterrupted run.
         recorded = gzip.decompress((target / "records/erp-bpnn/seed0/metrics.csv.gz").read_bytes())
         assert recorded == (reference / "metrics.csv").read_bytes()
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
+def test_a_second_sweep_of_the_list_skips_the_run_another_process_trains(tmp_path):
+    import json
+    import socket
+
+    config = tiny_config(tmp_path)
+    repo = make_repo(tmp_path / "repo", config)
+    (repo / "list.txt").write_text(f"{config} erp-bpnn 0 records\n{config} erp-bpnn 1 records\n")
+    runs = tmp_path / "runs"
+    # Seed 0's folder is held by a live process on this host (this test's), as a first sweep's run is.
+    (runs / "erp-bpnn" / "seed0").mkdir(parents=True)
+    lock = runs / "erp-bpnn" / "seed0" / ".lock"
+    lock.write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since": time.time()}))
+    printed = sweep(repo, str(repo / "list.txt"), str(runs), str(ROOT)).stdout
+    assert "erp-bpnn seed 0: being trained by another process" in printed
+    assert not (repo / "records/erp-bpnn/seed0").exists() and lock.exists()
+    assert (repo / "records/erp-bpnn/seed1/STATUS").read_text().strip() == "finished"
+    # Once its holder is gone, the run is anyone's: the lock is stale, and the next sweep trains it.
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    lock.write_text(json.dumps({"pid": gone.pid, "host": socket.gethostname(), "since": time.time()}))
+    printed = sweep(repo, str(repo / "list.txt"), str(runs), str(ROOT)).stdout
+    assert "skipped" not in printed and (repo / "records/erp-bpnn/seed0/STATUS").read_text().strip() == "finished"

@@ -14,6 +14,9 @@
 # import sb3_erp from (a frozen copy, so that editing this one does not change a run under way;
 # default: this checkout).
 #
+# Two sweeps of one list (one a core) share it: a run another live process is training (its
+# folder's .lock) is skipped, and each sweep goes on to the next run nobody has.
+#
 # A run longer than a machine's life continues from a committed snapshot of its checkpoint:
 #   bash docs/results/sweep.sh --snapshot LIST RUNS_DIR
 # commits, for every unfinished run of LIST with a checkpoint in RUNS_DIR, the files a resume
@@ -34,6 +37,11 @@ if $snapshot && [ "${1:-}" = "--no-best" ]; then best=false; shift; fi
 list=$1
 runs=$(mkdir -p "$2" && cd "$2" && pwd)
 code=${3:-$here}
+in_use() {  # another live process trains this run (RunLock's .lock): a second sweep of the list skips it
+  [ -f "$1/.lock" ] || return 1
+  PYTHONPATH="$here${PYTHONPATH:+:$PYTHONPATH}" python -c \
+    'import sys; from sb3_erp.experiments.run_folder import RunLock; sys.exit(0 if RunLock(sys.argv[1]).in_use() else 1)' "$1"
+}
 commit() {  # message, paths: retried, as two sweeps may commit at once
   local message=$1; shift
   for _ in 1 2 3 4 5 6 7 8 9 10; do
@@ -58,6 +66,7 @@ while read -r config method seed record extra; do
     echo "$method seed $seed: snapshot committed"
     continue
   fi
+  if in_use "$out"; then echo "$method seed $seed: being trained by another process ($out/.lock), skipped"; continue; fi
   if [ ! -e "$out" ] && [ -f "$partial" ]; then
     mkdir -p "$out" && tar -xzf "$partial" -C "$out"
     echo "$method seed $seed: resumed from the committed snapshot"
@@ -83,7 +92,13 @@ while read -r config method seed record extra; do
     pilot_pid=$!
   fi
   echo "$(date -u '+%F %T') $method seed $seed: ${args[*]}"
-  (cd "$code" && PYTHONPATH="$code" python -m sb3_erp.experiments.cli train "${args[@]}" --no-progress)
+  if ! (cd "$code" && PYTHONPATH="$code" python -m sb3_erp.experiments.cli train "${args[@]}" --no-progress); then
+    if in_use "$out"; then  # another sweep took the run between the check and the start
+      [ -z "$pilot_pid" ] || { pkill -P "$pilot_pid" 2>/dev/null; kill "$pilot_pid" 2>/dev/null; } || true
+      echo "$method seed $seed: taken by another process, skipped"; continue
+    fi
+    echo "$method seed $seed failed"; exit 1
+  fi
   if [ -n "$pilot_pid" ]; then wait "$pilot_pid" || echo "$pilot seed $seed: no record from $method seed $seed"; fi
   [ -f "$out/final_model.zip" ] || { echo "$method seed $seed did not finish"; exit 1; }
   mkdir -p "$dest"

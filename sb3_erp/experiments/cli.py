@@ -301,6 +301,7 @@ def _metaworld(args: argparse.Namespace) -> int:
             episodes=args.episodes,
             bootstrap_reps=args.bootstrap_reps,
             pairs=None if args.pair is None else [tuple(p) for p in args.pair],
+            published=args.published,
         ),
         end="",
     )
@@ -504,6 +505,14 @@ def _add_metaworld(commands: Any) -> None:
         metavar=("ROW", "COLUMN"),
         help="two methods to compare, paired by seed (repeat for more: one family of planned comparisons, Holm's "
         "correction over it); default: the 4-task study's questions",
+    )
+    mw.add_argument(
+        "--published",
+        default=None,
+        metavar="FILE",
+        help="a YAML of published figures (mean, std, seeds; the protocol's differences) to set beside each "
+        "method's mean: 95%% intervals, Welch's test, inside the published spread or not "
+        "(docs/results/metaworld_mt10/published.yml)",
     )
     _add_bootstrap_reps(mw)
     mw.set_defaults(func=_metaworld)

@@ -8,7 +8,7 @@ class MissingExtraError(ImportError):
 #: The import names of the harness's dependencies (pyproject.toml's ``harness`` extra).
 HARNESS_MODULES = frozenset(
     {"requests", "matplotlib", "tqdm", "rich", "tensorboard", "threadpoolctl", "optuna", "moviepy", "imageio"}
-    | {"rliable", "pandas", "statsmodels", "arch", "seaborn"}
+    | {"rliable", "pandas", "statsmodels", "scipy", "arch", "seaborn"}
 )
 
 

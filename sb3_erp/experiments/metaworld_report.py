@@ -25,6 +25,7 @@ import numpy as np
 from sb3_erp.experiments.figures import pyplot as _pyplot
 from sb3_erp.experiments.figures import save_figure as _save
 from sb3_erp.experiments.metrics import read_metrics
+from sb3_erp.experiments.published import Published, load_published, published_table
 from sb3_erp.experiments.report import ReportError, find_runs, metrics_file
 from sb3_erp.experiments.stats import (
     BOOTSTRAP_REPS,
@@ -375,6 +376,7 @@ def write_metaworld_report(
     episodes: int = 50,
     bootstrap_reps: int = BOOTSTRAP_REPS,
     pairs: Sequence[tuple[str, str]] | None = None,
+    published: str | Path | Published | None = None,
 ) -> str:
     """Evaluate the finished runs under ``root`` (unless done) and write ``metaworld.md`` and
     ``fig_metaworld_success.png`` into ``out``; return the Markdown.
@@ -387,8 +389,13 @@ def write_metaworld_report(
     :param pairs: ``(row, column)`` methods that make the family of planned comparisons (each the
         row against the column, on the seeds both ran: mean success, task by task, steps to 50%
         and 80%); default :data:`STUDY_QUESTIONS`, the 4-task study's.
+    :param published: published figures to set beside the methods' means (a file for
+        :func:`~sb3_erp.experiments.published.load_published`, or its result), with the
+        protocol's differences; read before any evaluation, so a bad file fails first.
     """
     check_episodes(episodes)
+    if published is not None and not isinstance(published, Published):
+        published = load_published(published)
     questions = STUDY_QUESTIONS if pairs is None else tuple((f"{r} against {c}", r, c) for r, c in pairs)
     root = Path(root)
     out = Path(out) if out is not None else root
@@ -427,6 +434,9 @@ def write_metaworld_report(
         lines.append(
             f"| {method} | {len(by_seed)} | " + " | ".join(per_task) + f" | {mean_cell} | {iqm_cell} | {wall} | {share} |"
         )
+    if published is not None:
+        means = {m: [100 * r["mean_success"] for _, r in sorted(by_seed.items())] for m, by_seed in results.items()}
+        lines += ["", *published_table(means, published)]
     if len(results) > 1:
         lines += ["", *comparisons(results, names, bootstrap_reps)]
         planned = planned_comparisons(results, questions)

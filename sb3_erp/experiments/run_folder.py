@@ -177,6 +177,18 @@ class RunLock:
             return
         raise RunFolderError(self._locked_message(self._holder() or {}))
 
+    def in_use(self) -> bool:
+        """Whether another process holds the lock: a live holder on this host, any holder on another
+        (whose liveness cannot be checked here), or an unreadable lock file; a stale lock is free."""
+        holder = self._holder()
+        if holder is None:
+            return False
+        if not holder:
+            return True
+        if holder.get("host") == socket.gethostname() and holder.get("pid") == os.getpid():
+            return False  # this process's own
+        return not self._is_stale(holder)
+
     def _locked_message(self, holder: dict[str, Any]) -> str:
         folder = self.path.parent
         if not holder:

@@ -1,0 +1,44 @@
+# The field's multi-task PPO on MT10 at 2e7 steps, set beside this folder's records by
+#   sb3-erp metaworld docs/results/metaworld_mt10/runs --no-evaluate --out docs/results/metaworld_mt10 \
+#     --published docs/results/metaworld_mt10/published.yml
+# (format: sb3_erp/experiments/published.py).
+source: >-
+  NAIVlab/TOPPO (Li, Lin, Qu and Miao, NeurIPS 2026), README.md's table "Meta-World V2, final checkpoint,
+  10 seeds (% success, mean ± std)", MT10 column; protocol in experiments/sac_baselines_ars/EVALUATION_PROTOCOL.md,
+  vanilla settings in experiments/metaworld_ppo/configs/ppo_mt10_vanilla_rfv2.yaml.
+figures:
+  - name: vanilla MT-PPO
+    mean: 85.2
+    std: 6.5
+    seeds: 10
+    methods: [mtppo, mtppo-vanilla, mtppo-vanilla-lnc-popart, random-mlp]
+  - name: TOPPO
+    mean: 97.2
+    std: 3.1
+    seeds: 10
+    methods: [mtppo, mtppo-vanilla, mtppo-vanilla-lnc-popart, random-mlp]
+differences:
+  - >-
+    Simulator: Meta-World 3.0.0 there, metaworld 3.1 here (3.1.1 for the mtppo and random-mlp records, 3.1.2
+    for the later ones); the same v3 tasks, the v2 reward, 500-step episodes with bootstrapping at truncation,
+    a one-hot task id in a shared network's input.
+  - >-
+    Evaluation: there one deterministic episode for each of a task's 50 goals; here Meta-World's protocol, 50
+    mean-action episodes a task, each reset drawing one of its 50 goals. Both count a task's episode a success once it succeeds at
+    any step.
+  - >-
+    Actor: Tianshou's squashes its mean with tanh and clamps a per-task log-std to [-20, 2]; SB3's mean is
+    unsquashed, actions are clipped to the box, and each task's head has one free log-std an action.
+  - >-
+    Initialisation: SB3's orthogonal initialisation here, torch's default in Tianshou's MLP.
+  - >-
+    Hardware: GPU float32 there, CPU float32 here (one or two threads).
+  - >-
+    mtppo-vanilla sets TOPPO's vanilla values one by one (hyperparams/metaworld_mt10.yml's header names
+    each value's source); mtppo-vanilla-lnc-popart adds TOPPO's LayerNorm critic and per-task PopArt
+    but not its FairGrad critic or PCGrad actor, so it is not TOPPO. mtppo (Meta-World+'s settings with
+    SB3's update, 64 x 64 tanh) and random-mlp (ten independent 64 x 64 PPO learners, a random task an
+    iteration, 9.2 times MTPPO's optimiser steps) are not the published methods; their rows give scale only.
+  - >-
+    The published std's ddof is not stated; the test reads it as a sample std (were it ddof 0, the sample
+    std would be 6.9 and 3.3, and the intervals slightly wider).
