@@ -93,11 +93,16 @@ erp-bpnn:
 #   reward_normalization_method null, use_popart false, ln_critic false -> normalize: false, no PopArt/LN;
 #   env: use_one_hot, max_episode_steps 500, terminate_on_success false, v2 reward -> our MT10 envs' settings;
 #   training.epoch 100 x step_per_epoch 200,000 = 2e7     -> n_timesteps 2e7.
-# What remains different: Tianshou's actor squashes its mean with tanh and clamps the per-task log-std to
-# [-20, 2] (SB3: an unsquashed mean, actions clipped to the box, one free log-std per action of the task's
-# head); SB3's orthogonal initialisation (Tianshou's MLP keeps torch's default); Meta-World 3.0.0 there,
-# metaworld 3.1 here (same v3 tasks and v2 reward); TOPPO evaluates one episode per each of the 50 goals,
-# Meta-World's evaluation here draws 50 episodes per task; GPU float32 there, CPU here.
+# What remains different: TOPPO's actor (train.py: MultiTaskActor with unbounded=True, actor_head [])
+# has one output layer for every task, as here (MT10's tasks share one action space, so one head), an
+# unsquashed mean and actions clipped to the box, as here, but one log-std per task (sigma_param, clamped
+# to [-20, 2]) where SharedMlpPolicy keeps one per head, so here the ten tasks share one
+# (policy_kwargs log_std_per_task=True gives TOPPO's; pilot-vanilla-task-std); torch's default
+# initialisation there (no orthogonal init in train.py or networks.py), SB3's orthogonal one here
+# (ortho_init=False gives torch's; pilot-vanilla-torch-init); Meta-World 3.0.0 with MuJoCo 3.4-3.8
+# there, metaworld 3.1 with its pinned MuJoCo 3.3.0 here (the same v3 task code: metaworld's diff
+# 3.0.0..3.1.1 adds only render sizes and a camera); TOPPO evaluates one episode per each of the 50
+# goals, Meta-World's evaluation here draws 50 episodes per task; GPU float32 there, CPU here.
 mtppo-vanilla: &vanilla
   <<: *base
   policy_kwargs: "dict(net_arch=[400, 400, 400], activation_fn=nn.ReLU)"
@@ -120,6 +125,15 @@ pilot-vanilla:
   n_timesteps: 5000000
 pilot-lnc-popart:
   <<: *lnc_popart
+  n_timesteps: 5000000
+# TOPPO's actor and initialisation, one at a time (the differences the header lists):
+pilot-vanilla-task-std:      # one log-std per task, as TOPPO's sigma_param (here: one for all ten)
+  <<: *vanilla
+  policy_kwargs: "dict(net_arch=[400, 400, 400], activation_fn=nn.ReLU, log_std_per_task=True)"
+  n_timesteps: 5000000
+pilot-vanilla-torch-init:    # torch's default initialisation, as TOPPO's (here: SB3's orthogonal one)
+  <<: *vanilla
+  policy_kwargs: "dict(net_arch=[400, 400, 400], activation_fn=nn.ReLU, ortho_init=False)"
   n_timesteps: 5000000
 pilot-weights:               # the network and the loss weights only: SB3's update otherwise
   <<: *base

@@ -195,6 +195,28 @@ def test_equal_to_metaworld(name):
         assert successes > 0  # the comparison covered successful episodes too
 
 
+@needs_metaworld
+@pytest.mark.parametrize("name", MT10)
+def test_the_scripted_policy_solves_every_mt10_task_on_both_envs(name):
+    """Metaworld's scripted policy, unnoised: one episode in each of 5 copies succeeds, with the
+    same returns on either env. A task no learner here solves (drawer-open, peg-insert-side) is
+    then the learners', not the env's."""
+    from metaworld.policies import ENV_POLICY_MAP
+
+    expert = ENV_POLICY_MAP[name]()
+    outcomes = []
+    for fast in (False, True):
+        venv = mw.make_metaworld_tasks([name], n_envs=5, seed=3, fast=fast)[0]
+        obs, done = venv.reset(), np.zeros(5, dtype=bool)
+        while not done.all():
+            obs, _, dones, infos = venv.step(np.stack([expert.get_action(o) for o in obs]).astype(np.float32))
+            done |= dones
+        outcomes.append([(info["is_success"], info["episode"]["r"]) for info in infos])
+        venv.close()
+    assert outcomes[0] == outcomes[1]
+    assert all(success for success, _ in outcomes[0])
+
+
 def _all_tasks():
     return mw.task_names("MT50") if mw.available() else []
 

@@ -173,3 +173,73 @@ def test_every_task_continues_from_the_observation_its_env_last_gave(fused):
     model.learn(10**9, callback=StopAfter(2))
     for k, slot in enumerate(map(model.task_state, range(model.n_tasks))):
         np.testing.assert_array_equal(slot.last_obs, last[k], err_msg=f"task {k}")
+
+
+def _per_task_std_model(seed=0, **kwargs):
+    from stable_baselines3.common.env_util import make_vec_env
+
+    envs = [_toy("box", size=3, seed=seed), _toy("box", size=3, seed=seed + 1), make_vec_env("Pendulum-v1", 2, seed=seed + 2)]
+    return MTPPO(
+        "SharedMlpPolicy", envs, task_names=["a", "b", "c"], n_steps=20, batch_size=20, seed=seed,
+        policy_kwargs=dict(log_std_per_task=True), **kwargs,
+    )  # fmt: skip
+
+
+def test_log_std_per_task_gives_each_task_its_own_noise():
+    """a and b share a head (equal action spaces) but not a log-std; each row's log-probability
+    is its task's Gaussian, by hand; only a task's own rows move its log-std."""
+    model = _per_task_std_model()
+    policy = model.policy
+    assert policy.head_of_task == [0, 0, 1] and [p.shape[0] for p in policy.log_stds] == [2, 2, 1]
+    assert len(_model().policy.log_stds) == 2  # by default one a head: a and c share it there
+    with th.no_grad():
+        for p, value in zip(policy.log_stds, (-1.0, 0.5, -0.3)):
+            p.fill_(value)
+    model.learn(10**9, callback=StopAfter(1))
+    rows = [(k, model.task_state(k).rollout_buffer) for k in range(3)]
+    obs = th.cat([th.as_tensor(b.observations.reshape(-1, 6)[:5]) for _, b in rows])
+    actions = th.zeros(15, 2)  # the widest task's actions (Box(2))
+    for i, (_, b) in enumerate(rows):
+        acts = th.as_tensor(b.actions.reshape(-1, b.action_dim)[:5])
+        actions[5 * i : 5 * i + 5, : acts.shape[1]] = acts
+    _, log_prob, entropy = policy.evaluate_actions(obs, actions)
+    with th.no_grad():
+        latent = policy.mlp_extractor.forward_actor(obs)
+        expected = []
+        for i, (k, _) in enumerate(rows):
+            head = policy.head_of_task[k]
+            mean = policy.action_nets[head](latent[5 * i : 5 * i + 5])
+            normal = th.distributions.Normal(mean, policy.log_stds[k].exp())
+            expected.append(normal.log_prob(actions[5 * i : 5 * i + 5, : mean.shape[1]]).sum(dim=1))
+    th.testing.assert_close(log_prob, th.cat(expected))
+    assert len(set(entropy[::5].tolist())) == 3  # three tasks' noise, three entropies
+    policy.optimizer.zero_grad()
+    log_prob[:5].sum().backward()  # task a's rows only
+    assert policy.log_stds[0].grad.abs().sum() > 0
+    assert all(p.grad is None or not p.grad.any() for p in policy.log_stds[1:])
+
+
+def test_log_std_per_task_trains_apart_predicts_and_round_trips(tmp_path):
+    from sb3_erp.mt_ppo.fused import shared_update
+
+    model = _per_task_std_model()
+    assert "per-task log-stds" in shared_update.unsupported_reason(model)
+    model.learn(10**9, callback=StopAfter(3))
+    policy = model.policy
+    assert not th.equal(policy.log_stds[0], policy.log_stds[1])  # the same head, noise learnt apart
+    with th.no_grad():
+        policy.log_stds[1].fill_(-20.0)
+    obs = model.task_raw_env(1).reset()
+    sampled, mean = model.predict(obs, task=1)[0], model.predict(obs, task=1, deterministic=True)[0]
+    np.testing.assert_allclose(sampled, mean, atol=1e-6)  # task b's own noise, near none
+    assert not np.allclose(model.predict(obs, task=0)[0], model.predict(obs, task=0, deterministic=True)[0])
+    model.save(tmp_path / "m.zip")
+    loaded = MTPPO.load(tmp_path / "m.zip")
+    assert loaded.policy.log_std_per_task and all(th.equal(a, b) for a, b in zip(loaded.policy.log_stds, policy.log_stds))
+    for task in range(3):
+        obs = model.task_raw_env(task).reset()
+        np.testing.assert_array_equal(
+            loaded.predict(obs, task=task, deterministic=True)[0], model.predict(obs, task=task, deterministic=True)[0]
+        )
+    with pytest.raises(ValueError, match=r"log_std_per_task needs Gaussian heads.*Discrete"):
+        _model(policy_kwargs=dict(log_std_per_task=True))

@@ -19,18 +19,21 @@ figures:
     methods: [mtppo, mtppo-vanilla, mtppo-vanilla-lnc-popart, random-mlp]
 differences:
   - >-
-    Simulator: Meta-World 3.0.0 there, metaworld 3.1 here (3.1.1 for the mtppo and random-mlp records, 3.1.2
-    for the later ones); the same v3 tasks, the v2 reward, 500-step episodes with bootstrapping at truncation,
+    Simulator: Meta-World 3.0.0 with MuJoCo 3.4-3.8 there (3.7.0 for the headline groups), metaworld 3.1
+    with its pinned MuJoCo 3.3.0 here (3.1.1 for the mtppo and random-mlp records, 3.1.2 for the later
+    ones; metaworld's diff 3.0.0..3.1.1 changes no task code, only render sizes and a camera); the same v3 tasks, the v2 reward, 500-step episodes with bootstrapping at truncation,
     a one-hot task id in a shared network's input.
   - >-
     Evaluation: there one deterministic episode for each of a task's 50 goals; here Meta-World's protocol, 50
     mean-action episodes a task, each reset drawing one of its 50 goals. Both count a task's episode a success once it succeeds at
     any step.
   - >-
-    Actor: Tianshou's squashes its mean with tanh and clamps a per-task log-std to [-20, 2]; SB3's mean is
-    unsquashed, actions are clipped to the box, and each task's head has one free log-std an action.
+    Actor: TOPPO's (unbounded=True, one output layer for every task) has an unsquashed mean and clipped
+    actions, as SB3's, but one log-std per task, clamped to [-20, 2]; here the ten tasks share one
+    action space, hence one head and one log-std (policy_kwargs log_std_per_task=True gives TOPPO's).
   - >-
-    Initialisation: SB3's orthogonal initialisation here, torch's default in Tianshou's MLP.
+    Initialisation: SB3's orthogonal initialisation here (gain sqrt 2, 0.01 on the action layer), torch's
+    default there (ortho_init=False gives it).
   - >-
     Hardware: GPU float32 there, CPU float32 here (one or two threads).
   - >-

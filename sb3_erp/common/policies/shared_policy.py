@@ -59,6 +59,9 @@ class SharedMlpPolicy(ActorCriticPolicy):
         value head's output goes through a per-task affine layer whose returns' statistics the
         update keeps, and the value loss is taken in the normalised space.
     :param popart_min_std: PopArt's smallest standard deviation.
+    :param log_std_per_task: one log standard deviation per task (TOPPO's, Tianshou's per-task
+        ``sigma_param``) instead of one per head, which tasks of equal action spaces share: each
+        task then sets its own exploration noise. Gaussian heads only.
     :param kwargs: any other argument of SB3's ``ActorCriticPolicy`` (gSDE is not supported).
     """
 
@@ -79,8 +82,10 @@ class SharedMlpPolicy(ActorCriticPolicy):
         critic_layer_norm: bool = False,
         popart: bool = False,
         popart_min_std: float = 1e-2,
+        log_std_per_task: bool = False,
         **kwargs: Any,
     ) -> None:
+        self.log_std_per_task = bool(log_std_per_task)
         self.critic_layer_norm = bool(critic_layer_norm)
         self.use_popart = bool(popart)
         self.popart_min_std = float(popart_min_std)
@@ -99,6 +104,9 @@ class SharedMlpPolicy(ActorCriticPolicy):
             if space not in self.head_spaces:
                 self.head_spaces.append(space)
             self.head_of_task.append(self.head_spaces.index(space))
+        if self.log_std_per_task and not all(isinstance(s, spaces.Box) for s in action_spaces):
+            others = sorted({type(s).__name__ for s in action_spaces if not isinstance(s, spaces.Box)})
+            raise ValueError(f"log_std_per_task needs Gaussian heads (Box action spaces), got {others}")
         self._task = task
         super().__init__(
             observation_space,
@@ -130,9 +138,12 @@ class SharedMlpPolicy(ActorCriticPolicy):
         self.popart: PopArt | None = PopArt(len(self.action_spaces), self.popart_min_std) if self.use_popart else None
         latent_pi = self.mlp_extractor.latent_dim_pi
         self.action_nets = nn.ModuleList(nn.Linear(latent_pi, head_size(s)) for s in self.head_spaces)
+        # One log-std per head, or per task (log_std_per_task): log_stds[self._log_std_of[k]] is task k's.
+        self._log_std_of = list(range(self.n_tasks)) if self.log_std_per_task else list(self.head_of_task)
+        owners = self.action_spaces if self.log_std_per_task else self.head_spaces
         self.log_stds = nn.ParameterList(
             nn.Parameter(th.full((s.shape[0],) if isinstance(s, spaces.Box) else (0,), float(self.log_std_init)))
-            for s in self.head_spaces
+            for s in owners
         )
         self.head_dists = [make_proba_distribution(s) for s in self.head_spaces]
         self.value_net = nn.Linear(self.mlp_extractor.latent_dim_vf, 1)
@@ -151,6 +162,7 @@ class SharedMlpPolicy(ActorCriticPolicy):
             critic_layer_norm=self.critic_layer_norm,
             popart=self.use_popart,
             popart_min_std=self.popart_min_std,
+            log_std_per_task=self.log_std_per_task,
         )
         return data
 
@@ -173,17 +185,25 @@ class SharedMlpPolicy(ActorCriticPolicy):
         head = self.head_of_task[self.active_task]
         if not isinstance(self.head_spaces[head], spaces.Box):
             raise AttributeError("the active task's head is not Gaussian")
-        return self.log_stds[head]
+        return self.log_stds[self._log_std_of[self.active_task]]
 
-    def _head_distribution(self, head: int, latent_pi: th.Tensor, distribution: Distribution | None = None) -> Distribution:
+    def _head_distribution(
+        self, head: int, latent_pi: th.Tensor, distribution: Distribution | None = None, log_std: th.Tensor | None = None
+    ) -> Distribution:
+        """Head ``head``'s distribution at ``latent_pi``, with ``log_std`` (a row's or every row's;
+        default: the head's own, which only a policy without per-task log-stds has)."""
         distribution = self.head_dists[head] if distribution is None else distribution
         out = self.action_nets[head](latent_pi)
         if isinstance(distribution, DiagGaussianDistribution):
-            return distribution.proba_distribution(out, self.log_stds[head])
+            return distribution.proba_distribution(out, self.log_stds[head] if log_std is None else log_std)
         return distribution.proba_distribution(action_logits=out)  # type: ignore[call-arg]
 
+    def _task_log_std(self, task: int) -> th.Tensor:
+        return self.log_stds[self._log_std_of[task]]
+
     def _get_action_dist_from_latent(self, latent_pi: th.Tensor) -> Distribution:
-        return self._head_distribution(self.head_of_task[self.active_task], latent_pi)
+        task = self.active_task
+        return self._head_distribution(self.head_of_task[task], latent_pi, log_std=self._task_log_std(task))
 
     def tasks_of(self, obs: th.Tensor) -> th.Tensor:
         """Each sample's task, from the one-hot id in the last ``n_tasks`` inputs."""
@@ -208,7 +228,8 @@ class SharedMlpPolicy(ActorCriticPolicy):
             latent_pi = self.mlp_extractor.forward_actor(features[0])
             latent_vf = self.mlp_extractor.forward_critic(features[1])
         values = self._task_values(self.value_net(latent_vf), obs)  # type: ignore[arg-type]
-        heads = th.as_tensor(self.head_of_task, device=obs.device)[self.tasks_of(obs)]  # type: ignore[union-attr]
+        tasks = self.tasks_of(obs)  # type: ignore[arg-type]
+        heads = th.as_tensor(self.head_of_task, device=obs.device)[tasks]  # type: ignore[union-attr]
         actions = actions.reshape(len(latent_pi), -1)
         log_prob = th.zeros(len(latent_pi), device=latent_pi.device)
         entropy = th.zeros(len(latent_pi), device=latent_pi.device)
@@ -216,7 +237,13 @@ class SharedMlpPolicy(ActorCriticPolicy):
             rows = (heads == head).nonzero(as_tuple=True)[0]
             if len(rows) == 0:
                 continue
-            distribution = self._head_distribution(head, latent_pi[rows])
+            log_std = None
+            if self.log_std_per_task:  # each row its task's: the head's tasks' stacked, picked by task
+                members = [k for k, h in enumerate(self.head_of_task) if h == head]
+                position = th.zeros(self.n_tasks, dtype=th.long, device=obs.device)  # type: ignore[union-attr]
+                position[members] = th.arange(len(members), device=obs.device)  # type: ignore[union-attr]
+                log_std = th.stack([self.log_stds[k] for k in members])[position[tasks[rows]]]
+            distribution = self._head_distribution(head, latent_pi[rows], log_std=log_std)
             own = actions[rows, : get_action_dim(space)]  # narrower actions sit in the first columns
             if isinstance(space, spaces.Discrete):
                 own = own[:, 0].long()
@@ -256,7 +283,7 @@ class SharedMlpPolicy(ActorCriticPolicy):
             features = super(ActorCriticPolicy, self).extract_features(obs_tensor, self.pi_features_extractor)
             latent_pi = self.mlp_extractor.forward_actor(features)
             head = self.head_of_task[task]
-            distribution = self._head_distribution(head, latent_pi, make_proba_distribution(space))
+            distribution = self._head_distribution(head, latent_pi, make_proba_distribution(space), self._task_log_std(task))
             actions = distribution.get_actions(deterministic=deterministic).cpu().numpy().reshape((-1, *space.shape))
         if isinstance(space, spaces.Box):
             actions = np.clip(actions, space.low, space.high)

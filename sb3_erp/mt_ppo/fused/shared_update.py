@@ -64,6 +64,8 @@ def unsupported_reason(model: PPO) -> str | None:
         return f"policy {type(policy).__name__} is not SharedMlpPolicy itself"
     if policy.critic_layer_norm or policy.popart is not None:
         return "a LayerNorm critic or PopArt (the fused path has plain MLPs)"
+    if policy.log_std_per_task:
+        return "per-task log-stds (the fused update keeps one per head)"
     others = [str(s) for s in policy.head_spaces if not isinstance(s, (spaces.Box, spaces.Discrete))]
     if others:
         return f"heads for {others} (the fused update has Gaussian and categorical heads)"
