@@ -213,6 +213,19 @@ def test_log_std_per_task_gives_each_task_its_own_noise():
             expected.append(normal.log_prob(actions[5 * i : 5 * i + 5, : mean.shape[1]]).sum(dim=1))
     th.testing.assert_close(log_prob, th.cat(expected))
     assert len(set(entropy[::5].tolist())) == 3  # three tasks' noise, three entropies
+    # The rollouts drew with each task's own noise: with nothing learnt (learning rate 0), the
+    # log-probabilities the buffers hold are the update's.
+    still = _per_task_std_model(learning_rate=0.0)
+    with th.no_grad():
+        for p, value in zip(still.policy.log_stds, (-1.0, 0.5, -0.3)):
+            p.fill_(value)
+    still.learn(10**9, callback=StopAfter(1))
+    for k in range(3):
+        b = still.task_state(k).rollout_buffer
+        acts = th.zeros(b.buffer_size * b.n_envs, 2)
+        acts[:, : b.action_dim] = th.as_tensor(b.actions.reshape(-1, b.action_dim))
+        _, replayed, _ = still.policy.evaluate_actions(th.as_tensor(b.observations.reshape(-1, 6)), acts)
+        th.testing.assert_close(replayed, th.as_tensor(b.log_probs.reshape(-1)), rtol=1e-4, atol=1e-4)
     policy.optimizer.zero_grad()
     log_prob[:5].sum().backward()  # task a's rows only
     assert policy.log_stds[0].grad.abs().sum() > 0
