@@ -9,12 +9,14 @@ import builtins
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from gymnasium import spaces
 
 from sb3_erp import MultiTaskPPO, ScriptedTaskCallback
 from sb3_erp.envs import make_task_vec_env
 from sb3_erp.envs import metaworld as mw
 from sb3_erp.experiments.config import ConfigError, validate
+from sb3_erp.experiments.report import ReportError
 
 needs_metaworld = pytest.mark.skipif(not mw.available(), reason='needs metaworld: pip install "sb3-erp[metaworld]"')
 TWO = ["reach-v3", "drawer-close-v3"]
@@ -143,6 +145,15 @@ def test_short_run_saves_loads_and_evaluates(tmp_path):
     model.save(run / "final_model.zip")
     (run / "metrics.csv").write_text("iteration,episodes,timesteps,phase,task\n1,4,2000,main,a\n")
     assert evaluate_run(run, episodes=5)["episodes_per_task"] == 5
+    # Sampled actions, as in training: seeded (the same twice, torch's generator left as it was),
+    # in a file of their own, and not the mean action's episodes.
+    state = th.random.get_rng_state()
+    sampled = evaluate_run(run, episodes=10, actions="sampled")
+    assert th.equal(th.random.get_rng_state(), state)
+    assert (run / "metaworld_eval_sampled.json").is_file() and (run / "metaworld_eval.json").is_file()
+    again = evaluate_run(run, episodes=10, actions="sampled", overwrite=True)
+    assert again["return"] == sampled["return"]
+    assert sampled["return"] != evaluate_run(run, episodes=10, overwrite=True)["return"]
 
 
 @needs_metaworld
@@ -265,6 +276,30 @@ def test_report_reads_evaluations_and_aggregates_over_seeds(tmp_path):
     ]
     x, y = success_curves(rows, ["a", "b"])
     assert x.tolist() == [4000.0, 6000.0] and y.tolist() == [0.25, 0.75]
+
+
+def test_report_of_sampled_actions_reads_their_own_evaluations(tmp_path):
+    import json
+
+    from sb3_erp.experiments.metaworld_report import write_metaworld_report
+
+    for seed, (mean_action, sampled) in enumerate([(0.2, 0.6), (0.4, 0.8)]):
+        run = tmp_path / "runs" / "random-mlp" / f"seed{seed}"
+        run.mkdir(parents=True)
+        (run / "STATUS").write_text("finished\n")
+        (run / "config.yml").write_text("envs: [CartPole-v1]\nn_envs: 4\nn_steps: 500\npolicy: SharedMlpPolicy\n")
+        (run / "metrics.csv").write_text("iteration,episodes,timesteps,phase,task,a/success_rate\n1,4,2000,main,all,0.5\n")
+        for name, rate in (("metaworld_eval.json", mean_action), ("metaworld_eval_sampled.json", sampled)):
+            (run / name).write_text(json.dumps({"success": {"a": rate}, "mean_success": rate, "timesteps": 2000}))
+    text = write_metaworld_report(tmp_path / "runs", tmp_path / "out", evaluate=False, bootstrap_reps=200, actions="sampled")
+    assert "actions sampled from the policy" in text.splitlines()[0]
+    assert "| random-mlp | 2 | 70 | 70.0 ± 14.1 |" in text
+    assert (tmp_path / "out" / "metaworld_sampled.md").read_text() == text and not (tmp_path / "out" / "metaworld.md").exists()
+    assert "| random-mlp | 2 | 30 | 30.0 ± 14.1 |" in write_metaworld_report(
+        tmp_path / "runs", tmp_path / "out", evaluate=False, bootstrap_reps=200
+    )
+    with pytest.raises(ReportError, match="actions must be one of"):
+        write_metaworld_report(tmp_path / "runs", evaluate=False, actions="greedy")
 
 
 def test_report_of_a_run_inside_its_jumpstart_and_bad_episode_counts(tmp_path, capsys):

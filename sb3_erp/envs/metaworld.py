@@ -218,12 +218,26 @@ def evaluate_success(
     :param n_envs: copies stepped together per task (``n_episodes`` must be a multiple).
     :param seed: base seed of the evaluation copies (away from the training seeds).
     :param benchmark_seed: seed of the goal variations (the training envs').
-    :param deterministic: the mean action (Meta-World's ``eval_action``).
+    :param deterministic: the mean action (Meta-World's ``eval_action``); ``False``: actions
+        sampled from the policy, as in training, the draws seeded by ``seed`` (torch's global
+        generator is left as it was).
     :return: ``{"success": {task: rate}, "return": {task: mean return}, "mean_success": mean over tasks}``.
     """
     if n_episodes % n_envs:
         raise ValueError(f"n_episodes ({n_episodes}) must be a multiple of n_envs ({n_envs}): each copy runs the same number")
     names = list(tasks) if tasks is not None else list(model.task_names)
+    if deterministic:
+        return _evaluate(model, names, n_episodes, n_envs, seed, benchmark_seed, deterministic)
+    import torch as th
+
+    with th.random.fork_rng():
+        th.manual_seed(seed)
+        return _evaluate(model, names, n_episodes, n_envs, seed, benchmark_seed, deterministic)
+
+
+def _evaluate(
+    model: Any, names: list[str], n_episodes: int, n_envs: int, seed: int, benchmark_seed: int, deterministic: bool
+) -> dict[str, Any]:
     success: dict[str, float] = {}
     returns: dict[str, float] = {}
     for k, name in enumerate(names):

@@ -302,6 +302,7 @@ def _metaworld(args: argparse.Namespace) -> int:
             bootstrap_reps=args.bootstrap_reps,
             pairs=None if args.pair is None else [tuple(p) for p in args.pair],
             published=args.published,
+            actions=args.actions,
         ),
         end="",
     )
@@ -505,6 +506,13 @@ def _add_metaworld(commands: Any) -> None:
         metavar=("ROW", "COLUMN"),
         help="two methods to compare, paired by seed (repeat for more: one family of planned comparisons, Holm's "
         "correction over it); default: the 4-task study's questions",
+    )
+    mw.add_argument(
+        "--actions",
+        choices=["mean", "sampled"],
+        default="mean",
+        help="the evaluation's actions: mean (Meta-World's protocol, metaworld.md) or sampled from the policy as in "
+        "training (each run's metaworld_eval_sampled.json, metaworld_sampled.md): how much success the noise carries",
     )
     mw.add_argument(
         "--published",

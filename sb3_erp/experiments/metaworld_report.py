@@ -40,6 +40,9 @@ from sb3_erp.experiments.stats import (
 from sb3_erp.experiments.time_to_success import paired_threshold_table, threshold_table
 
 EVAL_FILE = "metaworld_eval.json"
+#: Each evaluation's actions and the file of a run that holds it: the policy's mean action
+#: (Meta-World's protocol) or actions sampled from it, as in training.
+EVAL_FILES = {"mean": EVAL_FILE, "sampled": "metaworld_eval_sampled.json"}
 ORDER = ("erp-bpnn", "random-bpnn", "random-mlp", "mtppo")
 #: The controlled study's questions (``hyperparams/metaworld.yml``), each a paired comparison of
 #: two arms that differ in one thing: (question, row, column). Holm's correction runs over the
@@ -75,25 +78,30 @@ def wall_time(run: Path) -> float | None:
     return total if found else None
 
 
-def evaluate_run(run: Path, episodes: int = 50, n_envs: int | None = None, overwrite: bool = False) -> dict[str, Any]:
-    """The Meta-World evaluation of a finished run's final model, written to its ``metaworld_eval.json``.
+def evaluate_run(
+    run: Path, episodes: int = 50, n_envs: int | None = None, overwrite: bool = False, actions: str = "mean"
+) -> dict[str, Any]:
+    """The Meta-World evaluation of a finished run's final model, written to its
+    ``metaworld_eval.json`` (``metaworld_eval_sampled.json`` with sampled actions).
 
     :param run: a run folder with ``final_model.zip``.
     :param episodes: episodes per task (Meta-World: 50).
     :param n_envs: copies stepped together per task (default: the largest of 10 and its divisors
         that divides ``episodes``, 10 for Meta-World's 50).
     :param overwrite: evaluate again even if the file exists.
+    :param actions: ``mean`` (Meta-World's protocol) or ``sampled`` (as in training, seeded).
     """
     check_episodes(episodes)
+    check_actions(actions)
     n_envs = math.gcd(episodes, EVAL_COPIES) if n_envs is None else n_envs
     from sb3_erp.envs.metaworld import evaluate_success
     from sb3_erp.mt_ppo import MultiTaskPPOBase
 
-    path = run / EVAL_FILE
+    path = run / EVAL_FILES[actions]
     if path.is_file() and not overwrite:
         return json.loads(path.read_text())
     model = MultiTaskPPOBase.load(run / "final_model.zip")
-    result = evaluate_success(model, n_episodes=episodes, n_envs=n_envs)
+    result = evaluate_success(model, n_episodes=episodes, n_envs=n_envs, deterministic=actions == "mean")
     rows = read_metrics(metrics_file(run))  # type: ignore[arg-type]
     result.update(
         episodes_per_task=episodes,
@@ -117,6 +125,15 @@ def check_episodes(episodes: int) -> None:
     """
     if episodes < 1:
         raise ReportError(f"episodes per task must be at least 1, got {episodes}")
+
+
+def check_actions(actions: str) -> None:
+    """An evaluation's actions: one of :data:`EVAL_FILES`.
+
+    :raises ReportError: another.
+    """
+    if actions not in EVAL_FILES:
+        raise ReportError(f"actions must be one of {sorted(EVAL_FILES)}, got {actions!r}")
 
 
 def training_share(run: Path) -> float | None:
@@ -377,6 +394,7 @@ def write_metaworld_report(
     bootstrap_reps: int = BOOTSTRAP_REPS,
     pairs: Sequence[tuple[str, str]] | None = None,
     published: str | Path | Published | None = None,
+    actions: str = "mean",
 ) -> str:
     """Evaluate the finished runs under ``root`` (unless done) and write ``metaworld.md`` and
     ``fig_metaworld_success.png`` into ``out``; return the Markdown.
@@ -392,8 +410,12 @@ def write_metaworld_report(
     :param published: published figures to set beside the methods' means (a file for
         :func:`~sb3_erp.experiments.published.load_published`, or its result), with the
         protocol's differences; read before any evaluation, so a bad file fails first.
+    :param actions: ``mean``: Meta-World's protocol, into ``metaworld.md``; ``sampled``: the
+        policies' sampled actions, as in training (each run's ``metaworld_eval_sampled.json``),
+        into ``metaworld_sampled.md``: how much of a policy's success its noise carries.
     """
     check_episodes(episodes)
+    check_actions(actions)
     if published is not None and not isinstance(published, Published):
         published = load_published(published)
     questions = STUDY_QUESTIONS if pairs is None else tuple((f"{r} against {c}", r, c) for r, c in pairs)
@@ -405,16 +427,22 @@ def write_metaworld_report(
     results: dict[str, dict[int, dict[str, Any]]] = {}
     for method, seeds in runs.items():
         for seed, run in seeds.items():
-            if (run / EVAL_FILE).is_file() or (evaluate and (run / "final_model.zip").is_file()):
-                results.setdefault(method, {})[seed] = evaluate_run(run, episodes)
+            if (run / EVAL_FILES[actions]).is_file() or (evaluate and (run / "final_model.zip").is_file()):
+                results.setdefault(method, {})[seed] = evaluate_run(run, episodes, actions=actions)
     if not results:
         raise ReportError(
             f"no finished, evaluated runs under {root} (a run is evaluated once it has final_model.zip; "
-            "with --no-evaluate, once it has metaworld_eval.json)"
+            f"with --no-evaluate, once it has {EVAL_FILES[actions]})"
         )
     names = list(next(iter(next(iter(results.values())).values()))["success"])
+    protocol = (
+        f"Meta-World's protocol ({episodes} mean-action episodes per task)"
+        if actions == "mean"
+        else f"{episodes} episodes per task with actions sampled from the policy, as in training (not Meta-World's "
+        "protocol, which takes the mean action)"
+    )
     lines = [
-        f"Success rate (%) of the final policies, Meta-World's protocol ({episodes} mean-action episodes per task), "
+        f"Success rate (%) of the final policies, {protocol}, "
         "per method: mean over tasks, mean ± sample std (ddof 1) over seeds; IQM over run x task scores [95% "
         "stratified-bootstrap interval] (rliable).",
         "",
@@ -453,7 +481,7 @@ def write_metaworld_report(
         cells = ", ".join(f"seed {s}: {100 * r['mean_success']:.0f} ({r['timesteps']:,})" for s, r in sorted(by_seed.items()))
         lines.append(f"- {method}: {cells}")
     text = "\n".join(lines) + "\n"
-    (out / "metaworld.md").write_text(text)
+    (out / ("metaworld.md" if actions == "mean" else "metaworld_sampled.md")).write_text(text)
     _plot(runs, names, out)
     return text
 
