@@ -140,6 +140,10 @@ class SharedMlpPolicy(ActorCriticPolicy):
         self.action_nets = nn.ModuleList(nn.Linear(latent_pi, head_size(s)) for s in self.head_spaces)
         # One log-std per head, or per task (log_std_per_task): log_stds[self._log_std_of[k]] is task k's.
         self._log_std_of = list(range(self.n_tasks)) if self.log_std_per_task else list(self.head_of_task)
+        # With per-task log-stds: each head's tasks, and each task's place among its head's.
+        heads = range(len(self.head_spaces))
+        self._head_members = [[k for k, h in enumerate(self.head_of_task) if h == head] for head in heads]
+        self._place_in_head = [self._head_members[h].index(k) for k, h in enumerate(self.head_of_task)]
         owners = self.action_spaces if self.log_std_per_task else self.head_spaces
         self.log_stds = nn.ParameterList(
             nn.Parameter(th.full((s.shape[0],) if isinstance(s, spaces.Box) else (0,), float(self.log_std_init)))
@@ -239,10 +243,8 @@ class SharedMlpPolicy(ActorCriticPolicy):
                 continue
             log_std = None
             if self.log_std_per_task:  # each row its task's: the head's tasks' stacked, picked by task
-                members = [k for k, h in enumerate(self.head_of_task) if h == head]
-                position = th.zeros(self.n_tasks, dtype=th.long, device=obs.device)  # type: ignore[union-attr]
-                position[members] = th.arange(len(members), device=obs.device)  # type: ignore[union-attr]
-                log_std = th.stack([self.log_stds[k] for k in members])[position[tasks[rows]]]
+                place = th.as_tensor(self._place_in_head, device=obs.device)[tasks[rows]]  # type: ignore[union-attr]
+                log_std = th.stack([self.log_stds[k] for k in self._head_members[head]])[place]
             distribution = self._head_distribution(head, latent_pi[rows], log_std=log_std)
             own = actions[rows, : get_action_dim(space)]  # narrower actions sit in the first columns
             if isinstance(space, spaces.Discrete):
