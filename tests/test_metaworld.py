@@ -154,6 +154,13 @@ def test_short_run_saves_loads_and_evaluates(tmp_path):
     again = evaluate_run(run, episodes=10, actions="sampled", overwrite=True)
     assert again["return"] == sampled["return"]
     assert sampled["return"] != evaluate_run(run, episodes=10, overwrite=True)["return"]
+    # One episode per goal, in a file of its own: no goal is drawn, so the mean action's outcome
+    # does not depend on the evaluation's seed, where drawn goals do.
+    each = evaluate_run(run, episodes=10, goals="each")
+    assert each["goals"] == "each" and (run / "metaworld_eval_each_goal.json").is_file()
+    first_ten = [mw.evaluate_success(loaded, ["reach-v3"], 10, seed=s, goals="each")["return"] for s in (1, 2)]
+    drawn = [mw.evaluate_success(loaded, ["reach-v3"], 10, seed=s)["return"] for s in (1, 2)]
+    assert first_ten[0] == first_ten[1] and drawn[0] != drawn[1]
 
 
 @needs_metaworld
@@ -173,6 +180,81 @@ def test_copies_share_the_benchmark_metaworld_would_build(fast):
     else:
         for env in venv.envs:
             assert [t.data for t in env.get_wrapper_attr("tasks")] == expected
+
+
+@needs_metaworld
+@pytest.mark.parametrize("fast", [False, True])
+def test_reset_option_goal_puts_each_copy_at_that_goal_variation(fast):
+    """SB3's set_options({"goal": g}): the next reset starts at goal variation g, on either env,
+    with no draw (the copies' later goals are as if the reset had drawn nothing); bad options name
+    themselves."""
+    venv = mw.make_metaworld_tasks(["reach-v3"], n_envs=3, seed=0, fast=fast)[0]
+    tasks = venv.get_attr("tasks", [0])[0]
+    assert len(tasks) == 50
+
+    def goal_of(task):  # the goal a variation puts in the observation
+        env = gym.make("Meta-World/MT1", env_name="reach-v3", seed=0, disable_env_checker=True).unwrapped
+        env.set_task(task)
+        return env.reset()[0][-3:]
+
+    venv.set_options([{"goal": 7}, {"goal": 7}, {"goal": 42}])
+    obs = venv.reset()
+    np.testing.assert_array_equal(obs[0, -3:], goal_of(tasks[7]))
+    np.testing.assert_array_equal(obs[1, -3:], goal_of(tasks[7]))
+    np.testing.assert_array_equal(obs[2, -3:], goal_of(tasks[42]))
+    other = mw.make_metaworld_tasks(["reach-v3"], n_envs=3, seed=0, fast=not fast)[0]
+    other.set_options([{"goal": 7}, {"goal": 7}, {"goal": 42}])
+    np.testing.assert_array_equal(other.reset(), obs)
+    later = _run(venv, 1000)  # the options held for one reset only: the next goals are drawn
+    np.testing.assert_array_equal(np.array([o for o, *_ in _run(other, 1000)]), np.array([o for o, *_ in later]))
+    assert len({tuple(o[0, -3:]) for o, *_ in later}) > 1
+    for bad, match in (({"goal": 50}, "goal variations"), ({"goal": 1.0}, "goal variations"), ({"level": 1}, "'goal' only")):
+        venv.set_options(bad)
+        with pytest.raises(ValueError, match=match):
+            venv.reset()
+
+
+class _StandStill:
+    """A model that does not move and records, task by task, the goal in each episode's first
+    observation (episodes are 500 steps, so every 500th call starts new ones)."""
+
+    def __init__(self, names):
+        self.task_names = names
+        self.calls = 0
+        self.starts = []
+
+    def predict(self, obs, task, deterministic=True):
+        if self.calls % 500 == 0:
+            self.starts += [tuple(goal) for goal in obs[:, -3:]]
+        self.calls += 1
+        return np.zeros((len(obs), 4), dtype=np.float32), None
+
+
+@needs_metaworld
+def test_evaluation_of_each_goal_runs_one_episode_per_goal_variation():
+    """goals='each': 50 episodes, the task's 50 goal variations once each; goals='random': drawn,
+    so some repeat; an episode count that is not a multiple of the variations is refused."""
+    tasks = mw.make_metaworld_tasks(["reach-v3"], n_envs=1, seed=0)[0].get_attr("tasks", [0])[0]
+    env = gym.make("Meta-World/MT1", env_name="reach-v3", seed=0, disable_env_checker=True).unwrapped
+    goals = []
+    for task in tasks:
+        env.set_task(task)
+        goals.append(tuple(env.reset()[0][-3:]))
+    assert len(set(goals)) == 50
+    model = _StandStill(["reach-v3"])
+    each = mw.evaluate_success(model, n_episodes=50, n_envs=10, goals="each")
+    assert sorted(model.starts) == sorted(goals)  # each once
+    assert set(each) == {"success", "return", "mean_success"}
+    model = _StandStill(["reach-v3"])
+    mw.evaluate_success(model, n_episodes=50, n_envs=10)
+    assert set(model.starts) <= set(goals) and len(set(model.starts)) < 50  # drawn: some twice
+    model = _StandStill(["reach-v3"])
+    mw.evaluate_success(model, n_episodes=20, n_envs=10, goals="each")
+    assert model.starts == goals[:20]  # fewer episodes than variations: the first ones, in order
+    with pytest.raises(ValueError, match="at most or a multiple of reach-v3's 50 goal variations"):
+        mw.evaluate_success(model, n_episodes=60, n_envs=10, goals="each")
+    with pytest.raises(ValueError, match="goals must be one of"):
+        mw.evaluate_success(model, goals="all")
 
 
 @needs_metaworld
@@ -278,18 +360,22 @@ def test_report_reads_evaluations_and_aggregates_over_seeds(tmp_path):
     assert x.tolist() == [4000.0, 6000.0] and y.tolist() == [0.25, 0.75]
 
 
-def test_report_of_sampled_actions_reads_their_own_evaluations(tmp_path):
+def test_report_of_sampled_actions_or_each_goal_reads_their_own_evaluations(tmp_path):
     import json
 
     from sb3_erp.experiments.metaworld_report import write_metaworld_report
 
-    for seed, (mean_action, sampled) in enumerate([(0.2, 0.6), (0.4, 0.8)]):
+    for seed, (mean_action, sampled, each_goal) in enumerate([(0.2, 0.6, 0.1), (0.4, 0.8, 0.3)]):
         run = tmp_path / "runs" / "random-mlp" / f"seed{seed}"
         run.mkdir(parents=True)
         (run / "STATUS").write_text("finished\n")
         (run / "config.yml").write_text("envs: [CartPole-v1]\nn_envs: 4\nn_steps: 500\npolicy: SharedMlpPolicy\n")
         (run / "metrics.csv").write_text("iteration,episodes,timesteps,phase,task,a/success_rate\n1,4,2000,main,all,0.5\n")
-        for name, rate in (("metaworld_eval.json", mean_action), ("metaworld_eval_sampled.json", sampled)):
+        for name, rate in (
+            ("metaworld_eval.json", mean_action),
+            ("metaworld_eval_sampled.json", sampled),
+            ("metaworld_eval_each_goal.json", each_goal),
+        ):
             (run / name).write_text(json.dumps({"success": {"a": rate}, "mean_success": rate, "timesteps": 2000}))
     text = write_metaworld_report(tmp_path / "runs", tmp_path / "out", evaluate=False, bootstrap_reps=200, actions="sampled")
     assert "actions sampled from the policy" in text.splitlines()[0]
@@ -300,6 +386,13 @@ def test_report_of_sampled_actions_reads_their_own_evaluations(tmp_path):
     )
     with pytest.raises(ReportError, match="actions must be one of"):
         write_metaworld_report(tmp_path / "runs", evaluate=False, actions="greedy")
+    text = write_metaworld_report(tmp_path / "runs", tmp_path / "out", evaluate=False, bootstrap_reps=200, goals="each")
+    assert "one episode per goal" in text.splitlines()[0] and "| random-mlp | 2 | 20 | 20.0 ± 14.1 |" in text
+    assert (tmp_path / "out" / "metaworld_each_goal.md").read_text() == text
+    with pytest.raises(ReportError, match=r"no finished, evaluated runs .* metaworld_eval_sampled_each_goal\.json"):
+        write_metaworld_report(tmp_path / "runs", evaluate=False, actions="sampled", goals="each")
+    with pytest.raises(ReportError, match="goals must be one of"):
+        write_metaworld_report(tmp_path / "runs", evaluate=False, goals="all")
 
 
 def test_report_of_a_run_inside_its_jumpstart_and_bad_episode_counts(tmp_path, capsys):

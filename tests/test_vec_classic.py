@@ -95,6 +95,11 @@ def test_batched_classic_errors_and_selection():
     env.reset()
     with pytest.raises(ValueError, match=r"CartPole-v1 takes one action in 0..1 per env \(2\)"):
         env.step(np.array([0, 2]))
+    env.set_options({"low": -0.01})  # gymnasium's CartPole takes it; the batched copies do not, and say so
+    with pytest.raises(ValueError, match=r"CartPoleVecEnv takes no reset options, got \['low'\]"):
+        env.reset()
+    env.set_options({})
+    env.reset()
     assert isinstance(make_task_vec_env("CartPole-v1", 2, seed=0), CartPoleVecEnv)
     assert isinstance(make_task_vec_env("Acrobot-v1", 2, seed=0), AcrobotVecEnv)
     assert not isinstance(make_task_vec_env("Acrobot-v1", 2, seed=0, vectorized=False), AcrobotVecEnv)

@@ -12,7 +12,8 @@ the last step of every episode carries SB3's ``is_success``: whether ``info["suc
 *any* step of the episode, Meta-World's definition of a successful episode.
 
 Meta-World's evaluation protocol (:func:`evaluate_success`): per task 50 episodes with the
-policy's mean action; success rate per task and their mean.
+policy's mean action, each at a drawn goal variation (or, ``goals="each"``, one episode per
+variation); success rate per task and their mean.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_erp.common.multitask.vec_env import FastDummyVecEnv
 from sb3_erp.envs.metaworld_build import FastUnavailable, import_metaworld, shared_benchmarks
+from sb3_erp.envs.metaworld_goals import GOALS, goal_option
 
 #: Config and ``MultiTaskPPO`` env ids of Meta-World tasks: ``Meta-World/<task>``, e.g.
 #: ``Meta-World/reach-v3``; ``Meta-World/MT10`` (or MT25, MT50) stands for its tasks.
@@ -80,8 +82,10 @@ class MetaWorldTask(gym.Wrapper):
     """One Meta-World task env with SB3's seeding and ``is_success``.
 
     ``reset(seed=s)`` seeds the task with ``s`` (``env.seed``: the goal choice and the env's own
-    draws). Every step's info has ``is_success`` set on the episode's last step (terminated or
-    truncated): 1.0 if ``info["success"]`` was 1 at any step of the episode, else 0.0.
+    draws); ``reset(options={"goal": g})`` puts it at goal variation ``g`` rather than a drawn
+    one (:func:`~sb3_erp.envs.metaworld_goals.goal_option`). Every step's info has ``is_success`` set on the episode's last
+    step (terminated or truncated): 1.0 if ``info["success"]`` was 1 at any step of the episode,
+    else 0.0.
 
     :param env: a Meta-World env from ``gym.make("Meta-World/MT1", ...)``.
     """
@@ -94,7 +98,20 @@ class MetaWorldTask(gym.Wrapper):
         if seed is not None:
             self.env.unwrapped.seed(seed)
         self._succeeded = False
-        return self.env.reset(options=options)
+        if not options:
+            return self.env.reset(options=options)
+        tasks = self.env.get_wrapper_attr("tasks")
+        goal = goal_option(options, len(tasks))
+        if goal is None:
+            return self.env.reset()
+        # The goal variation asked for, set as RandomTaskSelectWrapper sets a drawn one, and no draw.
+        self.env.unwrapped.set_task(tasks[goal])
+        sampling = self.env.get_wrapper_attr("sample_tasks_on_reset")
+        self.env.get_wrapper_attr("toggle_sample_tasks_on_reset")(False)
+        try:
+            return self.env.reset()
+        finally:
+            self.env.get_wrapper_attr("toggle_sample_tasks_on_reset")(sampling)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -208,6 +225,7 @@ def evaluate_success(
     seed: int = 10**6,
     benchmark_seed: int = BENCHMARK_SEED,
     deterministic: bool = True,
+    goals: str = "random",
 ) -> dict[str, Any]:
     """Meta-World's evaluation: ``n_episodes`` episodes per task with the policy's mean action;
     an episode succeeds if ``info["success"]`` is 1 at any step.
@@ -221,38 +239,63 @@ def evaluate_success(
     :param deterministic: the mean action (Meta-World's ``eval_action``); ``False``: actions
         sampled from the policy, as in training, the draws seeded by ``seed`` (torch's global
         generator is left as it was).
+    :param goals: ``random``: each episode at a goal variation drawn at its reset, as in
+        training and Meta-World's ``evaluation``; ``each``: episode ``e`` at variation ``e`` modulo
+        their number, in rounds of ``n_envs`` episodes started together (``n_episodes`` at most or
+        a multiple of the variations; with the MT benchmarks' 50 and 50 episodes, one episode per
+        goal: TOPPO's protocol).
     :return: ``{"success": {task: rate}, "return": {task: mean return}, "mean_success": mean over tasks}``.
     """
     if n_episodes % n_envs:
         raise ValueError(f"n_episodes ({n_episodes}) must be a multiple of n_envs ({n_envs}): each copy runs the same number")
+    if goals not in GOALS:
+        raise ValueError(f"goals must be one of {list(GOALS)}, got {goals!r}")
     names = list(tasks) if tasks is not None else list(model.task_names)
     if deterministic:
-        return _evaluate(model, names, n_episodes, n_envs, seed, benchmark_seed, deterministic)
+        return _evaluate(model, names, n_episodes, n_envs, seed, benchmark_seed, deterministic, goals)
     import torch as th
 
     with th.random.fork_rng():
         th.manual_seed(seed)
-        return _evaluate(model, names, n_episodes, n_envs, seed, benchmark_seed, deterministic)
+        return _evaluate(model, names, n_episodes, n_envs, seed, benchmark_seed, deterministic, goals)
 
 
 def _evaluate(
-    model: Any, names: list[str], n_episodes: int, n_envs: int, seed: int, benchmark_seed: int, deterministic: bool
+    model: Any, names: list[str], n_episodes: int, n_envs: int, seed: int, benchmark_seed: int, deterministic: bool, goals: str
 ) -> dict[str, Any]:
     success: dict[str, float] = {}
     returns: dict[str, float] = {}
+    per_env = n_episodes // n_envs
     for k, name in enumerate(names):
         venv = make_metaworld_tasks([name], n_envs=n_envs, seed=seed + k * n_envs, benchmark_seed=benchmark_seed)[0]
-        obs = venv.reset()
-        outcomes: list[list[tuple[float, float]]] = [[] for _ in range(n_envs)]
-        per_env = n_episodes // n_envs
-        while min(len(o) for o in outcomes) < per_env:
-            actions, _ = model.predict(obs, task=name, deterministic=deterministic)
-            obs, _, dones, infos = venv.step(actions)
-            for i in np.flatnonzero(dones):
-                if len(outcomes[i]) < per_env:
-                    outcomes[i].append((infos[i]["is_success"], infos[i]["episode"]["r"]))
+        if goals == "random":
+            flat = _episodes(model, name, venv, venv.reset(), per_env, deterministic)
+        else:
+            n_goals = len(venv.get_attr("tasks", [0])[0])
+            if n_episodes > n_goals and n_episodes % n_goals:
+                venv.close()
+                raise ValueError(
+                    f"with goals='each', n_episodes ({n_episodes}) must be at most or a multiple of {name}'s {n_goals} goal "
+                    "variations, so that each variation it covers counts the same"
+                )
+            flat = []
+            for r in range(per_env):
+                venv.set_options([{"goal": (r * n_envs + j) % n_goals} for j in range(n_envs)])
+                flat += _episodes(model, name, venv, venv.reset(), 1, deterministic)
         venv.close()
-        flat = [o for env_outcomes in outcomes for o in env_outcomes]
         success[name] = float(np.mean([s for s, _ in flat]))
         returns[name] = float(np.mean([r for _, r in flat]))
     return {"success": success, "return": returns, "mean_success": float(np.mean(list(success.values())))}
+
+
+def _episodes(model: Any, name: str, venv: VecEnv, obs: Any, per_env: int, deterministic: bool) -> list[tuple[float, float]]:
+    """Step ``venv`` from ``obs`` until each copy has ended ``per_env`` episodes; their
+    ``(is_success, return)``, copy by copy."""
+    outcomes: list[list[tuple[float, float]]] = [[] for _ in range(venv.num_envs)]
+    while min(len(o) for o in outcomes) < per_env:
+        actions, _ = model.predict(obs, task=name, deterministic=deterministic)
+        obs, _, dones, infos = venv.step(actions)
+        for i in np.flatnonzero(dones):
+            if len(outcomes[i]) < per_env:
+                outcomes[i].append((infos[i]["is_success"], infos[i]["episode"]["r"]))
+    return [o for env_outcomes in outcomes for o in env_outcomes]

@@ -122,6 +122,15 @@ class BatchedVecEnv(VecEnv):
     def _after_reset(self, i: int) -> None:
         """Hook: copy ``i`` was just reset (episode bookkeeping of a subclass)."""
 
+    def _take_options(self, i: int, options: dict[str, Any]) -> None:
+        """Hook: the options SB3's ``set_options`` gave copy ``i`` for its next :meth:`reset`
+        (called just before that reset). None are understood here, so any raises.
+
+        :raises ValueError: options were given.
+        """
+        if options:
+            raise ValueError(f"{type(self).__name__} takes no reset options, got {sorted(options)}")
+
     def _reset_info(self, i: int) -> dict[str, Any]:
         """The info the env's ``reset`` returns for copy ``i``."""
         return {}
@@ -151,6 +160,7 @@ class BatchedVecEnv(VecEnv):
 
     def reset(self) -> VecEnvObs:
         for i in range(self.num_envs):
+            self._take_options(i, self._options[i])
             self._reset_env(i, self._seeds[i])
         self._reset_seeds()
         self._reset_options()

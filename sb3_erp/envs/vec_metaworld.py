@@ -32,6 +32,7 @@ from sb3_erp.common.multitask.vec_env import clip_ufunc
 from sb3_erp.envs.metaworld_batched import CopiesStep
 from sb3_erp.envs.metaworld_build import FastUnavailable, shared_benchmarks
 from sb3_erp.envs.metaworld_fast import _MOCAP_QUAT, fast_env
+from sb3_erp.envs.metaworld_goals import goal_option
 from sb3_erp.envs.metaworld_rewards import batched_objects, batched_reward
 from sb3_erp.envs.vec_batched import BatchedVecEnv
 
@@ -72,7 +73,7 @@ class MetaWorldVecEnv(BatchedVecEnv):
         :data:`SUPPORTED_KWARGS`.
     """
 
-    own_attributes = (*BatchedVecEnv.own_attributes, "task_name")
+    own_attributes = (*BatchedVecEnv.own_attributes, "task_name", "tasks")
 
     def __init__(self, name: str, seeds: Sequence[int], benchmark_seed: int, **kwargs: Any) -> None:
         unknown = sorted(set(kwargs) - set(SUPPORTED_KWARGS))
@@ -102,6 +103,7 @@ class MetaWorldVecEnv(BatchedVecEnv):
         self.np_randoms = [env.np_random for env in self.envs]
         self._obs = np.zeros((self.num_envs, *self.observation_space.shape), dtype=self.observation_space.dtype)
         self._succeeded = [False] * self.num_envs
+        self._next_goals: list[int | None] = [None] * self.num_envs
         # Every copy's mocap position, kept here to move all of them in one operation: only
         # set_xyz_action and the resets write it (MuJoCo does not).
         self._mocap = np.zeros((self.num_envs, 3))
@@ -119,10 +121,18 @@ class MetaWorldVecEnv(BatchedVecEnv):
         self.envs[i].seed(seed)
         self.np_randoms[i] = self.envs[i].np_random
 
+    def _take_options(self, i: int, options: dict[str, Any]) -> None:
+        """``set_options({"goal": g})``: the next :meth:`reset` puts the copy at goal variation
+        ``g`` (an index into :attr:`tasks`) without drawing one, as ``MetaWorldTask`` does."""
+        self._next_goals[i] = goal_option(options, len(self.tasks))
+
     def _reset_copy(self, i: int, rng: np.random.Generator) -> None:
         env = self.envs[i]
-        # RandomTaskSelectWrapper.reset: a goal variation drawn from the env's generator.
-        env.set_task(self.tasks[env.np_random.choice(len(self.tasks))])
+        goal, self._next_goals[i] = self._next_goals[i], None
+        if goal is None:
+            # RandomTaskSelectWrapper.reset: a goal variation drawn from the env's generator.
+            goal = env.np_random.choice(len(self.tasks))
+        env.set_task(self.tasks[goal])
         self._obs[i], _ = env.reset()
         self._succeeded[i] = False
         self._mocap[i] = env.data.mocap_pos[0]

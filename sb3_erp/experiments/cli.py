@@ -303,6 +303,7 @@ def _metaworld(args: argparse.Namespace) -> int:
             pairs=None if args.pair is None else [tuple(p) for p in args.pair],
             published=args.published,
             actions=args.actions,
+            goals=args.goals,
         ),
         end="",
     )
@@ -513,6 +514,14 @@ def _add_metaworld(commands: Any) -> None:
         default="mean",
         help="the evaluation's actions: mean (Meta-World's protocol, metaworld.md) or sampled from the policy as in "
         "training (each run's metaworld_eval_sampled.json, metaworld_sampled.md): how much success the noise carries",
+    )
+    mw.add_argument(
+        "--goals",
+        choices=["random", "each"],
+        default="random",
+        help="the episodes' goal variations: random, drawn at each reset (Meta-World's protocol), or each in turn "
+        "(--episodes 50: one episode per goal, TOPPO's protocol; at most or a multiple of 50; each run's "
+        "metaworld_eval_each_goal.json, metaworld_each_goal.md)",
     )
     mw.add_argument(
         "--published",

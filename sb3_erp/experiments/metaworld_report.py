@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_erp.envs.metaworld_goals import GOALS
 from sb3_erp.experiments.figures import pyplot as _pyplot
 from sb3_erp.experiments.figures import save_figure as _save
 from sb3_erp.experiments.metrics import read_metrics
@@ -43,6 +44,23 @@ EVAL_FILE = "metaworld_eval.json"
 #: Each evaluation's actions and the file of a run that holds it: the policy's mean action
 #: (Meta-World's protocol) or actions sampled from it, as in training.
 EVAL_FILES = {"mean": EVAL_FILE, "sampled": "metaworld_eval_sampled.json"}
+
+
+def eval_file(actions: str = "mean", goals: str = "random") -> str:
+    """The file of a run that holds its evaluation with these ``actions`` and ``goals``:
+    :data:`EVAL_FILES`' name, ``_each_goal`` before its suffix for ``goals="each"``.
+
+    :param actions: one of :data:`EVAL_FILES`.
+    :param goals: one of :data:`~sb3_erp.envs.metaworld_goals.GOALS`.
+    :raises ReportError: another.
+    """
+    check_actions(actions)
+    if goals not in GOALS:
+        raise ReportError(f"goals must be one of {list(GOALS)}, got {goals!r}")
+    name = EVAL_FILES[actions]
+    return name if goals == "random" else name.replace(".json", "_each_goal.json")
+
+
 ORDER = ("erp-bpnn", "random-bpnn", "random-mlp", "mtppo")
 #: The controlled study's questions (``hyperparams/metaworld.yml``), each a paired comparison of
 #: two arms that differ in one thing: (question, row, column). Holm's correction runs over the
@@ -79,10 +97,16 @@ def wall_time(run: Path) -> float | None:
 
 
 def evaluate_run(
-    run: Path, episodes: int = 50, n_envs: int | None = None, overwrite: bool = False, actions: str = "mean"
+    run: Path,
+    episodes: int = 50,
+    n_envs: int | None = None,
+    overwrite: bool = False,
+    actions: str = "mean",
+    goals: str = "random",
 ) -> dict[str, Any]:
     """The Meta-World evaluation of a finished run's final model, written to its
-    ``metaworld_eval.json`` (``metaworld_eval_sampled.json`` with sampled actions).
+    ``metaworld_eval.json`` (:func:`eval_file`'s: ``metaworld_eval_sampled.json`` with sampled
+    actions, ``..._each_goal.json`` with one episode per goal).
 
     :param run: a run folder with ``final_model.zip``.
     :param episodes: episodes per task (Meta-World: 50).
@@ -90,18 +114,19 @@ def evaluate_run(
         that divides ``episodes``, 10 for Meta-World's 50).
     :param overwrite: evaluate again even if the file exists.
     :param actions: ``mean`` (Meta-World's protocol) or ``sampled`` (as in training, seeded).
+    :param goals: ``random`` (a goal variation drawn at each reset, Meta-World's protocol) or
+        ``each`` (episode ``e`` at variation ``e`` modulo 50: one episode per goal, TOPPO's).
     """
     check_episodes(episodes)
-    check_actions(actions)
+    path = run / eval_file(actions, goals)
     n_envs = math.gcd(episodes, EVAL_COPIES) if n_envs is None else n_envs
     from sb3_erp.envs.metaworld import evaluate_success
     from sb3_erp.mt_ppo import MultiTaskPPOBase
 
-    path = run / EVAL_FILES[actions]
     if path.is_file() and not overwrite:
         return json.loads(path.read_text())
     model = MultiTaskPPOBase.load(run / "final_model.zip")
-    result = evaluate_success(model, n_episodes=episodes, n_envs=n_envs, deterministic=actions == "mean")
+    result = evaluate_success(model, n_episodes=episodes, n_envs=n_envs, deterministic=actions == "mean", goals=goals)
     rows = read_metrics(metrics_file(run))  # type: ignore[arg-type]
     result.update(
         episodes_per_task=episodes,
@@ -109,6 +134,7 @@ def evaluate_run(
         timesteps=model.num_timesteps,
         iterations=len(rows),
         episodes=int(rows[-1]["episodes"]) if rows else 0,
+        goals=goals,
     )
     path.write_text(json.dumps(result, indent=2))
     return result
@@ -395,6 +421,7 @@ def write_metaworld_report(
     pairs: Sequence[tuple[str, str]] | None = None,
     published: str | Path | Published | None = None,
     actions: str = "mean",
+    goals: str = "random",
 ) -> str:
     """Evaluate the finished runs under ``root`` (unless done) and write ``metaworld.md`` and
     ``fig_metaworld_success.png`` into ``out``; return the Markdown.
@@ -413,9 +440,13 @@ def write_metaworld_report(
     :param actions: ``mean``: Meta-World's protocol, into ``metaworld.md``; ``sampled``: the
         policies' sampled actions, as in training (each run's ``metaworld_eval_sampled.json``),
         into ``metaworld_sampled.md``: how much of a policy's success its noise carries.
+    :param goals: ``random``: a goal variation drawn at each reset (Meta-World's protocol);
+        ``each``: episode ``e`` at goal variation ``e`` modulo 50 (``episodes`` at most or a
+        multiple of 50; 50: one episode per goal, TOPPO's protocol), each run's
+        :func:`eval_file`, into ``metaworld_each_goal.md`` (``metaworld_sampled_each_goal.md``).
     """
     check_episodes(episodes)
-    check_actions(actions)
+    file = eval_file(actions, goals)
     if published is not None and not isinstance(published, Published):
         published = load_published(published)
     questions = STUDY_QUESTIONS if pairs is None else tuple((f"{r} against {c}", r, c) for r, c in pairs)
@@ -427,12 +458,12 @@ def write_metaworld_report(
     results: dict[str, dict[int, dict[str, Any]]] = {}
     for method, seeds in runs.items():
         for seed, run in seeds.items():
-            if (run / EVAL_FILES[actions]).is_file() or (evaluate and (run / "final_model.zip").is_file()):
-                results.setdefault(method, {})[seed] = evaluate_run(run, episodes, actions=actions)
+            if (run / file).is_file() or (evaluate and (run / "final_model.zip").is_file()):
+                results.setdefault(method, {})[seed] = evaluate_run(run, episodes, actions=actions, goals=goals)
     if not results:
         raise ReportError(
             f"no finished, evaluated runs under {root} (a run is evaluated once it has final_model.zip; "
-            f"with --no-evaluate, once it has {EVAL_FILES[actions]})"
+            f"with --no-evaluate, once it has {file})"
         )
     names = list(next(iter(next(iter(results.values())).values()))["success"])
     protocol = (
@@ -441,6 +472,8 @@ def write_metaworld_report(
         else f"{episodes} episodes per task with actions sampled from the policy, as in training (not Meta-World's "
         "protocol, which takes the mean action)"
     )
+    if goals == "each":
+        protocol += ", each episode at the next of the task's goal variations in turn (one episode per goal, TOPPO's protocol)"
     lines = [
         f"Success rate (%) of the final policies, {protocol}, "
         "per method: mean over tasks, mean ± sample std (ddof 1) over seeds; IQM over run x task scores [95% "
@@ -481,7 +514,8 @@ def write_metaworld_report(
         cells = ", ".join(f"seed {s}: {100 * r['mean_success']:.0f} ({r['timesteps']:,})" for s, r in sorted(by_seed.items()))
         lines.append(f"- {method}: {cells}")
     text = "\n".join(lines) + "\n"
-    (out / ("metaworld.md" if actions == "mean" else "metaworld_sampled.md")).write_text(text)
+    report = "metaworld" + ("" if actions == "mean" else "_sampled") + ("" if goals == "random" else "_each_goal")
+    (out / f"{report}.md").write_text(text)
     _plot(runs, names, out)
     return text
 
