@@ -248,9 +248,10 @@ def test_evaluation_of_each_goal_runs_one_episode_per_goal_variation():
     model = _StandStill(["reach-v3"])
     mw.evaluate_success(model, n_episodes=50, n_envs=10)
     assert set(model.starts) <= set(goals) and len(set(model.starts)) < 50  # drawn: some twice
-    model = _StandStill(["reach-v3"])
-    mw.evaluate_success(model, n_episodes=20, n_envs=10, goals="each")
-    assert model.starts == goals[:20]  # fewer episodes than variations: the first ones, in order
+    for fast in (True, False):  # on metaworld's own envs too
+        model = _StandStill(["reach-v3"])
+        mw.evaluate_success(model, n_episodes=20, n_envs=10, goals="each", fast=fast)
+        assert model.starts == goals[:20]  # fewer episodes than variations: the first ones, in order
     with pytest.raises(ValueError, match="at most or a multiple of reach-v3's 50 goal variations"):
         mw.evaluate_success(model, n_episodes=60, n_envs=10, goals="each")
     with pytest.raises(ValueError, match="goals must be one of"):

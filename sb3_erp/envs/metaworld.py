@@ -226,6 +226,7 @@ def evaluate_success(
     benchmark_seed: int = BENCHMARK_SEED,
     deterministic: bool = True,
     goals: str = "random",
+    fast: bool = True,
 ) -> dict[str, Any]:
     """Meta-World's evaluation: ``n_episodes`` episodes per task with the policy's mean action;
     an episode succeeds if ``info["success"]`` is 1 at any step.
@@ -244,6 +245,8 @@ def evaluate_success(
         their number, in rounds of ``n_envs`` episodes started together (``n_episodes`` at most or
         a multiple of the variations; with the MT benchmarks' 50 and 50 episodes, one episode per
         goal: TOPPO's protocol).
+    :param fast: on :class:`~sb3_erp.envs.vec_metaworld.MetaWorldVecEnv` (metaworld's results,
+        faster); ``False``: on metaworld's own envs (:func:`make_metaworld_tasks`'s ``fast``).
     :return: ``{"success": {task: rate}, "return": {task: mean return}, "mean_success": mean over tasks}``.
     """
     if n_episodes % n_envs:
@@ -252,22 +255,30 @@ def evaluate_success(
         raise ValueError(f"goals must be one of {list(GOALS)}, got {goals!r}")
     names = list(tasks) if tasks is not None else list(model.task_names)
     if deterministic:
-        return _evaluate(model, names, n_episodes, n_envs, seed, benchmark_seed, deterministic, goals)
+        return _evaluate(model, names, n_episodes, n_envs, seed, benchmark_seed, deterministic, goals, fast)
     import torch as th
 
     with th.random.fork_rng():
         th.manual_seed(seed)
-        return _evaluate(model, names, n_episodes, n_envs, seed, benchmark_seed, deterministic, goals)
+        return _evaluate(model, names, n_episodes, n_envs, seed, benchmark_seed, deterministic, goals, fast)
 
 
 def _evaluate(
-    model: Any, names: list[str], n_episodes: int, n_envs: int, seed: int, benchmark_seed: int, deterministic: bool, goals: str
+    model: Any,
+    names: list[str],
+    n_episodes: int,
+    n_envs: int,
+    seed: int,
+    benchmark_seed: int,
+    deterministic: bool,
+    goals: str,
+    fast: bool,
 ) -> dict[str, Any]:
     success: dict[str, float] = {}
     returns: dict[str, float] = {}
     per_env = n_episodes // n_envs
     for k, name in enumerate(names):
-        venv = make_metaworld_tasks([name], n_envs=n_envs, seed=seed + k * n_envs, benchmark_seed=benchmark_seed)[0]
+        venv = make_metaworld_tasks([name], n_envs=n_envs, seed=seed + k * n_envs, benchmark_seed=benchmark_seed, fast=fast)[0]
         if goals == "random":
             flat = _episodes(model, name, venv, venv.reset(), per_env, deterministic)
         else:
