@@ -102,7 +102,8 @@ erp-bpnn:
 # (ortho_init=False gives torch's; pilot-vanilla-torch-init); Meta-World 3.0.0 with MuJoCo 3.4-3.8
 # there, metaworld 3.1 with its pinned MuJoCo 3.3.0 here (the same v3 task code: metaworld's diff
 # 3.0.0..3.1.1 adds only render sizes and a camera); TOPPO evaluates one episode per each of the 50
-# goals, Meta-World's evaluation here draws 50 episodes per task; GPU float32 there, CPU here.
+# goals, Meta-World's evaluation here draws 50 episodes per task (these two measured on final
+# policies, under a point each: docs/METAWORLD.md); GPU float32 there, CPU here.
 mtppo-vanilla: &vanilla
   <<: *base
   policy_kwargs: "dict(net_arch=[400, 400, 400], activation_fn=nn.ReLU)"

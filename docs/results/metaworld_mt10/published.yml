@@ -22,11 +22,14 @@ differences:
     Simulator: Meta-World 3.0.0 with MuJoCo 3.4-3.8 there (3.7.0 for the headline groups), metaworld 3.1
     with its pinned MuJoCo 3.3.0 here (3.1.1 for the mtppo and random-mlp records, 3.1.2 for the later
     ones; metaworld's diff 3.0.0..3.1.1 changes no task code, only render sizes and a camera); the same v3 tasks, the v2 reward, 500-step episodes with bootstrapping at truncation,
-    a one-hot task id in a shared network's input.
+    a one-hot task id in a shared network's input. Measured (docs/METAWORLD.md, "One episode per goal, and
+    TOPPO's simulator"): metaworld 3.0.0 on MuJoCo 3.3.0 replays our episodes bit for bit, MuJoCo 3.7.0
+    moves them slightly, and 9 final policies here score -0.07 points on average there (sd 0.44).
   - >-
     Evaluation: there one deterministic episode for each of a task's 50 goals; here Meta-World's protocol, 50
     mean-action episodes a task, each reset drawing one of its 50 goals. Both count a task's episode a success once it succeeds at
-    any step.
+    any step. Measured on 21 final policies here: one episode per goal gives -0.17 points on average
+    against drawn goals (sd 0.71).
   - >-
     Actor: TOPPO's (unbounded=True, one output layer for every task) has an unsquashed mean and clipped
     actions, as SB3's, but one log-std per task, clamped to [-20, 2]; here the ten tasks share one
