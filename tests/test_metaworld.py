@@ -212,6 +212,17 @@ def test_reset_option_goal_puts_each_copy_at_that_goal_variation(fast):
         venv.set_options(bad)
         with pytest.raises(ValueError, match=match):
             venv.reset()
+    if fast:
+        # One bad copy: no copy resets and none keeps its goal, so the next resets draw as if
+        # none had been asked for (SB3's DummyVecEnv resets the copies before the bad one).
+        fresh, untouched = (mw.make_metaworld_tasks(["reach-v3"], n_envs=3, seed=0)[0] for _ in range(2))
+        fresh.reset(), untouched.reset()  # the seeds used up: later resets draw from the copies' generators
+        fresh.set_options([{"goal": 3}, {}, {"goal": -1}])
+        with pytest.raises(ValueError, match="goal variations, got -1"):
+            fresh.reset()
+        fresh.set_options(None)
+        np.testing.assert_array_equal(fresh.reset(), untouched.reset())
+        np.testing.assert_array_equal(*(np.array([o for o, *_ in _run(v, 600)]) for v in (fresh, untouched)))
 
 
 class _StandStill:

@@ -83,9 +83,9 @@ class MetaWorldTask(gym.Wrapper):
 
     ``reset(seed=s)`` seeds the task with ``s`` (``env.seed``: the goal choice and the env's own
     draws); ``reset(options={"goal": g})`` puts it at goal variation ``g`` rather than a drawn
-    one (:func:`~sb3_erp.envs.metaworld_goals.goal_option`). Every step's info has ``is_success`` set on the episode's last
-    step (terminated or truncated): 1.0 if ``info["success"]`` was 1 at any step of the episode,
-    else 0.0.
+    one (:func:`~sb3_erp.envs.metaworld_goals.goal_option`). Every step's info has
+    ``is_success`` set on the episode's last step (terminated or truncated): 1.0 if
+    ``info["success"]`` was 1 at any step of the episode, else 0.0.
 
     :param env: a Meta-World env from ``gym.make("Meta-World/MT1", ...)``.
     """

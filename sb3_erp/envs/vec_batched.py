@@ -123,8 +123,9 @@ class BatchedVecEnv(VecEnv):
         """Hook: copy ``i`` was just reset (episode bookkeeping of a subclass)."""
 
     def _take_options(self, i: int, options: dict[str, Any]) -> None:
-        """Hook: the options SB3's ``set_options`` gave copy ``i`` for its next :meth:`reset`
-        (called just before that reset). None are understood here, so any raises.
+        """Hook: the options SB3's ``set_options`` gave copy ``i`` for its next :meth:`reset`,
+        called for every copy before that reset resets any (empty options: none, or forget
+        those taken). None are understood here, so any raises.
 
         :raises ValueError: options were given.
         """
@@ -159,8 +160,15 @@ class BatchedVecEnv(VecEnv):
     # --- VecEnv API --------------------------------------------------------------------------
 
     def reset(self) -> VecEnvObs:
+        # Every copy's options first, so a bad one leaves no copy reset and none holding options.
+        try:
+            for i in range(self.num_envs):
+                self._take_options(i, self._options[i])
+        except ValueError:
+            for i in range(self.num_envs):
+                self._take_options(i, {})
+            raise
         for i in range(self.num_envs):
-            self._take_options(i, self._options[i])
             self._reset_env(i, self._seeds[i])
         self._reset_seeds()
         self._reset_options()
