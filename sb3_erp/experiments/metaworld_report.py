@@ -514,8 +514,7 @@ def write_metaworld_report(
         cells = ", ".join(f"seed {s}: {100 * r['mean_success']:.0f} ({r['timesteps']:,})" for s, r in sorted(by_seed.items()))
         lines.append(f"- {method}: {cells}")
     text = "\n".join(lines) + "\n"
-    report = "metaworld" + ("" if actions == "mean" else "_sampled") + ("" if goals == "random" else "_each_goal")
-    (out / f"{report}.md").write_text(text)
+    (out / file.replace("metaworld_eval", "metaworld").replace(".json", ".md")).write_text(text)
     _plot(runs, names, out)
     return text
 
