@@ -2,6 +2,8 @@
 advantages, stratified minibatches, PopArt, a LayerNorm critic) against hand computations, and
 against SB3's PPO.train where they are set as SB3 sets them."""
 
+import warnings
+
 import numpy as np
 import pytest
 import torch as th
@@ -88,6 +90,32 @@ def test_mixed_minibatches_are_sb3s():
     np.random.seed(5)
     ours = [b.tolist() for b in mixed_minibatches(24, 5)]
     assert ours == theirs
+
+
+def _short_minibatch_warnings(cls, policy, batch_size, **kwargs):
+    # Task 0 has 2 envs, task 1 has 3: rollouts of 64 and 96 rows at n_steps 32, 160 jointly.
+    envs = [*make_reacher_tasks(n_envs=2, seed=0, dofs=(2,)), make_task_vec_env("CartPole-v1", 3, seed=5)]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        cls(policy, envs, n_steps=32, batch_size=batch_size, seed=0, **kwargs)
+    return [str(w.message) for w in caught if "minibatch" in str(w.message) or "mini-batch" in str(w.message)]
+
+
+def test_short_minibatch_warning_counts_the_rows_the_update_samples():
+    # 32 divides each task's rollout and the joint one: SB3 would not warn either.
+    assert _short_minibatch_warnings(MTPPO, "SharedMlpPolicy", 32) == []
+    # 40 divides the joint 160 rows MTPPO samples, not task 0's 64 that SB3's own check sees.
+    assert _short_minibatch_warnings(MTPPO, "SharedMlpPolicy", 40) == []
+    # 48 divides task 1's 96 rows, neither task 0's 64 nor the joint 160.
+    (joint,) = _short_minibatch_warnings(MTPPO, "SharedMlpPolicy", 48)
+    assert "the joint rollout of every task (160 rows)" in joint and "minibatch of 16 after 3 full ones;" in joint
+    (task0,) = _short_minibatch_warnings(MultiTaskPPO, "BPNNPolicy", 48, jumpstart_iterations=1)
+    assert "the rollout of task 'Reacher2DoF-v0' (64 rows)" in task0 and "minibatch of 16 after 1 full one;" in task0
+    # 64 divides task 0's rollout (all SB3 checks) but not task 1's 96.
+    (task1,) = _short_minibatch_warnings(MultiTaskPPO, "BPNNPolicy", 64, jumpstart_iterations=1)
+    assert "the rollout of task 'CartPole-v1' (96 rows)" in task1 and "minibatch of 32 after 1 full one;" in task1
+    # Stratified minibatches are never short.
+    assert _short_minibatch_warnings(MTPPO, "SharedMlpPolicy", 48, minibatch_sampling="stratified") == []
 
 
 def _two_task_mtppo(fused=False, **kwargs):

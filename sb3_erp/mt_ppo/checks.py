@@ -45,3 +45,24 @@ def check_batch_size(batch_size: int, n_steps: int, n_envs: int, task: int | str
     if batch_size > n_steps * n_envs:
         of = f" of task {task}" if task != "" else ""
         raise ValueError(f"batch_size must be at most a rollout{of} (n_steps x n_envs = {n_steps * n_envs}), got {batch_size}")
+
+
+def truncated_minibatch_warning(batch_size: int, rows: int, what: str) -> str | None:
+    """SB3's warning of a short last minibatch, for the rows an update cuts into minibatches.
+
+    SB3's ``PPO`` checks the first env it is given, which here is one task's: MTPPO's joint update
+    samples every task's rollout at once, and a task may have its own number of envs.
+
+    :param batch_size: minibatch size.
+    :param rows: the rows one epoch of the update cuts into minibatches.
+    :param what: what those rows are, named in the message.
+    :return: the warning's text, or ``None`` when ``batch_size`` divides ``rows``.
+    """
+    if rows % batch_size == 0:
+        return None
+    full = rows // batch_size
+    return (
+        f"batch_size {batch_size} does not divide {what} ({rows} rows): every epoch ends with a "
+        f"minibatch of {rows % batch_size} after {full} full one{'' if full == 1 else 's'}; "
+        "a batch_size that divides it avoids the short one"
+    )
