@@ -99,7 +99,9 @@ erp-bpnn:
 # to [-20, 2]) where SharedMlpPolicy keeps one per head, so here the ten tasks share one
 # (policy_kwargs log_std_per_task=True gives TOPPO's; pilot-vanilla-task-std); torch's default
 # initialisation there (no orthogonal init in train.py or networks.py), SB3's orthogonal one here
-# (ortho_init=False gives torch's; pilot-vanilla-torch-init); Meta-World 3.0.0 with MuJoCo 3.4-3.8
+# (ortho_init=False gives torch's; pilot-vanilla-torch-init); Adam's eps 1e-8 there (Tianshou's
+# AdamOptimizerFactory default), SB3 PPO's 1e-5 here (policy_kwargs optimizer_kwargs=dict(eps=1e-8) gives
+# TOPPO's; pilot-vanilla-adam-eps); Meta-World 3.0.0 with MuJoCo 3.4-3.8
 # there, metaworld 3.1 with its pinned MuJoCo 3.3.0 here (the same v3 task code: metaworld's diff
 # 3.0.0..3.1.1 adds only render sizes and a camera); TOPPO evaluates one episode per each of the 50
 # goals, Meta-World's evaluation here draws 50 episodes per task (these two measured on final
@@ -135,6 +137,10 @@ pilot-vanilla-task-std:      # one log-std per task, as TOPPO's sigma_param (her
 pilot-vanilla-torch-init:    # torch's default initialisation, as TOPPO's (here: SB3's orthogonal one)
   <<: *vanilla
   policy_kwargs: "dict(net_arch=[400, 400, 400], activation_fn=nn.ReLU, ortho_init=False)"
+  n_timesteps: 5000000
+pilot-vanilla-adam-eps:      # Adam's eps 1e-8, as TOPPO's (Tianshou's AdamOptimizerFactory; here: SB3 PPO's 1e-5)
+  <<: *vanilla
+  policy_kwargs: "dict(net_arch=[400, 400, 400], activation_fn=nn.ReLU, optimizer_kwargs=dict(eps=1e-8))"
   n_timesteps: 5000000
 pilot-weights:               # the network and the loss weights only: SB3's update otherwise
   <<: *base
