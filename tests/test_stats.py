@@ -8,6 +8,7 @@ import pytest
 from sb3_erp.experiments.stats import (
     detectable_difference,
     holm,
+    improvement_probability,
     iqm,
     iqm_interval,
     paired_permutation_test,
@@ -41,6 +42,30 @@ def test_probability_of_improvement():
     point, low, high = probability_of_improvement(x, y, reps=500)
     assert point == pytest.approx(8 / 9) and low <= point <= high <= 1.0
     assert probability_of_improvement(y, y, reps=50)[0] == 0.5
+
+
+@pytest.mark.parametrize("runs", [(3, 3), (2, 5), (10, 10)])
+def test_improvement_probability_is_rliables(runs):
+    from rliable import library, metrics
+
+    from sb3_erp.experiments.stats import _bootstrap
+
+    rng = np.random.default_rng(runs[0] * 7 + runs[1])
+    # Success rates of 50 episodes (many ties), one task whose columns are the same scores and one
+    # where they are equal as sets but in another order.
+    x = rng.integers(0, 51, size=(runs[0], 6)) / 50
+    y = rng.integers(0, 51, size=(runs[1], 6)) / 50
+    x[:, 0] = 1.0
+    y[:, 0] = 1.0
+    if runs[0] == runs[1]:
+        y[:, 1] = x[:, 1]
+        y[:, 2] = x[::-1, 2]
+    assert improvement_probability(x, y) == metrics.probability_of_improvement(x, y)
+    assert improvement_probability(y, x) == metrics.probability_of_improvement(y, x)
+    # The same bootstrap with rliable's metric gives the same interval, bit for bit.
+    ours = probability_of_improvement(x, y, reps=200, seed=3)
+    points, intervals = _bootstrap(library, {"x,y": (x, y)}, metrics.probability_of_improvement, reps=200, seed=3)
+    assert ours == (float(points["x,y"]), *map(float, np.ravel(intervals["x,y"])))
 
 
 def test_intervals_depend_on_the_seed_only():

@@ -99,6 +99,26 @@ def iqm_interval(scores: np.ndarray, reps: int = BOOTSTRAP_REPS, seed: int = 0) 
     return float(points["x"][0]), float(intervals["x"][0, 0]), float(intervals["x"][1, 0])
 
 
+def improvement_probability(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
+    """rliable's ``metrics.probability_of_improvement``, the same numbers, without a scipy call
+    per task: each task's Mann-Whitney U statistic of X over Y, the pairs of runs X wins plus half
+    the ties, over ``runs_x x runs_y`` (0.5 where the two score columns are equal), averaged over
+    tasks. rliable computes it with ``scipy.stats.mannwhitneyu``, whose exact p-value (unused)
+    makes a bootstrap of a few thousand replications take tens of seconds; this one, called by the
+    same bootstrap on the same resamples, milliseconds.
+
+    :param scores_x: X's scores, ``(runs_x, tasks)``.
+    :param scores_y: Y's scores, ``(runs_y, tasks)``.
+    """
+    x, y = np.asarray(scores_x, dtype=np.float64), np.asarray(scores_y, dtype=np.float64)
+    wins = (x[:, None, :] > y[None, :, :]).sum(axis=(0, 1))
+    ties = (x[:, None, :] == y[None, :, :]).sum(axis=(0, 1))
+    per_task = (wins + 0.5 * ties) / (x.shape[0] * y.shape[0])
+    if x.shape == y.shape:
+        per_task[np.all(x == y, axis=0)] = 0.5
+    return float(np.mean(per_task))
+
+
 def probability_of_improvement(
     x: np.ndarray, y: np.ndarray, reps: int = BOOTSTRAP_REPS, seed: int = 0
 ) -> tuple[float, float, float]:
@@ -111,9 +131,9 @@ def probability_of_improvement(
     :param seed: seed of the bootstrap.
     :return: ``(probability, low, high)``.
     """
-    library, metrics = _rliable()
+    library, _ = _rliable()
     pair = (np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
-    points, intervals = _bootstrap(library, {"x,y": pair}, metrics.probability_of_improvement, reps=reps, seed=seed)
+    points, intervals = _bootstrap(library, {"x,y": pair}, improvement_probability, reps=reps, seed=seed)
     low, high = np.ravel(intervals["x,y"])
     return float(points["x,y"]), float(low), float(high)
 
