@@ -38,6 +38,10 @@ differences:
     Initialisation: SB3's orthogonal initialisation here (gain sqrt 2, 0.01 on the action layer), torch's
     default there (ortho_init=False gives it).
   - >-
+    Optimiser: Adam with eps 1e-8 there (Tianshou's AdamOptimizerFactory default), SB3 PPO's eps 1e-5
+    here (policy_kwargs optimizer_kwargs=dict(eps=1e-8) gives TOPPO's); the same learning rate (3e-4) and
+    betas (0.9, 0.999), one optimiser over actor and critic in both.
+  - >-
     Hardware: GPU float32 there, CPU float32 here (one or two threads).
   - >-
     mtppo-vanilla sets TOPPO's vanilla values one by one (hyperparams/metaworld_mt10.yml's header names
