@@ -24,7 +24,7 @@ from sb3_erp.common.multitask.buffers import FastRolloutBuffer, record_truncatio
 from sb3_erp.common.multitask.callbacks import StopTrainingOnEpisodes
 from sb3_erp.common.multitask.normalization import NormalizationStatistics, TaskNormalizers
 from sb3_erp.mt_ppo import inference, learn_callbacks, persistence
-from sb3_erp.mt_ppo.checks import check_batch_size, truncated_minibatch_warning
+from sb3_erp.mt_ppo.checks import check_batch_size, short_minibatch_message
 from sb3_erp.mt_ppo.fused.engine import FusedBackend
 from sb3_erp.mt_ppo.ppo_update import TaskRollout, UpdateOptions, ppo_update
 from sb3_erp.mt_ppo.record import IterationRecord, dump_logs, episode_stats, log_record, record_episodes
@@ -121,8 +121,7 @@ class MultiTaskPPOBase(PPO):
         self.num_episodes = 0
         self._requested_task: int | None = None
         self.task_additions: list[dict[str, Any]] = []
-        with warnings.catch_warnings():
-            # SB3's check sees only the first task's envs: _warn_truncated_minibatches sees the update's rows.
+        with warnings.catch_warnings():  # SB3's check sees only task 0's envs; short_minibatch_message all rows
             warnings.filterwarnings("ignore", message="You have specified a mini-batch size", category=UserWarning)
             super().__init__(
                 policy,
@@ -135,25 +134,10 @@ class MultiTaskPPOBase(PPO):
                 _init_setup_model=_init_setup_model,
                 **ppo_kwargs,
             )
-        self._warn_truncated_minibatches()
+        if message := short_minibatch_message(batch_size, n_steps, self.tasks, self.shared, minibatch_sampling):
+            warnings.warn(message, UserWarning, stacklevel=3)  # the line that built the model
 
     # --- construction ----------------------------------------------------------------------
-
-    def _warn_truncated_minibatches(self) -> None:
-        """Warn, as SB3 does, where an epoch's last minibatch is short: of the joint rollout for a
-        shared network, of each task's own otherwise. Stratified minibatches are never short (the
-        rows no full minibatch can hold sit out that epoch)."""
-        if self.update_options.minibatch_sampling == "stratified" or not self.tasks.envs:
-            return
-        rows = [self.n_steps * env.num_envs for env in self.tasks.envs]
-        if self.shared:
-            message = truncated_minibatch_warning(self.batch_size, sum(rows), "the joint rollout of every task")
-        else:
-            short = [k for k, n in enumerate(rows) if n % self.batch_size]
-            name = self.tasks.names[short[0]] if short else ""
-            message = short and truncated_minibatch_warning(self.batch_size, rows[short[0]], f"the rollout of task {name!r}")
-        if message:
-            warnings.warn(message, UserWarning, stacklevel=4)  # the line that built the model
 
     def _setup_model(self) -> None:
         self.policy_kwargs = {**self.policy_kwargs, "action_spaces": self.task_action_spaces}
