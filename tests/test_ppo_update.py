@@ -118,6 +118,39 @@ def test_short_minibatch_warning_counts_the_rows_the_update_samples():
     assert _short_minibatch_warnings(MTPPO, "SharedMlpPolicy", 48, minibatch_sampling="stratified") == []
 
 
+@pytest.mark.parametrize(
+    "options, minibatches",
+    [({"fused": True}, 2), ({"fused": False}, 2), ({"minibatch_sampling": "stratified"}, 1)],
+    ids=["fused", "sb3", "stratified"],
+)
+def test_mtppo_minibatch_may_exceed_one_tasks_rollout(options, minibatches):
+    """MTPPO's update samples the joint rollout: a minibatch of 128 rows, more than task 0's 64,
+    fits in the joint 160 (mixed: 128 and 32 an epoch; stratified: one, the rest sitting out)."""
+    envs = [*make_reacher_tasks(n_envs=2, seed=0, dofs=(2,)), make_task_vec_env("CartPole-v1", 3, seed=5)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # the short last minibatch of the mixed ones
+        model = MTPPO("SharedMlpPolicy", envs, n_steps=32, batch_size=128, n_epochs=2, seed=0, **options)
+    model.learn(10**9, callback=[StopAfter(1)], log_interval=None)
+    trunk = next(model.policy.parameters())
+    assert float(model.policy.optimizer.state[trunk]["step"]) == 2 * minibatches
+    joint = r"at most the joint rollout of every task \(n_steps x the tasks' envs = 32 x 5 = 160\)"
+    with pytest.raises(ValueError, match=joint):
+        MTPPO("SharedMlpPolicy", envs, n_steps=32, batch_size=161)
+    with pytest.raises(ValueError, match="at most a rollout of task 0"):
+        MultiTaskPPO("BPNNPolicy", envs, n_steps=32, batch_size=128)
+
+
+def test_config_checks_the_rows_the_update_samples():
+    envs = ["sb3_erp/Reacher2DoF-v0", "sb3_erp/Reacher3DoF-v0"]
+    raw = {"envs": envs, "n_timesteps": 1000, "n_steps": 32, "n_envs": 2, "batch_size": 100}
+    shared = {**raw, "policy": "SharedMlpPolicy", "jumpstart_iterations": 0}
+    assert validate(shared).batch_size == 100  # of 128 joint rows
+    with pytest.raises(ConfigError, match="batch_size must be at most a rollout of task 0"):
+        validate({**raw, "policy": "BPNNPolicy"})
+    with pytest.raises(ConfigError, match="batch_size must be at most the joint rollout"):
+        validate({**shared, "batch_size": 129})
+
+
 def _two_task_mtppo(fused=False, **kwargs):
     envs = [*make_reacher_tasks(n_envs=2, seed=0, dofs=(2,)), make_task_vec_env("CartPole-v1", 2, seed=5)]
     model = MTPPO("SharedMlpPolicy", envs, n_steps=32, batch_size=16, n_epochs=3, seed=0, fused=fused, ent_coef=0.01, **kwargs)

@@ -3,6 +3,7 @@ built, and the harness's config runs them before anything is built (naming the f
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 
@@ -35,18 +36,29 @@ def check_evaluation(eval_rollouts: int, eval_every: int) -> None:
         raise ValueError(f"eval_every must be >= 1, got {eval_every}")
 
 
-def check_batch_size(batch_size: int, n_steps: int, n_envs: int, task: int | str = "") -> None:
-    """A minibatch fits in one task's rollout.
+def check_batch_size(batch_size: int, n_steps: int, n_envs: Sequence[int], joint: bool) -> None:
+    """A minibatch fits in the rows one update samples: every task's rollout at once for a shared
+    network (MTPPO's joint update), each task's own otherwise.
 
     :param batch_size: minibatch size.
     :param n_steps: rollout steps per env.
-    :param n_envs: the task's envs.
-    :param task: the task, named in the message.
-    :raises ValueError: the minibatch is larger than the rollout.
+    :param n_envs: each task's envs (none for a model loaded without its envs: nothing to check).
+    :param joint: one update samples every task's rollout (MTPPO).
+    :raises ValueError: the minibatch is larger than those rows (naming the task that is too small).
     """
-    if batch_size > n_steps * n_envs:
-        of = f" of task {task}" if task != "" else ""
-        raise ValueError(f"batch_size must be at most a rollout{of} (n_steps x n_envs = {n_steps * n_envs}), got {batch_size}")
+    if joint and n_envs:
+        rows = n_steps * sum(n_envs)
+        if batch_size > rows:
+            raise ValueError(
+                f"batch_size must be at most the joint rollout of every task "
+                f"(n_steps x the tasks' envs = {n_steps} x {sum(n_envs)} = {rows}), got {batch_size}"
+            )
+        return
+    for task, envs in enumerate(n_envs):
+        if batch_size > n_steps * envs:
+            raise ValueError(
+                f"batch_size must be at most a rollout of task {task} (n_steps x n_envs = {n_steps * envs}), got {batch_size}"
+            )
 
 
 def truncated_minibatch_warning(batch_size: int, rows: int, what: str) -> str | None:

@@ -110,7 +110,7 @@ class MultiTaskPPO(MultiTaskPPOBase):
     :param n_envs: copies per task when ``envs`` holds ids (default 1, as SB3's ``PPO``).
     :param learning_rate: see :class:`~stable_baselines3.PPO`.
     :param n_steps: steps per env per rollout (the paper: 100 = 2 episodes of 50).
-    :param batch_size: minibatch size.
+    :param batch_size: minibatch size, at most one task's rollout (``n_steps`` x its envs).
     :param n_epochs: epochs per update.
     :param gamma: discount factor.
     :param gae_lambda: GAE lambda.

@@ -50,7 +50,7 @@ class MTPPO(MultiTaskPPOBase):
     :param n_envs: copies per task when ``envs`` holds ids.
     :param learning_rate: see :class:`~stable_baselines3.PPO`.
     :param n_steps: steps per env per rollout.
-    :param batch_size: minibatch size of the joint update.
+    :param batch_size: minibatch size of the joint update, at most the joint rollout (``n_steps`` x every task's envs).
     :param n_epochs: epochs per update.
     :param gamma: discount factor.
     :param gae_lambda: GAE lambda.
