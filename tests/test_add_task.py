@@ -205,6 +205,21 @@ def test_other_spaces_and_errors():
         fresh.add_task(make_reacher_tasks(n_envs=2, seed=1, dofs=[4])[0])
 
 
+def test_a_new_tasks_rollout_is_checked_against_the_minibatch():
+    """A task added with other copies than the first task's: a rollout smaller than a minibatch is
+    an error that adds nothing, one the minibatch does not divide gets SB3's warning, for that task."""
+    tasks = make_reacher_tasks(n_envs=2, seed=0, dofs=[2, 3])
+    model = MultiTaskPPO("BPNNPolicy", tasks, jumpstart_iterations=0, seed=0, n_steps=50, batch_size=100, n_epochs=2)
+    with pytest.raises(ValueError, match=r"at most a rollout of task 'Reacher4DoF-v0' \(n_steps x n_envs = 50 x 1 = 50\), got 100"):
+        model.add_task(make_reacher_tasks(n_envs=1, seed=1, dofs=[4])[0])
+    assert model.n_tasks == 2
+    short = r"the rollout of task 'Reacher4DoF-v0' \(150 rows\): every epoch ends with a minibatch of 50 after 1 full one"
+    with pytest.warns(UserWarning, match=short):
+        k = model.add_task(make_reacher_tasks(n_envs=3, seed=1, dofs=[4])[0])
+    model.learn(10**9, callback=[ScriptedTaskCallback([k]), StopAfter(2)])
+    assert model.history[-1]["return"][k] is not None
+
+
 def test_larger_observations_grow_the_input(tmp_path):
     """HalfCheetah (17 observations, 6 actions) added to pendulums (4 and 9): the input grows to
     17, the pendulums act exactly as before, the grown model trains, saves and loads."""

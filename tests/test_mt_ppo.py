@@ -294,7 +294,7 @@ def test_load_rejects_mismatched_envs(tmp_path):
 
 def test_constructor_validates():
     envs = make_reacher_tasks(n_envs=2)
-    with pytest.raises(ValueError, match="batch_size must be at most a rollout of task 0"):
+    with pytest.raises(ValueError, match="batch_size must be at most a rollout of task 'Reacher2DoF-v0'"):
         MultiTaskPPO("BPNNPolicy", envs, n_steps=50, batch_size=500)
     with pytest.raises(TypeError, match="one VecEnv"):
         MultiTaskPPO("BPNNPolicy", envs[0])

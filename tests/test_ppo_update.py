@@ -136,7 +136,7 @@ def test_mtppo_minibatch_may_exceed_one_tasks_rollout(options, minibatches):
     joint = r"at most the joint rollout of every task \(n_steps x the tasks' envs = 32 x 5 = 160\)"
     with pytest.raises(ValueError, match=joint):
         MTPPO("SharedMlpPolicy", envs, n_steps=32, batch_size=161)
-    with pytest.raises(ValueError, match="at most a rollout of task 0"):
+    with pytest.raises(ValueError, match="at most a rollout of task 'Reacher2DoF-v0'"):
         MultiTaskPPO("BPNNPolicy", envs, n_steps=32, batch_size=128)
 
 
@@ -145,7 +145,7 @@ def test_config_checks_the_rows_the_update_samples():
     raw = {"envs": envs, "n_timesteps": 1000, "n_steps": 32, "n_envs": 2, "batch_size": 100}
     shared = {**raw, "policy": "SharedMlpPolicy", "jumpstart_iterations": 0}
     assert validate(shared).batch_size == 100  # of 128 joint rows
-    with pytest.raises(ConfigError, match="batch_size must be at most a rollout of task 0"):
+    with pytest.raises(ConfigError, match="batch_size must be at most a rollout of task 'sb3_erp/Reacher2DoF-v0'"):
         validate({**raw, "policy": "BPNNPolicy"})
     with pytest.raises(ConfigError, match="batch_size must be at most the joint rollout"):
         validate({**shared, "batch_size": 129})

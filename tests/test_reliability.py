@@ -237,7 +237,7 @@ def test_corrupt_checkpoints_give_a_clear_error(tmp_path, saved_files, damage, n
         ({"n_steps": "100"}, "n_steps must be int, got '100'"),
         ({"normalize": 1}, "normalize must be bool"),
         ({"n_envs": True}, "n_envs must be int, got True"),
-        ({"batch_size": 3000}, "batch_size must be at most a rollout (n_steps x n_envs = 2048)"),  # SB3's defaults
+        ({"batch_size": 3000}, "(n_steps x n_envs = 2048 x 1 = 2048), got 3000"),  # SB3's defaults
         ({"window": 1, "jumpstart_iterations": 20}, "window must be >= 2"),
         ({"gamma": 1.5}, "gamma must be in (0, 1]"),
         ({"learning_rate": "exp_0.1"}, "learning_rate must be > 0 or 'lin_<value>'"),

@@ -257,7 +257,11 @@ def _check_with_the_library(config: TrainConfig, where: str) -> None:
         lambda: model_checks.resolve_jumpstart(config.jumpstart_iterations, config.policy == "SharedMlpPolicy"),
         lambda: model_checks.check_evaluation(config.eval_rollouts, config.eval_every),
         lambda: model_checks.check_batch_size(
-            config.batch_size, config.n_steps, [config.n_envs] * len(config.envs), config.policy == "SharedMlpPolicy"
+            config.batch_size,
+            config.n_steps,
+            [config.n_envs] * len(config.envs),
+            config.policy == "SharedMlpPolicy",
+            config.envs,
         ),
         lambda: task_selection.check_progress_signal(config.window, config.erp_returns),
         lambda: task_selection.check_selection(config.selection, config.temperature, config.epsilon),

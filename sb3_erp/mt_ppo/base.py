@@ -113,7 +113,7 @@ class MultiTaskPPOBase(PPO):
         self.gamma = gamma  # (SB3 sets it too; the envs' normalisation needs it first)
         #: Everything the model knows about its tasks, in one place (see :class:`.TaskSet`).
         self.tasks = TaskSet.build(envs, n_envs, seed, task_names, episode_info_keys, self._wrap, self.shared)
-        check_batch_size(batch_size, n_steps, [env.num_envs for env in self.tasks.envs], self.shared)
+        check_batch_size(batch_size, n_steps, [env.num_envs for env in self.tasks.envs], self.shared, self.tasks.names)
         self.task_rng = np.random.default_rng(seed)
         self.history: list[IterationRecord] = []
         self.iteration = 0

@@ -36,7 +36,9 @@ def check_evaluation(eval_rollouts: int, eval_every: int) -> None:
         raise ValueError(f"eval_every must be >= 1, got {eval_every}")
 
 
-def check_batch_size(batch_size: int, n_steps: int, n_envs: Sequence[int], joint: bool) -> None:
+def check_batch_size(
+    batch_size: int, n_steps: int, n_envs: Sequence[int], joint: bool, names: Sequence[str] | None = None
+) -> None:
     """A minibatch fits in the rows one update samples: every task's rollout at once for a shared
     network (MTPPO's joint update), each task's own otherwise.
 
@@ -44,6 +46,7 @@ def check_batch_size(batch_size: int, n_steps: int, n_envs: Sequence[int], joint
     :param n_steps: rollout steps per env.
     :param n_envs: each task's envs (none for a model loaded without its envs: nothing to check).
     :param joint: one update samples every task's rollout (MTPPO).
+    :param names: the tasks' names, for the message (default: their indices).
     :raises ValueError: the minibatch is larger than those rows (naming the task that is too small).
     """
     if joint and n_envs:
@@ -54,11 +57,11 @@ def check_batch_size(batch_size: int, n_steps: int, n_envs: Sequence[int], joint
                 f"(n_steps x the tasks' envs = {n_steps} x {sum(n_envs)} = {rows}), got {batch_size}"
             )
         return
-    for task, envs in enumerate(n_envs):
+    for k, envs in enumerate(n_envs):
         if batch_size > n_steps * envs:
-            raise ValueError(
-                f"batch_size must be at most a rollout of task {task} (n_steps x n_envs = {n_steps * envs}), got {batch_size}"
-            )
+            task = repr(names[k]) if names is not None else k
+            rows = f"n_steps x n_envs = {n_steps} x {envs} = {n_steps * envs}"
+            raise ValueError(f"batch_size must be at most a rollout of task {task} ({rows}), got {batch_size}")
 
 
 def truncated_minibatch_warning(batch_size: int, rows: int, what: str) -> str | None:
