@@ -210,7 +210,8 @@ def test_a_new_tasks_rollout_is_checked_against_the_minibatch():
     an error that adds nothing, one the minibatch does not divide gets SB3's warning, for that task."""
     tasks = make_reacher_tasks(n_envs=2, seed=0, dofs=[2, 3])
     model = MultiTaskPPO("BPNNPolicy", tasks, jumpstart_iterations=0, seed=0, n_steps=50, batch_size=100, n_epochs=2)
-    with pytest.raises(ValueError, match=r"at most a rollout of task 'Reacher4DoF-v0' \(n_steps x n_envs = 50 x 1 = 50\), got 100"):
+    small = r"at most a rollout of task 'Reacher4DoF-v0' \(n_steps x n_envs = 50 x 1 = 50\), got 100"
+    with pytest.raises(ValueError, match=small):
         model.add_task(make_reacher_tasks(n_envs=1, seed=1, dofs=[4])[0])
     assert model.n_tasks == 2
     short = r"the rollout of task 'Reacher4DoF-v0' \(150 rows\): every epoch ends with a minibatch of 50 after 1 full one"
