@@ -12,7 +12,9 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
+from sb3_erp.common.checkpoint import read_checkpoint
 from sb3_erp.experiments.run import CHECKPOINT
 from tests.test_reliability import tiny_config, train_cmd
 
@@ -46,6 +48,10 @@ def make_repo(path: Path, config: Path) -> Path:
     return path
 
 
+def budget(config: Path) -> int:
+    return yaml.safe_load(config.read_text())["erp-bpnn"]["n_episodes"]
+
+
 def snapshot_names(repo: Path) -> list[str]:
     with tarfile.open(repo / "records/erp-bpnn/seed0.partial.tar.gz") as snapshot:
         return snapshot.getnames()
@@ -73,6 +79,14 @@ def test_a_run_continues_on_another_machine_from_its_committed_snapshot(tmp_path
         printed = sweep(target, "--snapshot", *options, str(target / "list.txt"), str(runs_a), str(ROOT)).stdout
         assert "snapshot committed" in printed
         assert git(target, "show", "--name-only", "--format=").split() == ["records/erp-bpnn/seed0.partial.tar.gz"]
+    # --status: where the run stands, from the local checkpoint, then from the snapshot alone.
+    steps = f"{read_checkpoint(out_a / CHECKPOINT)['data']['num_episodes']:,} of {budget(config):,} episodes"
+    status = sweep(repo, "--status", str(repo / "list.txt"), str(runs_a)).stdout
+    assert status == f"erp-bpnn seed 0: stopped, local checkpoint, {steps}\n"
+    nowhere = tmp_path / "no_runs_here"
+    status = sweep(repo, "--status", str(repo / "list.txt"), str(nowhere)).stdout
+    assert status == f"erp-bpnn seed 0: committed snapshot, {steps}\n"
+    assert not nowhere.exists() and git(repo, "status", "--porcelain") == ""
     assert CHECKPOINT in snapshot_names(repo) and any(name.startswith("best") for name in snapshot_names(repo))
     assert CHECKPOINT in snapshot_names(lean) and not any(name.startswith("best") for name in snapshot_names(lean))
 
@@ -85,6 +99,7 @@ def test_a_run_continues_on_another_machine_from_its_committed_snapshot(tmp_path
         assert "records/erp-bpnn/seed0.partial.tar.gz" not in git(target, "ls-files")
         assert (target / "records/erp-bpnn/seed0/STATUS").read_text().strip() == "finished"
         assert git(target, "status", "--porcelain", "records") == ""
+        assert sweep(target, "--status", str(target / "list.txt"), str(runs_a)).stdout == "erp-bpnn seed 0: recorded\n"
         # The same metrics as one uninterrupted run.
         recorded = gzip.decompress((target / "records/erp-bpnn/seed0/metrics.csv.gz").read_bytes())
         assert recorded == (reference / "metrics.csv").read_bytes()
@@ -105,6 +120,8 @@ def test_a_second_sweep_of_the_list_skips_the_run_another_process_trains(tmp_pat
     lock.write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since": time.time()}))
     printed = sweep(repo, str(repo / "list.txt"), str(runs), str(ROOT)).stdout
     assert "erp-bpnn seed 0: being trained by another process" in printed
+    status = sweep(repo, "--status", str(repo / "list.txt"), str(runs)).stdout
+    assert status == "erp-bpnn seed 0: training here, no checkpoint yet\nerp-bpnn seed 1: recorded\n"
     assert not (repo / "records/erp-bpnn/seed0").exists() and lock.exists()
     assert (repo / "records/erp-bpnn/seed1/STATUS").read_text().strip() == "finished"
     # Once its holder is gone, the run is anyone's: the lock is stale, and the next sweep trains it.

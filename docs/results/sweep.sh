@@ -27,20 +27,36 @@
 # a task's best model again only when the task beats its recorded best, and the record does not
 # keep them either.
 #   bash docs/results/sweep.sh --snapshot --no-best LIST RUNS_DIR
+# Where each run of LIST stands (recorded, training here, stopped with a local checkpoint, in a
+# committed snapshot, not started; steps done of its budget), changing nothing:
+#   bash docs/results/sweep.sh --status LIST RUNS_DIR
 set -euo pipefail
 { # read whole before it runs: editing this file under a running sweep does not change it
 here=$(cd "$(dirname "$0")/../.." && pwd)
 snapshot=false
 best=true
+status=false
 if [ "${1:-}" = "--snapshot" ]; then snapshot=true; shift; fi
+if [ "${1:-}" = "--status" ]; then status=true; shift; fi
 if $snapshot && [ "${1:-}" = "--no-best" ]; then best=false; shift; fi
 list=$1
-runs=$(mkdir -p "$2" && cd "$2" && pwd)
+if $status; then runs=$2; else runs=$(mkdir -p "$2" && cd "$2" && pwd); fi
 code=${3:-$here}
 in_use() {  # another live process trains this run (RunLock's .lock): a second sweep of the list skips it
   [ -f "$1/.lock" ] || return 1
   PYTHONPATH="$here${PYTHONPATH:+:$PYTHONPATH}" python -c \
     'import sys; from sb3_erp.experiments.run_folder import RunLock; sys.exit(0 if RunLock(sys.argv[1]).in_use() else 1)' "$1"
+}
+steps() {  # "N of M steps" (and episodes): a run folder's checkpoint against its config's budget
+  PYTHONPATH="$here${PYTHONPATH:+:$PYTHONPATH}" python -c '
+import sys, pathlib, yaml
+from sb3_erp.common.checkpoint import read_checkpoint
+folder = pathlib.Path(sys.argv[1])
+data = read_checkpoint(folder / "checkpoint.ckpt")["data"]
+config = yaml.safe_load((folder / "config.yml").read_text())
+parts = [f"{data[key]:,} of {config[budget]:,} {unit}" for key, budget, unit in
+         (("num_timesteps", "n_timesteps", "steps"), ("num_episodes", "n_episodes", "episodes")) if config.get(budget)]
+print(", ".join(parts))' "$1"
 }
 commit() {  # message, paths: retried, as two sweeps may commit at once
   local message=$1; shift
@@ -53,9 +69,28 @@ commit() {  # message, paths: retried, as two sweeps may commit at once
 while read -r config method seed record extra; do
   [ -z "$config" ] || [ "${config:0:1}" = "#" ] && continue
   dest="$here/$record/$method/seed$seed"
-  if [ "$(cat "$dest/STATUS" 2>/dev/null)" = "finished" ]; then continue; fi
   out="$runs/$method/seed$seed"
   partial="$dest.partial.tar.gz"
+  if $status; then
+    if [ "$(cat "$dest/STATUS" 2>/dev/null)" = "finished" ]; then
+      echo "$method seed $seed: recorded"
+    elif [ -f "$out/checkpoint.ckpt" ]; then
+      if in_use "$out"; then where="training here"; else where="stopped, local checkpoint"; fi
+      echo "$method seed $seed: $where, $(steps "$out")"
+    elif in_use "$out"; then
+      echo "$method seed $seed: training here, no checkpoint yet"
+    elif [ -f "$partial" ]; then
+      unpacked=$(mktemp -d) && tar -xzf "$partial" -C "$unpacked" checkpoint.ckpt config.yml
+      echo "$method seed $seed: committed snapshot, $(steps "$unpacked")"
+      rm -rf "$unpacked"
+    elif [ -f "$out/config.yml" ]; then
+      echo "$method seed $seed: stopped, no checkpoint yet"
+    else
+      echo "$method seed $seed: not started"
+    fi
+    continue
+  fi
+  if [ "$(cat "$dest/STATUS" 2>/dev/null)" = "finished" ]; then continue; fi
   if $snapshot; then
     [ -f "$out/checkpoint.ckpt" ] || continue
     mkdir -p "$(dirname "$dest")"
