@@ -113,7 +113,8 @@ class MultiTaskPPOBase(PPO):
         self.gamma = gamma  # (SB3 sets it too; the envs' normalisation needs it first)
         #: Everything the model knows about its tasks, in one place (see :class:`.TaskSet`).
         self.tasks = TaskSet.build(envs, n_envs, seed, task_names, episode_info_keys, self._wrap, self.shared)
-        check_batch_size(batch_size, n_steps, [env.num_envs for env in self.tasks.envs], self.shared, self.tasks.names)
+        copies = [env.num_envs for env in self.tasks.envs]
+        check_batch_size(batch_size, n_steps, copies, self.shared, self.tasks.names)
         self.task_rng = np.random.default_rng(seed)
         self.history: list[IterationRecord] = []
         self.iteration = 0
@@ -133,7 +134,7 @@ class MultiTaskPPOBase(PPO):
                 _init_setup_model=_init_setup_model,
                 **ppo_kwargs,
             )
-        if message := short_minibatch_message(batch_size, n_steps, self.tasks, self.shared, minibatch_sampling):
+        if message := short_minibatch_message(batch_size, n_steps, copies, self.tasks.names, self.shared, minibatch_sampling):
             warnings.warn(message, UserWarning, stacklevel=3)  # the line that built the model
 
     # --- construction ----------------------------------------------------------------------

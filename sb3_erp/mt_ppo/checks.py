@@ -4,7 +4,6 @@ built, and the harness's config runs them before anything is built (naming the f
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 
 def resolve_jumpstart(jumpstart_iterations: int | None, shared: bool) -> int:
@@ -85,19 +84,22 @@ def truncated_minibatch_warning(batch_size: int, rows: int, what: str) -> str | 
     )
 
 
-def short_minibatch_message(batch_size: int, n_steps: int, tasks: Any, joint: bool, minibatch_sampling: str) -> str | None:
+def short_minibatch_message(
+    batch_size: int, n_steps: int, n_envs: Sequence[int], names: Sequence[str], joint: bool, minibatch_sampling: str
+) -> str | None:
     """The short-minibatch warning of a model, as SB3 warns: of the joint rollout for a shared
     network, of each task's own otherwise. Stratified minibatches are never short (the rows no
     full minibatch can hold sit out that epoch).
 
     :param batch_size: minibatch size.
     :param n_steps: rollout steps per env.
-    :param tasks: the model's :class:`~sb3_erp.mt_ppo.task_set.TaskSet` (its ``envs`` and ``names``).
+    :param n_envs: each task's envs (those of the tasks to check).
+    :param names: those tasks' names, for the message.
     :param joint: one update samples every task's rollout (MTPPO).
     :param minibatch_sampling: ``mixed`` or ``stratified``.
     :return: the warning's text, or ``None``.
     """
-    rows = [n_steps * env.num_envs for env in tasks.envs]
+    rows = [n_steps * envs for envs in n_envs]
     if minibatch_sampling == "stratified" or not rows:
         return None
     if joint:
@@ -105,4 +107,4 @@ def short_minibatch_message(batch_size: int, n_steps: int, tasks: Any, joint: bo
     short = [k for k, n in enumerate(rows) if n % batch_size]
     if not short:
         return None
-    return truncated_minibatch_warning(batch_size, rows[short[0]], f"the rollout of task {tasks.names[short[0]]!r}")
+    return truncated_minibatch_warning(batch_size, rows[short[0]], f"the rollout of task {names[short[0]]!r}")

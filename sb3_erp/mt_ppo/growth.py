@@ -17,7 +17,7 @@ from typing import Any
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_erp.envs import TASK_SEED_STRIDE
-from sb3_erp.mt_ppo.checks import check_batch_size, truncated_minibatch_warning
+from sb3_erp.mt_ppo.checks import check_batch_size, short_minibatch_message
 from sb3_erp.mt_ppo.task_envs import as_vec_env, check_task_spaces, task_name
 from sb3_erp.mt_ppo.task_state import task_buffer
 
@@ -56,7 +56,7 @@ def add_task(
     if name in model.task_names:
         raise ValueError(f"a task named {name!r} is already in the model ({model.task_names}): give add_task another name")
     check_task_spaces([user_env], [name])
-    rows = model.n_steps * user_env.num_envs  # a VecEnv of its own may have other copies than the first task's
+    # A VecEnv of its own may have other copies than the first task's.
     check_batch_size(model.batch_size, model.n_steps, [user_env.num_envs], False, [name])
     jumpstart = model.jumpstart_iterations if jumpstart_iterations is None else int(jumpstart_iterations)
     if jumpstart < 0:
@@ -85,7 +85,7 @@ def add_task(
         {"task": k, "start": model.iteration, "jumpstart": jumpstart, "alone": bool(alone)},
     ]
     model._backend = None
-    if model.update_options.minibatch_sampling == "mixed":
-        if message := truncated_minibatch_warning(model.batch_size, rows, f"the rollout of task {name!r}"):
-            warnings.warn(message, UserWarning, stacklevel=3)
+    sampling = model.update_options.minibatch_sampling
+    if message := short_minibatch_message(model.batch_size, model.n_steps, [user_env.num_envs], [name], False, sampling):
+        warnings.warn(message, UserWarning, stacklevel=3)
     return k
